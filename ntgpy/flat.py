@@ -1,0 +1,397 @@
+"""Differentially flat systems and exact pointwise derivatives (layer 2).
+
+A system is *flat* when its states and inputs are functions of flat outputs and finitely many of
+their derivatives (the *flag*). Dunbar (CDC 2006), Section V, uses this for the walking-robot
+oscillators: θ_i is the flat output and the input follows from the dynamics,
+u_i = θ̈_i − f_i(θ, θ̇), so the optimiser only chooses the spline coefficients of θ_i.
+
+Users write the maps from the flag to states and inputs as ordinary math: functions that are
+called once with :mod:`sympy` symbols (so ``+ - * / **`` work as usual, and ``sympy.sin`` etc.
+for transcendental functions). ntgpy then differentiates the resulting expressions exactly.
+
+Why SymPy and generated numpy code (rather than automatic differentiation or CasADi): the maps
+are small closed-form expressions evaluated at ~100 timepts at once; symbolic derivatives give
+the exact sparsity pattern (which flag entries each function reads, which second derivatives
+vanish) once, at build time, and the generated code is a handful of vectorised numpy operations
+per callback with no tracing overhead. :class:`PointwiseMap` writes that code: SymPy's
+``lambdify`` returns Python lists with unbroadcast constants, so it is written here into
+preallocated ``(n, T)`` arrays, with common subexpressions shared (``sympy.cse``).
+
+A map may also read *parameters*: known external trajectories evaluated at the timepts, such as
+the neighbours' assumed trajectories ẑ_j of the distributed problem (eq. (3)). They enter as
+numbers at evaluation time, so changing them never rebuilds anything.
+"""
+
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass
+
+import numpy as np
+import sympy
+
+__all__ = ["FlatSystem", "PointwiseMap", "flag_symbols"]
+
+
+def _as_expr_list(name, value):
+    """Normalise a user function's return value to a list of SymPy expressions."""
+    if isinstance(value, (sympy.Basic, numbers.Number)):
+        value = [value]
+    elif isinstance(value, sympy.MatrixBase):
+        value = list(value)
+    elif isinstance(value, np.ndarray):
+        value = list(value.ravel())
+    try:
+        exprs = [sympy.sympify(v) for v in value]
+    except (TypeError, sympy.SympifyError) as exc:
+        raise TypeError(
+            f"{name} must return a SymPy expression or a sequence of them, got {value!r}") from exc
+    return exprs
+
+
+def flag_symbols(nderivs, prefix="y"):
+    """SymPy symbols for the flag of each flat output.
+
+    Parameters
+    ----------
+    nderivs : sequence of int
+        Highest derivative of each flat output that the maps read.
+    prefix : str
+
+    Returns
+    -------
+    list of tuple of sympy.Symbol
+        ``flag[j][d]`` stands for the ``d``-th derivative of output ``j``.
+
+    Examples
+    --------
+    >>> flag_symbols([2])
+    [(y0_0, y0_1, y0_2)]
+    """
+    return [tuple(sympy.Symbol(f"{prefix}{j}_{d}", real=True) for d in range(r + 1))
+            for j, r in enumerate(nderivs)]
+
+
+class PointwiseMap:
+    """Vector function of the flag (and parameters) with exact derivatives, vectorised over time.
+
+    Given expressions ``g_f(v, p)`` in flag variables ``v`` and parameters ``p``, this compiles
+    three numpy routines evaluated at T points at once:
+
+    * ``value(F, P)`` → ``(nfun, T)``,
+    * ``jacobian(F, P)`` → ``(len(jac_fun), T)``: the structurally nonzero ``∂g_f/∂v``,
+    * ``hessian(F, P)`` → ``(len(hess_fun), T)``: the structurally nonzero ``∂²g_f/∂v∂w``,
+      ``v >= w`` (lower triangle),
+
+    with ``F`` of shape ``(nvar, T)`` and ``P`` of shape ``(nparam, T)``. The structures are
+    the integer arrays ``jac_fun, jac_var`` and ``hess_fun, hess_var, hess_var2``.
+
+    Parameters
+    ----------
+    exprs : sequence of sympy.Expr
+    variables : sequence of sympy.Symbol
+        The flag variables, in the order of the rows of ``F``.
+    params : sequence of sympy.Symbol
+        The parameters, in the order of the rows of ``P``.
+
+    Examples
+    --------
+    >>> a, b = sympy.symbols("a b")
+    >>> m = PointwiseMap([a**2 * b], [a, b], [])
+    >>> F = np.array([[1.0, 2.0], [3.0, 4.0]])
+    >>> m.value(F, np.zeros((0, 2)))
+    array([[ 3., 16.]])
+    >>> m.jacobian(F, np.zeros((0, 2)))   # d/da = 2ab, d/db = a**2
+    array([[ 6., 16.],
+           [ 1.,  4.]])
+    """
+
+    def __init__(self, exprs, variables, params=()):
+        self.exprs = tuple(sympy.sympify(e) for e in exprs)
+        self.variables = tuple(variables)
+        self.params = tuple(params)
+        known = set(self.variables) | set(self.params)
+        for k, e in enumerate(self.exprs):
+            extra = e.free_symbols - known
+            if extra:
+                raise ValueError(
+                    f"expression {k} ({e}) reads unknown symbols {sorted(map(str, extra))}; "
+                    f"expected only flag variables {[str(v) for v in self.variables]} "
+                    f"and parameters {[str(p) for p in self.params]}")
+        jac, hess = [], []
+        for f, e in enumerate(self.exprs):
+            deps = [v for v, s in enumerate(self.variables) if s in e.free_symbols]
+            for v in deps:
+                d = sympy.diff(e, self.variables[v])
+                if d != 0:
+                    jac.append((f, v, d))
+                    for w in deps:
+                        if w <= v:
+                            d2 = sympy.diff(d, self.variables[w])
+                            if d2 != 0:
+                                hess.append((f, v, w, d2))
+        self.jac_fun = np.array([j[0] for j in jac], dtype=np.intp)
+        self.jac_var = np.array([j[1] for j in jac], dtype=np.intp)
+        self.hess_fun = np.array([h[0] for h in hess], dtype=np.intp)
+        self.hess_var = np.array([h[1] for h in hess], dtype=np.intp)
+        self.hess_var2 = np.array([h[2] for h in hess], dtype=np.intp)
+        self._jac_exprs = tuple(j[2] for j in jac)
+        self._hess_exprs = tuple(h[3] for h in hess)
+        flagset = set(self.variables)
+        self.reads_params = np.array([bool(e.free_symbols & set(self.params)) for e in self.exprs],
+                                     dtype=bool)
+        # A function is linear in the flag when it has no second derivative; its Jacobian is
+        # then constant unless it depends on parameters.
+        hf = set(self.hess_fun.tolist())
+        self.linear = np.array([f not in hf for f in range(len(self.exprs))], dtype=bool)
+        self.constant_jacobian = np.array(
+            [not any(f == j[0] and (j[2].free_symbols & (flagset | set(self.params)))
+                     for j in jac) for f in range(len(self.exprs))], dtype=bool)
+        self._compile()
+
+    @property
+    def nfun(self):
+        return len(self.exprs)
+
+    def _compile(self):
+        self._value = _generate(self.exprs, self.variables, self.params, "value")
+        self._jac = _generate(self._jac_exprs, self.variables, self.params, "jacobian")
+        self._hess = _generate(self._hess_exprs, self.variables, self.params, "hessian")
+
+    def __getstate__(self):
+        # Generated functions do not pickle; the expressions do. Rebuild on unpickling so that
+        # maps can be sent to worker processes (ProcessPoolExecutor, dask).
+        state = self.__dict__.copy()
+        for k in ("_value", "_jac", "_hess"):
+            state.pop(k)
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._compile()
+
+    def _check(self, F, P):
+        F = np.asarray(F, dtype=float)
+        if F.ndim != 2 or F.shape[0] != len(self.variables):
+            raise ValueError(f"F must have shape ({len(self.variables)}, T), got {F.shape}")
+        T = F.shape[1]
+        if P is None:
+            P = np.zeros((0, T))
+        P = np.asarray(P, dtype=float)
+        if P.shape != (len(self.params), T):
+            raise ValueError(f"P must have shape ({len(self.params)}, {T}), got {P.shape}")
+        return F, P
+
+    def value(self, F, P=None):
+        """Values ``g_f`` at each point, shape ``(nfun, T)``."""
+        F, P = self._check(F, P)
+        out = np.empty((self.nfun, F.shape[1]))
+        self._value(F, P, out)
+        return out
+
+    def jacobian(self, F, P=None):
+        """Structurally nonzero first derivatives, shape ``(len(jac_fun), T)``."""
+        F, P = self._check(F, P)
+        out = np.empty((len(self._jac_exprs), F.shape[1]))
+        self._jac(F, P, out)
+        return out
+
+    def hessian(self, F, P=None):
+        """Structurally nonzero second derivatives (lower triangle), ``(len(hess_fun), T)``."""
+        F, P = self._check(F, P)
+        out = np.empty((len(self._hess_exprs), F.shape[1]))
+        self._hess(F, P, out)
+        return out
+
+    # Unchecked versions used in the NLP callbacks, where shapes are known to be right.
+    def _value_into(self, F, P, out):
+        self._value(F, P, out)
+
+    def _jac_into(self, F, P, out):
+        self._jac(F, P, out)
+
+    def _hess_into(self, F, P, out):
+        self._hess(F, P, out)
+
+
+def _generate(exprs, variables, params, name):
+    """Write a numpy function ``f(F, P, out)`` that stores ``exprs`` into the rows of ``out``.
+
+    Common subexpressions are evaluated once (``sympy.cse``). Written by hand because
+    ``sympy.lambdify`` returns lists mixing arrays and unbroadcast scalars, which would need a
+    second, slower assembly step in every NLP callback.
+    """
+    from sympy.printing.numpy import NumPyPrinter
+
+    printer = NumPyPrinter({"fully_qualified_modules": False, "allow_unknown_functions": False})
+    names = {}
+    lines = [f"def {name}(F, P, out):"]
+    used = set().union(*(e.free_symbols for e in exprs)) if exprs else set()
+    for i, v in enumerate(variables):
+        names[v] = f"v{i}"
+        if v in used:
+            lines.append(f"    v{i} = F[{i}]")
+    for i, p in enumerate(params):
+        names[p] = f"p{i}"
+        if p in used:
+            lines.append(f"    p{i} = P[{i}]")
+    if exprs:
+        subs_sym = sympy.numbered_symbols("c")
+        reps, reduced = sympy.cse(list(exprs), symbols=subs_sym, optimizations="basic")
+        rename = {s: sympy.Symbol(n) for s, n in names.items()}
+        for sym, e in reps:
+            lines.append(f"    {sym} = {printer.doprint(e.xreplace(rename))}")
+        for k, e in enumerate(reduced):
+            lines.append(f"    out[{k}] = {printer.doprint(e.xreplace(rename))}")
+    lines.append("    return out")
+    src = "\n".join(lines)
+    namespace = {"numpy": np, "np": np}
+    namespace.update({k: getattr(np, k) for k in ("sin", "cos", "tan", "exp", "log", "sqrt",
+                                                   "arctan2", "arcsin", "arccos", "arctan",
+                                                   "sinh", "cosh", "tanh", "abs", "sign",
+                                                   "pi", "e")})
+    code = compile(src, f"<ntgpy.flat generated {name}>", "exec")
+    exec(code, namespace)  # noqa: S102 -- the source is generated above from SymPy expressions
+    fn = namespace[name]
+    fn.__source__ = src
+    return fn
+
+
+@dataclass(frozen=True, eq=False)
+class FlatSystem:
+    """A differentially flat system: states and inputs as functions of the flag.
+
+    Parameters
+    ----------
+    states, inputs : callable
+        ``states(flag, params)`` and ``inputs(flag, params)``, each returning a sequence of
+        expressions. ``flag[j][d]`` is the ``d``-th derivative of flat output ``j`` (a SymPy
+        symbol) and ``params`` a tuple of parameter symbols. They are called once, at
+        construction.
+    nderivs : int or sequence of int
+        Highest derivative of each flat output that the maps read (2 for a second-order
+        mechanical system). One int applies to every output.
+    noutputs : int
+        Number of flat outputs (inferred from ``nderivs`` when that is a sequence).
+    nparams : int
+        Number of external parameter trajectories the maps read (default 0).
+    name : str
+    state_names, input_names, output_names, param_names : sequence of str, optional
+
+    Attributes
+    ----------
+    flag : list of tuple of sympy.Symbol
+    param_symbols : tuple of sympy.Symbol
+    state_exprs, input_exprs : tuple of sympy.Expr
+    nstates, ninputs, noutputs, nparams : int
+    nderivs : tuple of int
+
+    Examples
+    --------
+    A Van der Pol oscillator θ̈ = μ(1 − θ²)θ̇ − θ + u with θ the flat output:
+
+    >>> vdp = FlatSystem(
+    ...     states=lambda y, p: [y[0][0], y[0][1]],
+    ...     inputs=lambda y, p: [y[0][2] - (0.5 * (1 - y[0][0]**2) * y[0][1] - y[0][0])],
+    ...     nderivs=2)
+    >>> vdp.nstates, vdp.ninputs
+    (2, 1)
+    >>> F = np.array([[1.0], [0.0], [2.0]])     # θ = 1, θ̇ = 0, θ̈ = 2
+    >>> vdp.inputs_from_flag(F)
+    array([[3.]])
+    """
+
+    states: object
+    inputs: object
+    nderivs: object = 2
+    noutputs: int | None = None
+    nparams: int = 0
+    name: str = "flatsys"
+    state_names: tuple | None = None
+    input_names: tuple | None = None
+    output_names: tuple | None = None
+    param_names: tuple | None = None
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        if isinstance(self.nderivs, numbers.Integral) and not isinstance(self.nderivs, bool):
+            nout = 1 if self.noutputs is None else self.noutputs
+            if isinstance(nout, bool) or not isinstance(nout, numbers.Integral) or nout < 1:
+                raise ValueError(f"noutputs must be a positive integer, got {self.noutputs!r}")
+            nderivs = (int(self.nderivs),) * int(nout)
+        else:
+            try:
+                nderivs = tuple(self.nderivs)
+            except TypeError:
+                raise TypeError(
+                    f"nderivs must be an int or a sequence of ints, got {self.nderivs!r}") from None
+            if not nderivs or not all(isinstance(r, numbers.Integral) and not isinstance(r, bool)
+                                      for r in nderivs):
+                raise TypeError(f"nderivs must be an int or a sequence of ints, got {self.nderivs!r}")
+            nderivs = tuple(int(r) for r in nderivs)
+            if self.noutputs is not None and self.noutputs != len(nderivs):
+                raise ValueError(
+                    f"noutputs={self.noutputs} does not match len(nderivs)={len(nderivs)}")
+        if any(r < 0 for r in nderivs):
+            raise ValueError(f"nderivs must be >= 0, got {nderivs}")
+        if (isinstance(self.nparams, bool) or not isinstance(self.nparams, numbers.Integral)
+                or self.nparams < 0):
+            raise ValueError(f"nparams must be a non-negative integer, got {self.nparams!r}")
+        if not callable(self.states) or not callable(self.inputs):
+            raise TypeError("states and inputs must be callables (flag, params) -> expressions")
+        set_(self, "nderivs", nderivs)
+        set_(self, "noutputs", len(nderivs))
+        flag = flag_symbols(nderivs)
+        params = tuple(sympy.Symbol(f"p{k}", real=True) for k in range(self.nparams))
+        set_(self, "flag", flag)
+        set_(self, "param_symbols", params)
+        set_(self, "flag_variables", tuple(s for out in flag for s in out))
+        sx = tuple(_as_expr_list("states", self.states(flag, params)))
+        su = tuple(_as_expr_list("inputs", self.inputs(flag, params)))
+        set_(self, "state_exprs", sx)
+        set_(self, "input_exprs", su)
+        # Keep expressions only: user callables (often lambdas) do not pickle.
+        set_(self, "states", None)
+        set_(self, "inputs", None)
+        known = set(self.flag_variables) | set(params)
+        for label, exprs in (("states", sx), ("inputs", su)):
+            for e in exprs:
+                extra = e.free_symbols - known
+                if extra:
+                    raise ValueError(
+                        f"{label} reads symbols {sorted(map(str, extra))} that are neither flag "
+                        f"entries nor parameters (nderivs={nderivs}, nparams={self.nparams})")
+        for attr, n, prefix in (("state_names", len(sx), "x"), ("input_names", len(su), "u"),
+                                ("output_names", len(nderivs), "y"),
+                                ("param_names", self.nparams, "p")):
+            names = getattr(self, attr)
+            names = tuple(f"{prefix}[{k}]" for k in range(n)) if names is None else tuple(names)
+            if len(names) != n:
+                raise ValueError(f"{attr} must have {n} entries, got {len(names)}")
+            set_(self, attr, names)
+        set_(self, "_maps", PointwiseMap(sx + su, self.flag_variables, params))
+
+    nstates = property(lambda self: len(self.state_exprs))
+    ninputs = property(lambda self: len(self.input_exprs))
+    nflag = property(lambda self: len(self.flag_variables))
+
+    @property
+    def flag_index(self):
+        """Pairs ``(output, derivative)`` of each flag variable, in row order of ``F``."""
+        return [(j, d) for j, r in enumerate(self.nderivs) for d in range(r + 1)]
+
+    def _eval(self, F, P):
+        return self._maps.value(F, P)
+
+    def states_from_flag(self, F, P=None):
+        """States at each point from the flag ``F`` (``(nflag, T)``): shape ``(nstates, T)``."""
+        return self._eval(F, P)[: self.nstates]
+
+    def inputs_from_flag(self, F, P=None):
+        """Inputs at each point from the flag ``F`` (``(nflag, T)``): shape ``(ninputs, T)``."""
+        return self._eval(F, P)[self.nstates:]
+
+    def __repr__(self):
+        return (f"FlatSystem(name={self.name!r}, noutputs={self.noutputs}, "
+                f"nderivs={self.nderivs}, nstates={self.nstates}, ninputs={self.ninputs}, "
+                f"nparams={self.nparams})")
