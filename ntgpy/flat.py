@@ -154,15 +154,20 @@ class PointwiseMap:
         return len(self.exprs)
 
     def _compile(self):
-        self._value = _generate(self.exprs, self.variables, self.params, "value")
-        self._jac = _generate(self._jac_exprs, self.variables, self.params, "jacobian")
-        self._hess = _generate(self._hess_exprs, self.variables, self.params, "hessian")
+        je, he = self._jac_exprs, self._hess_exprs
+        self._value = _generate({"out": self.exprs}, self.variables, self.params, "value")
+        self._jac = _generate({"out": je}, self.variables, self.params, "jacobian")
+        self._hess = _generate({"out": he}, self.variables, self.params, "hessian")
+        # First and second derivatives together, sharing common subexpressions: IPOPT asks
+        # for the Jacobian and the Hessian at the same point in each iteration.
+        self._derivs = _generate({"jout": je, "hout": he}, self.variables, self.params,
+                                 "derivatives")
 
     def __getstate__(self):
         # Generated functions do not pickle; the expressions do. Rebuild on unpickling so that
         # maps can be sent to worker processes (ProcessPoolExecutor, dask).
         state = self.__dict__.copy()
-        for k in ("_value", "_jac", "_hess"):
+        for k in ("_value", "_jac", "_hess", "_derivs"):
             state.pop(k)
         return state
 
@@ -182,68 +187,66 @@ class PointwiseMap:
             raise ValueError(f"P must have shape ({len(self.params)}, {T}), got {P.shape}")
         return F, P
 
+    def buffers(self, T):
+        """Output arrays ``(value, jacobian, hessian)`` for T points, constant rows filled.
+
+        The generated routines skip rows whose expression is a constant, so buffers are made
+        once and reused (the NLP keeps one set per solve).
+        """
+        return tuple(fn.new_buffer(T) for fn in (self._value, self._jac, self._hess))
+
     def value(self, F, P=None):
         """Values ``g_f`` at each point, shape ``(nfun, T)``."""
         F, P = self._check(F, P)
-        out = np.empty((self.nfun, F.shape[1]))
-        self._value(F, P, out)
-        return out
+        return self._value(F, P, self._value.new_buffer(F.shape[1]))
 
     def jacobian(self, F, P=None):
         """Structurally nonzero first derivatives, shape ``(len(jac_fun), T)``."""
         F, P = self._check(F, P)
-        out = np.empty((len(self._jac_exprs), F.shape[1]))
-        self._jac(F, P, out)
-        return out
+        return self._jac(F, P, self._jac.new_buffer(F.shape[1]))
 
     def hessian(self, F, P=None):
         """Structurally nonzero second derivatives (lower triangle), ``(len(hess_fun), T)``."""
         F, P = self._check(F, P)
-        out = np.empty((len(self._hess_exprs), F.shape[1]))
-        self._hess(F, P, out)
-        return out
-
-    # Unchecked versions used in the NLP callbacks, where shapes are known to be right.
-    def _value_into(self, F, P, out):
-        self._value(F, P, out)
-
-    def _jac_into(self, F, P, out):
-        self._jac(F, P, out)
-
-    def _hess_into(self, F, P, out):
-        self._hess(F, P, out)
+        return self._hess(F, P, self._hess.new_buffer(F.shape[1]))
 
 
-def _generate(exprs, variables, params, name):
-    """Write a numpy function ``f(F, P, out)`` that stores ``exprs`` into the rows of ``out``.
+def _generate(outputs, variables, params, name):
+    """Write a numpy function ``f(F, P, *outs)`` storing expressions into rows of ``outs``.
 
-    Common subexpressions are evaluated once (``sympy.cse``). Written by hand because
-    ``sympy.lambdify`` returns lists mixing arrays and unbroadcast scalars, which would need a
-    second, slower assembly step in every NLP callback.
+    ``outputs`` maps each output argument name to its expressions. Common subexpressions are
+    evaluated once across all outputs (``sympy.cse``); rows whose expression is a number are
+    not written (see ``new_buffer``, which returns output arrays with them filled in). Written
+    here because ``sympy.lambdify`` returns lists mixing arrays and unbroadcast scalars, which
+    would need a second, slower assembly step in every NLP callback.
     """
     from sympy.printing.numpy import NumPyPrinter
 
     printer = NumPyPrinter({"fully_qualified_modules": False, "allow_unknown_functions": False})
-    names = {}
-    lines = [f"def {name}(F, P, out):"]
-    used = set().union(*(e.free_symbols for e in exprs)) if exprs else set()
+    argnames = list(outputs)
+    allexprs = [e for k in argnames for e in outputs[k]]
+    const = [[(i, float(e)) for i, e in enumerate(outputs[k]) if not e.free_symbols]
+             for k in argnames]
+    varying = [(k, i, e) for k in argnames for i, e in enumerate(outputs[k]) if e.free_symbols]
+    lines = [f"def {name}(F, P, {', '.join(argnames)}):"]
+    used = set().union(*(e.free_symbols for e in allexprs)) if allexprs else set()
+    rename = {}
     for i, v in enumerate(variables):
-        names[v] = f"v{i}"
+        rename[v] = sympy.Symbol(f"v{i}")
         if v in used:
             lines.append(f"    v{i} = F[{i}]")
     for i, p in enumerate(params):
-        names[p] = f"p{i}"
+        rename[p] = sympy.Symbol(f"p{i}")
         if p in used:
             lines.append(f"    p{i} = P[{i}]")
-    if exprs:
-        subs_sym = sympy.numbered_symbols("c")
-        reps, reduced = sympy.cse(list(exprs), symbols=subs_sym, optimizations="basic")
-        rename = {s: sympy.Symbol(n) for s, n in names.items()}
+    if varying:
+        reps, reduced = sympy.cse([e for _, _, e in varying],
+                                  symbols=sympy.numbered_symbols("c"), optimizations="basic")
         for sym, e in reps:
             lines.append(f"    {sym} = {printer.doprint(e.xreplace(rename))}")
-        for k, e in enumerate(reduced):
-            lines.append(f"    out[{k}] = {printer.doprint(e.xreplace(rename))}")
-    lines.append("    return out")
+        for (k, i, _), e in zip(varying, reduced):
+            lines.append(f"    {k}[{i}] = {printer.doprint(e.xreplace(rename))}")
+    lines.append(f"    return {', '.join(argnames)}")
     src = "\n".join(lines)
     namespace = {"numpy": np, "np": np}
     namespace.update({k: getattr(np, k) for k in ("sin", "cos", "tan", "exp", "log", "sqrt",
@@ -254,6 +257,18 @@ def _generate(exprs, variables, params, name):
     exec(code, namespace)  # noqa: S102 -- the source is generated above from SymPy expressions
     fn = namespace[name]
     fn.__source__ = src
+    sizes = [len(outputs[k]) for k in argnames]
+
+    def new_buffer(T, sizes=sizes, const=const):
+        bufs = []
+        for n, cs in zip(sizes, const):
+            b = np.empty((n, T))
+            for i, c in cs:
+                b[i] = c
+            bufs.append(b)
+        return bufs[0] if len(bufs) == 1 else tuple(bufs)
+
+    fn.new_buffer = new_buffer
     return fn
 
 

@@ -34,7 +34,8 @@ import sympy
 from .bspline import BSplineBasis
 from .flat import FlatSystem, PointwiseMap, _as_expr_list
 
-__all__ = ["Constraint", "OptimalControlProblem", "NLP", "Trajectory", "trapezoid_weights"]
+__all__ = ["Constraint", "OptimalControlProblem", "NLP", "Trajectory", "trapezoid_weights",
+           "quadrature_weights"]
 
 _LOCATIONS = ("initial", "trajectory", "final")
 
@@ -85,6 +86,28 @@ def trapezoid_weights(timepts):
     w[:-1] += dt / 2
     w[1:] += dt / 2
     return w
+
+
+def quadrature_weights(timepts, rule="trapezoid"):
+    """Weights of a quadrature rule on ``timepts``: ``"trapezoid"`` or ``"simpson"``.
+
+    The trapezoid rule is NTG's and the paper's. Simpson's rule (``scipy.integrate.simpson``,
+    which is linear in the integrand, applied to unit vectors) is exact for cubics on pairs
+    of intervals; it is offered for problems whose integrand the trapezoid rule would bias.
+
+    Examples
+    --------
+    >>> quadrature_weights([0.0, 0.5, 1.0], "simpson")
+    array([0.16666667, 0.66666667, 0.16666667])
+    """
+    if rule == "trapezoid":
+        return trapezoid_weights(timepts)
+    if rule == "simpson":
+        from scipy.integrate import simpson
+
+        t = np.asarray(timepts, dtype=float)
+        return simpson(np.eye(t.size), x=t, axis=1)
+    raise ValueError(f"quadrature must be 'trapezoid' or 'simpson', got {rule!r}")
 
 
 @dataclass(frozen=True)
@@ -160,6 +183,8 @@ class OptimalControlProblem:
         ``L(x, u, p)`` returning one expression.
     initial, trajectory, final : sequence of Constraint
         Constraints at ``t0``, at every timept, and at ``t0 + T``.
+    quadrature : {"trapezoid", "simpson"}
+        Rule for the integral cost over the timepts (NTG and the paper: trapezoid).
 
     Notes
     -----
@@ -184,7 +209,7 @@ class OptimalControlProblem:
     """
 
     def __init__(self, system, basis, timepts, integral_cost=None, terminal_cost=None,
-                 initial_cost=None, initial=(), trajectory=(), final=()):
+                 initial_cost=None, initial=(), trajectory=(), final=(), quadrature="trapezoid"):
         if not isinstance(system, FlatSystem):
             raise TypeError(f"system must be a FlatSystem, got {type(system).__name__}")
         if not isinstance(basis, BSplineBasis):
@@ -206,7 +231,8 @@ class OptimalControlProblem:
         self.system = system
         self.basis = basis
         self.timepts = tp
-        self.weights = trapezoid_weights(tp)
+        self.quadrature = quadrature
+        self.weights = quadrature_weights(tp, quadrature)
         self.nvars = system.noutputs * basis.ncoef
         x = system.state_exprs
         u = system.input_exprs
@@ -285,7 +311,8 @@ class OptimalControlProblem:
         hr, hc, hq, hv = [], [], [], []              # Hessian lower triangle
         hmult_row = []                               # per Hessian pointwise value: row or -1
         hmult_w = []                                 # ... and its cost weight
-        qj = qh = 0
+        qj = qh = qp = 0
+        rrow = []
         self._value_cost_w = []
         for loc in self.locations.values():
             T = loc.T
@@ -313,7 +340,13 @@ class OptimalControlProblem:
                     jrows.append(conrow(f, t)); jcols.append(col); jq.append(q); jvals.append(val)
             qj += len(m.jac_fun) * T
             loc.hq0 = qh
-            for k, (f, v, v2) in enumerate(zip(m.hess_fun, m.hess_var, m.hess_var2)):
+            # Second derivatives of different functions w.r.t. the same pair (v, w) are summed
+            # first (matrix R below), so B works on distinct pairs only.
+            nh = len(m.hess_fun)
+            pairs, pidx = np.unique(np.stack([m.hess_var, m.hess_var2]).reshape(2, -1), axis=1,
+                                    return_inverse=True)
+            pidx = np.asarray(pidx).ravel()
+            for k, (v, v2) in enumerate(pairs.T):
                 s1 = slice(starts[v], starts[v + 1])
                 s2 = slice(starts[v2], starts[v2 + 1])
                 t1, c1, a1 = mt[s1], mcol[s1], mval[s1]
@@ -328,15 +361,16 @@ class OptimalControlProblem:
                 else:
                     val = np.where(ca == cb, 2.0 * val, val)
                 hr.append(np.maximum(ca, cb)); hc.append(np.minimum(ca, cb))
-                hq.append(qh + k * T + t); hv.append(val)
-            nh = len(m.hess_fun)
+                hq.append(qp + k * T + t); hv.append(val)
             if nh:
                 ff = np.repeat(m.hess_fun, T)
                 tt = np.tile(np.arange(T), nh)
                 is_cost = ff == cost_f
                 hmult_row.append(np.where(is_cost, -1, conrow(ff, tt)))
                 hmult_w.append(np.where(is_cost, w[tt], 0.0))
+                rrow.append(qp + np.repeat(pidx, T) * T + tt)
             qh += nh * T
+            qp += pairs.shape[1] * T
         self._nq_jac, self._nq_hess = qj, qh
         cat = lambda parts, dt=float: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt)
         # Jacobian
@@ -353,7 +387,9 @@ class OptimalControlProblem:
         key = hr * n + hc
         ukey, e = np.unique(key, return_inverse=True)
         self._hess_rows, self._hess_cols = np.divmod(ukey, n)
-        self._B_hess = sp.csr_array((hv, (e, hq)), shape=(ukey.size, qh))
+        self._B_hess = sp.csr_array((hv, (e, hq)), shape=(ukey.size, qp))
+        rrow = cat(rrow, np.intp)
+        self._R_hess = sp.csr_array((np.ones(qh), (rrow, np.arange(qh))), shape=(qp, qh))
         self._hmult_row = cat(hmult_row, np.intp)
         self._hmult_w = cat(hmult_w)
         self._hmult_is_cost = self._hmult_row < 0
@@ -542,10 +578,23 @@ class NLP:
             raise ValueError(f"unknown constraint name(s) in bounds: {sorted(bounds)}; "
                              f"known: {ocp.constraint_names}")
         self.cl, self.cu = cl, cu
+        # Persistent output buffers (constant rows filled once); the per-location Jacobian and
+        # Hessian buffers are views into one vector each, the inputs of the assembly products.
+        self._jall = np.empty(ocp._nq_jac)
+        self._hall = np.empty(ocp._nq_hess)
+        self._bufs = {}
+        for name, loc in ocp.locations.items():
+            vb, jb, hb = loc.map.buffers(loc.T)
+            jv = self._jall[loc.jq0:loc.jq0 + jb.size].reshape(jb.shape)
+            hv = self._hall[loc.hq0:loc.hq0 + hb.size].reshape(hb.shape)
+            jv[...] = jb
+            hv[...] = hb
+            self._bufs[name] = (vb, jv, hv)
         self._x_flag = None
         self._x_val = None
-        self._x_jac = None
+        self._x_der = None
         self.nfev = 0
+        self.ndev = 0
 
     # -- pointwise evaluation with caches -----------------------------------------------------
     def _flags(self, x):
@@ -559,40 +608,39 @@ class NLP:
     def _values(self, x):
         if self._x_val is None or not np.array_equal(x, self._x_val):
             F = self._flags(x)
-            self._vals = {name: loc.map.value(F[name], self._P[name])
-                          for name, loc in self.ocp.locations.items()}
+            for name, loc in self.ocp.locations.items():
+                loc.map._value(F[name], self._P[name], self._bufs[name][0])
             self._x_val = self._x_flag
             self.nfev += 1
-        return self._vals
+        return self._bufs
 
-    def _jac_values(self, x):
-        if self._x_jac is None or not np.array_equal(x, self._x_jac):
+    def _derivatives(self, x):
+        """Pointwise first and second derivatives at ``x`` (computed together, cached)."""
+        if self._x_der is None or not np.array_equal(x, self._x_der):
             F = self._flags(x)
-            parts = []
             for name, loc in self.ocp.locations.items():
-                out = np.empty((len(loc.map.jac_fun), loc.T))
-                loc.map._jac_into(F[name], self._P[name], out)
-                parts.append(out.ravel())
-            self._jv = np.concatenate(parts)
-            self._x_jac = self._x_flag
-        return self._jv
+                _, jb, hb = self._bufs[name]
+                loc.map._derivs(F[name], self._P[name], jb, hb)
+            self._x_der = self._x_flag
+            self.ndev += 1
+        return self._jall, self._hall
 
     # -- callbacks ----------------------------------------------------------------------------
     def objective(self, x):
         """Trapezoid integral cost plus initial and terminal costs."""
-        vals = self._values(x)
+        bufs = self._values(x)
         total = 0.0
         for name, loc in self.ocp.locations.items():
             if loc.has_cost:
-                total += float(vals[name][0] @ loc.w)
+                total += float(bufs[name][0][0] @ loc.w)
         return total
 
     def gradient(self, x):
-        return self.ocp._A_grad @ self._jac_values(x)
+        return self.ocp._A_grad @ self._derivatives(x)[0]
 
     def constraints(self, x):
-        vals = self._values(x)
-        parts = [vals[name][int(loc.has_cost):].ravel()
+        bufs = self._values(x)
+        parts = [bufs[name][0][int(loc.has_cost):].ravel()
                  for name, loc in self.ocp.locations.items()]
         return np.concatenate(parts) if parts else np.zeros(0)
 
@@ -601,29 +649,21 @@ class NLP:
 
     def jacobian(self, x):
         """Nonzeros of the constraint Jacobian, in :meth:`jacobianstructure` order."""
-        return self.ocp._A_jac @ self._jac_values(x)
+        return self.ocp._A_jac @ self._derivatives(x)[0]
 
     def hessianstructure(self):
         return self.ocp._hess_rows, self.ocp._hess_cols
 
     def hessian(self, x, lagrange, obj_factor):
         """Lower triangle of ``obj_factor ∇²f + Σ λ_i ∇²g_i``, in :meth:`hessianstructure` order."""
-        F = self._flags(x)
-        parts = []
-        for name, loc in self.ocp.locations.items():
-            nh = len(loc.map.hess_fun)
-            if nh:
-                out = np.empty((nh, loc.T))
-                loc.map._hess_into(F[name], self._P[name], out)
-                parts.append(out.ravel())
-        if not parts:
-            return np.zeros(self.ocp._B_hess.shape[0])
-        hv = np.concatenate(parts)
         o = self.ocp
+        if o._nq_hess == 0:
+            return np.zeros(o._B_hess.shape[0])
+        hv = self._derivatives(x)[1]
         lam = np.asarray(lagrange, dtype=float)
         mult = np.where(o._hmult_is_cost, obj_factor * o._hmult_w,
                         lam[o._hmult_row_safe] if lam.size else 0.0)
-        return o._B_hess @ (hv * mult)
+        return o._B_hess @ (o._R_hess @ (hv * mult))
 
     # -- dense/sparse helpers for the scipy back ends -----------------------------------------
     def jacobian_sparse(self, x):
