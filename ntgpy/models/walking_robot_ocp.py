@@ -1,0 +1,193 @@
+"""The walking robot's optimal control problems: centralized (81 variables) and per agent (27).
+
+Section V of Dunbar (CDC 2006): each angle θ_i is a C² B-spline of degree 5 (order 6) on 8
+equal intervals of the T = 6 s window (27 coefficients), collocated at 121 equally spaced
+timepts; the inputs follow from the dynamics by flatness, u_i = θ̈_i − f_i(θ, θ̇); the cost of
+agent i is J_i = ∫ ‖z_i‖²_{Q_i} + R_i u_i² dt + ‖z_i(t_k + T)‖²_{P_i}; constraints are
+|u_i| ≤ 1, the initial state and the terminal set z_i(t_k + T) ∈ Ω_i(ε/2) (eq. (8)).
+
+The flat systems are built from :func:`ntgpy.models.walking_robot.drift` (one function for
+numbers, arrays and symbols), the matrices P_i from :mod:`ntgpy.theory`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ntgpy import theory
+from ntgpy.bspline import BSplineBasis
+from ntgpy.flat import FlatSystem
+from ntgpy.ocp import Constraint, OptimalControlProblem
+
+from . import walking_robot as wr
+
+__all__ = ["Collocation", "PAPER_COLLOCATION", "centralized_system", "centralized_problem",
+           "plant_z", "terminal_controller", "output_map", "PaperProblemData", "paper_data",
+           "stage_costs", "run_centralized"]
+
+
+@dataclass(frozen=True)
+class Collocation:
+    """Spline space and collocation grid of one window (Section V).
+
+    Attributes
+    ----------
+    T : float
+        Horizon (s).
+    nintervals, degree, smoothness : int
+        8 intervals, degree 5 (NTG order 6), C² (NTG mult 3): 27 coefficients per angle.
+    ntimepts : int
+        121 collocation timepts over the window (NTG's "breakpoints").
+    """
+
+    T: float = 6.0
+    nintervals: int = 8
+    degree: int = 5
+    smoothness: int = 2
+    ntimepts: int = 121
+
+    def basis(self):
+        return BSplineBasis.uniform(0.0, self.T, self.nintervals, self.degree, self.smoothness)
+
+    def timepts(self):
+        return np.linspace(0.0, self.T, self.ntimepts)
+
+
+PAPER_COLLOCATION = Collocation()
+
+
+@dataclass(frozen=True, eq=False)
+class PaperProblemData:
+    """Numbers the problems need: gains, weights, P_i, the terminal radius (Section V)."""
+
+    K: np.ndarray          # (3, 2), applied as u_i = −K_i z_i
+    Q: np.ndarray          # (2, 2)
+    R: float
+    P: np.ndarray          # (3, 2, 2), paper's Lyapunov equation
+    terminal_radius: float  # ε / (2 √N_a), eq. (8) with ε/2
+    u_max: float
+    epsilon: float
+
+
+def paper_data(setup=wr.PAPER, coupling=1.0, lyapunov="paper"):
+    """P_i, K_i, Q_i, R_i and Ω_i(ε/2)'s radius of the paper's example."""
+    spec = wr.paper_spec(lyapunov=lyapunov, coupling=coupling, setup=setup)
+    P = theory.lyapunov_matrices(spec)
+    return PaperProblemData(
+        K=setup.gains()[:, 0, :], Q=np.diag(setup.Q_diag), R=float(setup.R), P=P,
+        terminal_radius=theory.terminal_radius(setup.epsilon, wr.N_AGENTS),
+        u_max=float(setup.u_max), epsilon=float(setup.epsilon))
+
+
+def _quad(z, M):
+    """z^T M z for a 2-vector of expressions."""
+    return M[0, 0] * z[0]**2 + 2 * M[0, 1] * z[0] * z[1] + M[1, 1] * z[1]**2
+
+
+def centralized_system(params=wr.STANCE, coupling=1.0):
+    """The three oscillators as one flat system: outputs θ_1..θ_3, states z, inputs u.
+
+    States are z = (θ1 − θ1e, θ̇1, θ2 − θ2e, θ̇2, θ3 − θ3e, θ̇3) (agent-major) and inputs
+    u_i = θ̈_i − f_i(θ, θ̇) (Section V, by flatness).
+    """
+    xe = wr.equilibrium(params)
+
+    def states(y, p):
+        return [y[i][0] - xe[2 * i] if d == 0 else y[i][1] for i in range(3) for d in (0, 1)]
+
+    def inputs(y, p):
+        f = wr.drift([y[i][0] for i in range(3)], [y[i][1] for i in range(3)], params, coupling)
+        return [y[i][2] - f[i] for i in range(3)]
+
+    return FlatSystem(states=states, inputs=inputs, nderivs=2, noutputs=3,
+                      name="walking robot (centralized)",
+                      state_names=("z1", "dtheta1", "z2", "dtheta2", "z3", "dtheta3"),
+                      input_names=("u1", "u2", "u3"),
+                      output_names=("theta1", "theta2", "theta3"))
+
+
+def centralized_problem(setup=wr.PAPER, collocation=PAPER_COLLOCATION, coupling=1.0,
+                        data=None):
+    """The centralized problem of Section V: minimise J_1 + J_2 + J_3 over 81 coefficients.
+
+    Constraints: initial state ``"x0"`` (bounds set per update), ``"u"``: |u_i| ≤ u_max at
+    every timept, ``"terminal"``: ‖z_i(T)‖²_{P_i} ≤ (ε/(2√N_a))² for each i (Ω_i(ε/2)).
+    """
+    d = paper_data(setup, coupling) if data is None else data
+    sys_ = centralized_system(setup.params, coupling)
+    Q, R, P = d.Q, d.R, d.P
+    r2 = d.terminal_radius**2
+
+    def stage(x, u, p):
+        return sum(_quad(x[2 * i:2 * i + 2], Q) + R * u[i]**2 for i in range(3))
+
+    def terminal(x, u, p):
+        return sum(_quad(x[2 * i:2 * i + 2], P[i]) for i in range(3))
+
+    return OptimalControlProblem(
+        sys_, collocation.basis(), collocation.timepts(),
+        integral_cost=stage, terminal_cost=terminal,
+        initial=[Constraint.equality(lambda x, u, p: list(x), np.zeros(6), name="x0")],
+        trajectory=[Constraint(lambda x, u, p: list(u), -d.u_max, d.u_max, name="u")],
+        final=[Constraint(lambda x, u, p: [_quad(x[2 * i:2 * i + 2], P[i]) for i in range(3)],
+                          -np.inf, r2, name="terminal")])
+
+
+def plant_z(params=wr.STANCE, coupling=1.0):
+    """True dynamics in error coordinates, ż = f(z, u) (eq. (2)), for the closed loop."""
+    xe = wr.equilibrium(params)
+
+    def f(t, z, u):
+        return wr.rhs(t, z + xe, u, params, coupling)
+
+    return f
+
+
+def terminal_controller(K):
+    """Decoupled terminal controllers u_i = −K_i z_i (Assumption 2, sign per NOTES.md)."""
+    K = np.asarray(K, dtype=float)
+
+    def kappa(z):
+        z = np.asarray(z, dtype=float)
+        return -np.einsum("ij,ij...->i...", K, z.reshape((3, 2) + z.shape[1:]))
+
+    return kappa
+
+
+def output_map(params=wr.STANCE):
+    """Flat outputs θ_i from z (columns), for the warm start's tail."""
+    xe = wr.equilibrium(params)
+
+    def h(z):
+        z = np.asarray(z, dtype=float)
+        return z[0::2] + xe[0::2].reshape((3,) + (1,) * (z.ndim - 1))
+
+    return h
+
+
+def stage_costs(z, u, data=None):
+    """Per-agent stage costs ‖z_i‖²_{Q_i} + R_i u_i², shape (3, N), from z (6, N), u (3, N)."""
+    d = paper_data() if data is None else data
+    z = np.asarray(z, dtype=float).reshape(3, 2, -1)
+    u = np.asarray(u, dtype=float).reshape(3, -1)
+    return np.einsum("ijn,jk,ikn->in", z, d.Q, z) + d.R * u**2
+
+
+def run_centralized(setup=wr.PAPER, n_updates=67, collocation=PAPER_COLLOCATION, coupling=1.0,
+                    problem=None, **kwargs):
+    """Centralized RHC of Section V (Fig. 2): T = 6 s, δ = 0.15 s, from θ = (40, 3, −3)°.
+
+    ``kwargs`` go to :func:`ntgpy.rhc.simulate_rhc` (solver, integrator, progress, ...).
+    Returns the :class:`ntgpy.rhc.RHCResult` (states in z coordinates).
+    """
+    from ntgpy.rhc import simulate_rhc
+
+    d = paper_data(setup, coupling)
+    ocp = centralized_problem(setup, collocation, coupling, d) if problem is None else problem
+    z0 = wr.to_z(setup.x0(), setup.params)
+    kwargs.setdefault("terminal_controller", terminal_controller(d.K))
+    kwargs.setdefault("output_map", output_map(setup.params))
+    return simulate_rhc(ocp, plant_z(setup.params, coupling), z0, delta=setup.delta,
+                        n_updates=n_updates, **kwargs)

@@ -1,0 +1,86 @@
+"""Fig. 2 of Dunbar (CDC 2006): the centralized RHC response (θ_i,C left, u_i,C right).
+
+Runs the paper's centralized problem (81 spline coefficients, 121 timepts, T = 6 s,
+δ = 0.15 s, 67 updates ≈ 10 s) with IPOPT and writes ``figures/fig2.png`` and
+``figures/fig2.json``. All computation is in :mod:`ntgpy`; this script only plots and saves.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+from _common import figure_path, write_json  # noqa: E402
+
+from ntgpy.models import walking_robot as wr  # noqa: E402
+from ntgpy.models import walking_robot_ocp as wo  # noqa: E402
+from ntgpy.rhc import closed_loop_cost  # noqa: E402
+
+N_UPDATES = 67
+
+
+def closed_loop_json(res, setup=wr.PAPER):
+    """The closed loop of a run as the figure JSON's common keys."""
+    xe = wr.equilibrium(setup.params)
+    z, u = res.states, res.inputs
+    theta = z[0::2] + xe[0::2, None]
+    cost = closed_loop_cost(res.time, wo.stage_costs(z, u))
+    return {"t": res.time, "theta": theta, "theta_dot": z[1::2], "u": u,
+            "theta_e": xe[0::2], "closed_loop_cost": cost,
+            "max_abs_u_between_timepts": res.max_abs_input_between_timepts,
+            "n_fallbacks": res.n_fallbacks, "run_wall_s": res.wall_s}
+
+
+def plot_response(data, path, label, title):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.asarray(data["t"])
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    colors = ["C0", "C1", "C2"]
+    for i in range(3):
+        ax1.plot(t, np.rad2deg(data["theta"][i]), color=colors[i],
+                 label=fr"$\theta_{{{i + 1},{label}}}$")
+        ax1.axhline(np.rad2deg(data["theta_e"][i]), color=colors[i], ls="--", lw=0.8)
+        ax2.plot(t, data["u"][i], color=colors[i], label=fr"$u_{{{i + 1},{label}}}$")
+    ax1.set(xlabel="time (s)", ylabel="angle (deg)", title=f"{title}: positions "
+            "(dashed: fixed points)")
+    ax2.axhline(1, color="k", lw=0.6, ls=":")
+    ax2.axhline(-1, color="k", lw=0.6, ls=":")
+    ax2.set(xlabel="time (s)", ylabel="torque (rad/s²)", title=f"{title}: controls "
+            r"($|u_i| \leq 1$ dotted)")
+    ax1.legend()
+    ax2.legend()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main():
+    res = wo.run_centralized(n_updates=N_UPDATES, progress=None)
+    data = closed_loop_json(res)
+    data.update(
+        n_variables=res.updates[0].coefs.size,
+        n_updates=len(res.updates),
+        solver="ipopt",
+        updates=[{k: v for k, v in u.as_dict().items()
+                  if k in ("t", "cost", "iterations", "solve_wall_s", "solve_cpu_s", "status",
+                           "success", "fallback")} for u in res.updates],
+        solve_wall_s_median=float(np.median([u.solve_wall_s for u in res.updates])),
+        paper_claim="positions suitably close to their fixed points within a half-period (π s)",
+        max_abs_theta_error_at_pi=float(np.max(np.abs(
+            (np.asarray(data["theta"]) - np.asarray(data["theta_e"])[:, None])[
+                :, np.searchsorted(res.time, np.pi)]))),
+    )
+    write_json("fig2", data)
+    plot_response(data, figure_path("fig2"), "C", "Centralized RHC")
+    print(f"fig2: {len(res.updates)} updates, median solve {data['solve_wall_s_median']*1e3:.1f} ms,"
+          f" run {res.wall_s:.2f} s, max|θ−θe| at π = {data['max_abs_theta_error_at_pi']:.4f} rad,"
+          f" max|u| between timepts = {data['max_abs_u_between_timepts']:.4f},"
+          f" closed-loop cost = {np.round(data['closed_loop_cost'], 3).tolist()}")
+
+
+if __name__ == "__main__":
+    main()
