@@ -25,10 +25,13 @@ numbers at evaluation time, so changing them never rebuilds anything.
 from __future__ import annotations
 
 import numbers
+import os
 from dataclasses import dataclass
 
 import numpy as np
 import sympy
+
+from ntgpy import _cgen
 
 __all__ = ["FlatSystem", "PointwiseMap", "flag_symbols"]
 
@@ -93,6 +96,10 @@ class PointwiseMap:
         The flag variables, in the order of the rows of ``F``.
     params : sequence of sympy.Symbol
         The parameters, in the order of the rows of ``P``.
+    codegen : {None, "auto", "c", "numpy"}
+        Back end of the routines (see ``_code_generator``): compiled C (:mod:`ntgpy._cgen`) or
+        generated numpy. None (default) reads ``$NTGPY_CODEGEN`` (default ``"auto"``: C when a
+        compiler works, else numpy) each time the routines are built, including on unpickling.
 
     Examples
     --------
@@ -106,7 +113,10 @@ class PointwiseMap:
            [ 1.,  4.]])
     """
 
-    def __init__(self, exprs, variables, params=()):
+    def __init__(self, exprs, variables, params=(), codegen=None):
+        if codegen not in (None, *_CODEGENS):
+            raise ValueError(f"codegen must be None or one of {_CODEGENS}, got {codegen!r}")
+        self.codegen = codegen
         self.exprs = tuple(sympy.sympify(e) for e in exprs)
         self.variables = tuple(variables)
         self.params = tuple(params)
@@ -155,13 +165,14 @@ class PointwiseMap:
 
     def _compile(self):
         je, he = self._jac_exprs, self._hess_exprs
-        self._value = _generate({"out": self.exprs}, self.variables, self.params, "value")
-        self._jac = _generate({"out": je}, self.variables, self.params, "jacobian")
-        self._hess = _generate({"out": he}, self.variables, self.params, "hessian")
+        gen = _code_generator(getattr(self, "codegen", None))
+        self._value = gen({"out": self.exprs}, self.variables, self.params, "value")
+        self._jac = gen({"out": je}, self.variables, self.params, "jacobian")
+        self._hess = gen({"out": he}, self.variables, self.params, "hessian")
         # First and second derivatives together, sharing common subexpressions: IPOPT asks
         # for the Jacobian and the Hessian at the same point in each iteration.
-        self._derivs = _generate({"jout": je, "hout": he}, self.variables, self.params,
-                                 "derivatives")
+        self._derivs = gen({"jout": je, "hout": he}, self.variables, self.params,
+                           "derivatives")
 
     def __getstate__(self):
         # Generated functions do not pickle; the expressions do. Rebuild on unpickling so that
@@ -211,6 +222,41 @@ class PointwiseMap:
         return self._hess(F, P, self._hess.new_buffer(F.shape[1]))
 
 
+_CODEGENS = ("auto", "c", "numpy")
+
+
+def _code_generator(codegen):
+    """The routine generator for ``codegen`` (None: ``$NTGPY_CODEGEN``, default ``"auto"``).
+
+    ``"numpy"``: :func:`_generate`. ``"c"``: :func:`ntgpy._cgen.generate_c`, which raises
+    ``CompilerUnavailable`` without a working C compiler. ``"auto"``: C when a compiler works,
+    else numpy, silently; a routine with an expression that C cannot express falls back to
+    numpy alone, silently too. A compiler error on the generated source (``CodegenError``, a
+    bug) is raised in every mode.
+    """
+    if codegen is None:
+        codegen = os.environ.get("NTGPY_CODEGEN", "").strip().lower() or "auto"
+        if codegen not in _CODEGENS:
+            raise ValueError(f"NTGPY_CODEGEN must be one of {_CODEGENS}, got {codegen!r}")
+    if codegen == "numpy":
+        return _generate
+    if codegen == "c":
+        return _cgen.generate_c
+    use_c = [_cgen.c_available()]
+
+    def generate(outputs, variables, params, name):
+        if use_c[0]:
+            try:
+                return _cgen.generate_c(outputs, variables, params, name)
+            except _cgen.CompilerUnavailable:
+                use_c[0] = False  # the compiler does not work: numpy for the remaining routines
+            except _cgen.UnsupportedExpression:
+                pass
+        return _generate(outputs, variables, params, name)
+
+    return generate
+
+
 def _generate(outputs, variables, params, name):
     """Write a numpy function ``f(F, P, *outs)`` storing expressions into rows of ``outs``.
 
@@ -257,18 +303,7 @@ def _generate(outputs, variables, params, name):
     exec(code, namespace)  # noqa: S102 -- the source is generated above from SymPy expressions
     fn = namespace[name]
     fn.__source__ = src
-    sizes = [len(outputs[k]) for k in argnames]
-
-    def new_buffer(T, sizes=sizes, const=const):
-        bufs = []
-        for n, cs in zip(sizes, const):
-            b = np.empty((n, T))
-            for i, c in cs:
-                b[i] = c
-            bufs.append(b)
-        return bufs[0] if len(bufs) == 1 else tuple(bufs)
-
-    fn.new_buffer = new_buffer
+    fn.new_buffer = _cgen.new_buffer_factory([len(outputs[k]) for k in argnames], const)
     return fn
 
 

@@ -191,3 +191,147 @@ def run_centralized(setup=wr.PAPER, n_updates=67, collocation=PAPER_COLLOCATION,
     kwargs.setdefault("output_map", output_map(setup.params))
     return simulate_rhc(ocp, plant_z(setup.params, coupling), z0, delta=setup.delta,
                         n_updates=n_updates, **kwargs)
+
+
+# ---------------------------------------------------------------------------------------------
+# distributed: one agent per oscillator (Problem 1, Algorithm 1)
+# ---------------------------------------------------------------------------------------------
+def agent_system(i, params=wr.STANCE, coupling=1.0):
+    """Agent i's flat system: output θ_i, states z_i, input u_i = θ̈_i − f_i(θ, θ̇).
+
+    The upstream neighbours' states (z_j for j ∈ N_i^u \\ {i}, 2 each, in graph order) are
+    the system's parameters: in Problem 1 they are the assumed trajectories ẑ_{−i}, eq. (3).
+    """
+    graph = wr.coupling_graph(params, coupling)
+    others = [j for j in graph.upstream[i] if j != i]
+    xe = wr.equilibrium(params)
+
+    def _angles(y, p):
+        th = [0.0, 0.0, 0.0]
+        w = [0.0, 0.0, 0.0]
+        th[i], w[i] = y[0][0], y[0][1]
+        for k, j in enumerate(others):
+            th[j] = p[2 * k] + xe[2 * j]
+            w[j] = p[2 * k + 1]
+        return th, w
+
+    def states(y, p):
+        return [y[0][0] - xe[2 * i], y[0][1]]
+
+    def inputs(y, p):
+        th, w = _angles(y, p)
+        return [y[0][2] - wr.drift(th, w, params, coupling)[i]]
+
+    return FlatSystem(states=states, inputs=inputs, nderivs=2, nparams=2 * len(others),
+                      name=f"walking robot agent {i + 1}",
+                      state_names=(f"z{i + 1}", f"dtheta{i + 1}"), input_names=(f"u{i + 1}",),
+                      output_names=(f"theta{i + 1}",))
+
+
+class _AgentDynamics:
+    """ż_i = f_i(z_i, z_{−i}, u_i) (eq. (1)) in numpy, picklable."""
+
+    def __init__(self, i, others, params, coupling):
+        self.i, self.others, self.params, self.coupling = i, tuple(others), params, coupling
+        self.xe = wr.equilibrium(params)
+
+    def __call__(self, z, zo, u):
+        z = np.asarray(z, dtype=float)
+        zo = np.asarray(zo, dtype=float)
+        u = np.asarray(u, dtype=float)
+        th, w = [0.0] * 3, [0.0] * 3
+        th[self.i], w[self.i] = z[0] + self.xe[2 * self.i], z[1]
+        for k, j in enumerate(self.others):
+            th[j], w[j] = zo[2 * k] + self.xe[2 * j], zo[2 * k + 1]
+        f = wr.drift(th, w, self.params, self.coupling)[self.i]
+        out = np.empty((2,) + np.shape(z[0]))
+        out[0] = z[1]
+        out[1] = f + u[0]
+        return out
+
+
+class _OutputMap:
+    def __init__(self, offset):
+        self.offset = float(offset)
+
+    def __call__(self, z):
+        z = np.asarray(z, dtype=float)
+        return (z[0] + self.offset)[None]
+
+
+def agent_model(i, setup=wr.PAPER, coupling=1.0, collocation=PAPER_COLLOCATION,
+                lyapunov="paper"):
+    """:class:`ntgpy.distributed.AgentModel` of oscillator i (0-based) for Algorithm 1."""
+    from ntgpy.distributed import AgentModel
+
+    spec = wr.paper_spec(lyapunov=lyapunov, coupling=coupling, setup=setup)
+    d = paper_data(setup, coupling, lyapunov)
+    graph = wr.coupling_graph(setup.params, coupling)
+    others = [j for j in graph.upstream[i] if j != i]
+    A_d = np.asarray(spec.A_d)[2 * i:2 * i + 2, 2 * i:2 * i + 2]
+    return AgentModel(
+        system=agent_system(i, setup.params, coupling),
+        dynamics=_AgentDynamics(i, others, setup.params, coupling),
+        A_d=A_d, K=d.K[i:i + 1], P=d.P[i], Q=d.Q, R=np.array([[d.R]]), u_max=d.u_max,
+        terminal_radius=d.terminal_radius,
+        output_map=_OutputMap(wr.equilibrium(setup.params)[2 * i]),
+        upstream=graph.upstream[i], basis=collocation.basis(), timepts=collocation.timepts(),
+        index=i)
+
+
+def coupled_agents(setup=wr.PAPER, coupling=1.0, collocation=PAPER_COLLOCATION):
+    """The three oscillators as :class:`ntgpy.distributed.CoupledAgents`."""
+    from ntgpy.distributed import AgentSpec, CoupledAgents
+
+    graph = wr.coupling_graph(setup.params, coupling)
+    return CoupledAgents(
+        agents=tuple(AgentSpec(agent_model, (i, setup, coupling, collocation))
+                     for i in range(3)),
+        plant=plant_z(setup.params, coupling), upstream=graph.upstream)
+
+
+def initial_solve(setup=wr.PAPER, coupling=1.0, collocation=PAPER_COLLOCATION, problem=None,
+                  **solve_kw):
+    """The centralized solve at t_0 that initialises Algorithm 1 (Assumption 4)."""
+    from ntgpy.solvers import solve
+
+    d = paper_data(setup, coupling)
+    ocp = centralized_problem(setup, collocation, coupling, d) if problem is None else problem
+    z0 = wr.to_z(setup.x0(), setup.params)
+    res = solve(ocp, bounds={"x0": (z0, z0)}, **solve_kw)
+    if not res.success:
+        raise RuntimeError(f"the initial centralized solve (Assumption 4) failed: {res.message}")
+    return res
+
+
+def run_distributed(setup=wr.PAPER, n_updates=67, coupling=1.0, collocation=PAPER_COLLOCATION,
+                    a=0.1, b=0.1, initial=None, **kwargs):
+    """Distributed RHC of Section V (Fig. 3): Algorithm 1 with a = b = 0.1 as the paper ran.
+
+    ``kwargs`` go to :func:`ntgpy.distributed.simulate_distributed` (executor, solver, ...).
+    """
+    from ntgpy.distributed import simulate_distributed
+
+    init = initial_solve(setup, coupling, collocation) if initial is None else initial
+    z0 = wr.to_z(setup.x0(), setup.params)
+    return simulate_distributed(coupled_agents(setup, coupling, collocation), z0, init,
+                                delta=setup.delta, n_updates=n_updates, a=a, b=b, **kwargs)
+
+
+def theory_constraint_constants(setup=wr.PAPER, scaled_delta=0.025, scaled_T=1.0):
+    """The theory's a, b of constraints (9)-(10) in the paper's scaled time (δ = 0.025, T = 1),
+    ≈ 1.3e−7 (Section V reports "~1e−7")."""
+    return theory.constraint_constants(scaled_delta, setup.epsilon, scaled_T, setup.q,
+                                       wr.N_AGENTS)
+
+
+def overshoot(theta, theta_e, theta0=None):
+    """Largest excursion of each angle past its fixed point, away from where it started (rad).
+
+    ``theta`` (3, N); the direction is that of the initial offset θ_i(0) − θ_ie; 0 if the
+    angle never crosses its fixed point.
+    """
+    theta = np.asarray(theta, dtype=float)
+    e = theta - np.asarray(theta_e, dtype=float)[:, None]
+    s = np.sign(e[:, 0] if theta0 is None else np.asarray(theta0) - theta_e)
+    return np.maximum(0.0, np.max(-s[:, None] * e, axis=1))

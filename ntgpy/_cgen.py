@@ -1,0 +1,612 @@
+"""Compiled C back end for the pointwise routines of :class:`ntgpy.flat.PointwiseMap`.
+
+:func:`generate_c` has the contract of :func:`ntgpy.flat._generate` (the numpy generator): given
+SymPy expressions for the rows of one or more output arrays, it returns a callable
+``fn(F, P, *outs)`` that fills the non-constant rows of ``outs`` (``fn.new_buffer(T)`` makes
+output arrays with the constant rows filled in). Instead of one numpy operation per node of the
+expression graph (~1 µs each at T ≈ 100, which dominates the NLP callbacks), it writes one C
+function that loops over the T points with the common subexpressions (``sympy.cse``) as scalar
+locals, compiles it with the system C compiler and loads it with :mod:`ctypes`.
+
+Generated C
+    ``void ntgpy_<name>(long T, const double *F, const double *P, double *out0, ...)`` with
+    ``F`` ``(nvar, T)``, ``P`` ``(nparam, T)`` and ``outK`` ``(len(exprs_K), T)``, all row-major,
+    writing ``outK[i*T + t]`` for the non-constant rows ``i`` only. Integer powers ``x**n``
+    (``|n| <= 64``) and half-integer powers become multiplications (and one ``sqrt``) instead of
+    ``pow``; everything else is SymPy's C99 printer (``sin``, ``exp``, ``fabs``, ``pow`` for
+    other exponents, ...).
+
+Compilation
+    ``$CC`` (split like a shell command line, so ``"ccache gcc"`` works), else the compiler
+    Python was built with (``sysconfig``), ``cc``, ``gcc`` or ``clang``, whichever is found
+    first; flags ``-O2 -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
+    -ffp-contract=off`` (no reassociation and no fused multiply-adds, so results match numpy to
+    a few ulp; ``-fno-math-errno`` only stops libm from setting ``errno``, which lets ``sqrt``
+    compile to one instruction) plus ``$NTGPY_CFLAGS``. Libraries are cached in
+    ``$NTGPY_CACHE_DIR/cgen`` (default ``~/.cache/ntgpy/cgen``) under a name keyed by a hash of
+    the source, the compiler command, the flags and the platform, so rebuilding an identical map
+    (unpickling in a worker process, a second run) only loads the library. Each build writes to
+    unique temporary names and publishes with :func:`os.replace`, so processes compiling the same
+    source at once do not collide. The directory may be deleted at any time.
+
+Calling
+    The returned callable passes the arrays themselves to a small C entry point that reads
+    numpy's (ABI-stable) array struct, checks type, dtype, shape, contiguity and writability in
+    a few nanoseconds and runs the loop with the GIL released: about 1 µs of Python overhead per
+    call, against ~1.5 µs per array for ``arr.ctypes.data``. The struct layout is verified on
+    probe arrays when a function is generated; if it does not match (an unusual Python or numpy
+    build) only the slow path below is used. Any argument that fails the checks (not C-contiguous
+    float64, a list, an ndarray subclass, ...) goes to a Python slow path which copies inputs to
+    contiguous float64, raises ``ValueError`` on wrong shapes and writes through temporaries into
+    non-contiguous outputs, so results are always those of the numpy back end. The NLP passes
+    C-contiguous float64 arrays of the right shapes and never takes the slow path.
+
+Errors
+    :class:`CompilerUnavailable` when no C compiler works or the cache directory is not
+    writable; :class:`UnsupportedExpression` when an expression has no C translation (for
+    instance ``besselj``); :class:`CodegenError` when a working compiler rejects the generated
+    source (a bug here).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import keyword
+import os
+import platform
+import re
+import secrets
+import shlex
+import shutil
+import subprocess
+import sys
+import sysconfig
+
+import numpy as np
+import sympy
+from sympy.printing.c import C99CodePrinter
+
+__all__ = ["CodegenError", "CompilerUnavailable", "UnsupportedExpression", "c_available",
+           "compiler_command", "generate_c", "new_buffer_factory"]
+
+# Bump when the generated code, its interface or the build changes: it is part of the cache key.
+_GENERATOR_VERSION = "1"
+_BASE_CFLAGS = ("-O2", "-std=c99", "-fPIC", "-shared",
+                # -fno-fast-math re-enables errno handling, so -fno-math-errno must follow it.
+                "-fno-fast-math", "-fno-math-errno", "-ffp-contract=off")
+_MAX_INLINE_POWER = 64
+
+
+class CompilerUnavailable(RuntimeError):
+    """The C back end cannot build here: no working C compiler, or no writable cache directory."""
+
+
+class UnsupportedExpression(ValueError):
+    """An expression has no C translation (SymPy's C99 printer does not support it)."""
+
+
+class CodegenError(RuntimeError):
+    """A working C compiler rejected the generated source (a bug in this module)."""
+
+
+# -- compiler and cache -------------------------------------------------------------------------
+def compiler_command():
+    """The C compiler command line, as a list of strings.
+
+    ``$CC`` if set (split like a shell command), else the first of the compiler Python was built
+    with, ``cc``, ``gcc`` and ``clang`` that is on ``PATH``.
+
+    Raises
+    ------
+    CompilerUnavailable
+        If ``$CC`` names a program that is not found, or no candidate is found.
+    """
+    env = os.environ.get("CC", "").strip()
+    if env:
+        cmd = shlex.split(env)
+        if shutil.which(cmd[0]) is None:
+            raise CompilerUnavailable(f"CC={env!r}: {cmd[0]!r} not found")
+        return cmd
+    candidates = []
+    sys_cc = sysconfig.get_config_var("CC")
+    if sys_cc:
+        candidates.append(shlex.split(sys_cc)[0])
+    candidates += ["cc", "gcc", "clang"]
+    for c in candidates:
+        if shutil.which(c) is not None:
+            return [c]
+    raise CompilerUnavailable(f"no C compiler found (tried $CC, {', '.join(candidates)})")
+
+
+def _cflags():
+    return list(_BASE_CFLAGS) + shlex.split(os.environ.get("NTGPY_CFLAGS", ""))
+
+
+def _cache_dir():
+    root = os.environ.get("NTGPY_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache",
+                                                             "ntgpy")
+    path = os.path.join(root, "cgen")
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as exc:
+        raise CompilerUnavailable(
+            f"cannot create the C cache directory {path!r} ({exc}); set NTGPY_CACHE_DIR to a "
+            f"writable directory") from exc
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise CompilerUnavailable(
+            f"the C cache directory {path!r} is not writable; set NTGPY_CACHE_DIR")
+    return path
+
+
+def c_available():
+    """Whether a C compiler is on ``PATH`` and the cache directory is writable (cheap check).
+
+    A compiler that is found but does not work (say, no C library headers) is only detected
+    when :func:`generate_c` runs it, which then raises :class:`CompilerUnavailable`.
+    """
+    try:
+        compiler_command()
+        _cache_dir()
+    except CompilerUnavailable:
+        return False
+    return True
+
+
+def _run(cmd):
+    try:
+        return subprocess.run(cmd, capture_output=True, text=True, check=False)
+    except OSError as exc:  # not found, not executable
+        raise CompilerUnavailable(f"cannot run the C compiler {cmd[0]!r}: {exc}") from exc
+
+
+def _remove(*paths):
+    for p in paths:
+        try:
+            os.remove(p)
+        except FileNotFoundError:
+            pass
+
+
+def _compile_library(source, stem):
+    """Path of the shared library built from ``source``, and whether it was compiled now.
+
+    The library lives in the cache directory under ``<stem>-<hash>.so``; the hash covers the
+    source, the compiler command, the flags and the platform. Compiled to unique temporary
+    names and published with ``os.replace``, so concurrent builds of one source are safe.
+    """
+    cmd, flags = compiler_command(), _cflags()
+    key = "\0".join([_GENERATOR_VERSION, sys.platform, platform.machine(), shlex.join(cmd),
+                     shlex.join(flags), source])
+    digest = hashlib.sha256(key.encode()).hexdigest()[:32]
+    directory = _cache_dir()
+    base = os.path.join(directory, f"{stem}-{digest}")
+    lib = base + ".so"
+    if os.path.isfile(lib):
+        return lib, False
+    token = f"{os.getpid()}-{secrets.token_hex(6)}"
+    tmp_c, tmp_lib = f"{base}.{token}.tmp.c", f"{base}.{token}.tmp.so"
+    try:
+        with open(tmp_c, "w") as fh:
+            fh.write(source)
+        res = _run(cmd + flags + ["-o", tmp_lib, tmp_c, "-lm"])
+        if res.returncode != 0:
+            _check_compiler_works(cmd, flags, directory)
+            failed = base + ".failed.c"
+            os.replace(tmp_c, failed)
+            raise CodegenError(
+                f"the C compiler rejected the generated source (kept in {failed}):\n"
+                f"{shlex.join(res.args)}\n{res.stderr[-4000:]}")
+        os.replace(tmp_c, base + ".c")  # kept for reading; the library is what counts
+        os.replace(tmp_lib, lib)
+    except OSError as exc:
+        raise CompilerUnavailable(f"cannot write to the C cache directory {directory!r}: "
+                                  f"{exc}") from exc
+    finally:
+        _remove(tmp_c, tmp_lib)
+    return lib, True
+
+
+def _check_compiler_works(cmd, flags, directory):
+    """Raise CompilerUnavailable if the compiler cannot build a trivial libm-using library."""
+    token = f"{os.getpid()}-{secrets.token_hex(6)}"
+    src = os.path.join(directory, f"probe.{token}.tmp.c")
+    out = os.path.join(directory, f"probe.{token}.tmp.so")
+    try:
+        with open(src, "w") as fh:
+            fh.write("#include <math.h>\ndouble ntgpy_probe(double x) { return sin(x); }\n")
+        res = _run(cmd + flags + ["-o", out, src, "-lm"])
+    finally:
+        _remove(src, out)
+    if res.returncode != 0:
+        raise CompilerUnavailable(f"the C compiler {shlex.join(cmd)!r} does not work:\n"
+                                  f"{res.stderr[-2000:]}")
+
+
+# -- numpy array struct --------------------------------------------------------------------------
+def _array_layout():
+    """Offsets of numpy's array struct fields, verified on probe arrays; None if they differ.
+
+    ``PyArrayObject_fields`` is ``PyObject_HEAD; char *data; int nd; npy_intp *dimensions;
+    npy_intp *strides; PyObject *base; PyArray_Descr *descr; int flags; ...`` and
+    ``PyArray_Descr`` starts ``PyObject_HEAD; PyTypeObject *typeobj; char kind, type,
+    byteorder, _; int type_num`` (numpy 1.x and 2.x). ``PyObject_HEAD`` is
+    ``object.__basicsize__`` bytes and ends with ``ob_type``.
+    """
+    head = object.__basicsize__
+    word = ctypes.sizeof(ctypes.c_void_p)
+    if ctypes.sizeof(ctypes.c_int) != 4 or ctypes.sizeof(ctypes.c_ssize_t) != word:
+        return None
+    little = sys.byteorder == "little"
+    swapped = ">" if little else "<"
+    layout = {"head": head, "word": word, "swapped": swapped,
+              "double": np.dtype(np.float64).num}
+
+    def ptr(addr):
+        return ctypes.c_void_p.from_address(addr).value or 0
+
+    def cint(addr):
+        return ctypes.c_int.from_address(addr).value
+
+    ro = np.zeros((3, 2))
+    ro.flags.writeable = False
+    probes = [np.zeros((3, 5)), np.zeros((4, 6)).T, np.zeros((2, 7))[:, ::2], ro,
+              np.zeros((2, 3), dtype=swapped + "f8"), np.zeros((2, 2), dtype=np.float32),
+              np.zeros(4), np.zeros((1, 1, 2))]
+    try:
+        for a in probes:
+            o = id(a)
+            if ptr(o + head - word) != id(np.ndarray) or ptr(o + head) != a.ctypes.data:
+                return None
+            if cint(o + head + word) != a.ndim:
+                return None
+            dims = ptr(o + head + 2 * word)
+            if tuple(ctypes.c_ssize_t.from_address(dims + word * k).value
+                     for k in range(a.ndim)) != a.shape:
+                return None
+            flags = cint(o + head + 6 * word)
+            if (bool(flags & 0x1) != a.flags.c_contiguous or bool(flags & 0x100) != a.flags.aligned
+                    or bool(flags & 0x400) != a.flags.writeable):
+                return None
+            d = ptr(o + head + 5 * word)
+            if d != id(a.dtype) or cint(d + head + word + 4) != a.dtype.num:
+                return None
+            if ctypes.c_char.from_address(d + head + word + 2).value.decode() != a.dtype.byteorder:
+                return None
+    except (ValueError, OverflowError, UnicodeDecodeError):
+        return None
+    return layout
+
+
+def _struct_access_c(layout):
+    """C macros reading numpy arrays passed as ``PyObject *`` (see ``_array_layout``)."""
+    h, w = layout["head"], layout["word"]
+    return f"""
+/* numpy array struct, layout verified at generation time (ntgpy._cgen._array_layout) */
+#define NTG_TYPE(o) (*(const void *const *)((o) + {h - w}))
+#define NTG_DATA(o) (*(char *const *)((o) + {h}))
+#define NTG_ND(o) (*(const int *)((o) + {h + w}))
+#define NTG_DIMS(o) (*(const intptr_t *const *)((o) + {h + 2 * w}))
+#define NTG_DESCR(o) (*(const char *const *)((o) + {h + 5 * w}))
+#define NTG_FLAGS(o) (*(const int *)((o) + {h + 6 * w}))
+#define NTG_TYPENUM(d) (*(const int *)((d) + {h + w + 4}))
+#define NTG_BYTEORDER(d) (*(const char *)((d) + {h + w + 2}))
+#define NTG_IN_FLAGS 0x101  /* C_CONTIGUOUS | ALIGNED */
+#define NTG_OUT_FLAGS 0x501 /* C_CONTIGUOUS | ALIGNED | WRITEABLE */
+
+/* 1 if o is an exact ndarray of native float64, 2-D, (rows, T) (T < 0: any), with flags. */
+static int ntg_ok(const char *o, const void *ndarray, long rows, long T, int flags)
+{{
+    const intptr_t *d;
+    const char *descr;
+    if (NTG_TYPE(o) != ndarray || NTG_ND(o) != 2) return 0;
+    d = NTG_DIMS(o);
+    if (d[0] != rows || (T >= 0 && d[1] != T)) return 0;
+    if ((NTG_FLAGS(o) & flags) != flags) return 0;
+    descr = NTG_DESCR(o);
+    return NTG_TYPENUM(descr) == {layout["double"]}
+        && NTG_BYTEORDER(descr) != '{layout["swapped"]}';
+}}
+"""
+
+
+# -- printing -------------------------------------------------------------------------------------
+def _power_chain(n):
+    """C statements computing ``r = x**n`` by repeated squaring (``n >= 2``)."""
+    lines, acc, sq, k = [], None, "x", n
+    step = 0
+    while k:
+        if k & 1:
+            if acc is None:
+                acc = sq
+            else:
+                lines.append(f"const double r{step} = {acc} * {sq};")
+                acc = f"r{step}"
+                step += 1
+        k >>= 1
+        if k:
+            lines.append(f"const double s{step} = {sq} * {sq};")
+            sq = f"s{step}"
+            step += 1
+    return lines, acc
+
+
+class _Printer(C99CodePrinter):
+    """C99 printer with integer and half-integer powers as multiplications.
+
+    ``x**n`` for integer ``2 <= |n| <= 64`` calls a generated ``static inline`` helper
+    ``ntg_pow<n>`` (repeated squaring); ``x**(k + 1/2)`` is ``ntg_pow<k>(x) * sqrt(x)``;
+    negative exponents take the reciprocal. Integers too large for a C ``int`` print as
+    doubles (as numpy converts them).
+    """
+
+    def __init__(self):
+        super().__init__({"strict": True})
+        self.powers = set()
+
+    def _ipow(self, base, n):
+        if n == 1:
+            return base
+        self.powers.add(n)
+        return f"ntg_pow{n}({base})"
+
+    def _print_Pow(self, expr):
+        b, e = expr.base, expr.exp
+        if e.is_Integer and 2 <= abs(int(e)) <= _MAX_INLINE_POWER:
+            s = self._ipow(self._print(b), abs(int(e)))
+            return s if e > 0 else f"(1.0/{s})"
+        if e.is_Rational and e.q == 2 and 3 <= abs(e.p) <= 2 * _MAX_INLINE_POWER + 1:
+            base = self._print(b)
+            s = f"({self._ipow(base, (abs(int(e.p)) - 1) // 2)}*sqrt({base}))"
+            return s if e > 0 else f"(1.0/{s})"
+        if e == sympy.Rational(-1, 2):
+            return f"(1.0/sqrt({self._print(b)}))"
+        return super()._print_Pow(expr)
+
+    def _print_Integer(self, expr):
+        if abs(int(expr)) >= 2**31:
+            return repr(float(expr))
+        return super()._print_Integer(expr)
+
+    def helpers(self):
+        out = []
+        for n in sorted(self.powers):
+            lines, r = _power_chain(n)
+            body = " ".join(lines)
+            out.append(f"static inline double ntg_pow{n}(double x) {{ {body} return {r}; }}")
+        return out
+
+
+# The constants SymPy's C printer writes by name (``get_math_macros``), with glibc's values:
+# C99 (``-std=c99``) does not define them.
+_MATH_MACROS = {
+    "M_E": "2.7182818284590452354", "M_LOG2E": "1.4426950408889634074",
+    "M_LOG10E": "0.43429448190325182765", "M_LN2": "0.69314718055994530942",
+    "M_LN10": "2.30258509299404568402", "M_PI": "3.14159265358979323846",
+    "M_PI_2": "1.57079632679489661923", "M_PI_4": "0.78539816339744830962",
+    "M_1_PI": "0.31830988618379067154", "M_2_PI": "0.63661977236758134308",
+    "M_2_SQRTPI": "1.12837916709551257390", "M_SQRT2": "1.41421356237309504880",
+    "M_SQRT1_2": "0.70710678118654752440",
+}
+_MACROS_C = "\n".join(f"#ifndef {k}\n#define {k} {v}\n#endif" for k, v in _MATH_MACROS.items())
+
+
+# -- generator -----------------------------------------------------------------------------------
+def generate_c(outputs, variables, params, name):
+    """Compile a C function ``fn(F, P, *outs)`` storing expressions into the rows of ``outs``.
+
+    Same contract as :func:`ntgpy.flat._generate` (the numpy generator).
+
+    Parameters
+    ----------
+    outputs : dict of str to sequence of sympy.Expr
+        Output argument names (Python identifiers) and the expressions of their rows.
+    variables, params : sequence of sympy.Symbol
+        Symbols of the rows of ``F`` and ``P``.
+    name : str
+        Name of the routine (C identifier characters only are kept).
+
+    Returns
+    -------
+    callable
+        ``fn(F, P, *outs)``, ``F`` of shape ``(len(variables), T)``, ``P`` of shape
+        ``(len(params), T)``, ``outs[k]`` of shape ``(len(outputs[k]), T)``, writes the rows
+        whose expression is not a number and returns the output (a tuple when there are
+        several). C-contiguous float64 arrays of the right shapes take the fast path (about
+        1 µs); anything else is converted as the numpy back end would. ``fn.new_buffer(T)``
+        returns output arrays with the constant rows filled in; ``fn.__source__`` is the C
+        source, ``fn.__library__`` the shared library and ``fn.__compiled__`` whether this
+        call ran the compiler (False: loaded from the cache).
+
+    Raises
+    ------
+    CompilerUnavailable
+        No working C compiler, or the cache directory is not writable.
+    UnsupportedExpression
+        An expression has no C translation.
+    CodegenError
+        The compiler rejected the generated source.
+    ValueError
+        Bad names, or an expression reading symbols that are neither variables nor params.
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"name must be a non-empty string, got {name!r}")
+    argnames = list(outputs)
+    if not argnames:
+        raise ValueError(f"{name}: outputs must name at least one output array")
+    for k in argnames:
+        if not isinstance(k, str) or not k.isidentifier() or keyword.iskeyword(k) or k in (
+                "F", "P") or k.startswith("_"):
+            raise ValueError(f"output names must be Python identifiers other than F, P and "
+                             f"not starting with '_', got {k!r}")
+    outputs = {k: [sympy.sympify(e) for e in outputs[k]] for k in argnames}
+    variables, params = tuple(variables), tuple(params)
+    known = set(variables) | set(params)
+    for k in argnames:
+        for i, e in enumerate(outputs[k]):
+            extra = e.free_symbols - known
+            if extra:
+                raise ValueError(f"{name}: {k}[{i}] = {e} reads symbols "
+                                 f"{sorted(map(str, extra))} that are neither variables nor "
+                                 f"params")
+    cname = re.sub(r"\W", "_", name)
+    if cname[0].isdigit():
+        cname = "_" + cname
+    sizes = [len(outputs[k]) for k in argnames]
+    const = [[(i, float(e)) for i, e in enumerate(outputs[k]) if not e.free_symbols]
+             for k in argnames]
+    written = [np.array([i for i, e in enumerate(outputs[k]) if e.free_symbols], dtype=np.intp)
+               for k in argnames]
+    layout = _array_layout()
+    source = _source(outputs, variables, params, cname, layout)
+    path, compiled = _compile_library(source, cname)
+    lib = ctypes.CDLL(path)
+    cfun = lib[f"ntgpy_{cname}"]
+    cfun.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * (2 + len(argnames))
+    cfun.restype = None
+    slow = _slow_path(cfun, len(variables), len(params), argnames, sizes, written, name)
+    args = ", ".join(argnames)
+    ret = args if len(argnames) == 1 else f"({args})"
+    namespace = {"_slow": slow, "_nd": np.ndarray}
+    if layout is not None:
+        fast = lib[f"ntgpy_{cname}_py"]
+        fast.argtypes = [ctypes.py_object] * (3 + len(argnames))
+        fast.restype = ctypes.c_int
+        namespace["_fast"] = fast
+        wrapper = (f"def {cname}(F, P, {args}, _fast=_fast, _nd=_nd, _slow=_slow):\n"
+                   f"    if _fast(_nd, F, P, {args}):\n"
+                   f"        return _slow(F, P, {args})\n"
+                   f"    return {ret}\n")
+    else:
+        wrapper = (f"def {cname}(F, P, {args}, _slow=_slow):\n"
+                   f"    return _slow(F, P, {args})\n")
+    exec(compile(wrapper, f"<ntgpy._cgen wrapper {name}>", "exec"), namespace)  # noqa: S102
+    fn = namespace[cname]
+    fn._lib = lib  # keep the library loaded as long as the function lives
+    fn.__source__ = source
+    fn.__library__ = path
+    fn.__compiled__ = compiled
+    fn.new_buffer = new_buffer_factory(sizes, const)
+    return fn
+
+
+def new_buffer_factory(sizes, const):
+    """The ``new_buffer(T)`` of a generated routine (both back ends).
+
+    Parameters
+    ----------
+    sizes : sequence of int
+        Rows of each output array.
+    const : sequence of sequence of (int, float)
+        For each output, its constant rows and their values.
+
+    Returns
+    -------
+    callable
+        ``new_buffer(T)``: the output arrays (one array, or a tuple for several outputs) of
+        shape ``(n, T)`` with the constant rows filled in.
+    """
+
+    def new_buffer(T, sizes=tuple(sizes), const=tuple(const)):
+        bufs = []
+        for n, cs in zip(sizes, const):
+            b = np.empty((n, T))
+            for i, c in cs:
+                b[i] = c
+            bufs.append(b)
+        return bufs[0] if len(bufs) == 1 else tuple(bufs)
+
+    return new_buffer
+
+
+def _source(outputs, variables, params, cname, layout):
+    """C source of ``ntgpy_<cname>`` (and its Python entry ``ntgpy_<cname>_py``)."""
+    printer = _Printer()
+    argnames = list(outputs)
+    allexprs = [e for k in argnames for e in outputs[k]]
+    varying = [(j, i, e) for j, k in enumerate(argnames) for i, e in enumerate(outputs[k])
+               if e.free_symbols]
+    used = set().union(*(e.free_symbols for e in allexprs)) if allexprs else set()
+    rename, loads = {}, []
+    for i, v in enumerate(variables):
+        rename[v] = sympy.Symbol(f"v{i}")
+        if v in used:
+            loads.append(f"        const double v{i} = F[{_row(i)}t];")
+    for i, p in enumerate(params):
+        rename[p] = sympy.Symbol(f"p{i}")
+        if p in used:
+            loads.append(f"        const double p{i} = P[{_row(i)}t];")
+    body = []
+    if varying:
+        # Same common-subexpression pass as the numpy generator (ntgpy.flat._generate), so both
+        # evaluate the same expression trees.
+        reps, reduced = sympy.cse([e for _, _, e in varying],
+                                  symbols=sympy.numbered_symbols("c"), optimizations="basic")
+        try:
+            for sym, e in reps:
+                body.append(f"        const double {sym} = {printer.doprint(e.xreplace(rename))};")
+            for (j, i, _), e in zip(varying, reduced):
+                body.append(f"        out{j}[{_row(i)}t] = {printer.doprint(e.xreplace(rename))};")
+        except NotImplementedError as exc:  # sympy's PrintMethodNotImplementedError
+            raise UnsupportedExpression(f"{cname}: no C translation: {exc}") from exc
+    outs = ", ".join(f"double *out{j}" for j in range(len(argnames)))
+    sig = f"void ntgpy_{cname}(long T, const double *F, const double *P, {outs})"
+    parts = [f"/* ntgpy._cgen v{_GENERATOR_VERSION}: {cname} */",
+             "#include <math.h>", "#include <stdint.h>", _MACROS_C, *printer.helpers(), "",
+             f"{sig};", f"{sig}", "{", "    long t;", "    for (t = 0; t < T; ++t) {",
+             *loads, *body, "    }", "}"]
+    if layout is not None:
+        nvar, npar = len(variables), len(params)
+        pyouts = ", ".join(f"const char *o{j}" for j in range(len(argnames)))
+        checks = [f"    if (!ntg_ok(P, nd, {npar}, T, NTG_IN_FLAGS)) return 2;"]
+        checks += [f"    if (!ntg_ok(o{j}, nd, {len(outputs[k])}, T, NTG_OUT_FLAGS)) "
+                   f"return {j + 3};" for j, k in enumerate(argnames)]
+        call = ", ".join(["T", "(const double *)NTG_DATA(F)", "(const double *)NTG_DATA(P)"]
+                         + [f"(double *)NTG_DATA(o{j})" for j in range(len(argnames))])
+        pysig = f"int ntgpy_{cname}_py(const void *nd, const char *F, const char *P, {pyouts})"
+        parts += [_struct_access_c(layout),
+                  "/* Entry for Python: the arguments are PyObject pointers (ctypes.py_object).",
+                  "   Returns 0 after computing, or the 1-based index of the first argument that",
+                  "   is not a suitable array (the caller then takes its slow path). */",
+                  f"{pysig};", pysig, "{", "    long T;",
+                  f"    if (!ntg_ok(F, nd, {nvar}, -1, NTG_IN_FLAGS)) return 1;",
+                  "    T = (long)NTG_DIMS(F)[1];", *checks,
+                  f"    ntgpy_{cname}({call});", "    return 0;", "}"]
+    return "\n".join(parts) + "\n"
+
+
+def _row(i):
+    return "" if i == 0 else f"{i}*T + "
+
+
+def _slow_path(cfun, nvar, npar, argnames, sizes, written, name):
+    """Python path for arguments the C entry rejects: convert like numpy, then call C."""
+
+    def slow(F, P, *outs):
+        F = np.asarray(F, dtype=np.float64)
+        if F.ndim != 2 or F.shape[0] != nvar:
+            raise ValueError(f"{name}: F must have shape ({nvar}, T), got {F.shape}")
+        T = F.shape[1]
+        F = np.ascontiguousarray(F)
+        if P is None and npar == 0:
+            P = np.zeros((0, T))
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        if P.shape != (npar, T):
+            raise ValueError(f"{name}: P must have shape ({npar}, {T}), got {P.shape}")
+        work = []
+        for o, n, k in zip(outs, sizes, argnames):
+            if (isinstance(o, np.ndarray) and o.dtype == np.float64 and o.dtype.isnative
+                    and o.flags.c_contiguous and o.flags.aligned and o.flags.writeable
+                    and o.shape == (n, T)):
+                work.append(o)
+            elif np.shape(o) != (n, T):
+                raise ValueError(f"{name}: {k} must have shape ({n}, {T}), got {np.shape(o)}")
+            else:
+                work.append(np.empty((n, T)))
+        cfun(T, F.ctypes.data, P.ctypes.data, *[w.ctypes.data for w in work])
+        for o, w, rows in zip(outs, work, written):
+            if w is not o and rows.size:
+                o[rows] = w[rows]
+        return outs[0] if len(outs) == 1 else tuple(outs)
+
+    return slow
