@@ -80,10 +80,12 @@ class AgentModel:
         Radius of Ω_i(ε/2), ε/(2√N_a), eq. (8).
     output_map : callable
         Flat outputs from states (columns), for warm starts.
-    upstream : tuple of int
-        N_i^u, including i.
     basis, timepts :
         The window's spline space and collocation timepts (local time [0, T]).
+    upstream : tuple of int, optional
+        N_i^u (including the agent), only to cross-check the graph of :class:`CoupledAgents`.
+        A model holds no other global index, so identical agents (e.g. the knees of a
+        chain) share one model, one Problem 1 and one cache entry.
     """
 
     system: FlatSystem
@@ -96,10 +98,9 @@ class AgentModel:
     u_max: object
     terminal_radius: float
     output_map: object
-    upstream: tuple
     basis: object
     timepts: np.ndarray
-    index: int = 0
+    upstream: tuple | None = None
     problem: OptimalControlProblem | None = field(default=None, repr=False)
 
     @property
@@ -111,9 +112,9 @@ class AgentModel:
         return self.K.shape[0]
 
     @property
-    def others(self):
-        """Upstream neighbours other than the agent itself, in parameter order."""
-        return tuple(j for j in self.upstream if j != self.index)
+    def n_others(self):
+        """Number of upstream neighbours other than the agent (its parameters / n)."""
+        return self.system.nparams // self.n
 
 
 @dataclass(frozen=True)
@@ -226,15 +227,13 @@ def problem1(model):
     """
     s = model.system
     n, m = model.n, model.m
-    n_others = len(model.others)
     if s.nstates != n or s.ninputs != m:
-        raise ValueError(f"agent {model.index}: system has {s.nstates} states and {s.ninputs}"
+        raise ValueError(f"agent {s.name!r}: system has {s.nstates} states and {s.ninputs}"
                          f" inputs, but A_d is {n}x{n} and K is {m}x{n}")
-    if s.nparams != n * n_others:
+    if s.nparams % n:
         raise ValueError(
-            f"agent {model.index}: its flat system reads {s.nparams} parameters, but its "
-            f"{n_others} upstream neighbour(s) other than itself carry {n * n_others} states "
-            f"(n={n} each); the graph and the system disagree")
+            f"agent {s.name!r}: its flat system reads {s.nparams} parameters, not a multiple "
+            f"of the state dimension n={n} (one state per upstream neighbour)")
     ext = FlatSystem(states=lambda y, p: list(s.state_exprs),
                      inputs=lambda y, p: list(s.input_exprs),
                      nderivs=s.nderivs, nparams=s.nparams + n, name=f"{s.name} (Problem 1)")
@@ -339,12 +338,14 @@ def _others_interp(assumed, others):
     return f
 
 
-def feasible_trajectory(model, z_now, t_now, prev_plan, assumed, delta, integrator=None):
+def feasible_trajectory(model, others, z_now, t_now, prev_plan, assumed, delta, integrator=None):
     """z̄_i and ū_i of eqs. (6)–(7) over [t_k, t_k + T], sampled on the plan grid.
 
     ū_i = u_i^p(·; t_{k−1}) on [t_k, t_{k−1} + T], then ū_i = −K_i z̄_i; z̄_i integrates agent
     i's own dynamics with the upstream neighbours' assumed trajectories ẑ_{−i}(·; t_k) from
-    the measured z_i(t_k). Returns a :class:`Plan` with ``u`` filled.
+    the measured z_i(t_k). ``others`` lists the upstream neighbours other than i, in the order
+    of the model's parameters; ``assumed`` maps each of them to its assumed :class:`Plan`.
+    Returns a :class:`Plan` with ``u`` filled.
 
     Integration is classical fourth-order Runge–Kutta on the sample grid (step h = 0.01 s for
     the paper), with the forcing (ẑ_{−i} and the previous control) evaluated at every stage
@@ -356,7 +357,7 @@ def feasible_trajectory(model, z_now, t_now, prev_plan, assumed, delta, integrat
     to −K_i z̄_i at t_{k−1} + T lies on the grid (the driver puts it there).
     """
     tau = prev_plan.tau
-    others = _others_interp(assumed, model.others)
+    others = _others_interp(assumed, others)
     Uprev = prev_plan.input_interpolant()
     switch = prev_plan.t_end
     K = model.K
@@ -408,7 +409,13 @@ def _pnorm2(model, Z):
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class AgentUpdate:
-    """Record of one agent's solve at one update (JSON-ready through :meth:`as_dict`)."""
+    """Record of one agent's solve at one update (JSON-ready through :meth:`as_dict`).
+
+    ``feasible_violation`` is the largest violation by the feasible pair (ū_i, z̄_i) of
+    eqs. (6)–(7) of Problem 1's constraints on the fine grid (|u| ≤ u_max, terminal set;
+    (9) and (10) hold by construction); ``feasible_violation_timepts`` the same at the
+    collocation timepts, where the solver enforced the bounds. Theorem 1 says both are 0.
+    """
 
     cost: float
     iterations: int
@@ -418,6 +425,7 @@ class AgentUpdate:
     success: bool
     fallback: bool
     feasible_violation: float
+    feasible_violation_timepts: float
     feasible_max_abs_u: float
     feasible_terminal_norm: float
     message: str = ""
@@ -428,6 +436,7 @@ class AgentUpdate:
                 "solve_wall_s": self.solve_wall_s, "solve_cpu_s": self.solve_cpu_s,
                 "status": self.status, "success": self.success, "fallback": self.fallback,
                 "feasible_violation": f(self.feasible_violation),
+                "feasible_violation_timepts": f(self.feasible_violation_timepts),
                 "feasible_max_abs_u": f(self.feasible_max_abs_u),
                 "feasible_terminal_norm": f(self.feasible_terminal_norm)}
 
@@ -441,20 +450,19 @@ def _plan_from_coefs(model, coefs, t_start, tau, params_fn):
 def _agent_update(task):
     """Algorithm 1, step 2 for one agent: measure, feasible trajectory, Problem 1, plan.
 
-    ``task`` is a plain tuple (picklable): (spec, index, t_now, z_now, prev_plan, assumed
-    (dict j -> Plan for j in N_i^u), options dict).
+    ``task`` is a plain tuple (picklable): (spec, index, others (N_i^u without i, in parameter
+    order), t_now, z_now, prev_plan, assumed (dict j -> Plan for j in N_i^u), options dict).
     """
-    spec, i, t_now, z_now, prev_plan, assumed, opt = task
+    spec, i, others_idx, t_now, z_now, prev_plan, assumed, opt = task
     model = _agent_model(spec)
-    object.__setattr__(model, "index", i) if model.index != i else None
     prob = model.problem
     integ = opt["integrator"]
     delta = opt["delta"]
     # step 2(b): the feasible pair (eqs. (6)-(7))
-    feas = feasible_trajectory(model, z_now, t_now, prev_plan, assumed, delta, integ)
+    feas = feasible_trajectory(model, others_idx, z_now, t_now, prev_plan, assumed, delta, integ)
     tp = prob.timepts
     zhat_i = assumed[i].state_interpolant()
-    others = _others_interp(assumed, model.others)
+    others = _others_interp(assumed, others_idx)
 
     def params(tau):
         tau = np.atleast_1d(tau)
@@ -470,6 +478,11 @@ def _agent_update(task):
     fe_u = float(np.max(np.abs(feas.u) / umax))
     fe_T = float(np.sqrt(_pnorm2(model, feas.z[:, -1:])[0]))
     fe_viol = max(0.0, float(np.max(np.abs(feas.u) - umax)), fe_T - model.terminal_radius)
+    # ... and at the collocation timepts only: ū inherits u^p(·; t_{k−1}), which collocation
+    # bounds at the timepts but not between them
+    itp = np.clip(np.searchsorted(feas.tau, tp - tp[0] - 1e-12), 0, feas.tau.size - 1)
+    fe_viol_tp = max(0.0, float(np.max(np.abs(feas.u[:, itp]) - umax)),
+                     fe_T - model.terminal_radius)
     # step 2(c): Problem 1, warm-started from the agent's own assumed trajectory
     guess = opt.get("guess_override")
     if guess is None:
@@ -496,8 +509,9 @@ def _agent_update(task):
     rec = AgentUpdate(cost=res.cost if ok else np.nan, iterations=res.iterations,
                       solve_wall_s=res.solve_wall_s, solve_cpu_s=res.solve_cpu_s,
                       status=res.status, success=ok, fallback=not ok,
-                      feasible_violation=fe_viol, feasible_max_abs_u=fe_u,
-                      feasible_terminal_norm=fe_T, message=res.message)
+                      feasible_violation=fe_viol, feasible_violation_timepts=fe_viol_tp,
+                      feasible_max_abs_u=fe_u, feasible_terminal_norm=fe_T,
+                      message=res.message)
     return plan, rec
 
 
@@ -557,7 +571,14 @@ class DistributedResult:
 
     @property
     def max_feasible_violation(self):
+        """Largest violation of Problem 1 by a feasible pair (ū, z̄) on the fine grid."""
         v = [r.feasible_violation for up in self.updates for r in up]
+        return max(v) if v else 0.0
+
+    @property
+    def max_feasible_violation_timepts(self):
+        """The same at the collocation timepts."""
+        v = [r.feasible_violation_timepts for up in self.updates for r in up]
         return max(v) if v else 0.0
 
 
@@ -643,9 +664,15 @@ def simulate_distributed(system, z0, initial, *, delta, n_updates, a=0.1, b=0.1,
         raise ValueError("dual_mode needs epsilon and P_full")
     models = system.models()
     for i, mdl in enumerate(models):
-        if tuple(mdl.upstream) != system.upstream[i]:
+        if mdl.upstream is not None and tuple(mdl.upstream) != system.upstream[i]:
             raise ValueError(f"agent {i}'s model has upstream {mdl.upstream}, the system "
                              f"{system.upstream[i]}")
+        n_up = len(system.upstream[i]) - 1
+        if mdl.system.nparams != mdl.n * n_up:
+            raise ValueError(
+                f"agent {i}: its flat system reads {mdl.system.nparams} parameters, but its "
+                f"{n_up} upstream neighbour(s) other than itself carry {mdl.n * n_up} states "
+                f"(n={mdl.n} each); the graph and the system disagree")
     ns = [m.n for m in models]
     ms = [m.m for m in models]
     offs = np.concatenate([[0], np.cumsum(ns)])
@@ -728,8 +755,9 @@ def simulate_distributed(system, z0, initial, *, delta, n_updates, a=0.1, b=0.1,
         tasks = []
         for i, mdl in enumerate(models):
             ups = {j: assumed[j] for j in system.upstream[i]}
-            tasks.append((system.agents[i], i, tn, z[offs[i]:offs[i + 1]].copy(), plans[i], ups,
-                          opt))
+            others_i = tuple(j for j in system.upstream[i] if j != i)
+            tasks.append((system.agents[i], i, others_i, tn, z[offs[i]:offs[i + 1]].copy(),
+                          plans[i], ups, opt))
         # step 2: all agents at t_{k+1}, in parallel
         out = list(executor.map(_agent_update, tasks))
         plans = [o[0] for o in out]

@@ -196,9 +196,55 @@ def _scipy_constraints(nlp, ocp, x0, exact, method):
     return cons, lin_rows
 
 
+def _slsqp_constraints(nlp, ocp, x0, exact):
+    """SLSQP's own constraint form (dicts), avoiding scipy's per-call conversions.
+
+    Two-sided rows ``cl <= g <= cu`` become ``g − cl >= 0`` and ``cu − g >= 0`` (finite sides
+    only), equalities ``g − cl = 0``. Linear rows get their constant Jacobian once. The dense
+    Jacobian is filled from the sparse values through fixed indices.
+    """
+    rows, cols = nlp.jacobianstructure()
+    m, n = nlp.m, nlp.n
+    lin_rows = np.zeros(m, dtype=bool)
+    for c in ocp.constraints:
+        if c["linear"]:
+            lin_rows[ocp.constraint_slice(c["name"])] = True
+    eq = nlp.cl == nlp.cu
+    lo = ~eq & np.isfinite(nlp.cl)
+    hi = ~eq & np.isfinite(nlp.cu)
+    cache = {}
+
+    def dense_jac(x):
+        if cache.get("x") is None or not np.array_equal(cache["x"], x):
+            J = np.zeros((m, n))
+            J[rows, cols] = nlp.jacobian(x)
+            cache["x"], cache["J"] = np.array(x), J
+        return cache["J"]
+
+    def g(x):
+        return nlp.constraints(x)
+
+    cons = []
+    if eq.any():
+        cons.append({"type": "eq", "fun": lambda x: g(x)[eq] - nlp.cl[eq]})
+    ineq_fun = lambda x: np.concatenate([g(x)[lo] - nlp.cl[lo], nlp.cu[hi] - g(x)[hi]])
+    if lo.any() or hi.any():
+        cons.append({"type": "ineq", "fun": ineq_fun})
+    if exact:
+        if eq.any():
+            cons[0]["jac"] = lambda x: dense_jac(x)[eq]
+        if lo.any() or hi.any():
+            cons[-1]["jac"] = lambda x: np.vstack([dense_jac(x)[lo], -dense_jac(x)[hi]])
+    return cons, (eq, lo, hi)
+
+
 def _solve_scipy(nlp, ocp, x0, method, options, derivatives):
     exact = derivatives == "exact"
-    cons, lin_rows = _scipy_constraints(nlp, ocp, x0, exact, method)
+    if method == "SLSQP":
+        cons, rowsets = _slsqp_constraints(nlp, ocp, x0, exact)
+        lin_rows = None
+    else:
+        cons, lin_rows = _scipy_constraints(nlp, ocp, x0, exact, method)
     kw = {}
     if exact:
         kw["jac"] = nlp.gradient
@@ -224,6 +270,8 @@ def _solve_scipy(nlp, ocp, x0, method, options, derivatives):
             raise ValueError(f"scipy method {method!r} rejected options {options}: {exc}") from None
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     mult = np.zeros(nlp.m)
+    if method == "SLSQP" and getattr(res, "multipliers", None) is not None:
+        pass  # scipy does not return SLSQP's multipliers in all versions
     if method == "trust-constr" and hasattr(res, "v"):
         k = 0
         for c, rows in zip(cons, [lin_rows, ~lin_rows][: len(cons)] if lin_rows.any()

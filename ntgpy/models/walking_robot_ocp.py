@@ -275,8 +275,7 @@ def agent_model(i, setup=wr.PAPER, coupling=1.0, collocation=PAPER_COLLOCATION,
         A_d=A_d, K=d.K[i:i + 1], P=d.P[i], Q=d.Q, R=np.array([[d.R]]), u_max=d.u_max,
         terminal_radius=d.terminal_radius,
         output_map=_OutputMap(wr.equilibrium(setup.params)[2 * i]),
-        upstream=graph.upstream[i], basis=collocation.basis(), timepts=collocation.timepts(),
-        index=i)
+        basis=collocation.basis(), timepts=collocation.timepts(), upstream=graph.upstream[i])
 
 
 def coupled_agents(setup=wr.PAPER, coupling=1.0, collocation=PAPER_COLLOCATION):
