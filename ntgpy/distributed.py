@@ -688,8 +688,13 @@ def simulate_distributed(system, z0, initial, *, delta, n_updates, a=0.1, b=0.1,
         raise ValueError(f"delta={delta} exceeds the horizon T={T}")
     _verify_graph(system, models, z)
     executor = InProcessExecutor() if executor is None else executor
-    pred0 = initial if isinstance(initial, PredictedTrajectory) else PredictedTrajectory(
-        initial.problem, initial.coefs, 0.0)
+    if hasattr(initial, "states") and callable(initial.states) and hasattr(initial, "t_start"):
+        pred0 = initial  # a PredictedTrajectory (or anything with t_start, states, inputs)
+    elif hasattr(initial, "problem") and hasattr(initial, "coefs"):
+        pred0 = PredictedTrajectory(initial.problem, initial.coefs, 0.0)
+    else:
+        raise TypeError("initial must be a SolveResult or a PredictedTrajectory of the t_0 "
+                        f"solve (Assumption 4), got {type(initial).__name__}")
     t0 = pred0.t_start
     # sample grid: collocation timepts refined so that δ and dt are (near) multiples of it
     tp = models[0].timepts
