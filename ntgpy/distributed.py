@@ -47,7 +47,8 @@ from scipy.interpolate import CubicHermiteSpline, make_interp_spline
 
 from .flat import FlatSystem
 from .ocp import Constraint, OptimalControlProblem
-from .rhc import IntegratorOptions, PredictedTrajectory, closed_loop_cost, integrate
+from .rhc import (WARM_START_IPOPT_OPTIONS, IntegratorOptions, PredictedTrajectory,
+                  closed_loop_cost, integrate)
 from .solvers import solve
 
 __all__ = ["AgentModel", "AgentSpec", "CoupledAgents", "Plan", "AgentUpdate",
@@ -488,7 +489,10 @@ def _agent_update(task):
     if guess is None:
         Y = np.asarray(model.output_map(Zh), dtype=float).reshape(prob.system.noutputs, -1)
         guess = prob.coefs_from_flat_outputs(tp, Y)
-    kw = dict(solver=opt["solver"], method=opt["method"], options=opt["solver_options"],
+    sopts = opt["solver_options"]
+    if opt["solver"] == "ipopt":  # warm-started from ẑ_i: see rhc.WARM_START_IPOPT_OPTIONS
+        sopts = {**WARM_START_IPOPT_OPTIONS, **(sopts or {})}
+    kw = dict(solver=opt["solver"], method=opt["method"], options=sopts,
               params=params, bounds={"x0": (z_now, z_now), "c9": (-np.inf, ub9),
                                      "c10": (-np.inf, ub10)})
     solve_fn = opt.get("solve_fn") or solve
