@@ -9,13 +9,16 @@ Users write the maps from the flag to states and inputs as ordinary math: functi
 called once with :mod:`sympy` symbols (so ``+ - * / **`` work as usual, and ``sympy.sin`` etc.
 for transcendental functions). ntgpy then differentiates the resulting expressions exactly.
 
-Why SymPy and generated numpy code (rather than automatic differentiation or CasADi): the maps
-are small closed-form expressions evaluated at ~100 timepts at once; symbolic derivatives give
-the exact sparsity pattern (which flag entries each function reads, which second derivatives
-vanish) once, at build time, and the generated code is a handful of vectorised numpy operations
-per callback with no tracing overhead. :class:`PointwiseMap` writes that code: SymPy's
-``lambdify`` returns Python lists with unbroadcast constants, so it is written here into
-preallocated ``(n, T)`` arrays, with common subexpressions shared (``sympy.cse``).
+Why SymPy and generated code (rather than automatic differentiation or CasADi): the maps are
+small closed-form expressions evaluated at ~100 timepts at once; symbolic derivatives give the
+exact sparsity pattern (which flag entries each function reads, which second derivatives
+vanish) once, at build time. :class:`PointwiseMap` then writes one routine per derivative
+order that fills preallocated ``(n, T)`` arrays with common subexpressions shared
+(``sympy.cse``): in C, compiled and cached by :mod:`ntgpy._cgen` when a C compiler works
+(15-27x faster than numpy on the paper's maps, where numpy's per-operation overhead
+dominates), else in numpy. ``NTGPY_CODEGEN=numpy|c|auto`` chooses. SymPy's ``lambdify`` is
+not used because it returns lists mixing arrays and unbroadcast scalars, which would need a
+second, slower assembly step in every NLP callback.
 
 A map may also read *parameters*: known external trajectories evaluated at the timepts, such as
 the neighbours' assumed trajectories ẑ_j of the distributed problem (eq. (3)). They enter as
@@ -50,6 +53,18 @@ def _as_expr_list(name, value):
         raise TypeError(
             f"{name} must return a SymPy expression or a sequence of them, got {value!r}") from exc
     return exprs
+
+
+def _call_map(name, fn, flag, params, nderivs, nparams):
+    """Call a user map on symbols, turning indexing mistakes into a clear error."""
+    try:
+        return fn(flag, params)
+    except IndexError as exc:
+        raise ValueError(
+            f"{name}(flag, params) indexed past what the system declares: the flag has "
+            f"{len(nderivs)} output(s) with derivatives 0..{list(nderivs)} (nderivs) and there "
+            f"are {nparams} parameter(s) (nparams); raise nderivs/nparams or fix the map "
+            f"({exc})") from None
 
 
 def flag_symbols(nderivs, prefix="y"):
@@ -396,8 +411,10 @@ class FlatSystem:
         set_(self, "flag", flag)
         set_(self, "param_symbols", params)
         set_(self, "flag_variables", tuple(s for out in flag for s in out))
-        sx = tuple(_as_expr_list("states", self.states(flag, params)))
-        su = tuple(_as_expr_list("inputs", self.inputs(flag, params)))
+        sx = tuple(_as_expr_list("states", _call_map("states", self.states, flag, params,
+                                                     nderivs, self.nparams)))
+        su = tuple(_as_expr_list("inputs", _call_map("inputs", self.inputs, flag, params,
+                                                     nderivs, self.nparams)))
         set_(self, "state_exprs", sx)
         set_(self, "input_exprs", su)
         # Keep expressions only: user callables (often lambdas) do not pickle.

@@ -454,7 +454,7 @@ class OptimalControlProblem:
                 P = np.vstack([np.interp(times, self.timepts, row) for row in P0])
         if not np.all(np.isfinite(P)):
             raise ValueError("params must be finite")
-        return P
+        return np.ascontiguousarray(P)
 
     def flag(self, coefs, times, deriv_offset=0):
         """Flag ``(nflag, len(times))`` of the splines with stacked ``coefs`` at ``times``."""

@@ -82,9 +82,11 @@ def test_bad_flat_systems():
         FlatSystem(states=lambda y, p: [y[0][0]], inputs=lambda y, p: [y[0][0]], nderivs=1.5)
     with pytest.raises(TypeError, match="inputs must return"):
         FlatSystem(states=lambda y, p: [y[0][0]], inputs=lambda y, p: [object()])
-    with pytest.raises(IndexError):
-        # reading a derivative the flag does not have is the user's indexing error
+    with pytest.raises(ValueError, match="nderivs"):
+        # reading a derivative the flag does not have
         FlatSystem(states=lambda y, p: [y[0][3]], inputs=lambda y, p: [y[0][0]], nderivs=2)
+    with pytest.raises(ValueError, match="nparams"):
+        FlatSystem(states=lambda y, p: [y[0][0]], inputs=lambda y, p: [p[0]], nderivs=2)
 
 
 def test_bad_pointwise_inputs():
