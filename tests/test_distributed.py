@@ -159,3 +159,21 @@ def test_bad_input(init):
         simulate_distributed(agents, z0, init, delta=0.0, n_updates=2)
     with pytest.raises(TypeError, match="initial"):
         simulate_distributed(agents, z0, "init", delta=0.15, n_updates=2)
+
+
+def test_dual_mode_switches_to_terminal_controllers(init):
+    # Algorithm 1, step 1(a): once ‖z‖_P <= ε, every agent applies u_i = −K_i z_i for good.
+    run = wo.run_distributed(n_updates=50, initial=init, dual_mode=True, progress=False)
+    assert run.dual_mode_time is not None
+    d = wo.paper_data()
+    after = run.time >= run.dual_mode_time
+    K = d.K
+    u_lin = np.stack([-(K[i] @ run.states[2 * i:2 * i + 2, after]) for i in range(3)])
+    np.testing.assert_allclose(run.inputs[:, after], u_lin, atol=1e-12)
+    # the switch happened at the first update inside Ω_ε
+    k = int(np.argmin(np.abs(run.update_times - run.dual_mode_time)))
+    z = run.states[:, np.searchsorted(run.time, run.update_times[k])]
+    P = np.zeros((6, 6))
+    for i in range(3):
+        P[2 * i:2 * i + 2, 2 * i:2 * i + 2] = d.P[i]
+    assert np.sqrt(z @ P @ z) <= 0.2 + 1e-9

@@ -313,6 +313,10 @@ def run_distributed(setup=wr.PAPER, n_updates=67, coupling=1.0, collocation=PAPE
 
     init = initial_solve(setup, coupling, collocation) if initial is None else initial
     z0 = wr.to_z(setup.x0(), setup.params)
+    if kwargs.get("dual_mode") and "P_full" not in kwargs:
+        d = paper_data(setup, coupling)
+        kwargs["P_full"] = theory.block_diag(list(d.P))
+        kwargs.setdefault("epsilon", setup.epsilon)
     return simulate_distributed(coupled_agents(setup, coupling, collocation), z0, init,
                                 delta=setup.delta, n_updates=n_updates, a=a, b=b, **kwargs)
 
