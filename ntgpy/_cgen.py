@@ -67,7 +67,8 @@ import numpy as np
 import sympy
 from sympy.printing.c import C99CodePrinter
 
-__all__ = ["CodegenError", "CompilerUnavailable", "UnsupportedExpression", "c_available",
+__all__ = ["C_HEADER", "CodegenError", "CompilerUnavailable", "UnsupportedExpression",
+           "array_access_c", "c_assignments", "c_available", "compile_library",
            "compiler_command", "generate_c", "new_buffer_factory"]
 
 # Bump when the generated code, its interface or the build changes: it is part of the cache key.
@@ -207,6 +208,34 @@ def _compile_library(source, stem):
     return lib, True
 
 
+def compile_library(source, stem):
+    """Build (or find in the cache) the shared library of a C ``source``; for other generators.
+
+    The build of :func:`generate_c`: compiler, flags, cache directory and atomic publication
+    as described in the module docstring, the library named ``<stem>-<hash>.so``.
+
+    Parameters
+    ----------
+    source : str
+        Complete C source (include :data:`C_HEADER` for ``<math.h>`` and the ``M_*`` constants).
+    stem : str
+        File-name prefix in the cache (C identifier characters).
+
+    Returns
+    -------
+    path : str
+        The shared library, to load with :class:`ctypes.CDLL`.
+    compiled : bool
+        Whether this call ran the compiler (False: found in the cache).
+
+    Raises
+    ------
+    CompilerUnavailable, CodegenError
+        As :func:`generate_c`.
+    """
+    return _compile_library(source, stem)
+
+
 def _check_compiler_works(cmd, flags, directory):
     """Raise CompilerUnavailable if the compiler cannot build a trivial libm-using library."""
     token = f"{os.getpid()}-{secrets.token_hex(6)}"
@@ -310,6 +339,38 @@ static int ntg_ok(const char *o, const void *ndarray, long rows, long T, int fla
 """
 
 
+def array_access_c():
+    """C helpers reading numpy arrays passed as ``PyObject *`` (``ctypes.py_object``).
+
+    The ``NTG_*`` field macros and ``ntg_ok(o, ndarray, rows, T, flags)`` (exact ndarray,
+    native float64, 2-D of shape ``(rows, T)``, ``T < 0``: any) used by the entry points of
+    :func:`generate_c`, plus ``ntg_ok1(o, ndarray, len, typenum)`` for 1-D arrays of any
+    native type number (``len < 0``: any length; flags ``NTG_IN_FLAGS``).
+
+    Returns
+    -------
+    str or None
+        The C text, or None when the array struct layout could not be verified on probe arrays
+        (an unusual Python or numpy build): callers then pass ``arr.ctypes.data`` instead.
+    """
+    layout = _array_layout()
+    if layout is None:
+        return None
+    return _struct_access_c(layout) + f"""
+/* 1 if o is an exact 1-D ndarray of length len (len < 0: any) of native type number typenum,
+   C-contiguous and aligned. */
+static int ntg_ok1(const char *o, const void *ndarray, long len, int typenum)
+{{
+    const char *descr;
+    if (NTG_TYPE(o) != ndarray || NTG_ND(o) != 1) return 0;
+    if (len >= 0 && NTG_DIMS(o)[0] != len) return 0;
+    if ((NTG_FLAGS(o) & NTG_IN_FLAGS) != NTG_IN_FLAGS) return 0;
+    descr = NTG_DESCR(o);
+    return NTG_TYPENUM(descr) == typenum && NTG_BYTEORDER(descr) != '{layout["swapped"]}';
+}}
+"""
+
+
 # -- printing -------------------------------------------------------------------------------------
 def _power_chain(n):
     """C statements computing ``r = x**n`` by repeated squaring (``n >= 2``)."""
@@ -389,6 +450,59 @@ _MATH_MACROS = {
     "M_SQRT1_2": "0.70710678118654752440",
 }
 _MACROS_C = "\n".join(f"#ifndef {k}\n#define {k} {v}\n#endif" for k, v in _MATH_MACROS.items())
+#: Includes and math constants every generated source starts with (after its comment line).
+C_HEADER = "\n".join(["#include <math.h>", "#include <stdint.h>", _MACROS_C])
+
+
+def c_assignments(exprs, targets, rename, name, indent="    "):
+    """C statements storing SymPy expressions into C lvalues, sharing common subexpressions.
+
+    One ``sympy.cse`` pass (``optimizations="basic"``, as the numpy generator) over ``exprs``;
+    the subexpressions become ``const double c0, c1, ...`` locals, then ``target = expr;``
+    for each pair, printed by the C99 printer of :func:`generate_c` (integer powers as
+    multiplications).
+
+    Parameters
+    ----------
+    exprs : sequence of sympy.Expr
+    targets : sequence of str
+        The C lvalue of each expression (``"out[3]"``).
+    rename : dict of sympy.Symbol to sympy.Symbol
+        Replaces the free symbols by the names of C locals (applied after ``cse``); the
+        locals must not be called ``c<digits>``.
+    name : str
+        For error messages.
+    indent : str
+
+    Returns
+    -------
+    lines : list of str
+        The statements.
+    helpers : list of str
+        ``static inline`` power helpers the statements call, to place before the function.
+
+    Raises
+    ------
+    UnsupportedExpression
+        An expression has no C translation.
+    """
+    exprs, targets = list(exprs), list(targets)
+    if len(exprs) != len(targets):
+        raise ValueError(f"{name}: {len(exprs)} expressions for {len(targets)} targets")
+    printer = _Printer()
+    lines = []
+    if exprs:
+        reps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("c"),
+                                  optimizations="basic")
+        try:
+            for sym, e in reps:
+                lines.append(f"{indent}const double {sym} = "
+                             f"{printer.doprint(e.xreplace(rename))};")
+            for t, e in zip(targets, reduced):
+                lines.append(f"{indent}{t} = {printer.doprint(e.xreplace(rename))};")
+        except NotImplementedError as exc:  # sympy's PrintMethodNotImplementedError
+            raise UnsupportedExpression(f"{name}: no C translation: {exc}") from exc
+    return lines, printer.helpers()
 
 
 # -- generator -----------------------------------------------------------------------------------
@@ -521,7 +635,6 @@ def new_buffer_factory(sizes, const):
 
 def _source(outputs, variables, params, cname, layout):
     """C source of ``ntgpy_<cname>`` (and its Python entry ``ntgpy_<cname>_py``)."""
-    printer = _Printer()
     argnames = list(outputs)
     allexprs = [e for k in argnames for e in outputs[k]]
     varying = [(j, i, e) for j, k in enumerate(argnames) for i, e in enumerate(outputs[k])
@@ -536,23 +649,15 @@ def _source(outputs, variables, params, cname, layout):
         rename[p] = sympy.Symbol(f"p{i}")
         if p in used:
             loads.append(f"        const double p{i} = P[{_row(i)}t];")
-    body = []
-    if varying:
-        # Same common-subexpression pass as the numpy generator (ntgpy.flat._generate), so both
-        # evaluate the same expression trees.
-        reps, reduced = sympy.cse([e for _, _, e in varying],
-                                  symbols=sympy.numbered_symbols("c"), optimizations="basic")
-        try:
-            for sym, e in reps:
-                body.append(f"        const double {sym} = {printer.doprint(e.xreplace(rename))};")
-            for (j, i, _), e in zip(varying, reduced):
-                body.append(f"        out{j}[{_row(i)}t] = {printer.doprint(e.xreplace(rename))};")
-        except NotImplementedError as exc:  # sympy's PrintMethodNotImplementedError
-            raise UnsupportedExpression(f"{cname}: no C translation: {exc}") from exc
+    # Same common-subexpression pass as the numpy generator (ntgpy.flat._generate), so both
+    # evaluate the same expression trees.
+    body, helpers = c_assignments([e for _, _, e in varying],
+                                  [f"out{j}[{_row(i)}t]" for j, i, _ in varying], rename, cname,
+                                  indent="        ")
     outs = ", ".join(f"double *out{j}" for j in range(len(argnames)))
     sig = f"void ntgpy_{cname}(long T, const double *F, const double *P, {outs})"
     parts = [f"/* ntgpy._cgen v{_GENERATOR_VERSION}: {cname} */",
-             "#include <math.h>", "#include <stdint.h>", _MACROS_C, *printer.helpers(), "",
+             C_HEADER, *helpers, "",
              f"{sig};", f"{sig}", "{", "    long t;", "    for (t = 0; t < T; ++t) {",
              *loads, *body, "    }", "}"]
     if layout is not None:

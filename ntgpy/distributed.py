@@ -83,6 +83,10 @@ class AgentModel:
         Flat outputs from states (columns), for warm starts.
     basis, timepts :
         The window's spline space and collocation timepts (local time [0, T]).
+    dynamics_symbolic : callable, optional
+        ``f(z, z_others, u) -> list`` of SymPy expressions of ż_i (the same dynamics on
+        symbols). When given, eq. (6) is integrated by a compiled RK4 (:mod:`ntgpy._rk4`,
+        ~60 µs per window instead of ~35 ms of Python calls).
     upstream : tuple of int, optional
         N_i^u (including the agent), only to cross-check the graph of :class:`CoupledAgents`.
         A model holds no other global index, so identical agents (e.g. the knees of a
@@ -102,7 +106,9 @@ class AgentModel:
     basis: object
     timepts: np.ndarray
     upstream: tuple | None = None
+    dynamics_symbolic: object = None
     problem: OptimalControlProblem | None = field(default=None, repr=False)
+    rk4: object = field(default=None, repr=False)
 
     @property
     def n(self):
@@ -143,6 +149,16 @@ def _agent_model(spec):
         raise TypeError(f"AgentSpec.builder must return an AgentModel, got {type(model).__name__}")
     if model.problem is None:
         object.__setattr__(model, "problem", problem1(model))
+    if model.rk4 is None and model.dynamics_symbolic is not None:
+        import sympy
+
+        from ._rk4 import compile_rk4
+
+        z = sympy.symbols(f"z0:{model.n}", real=True)
+        zo = sympy.symbols(f"w0:{model.n * model.n_others}", real=True) if model.n_others else ()
+        u = sympy.symbols(f"u0:{model.m}", real=True)
+        exprs = model.dynamics_symbolic(z, zo, u)
+        object.__setattr__(model, "rk4", compile_rk4(exprs, z, zo, u, model.K))
     return model
 
 
@@ -372,6 +388,18 @@ def feasible_trajectory(model, others, z_now, t_now, prev_plan, assumed, delta, 
     Ug[:, head_g] = Uprev(tg[head_g])
     Um[:, head_m] = Uprev(tm[head_m])
     f = model.dynamics
+    if model.rk4 is not None:  # the same RK4 loop, compiled (ntgpy._rk4)
+        Z = model.rk4(np.asarray(z_now, dtype=float), tg, np.ascontiguousarray(Og),
+                      np.ascontiguousarray(Om), Ug, Um, np.ascontiguousarray(head_m))
+    else:
+        Z = _rk4_loop(f, K, z_now, tg, Og, Om, Ug, Um, head_m)
+    U = np.where(head_g, Ug, -K @ Z)
+    Zd = np.asarray(f(Z, Og, U))
+    return Plan(t_now, tau, Z, Zd, U)
+
+
+def _rk4_loop(f, K, z_now, tg, Og, Om, Ug, Um, head_m):
+    """The RK4 loop of :func:`feasible_trajectory` in Python (no symbolic dynamics given)."""
     N = tg.size
     Z = np.empty((K.shape[1], N))
     z = np.asarray(z_now, dtype=float).copy()
@@ -386,7 +414,6 @@ def feasible_trajectory(model, others, z_now, t_now, prev_plan, assumed, delta, 
             k3 = f(z + 0.5 * h[j] * k2, Om[:, j], um)
             k4 = f(z + h[j] * k3, Og[:, j + 1], u1)
         else:
-            y2 = z + 0.0
             k1 = f(z, Og[:, j], -K @ z)
             y2 = z + 0.5 * h[j] * k1
             k2 = f(y2, Om[:, j], -K @ y2)
@@ -396,9 +423,7 @@ def feasible_trajectory(model, others, z_now, t_now, prev_plan, assumed, delta, 
             k4 = f(y4, Og[:, j + 1], -K @ y4)
         z = z + (h[j] / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         Z[:, j + 1] = z
-    U = np.where(head_g, Ug, -K @ Z)
-    Zd = np.asarray(f(Z, Og, U))
-    return Plan(t_now, tau, Z, Zd, U)
+    return Z
 
 
 def _pnorm2(model, Z):

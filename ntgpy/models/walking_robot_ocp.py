@@ -250,6 +250,21 @@ class _AgentDynamics:
         return out
 
 
+class _AgentDynamicsSymbolic:
+    """The same ż_i on SymPy symbols (for the compiled RK4 of eq. (6)), picklable."""
+
+    def __init__(self, i, others, params, coupling):
+        self.i, self.others, self.params, self.coupling = i, tuple(others), params, coupling
+
+    def __call__(self, z, zo, u):
+        xe = wr.equilibrium(self.params)
+        th, w = [0.0] * 3, [0.0] * 3
+        th[self.i], w[self.i] = z[0] + xe[2 * self.i], z[1]
+        for k, j in enumerate(self.others):
+            th[j], w[j] = zo[2 * k] + xe[2 * j], zo[2 * k + 1]
+        return [z[1], wr.drift(th, w, self.params, self.coupling)[self.i] + u[0]]
+
+
 class _OutputMap:
     def __init__(self, offset):
         self.offset = float(offset)
@@ -272,6 +287,7 @@ def agent_model(i, setup=wr.PAPER, coupling=1.0, collocation=PAPER_COLLOCATION,
     return AgentModel(
         system=agent_system(i, setup.params, coupling),
         dynamics=_AgentDynamics(i, others, setup.params, coupling),
+        dynamics_symbolic=_AgentDynamicsSymbolic(i, others, setup.params, coupling),
         A_d=A_d, K=d.K[i:i + 1], P=d.P[i], Q=d.Q, R=np.array([[d.R]]), u_max=d.u_max,
         terminal_radius=d.terminal_radius,
         output_map=_OutputMap(wr.equilibrium(setup.params)[2 * i]),
