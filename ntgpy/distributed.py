@@ -758,7 +758,15 @@ def simulate_distributed(system, z0, initial, *, delta, n_updates, a=0.1, b=0.1,
         tk = t0 + k * delta
         tk_list.append(tk)
         tn = tk + delta
-        Uint = [p.input_interpolant() for p in plans]
+        # all agents' controls as one interpolant (the same as each plan's: same grid, data)
+        same_grid = all(p.tau is plans[0].tau or np.array_equal(p.tau, plans[0].tau)
+                        for p in plans)
+        if same_grid and all(p.t_start == plans[0].t_start for p in plans):
+            Uall = make_interp_spline(plans[0].t_start + plans[0].tau,
+                                      np.vstack([p.u for p in plans]), k=3, axis=1)
+            Uint = [Uall]
+        else:
+            Uint = [p.input_interpolant() for p in plans]
         if dual_t is None and dual_mode and float(np.sqrt(z @ P_full @ z)) <= epsilon:
             dual_t = tk
         if dual_t is not None:

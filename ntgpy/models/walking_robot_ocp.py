@@ -135,14 +135,30 @@ def centralized_problem(setup=wr.PAPER, collocation=PAPER_COLLOCATION, coupling=
                           -np.inf, r2, name="terminal")])
 
 
+class _PlantZ:
+    """ż = f(z, u) in error coordinates (eq. (2)); picklable, lean on 1-D float input."""
+
+    def __init__(self, params, coupling):
+        self.params, self.coupling = params, coupling
+        self.xe = wr.equilibrium(params)
+
+    def __call__(self, t, z, u):
+        z = np.asarray(z, dtype=float)
+        if z.ndim != 1:
+            return wr.rhs(t, z + self.xe.reshape((6,) + (1,) * (z.ndim - 1)), u, self.params,
+                          self.coupling)
+        x = z + self.xe
+        f = wr.drift(x[0::2].tolist(), x[1::2].tolist(), self.params, self.coupling)
+        u = np.asarray(u(t) if callable(u) else u, dtype=float)
+        out = np.empty(6)
+        out[0::2] = x[1::2]
+        out[1::2] = np.asarray(f) + u
+        return out
+
+
 def plant_z(params=wr.STANCE, coupling=1.0):
     """True dynamics in error coordinates, ż = f(z, u) (eq. (2)), for the closed loop."""
-    xe = wr.equilibrium(params)
-
-    def f(t, z, u):
-        return wr.rhs(t, z + xe, u, params, coupling)
-
-    return f
+    return _PlantZ(params, coupling)
 
 
 def terminal_controller(K):
