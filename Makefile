@@ -1,0 +1,148 @@
+# ntgpy: `make test`, `make figures`, `make bench`, `make study`, `make clean`.
+#
+# Each target first brings this machine up to date (idempotently; see `setup`):
+#   - the Debian packages of the chosen IPOPT route, if it needs any and they are missing,
+#   - a virtualenv in .venv (python3 -m venv),
+#   - `pip install -e .[dev,<ipopt extra>]`, re-run only when pyproject.toml changes,
+#     the venv is recreated or the route changes (stamp files in .make-stamps/).
+#
+# IPOPT route (see README, "Set-up"):
+#   make test                 # default: wheels on x86_64, debian elsewhere
+#   make test IPOPT=wheels    # pip only: cyipopt-wheels (bundles Ipopt 3.14.11, MUMPS, OpenBLAS)
+#   make test IPOPT=debian    # apt: coinor-libipopt-dev & co (Ipopt 3.11.9), cyipopt built from source
+
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := test
+
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMPS := .make-stamps
+
+FIGURE_SCRIPTS = paper/conditions.py paper/fig1_limit_cycle.py paper/fig2_centralized.py \
+                 paper/fig3_distributed.py paper/fig4_timing.py
+REPORT_SCRIPT = paper/report.py
+BENCH_SCRIPT = bench/run.py
+STUDY_SCRIPT = paper/coupling_study.py
+PYTEST_ARGS ?=
+
+export MPLBACKEND := Agg
+
+# ---- IPOPT route ---------------------------------------------------------------------------
+# cyipopt-wheels ships manylinux x86_64 wheels only, so elsewhere the default is debian.
+ifeq ($(shell uname -m),x86_64)
+IPOPT ?= wheels
+else
+IPOPT ?= debian
+endif
+ifeq ($(IPOPT),wheels)
+IPOPT_EXTRA := ipopt-wheels
+IPOPT_OTHER_DIST := cyipopt
+DEBIAN_PACKAGES :=
+else ifeq ($(IPOPT),debian)
+IPOPT_EXTRA := ipopt
+IPOPT_OTHER_DIST := cyipopt-wheels
+DEBIAN_PACKAGES := coinor-libipopt-dev liblapack-dev libblas-dev pkg-config
+else
+$(error IPOPT must be 'wheels' or 'debian', not '$(IPOPT)')
+endif
+
+STAMP := $(STAMPS)/venv-$(IPOPT)
+BENCH_STAMP := $(STAMPS)/bench-$(IPOPT)
+
+.PHONY: setup _setup system-packages test figures bench study clean
+
+# ---- setup (internal) ----------------------------------------------------------------------
+# Serialised with flock: several people share this tree and its .venv.
+setup:
+	@mkdir -p $(STAMPS)
+	@if command -v flock >/dev/null 2>&1; then \
+	  flock $(STAMPS)/setup.lock $(MAKE) --no-print-directory _setup IPOPT=$(IPOPT); \
+	else \
+	  $(MAKE) --no-print-directory _setup IPOPT=$(IPOPT); \
+	fi
+
+_setup: system-packages $(STAMP)
+
+system-packages:
+ifneq ($(strip $(DEBIAN_PACKAGES)),)
+	@if ! command -v dpkg-query >/dev/null 2>&1; then \
+	  echo "error: IPOPT=$(IPOPT) needs the Debian packages $(DEBIAN_PACKAGES)," \
+	       "but this is not a Debian-like system (no dpkg-query). Use IPOPT=wheels." >&2; \
+	  exit 1; \
+	fi; \
+	missing=""; \
+	for p in $(DEBIAN_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' "$$p" 2>/dev/null | grep -q 'install ok installed' \
+	    || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" -eq 0 ]; then sudo=""; \
+	  elif command -v sudo >/dev/null 2>&1; then sudo="sudo"; \
+	  else \
+	    echo "error: IPOPT=$(IPOPT) needs the Debian packages:$$missing" >&2; \
+	    echo "       installing them needs root or sudo, and neither is available." >&2; \
+	    echo "       Ask an administrator to run: apt-get install$$missing" >&2; \
+	    echo "       or use the pip-only route, e.g.: make test IPOPT=wheels" >&2; \
+	    exit 1; \
+	  fi; \
+	  echo "== installing Debian packages:$$missing"; \
+	  { $$sudo apt-get update -q && \
+	    $$sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -q \
+	      --no-install-recommends $$missing; } \
+	  || { echo "error: apt-get install$$missing failed (see above)." >&2; exit 1; }; \
+	fi
+else
+	@true
+endif
+
+$(VENV)/pyvenv.cfg:
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' || { \
+	  echo "error: ntgpy needs Python >= 3.11; '$(PYTHON)' is $$($(PYTHON) --version 2>&1)." \
+	       "Run make with PYTHON=/path/to/python3.11" >&2; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+
+# Both distributions install the same `cyipopt` package: remove the other route's first.
+$(STAMP): pyproject.toml $(VENV)/pyvenv.cfg
+	@rm -f $(STAMPS)/venv-* $(STAMPS)/bench-*
+	@if $(PY) -m pip show -q $(IPOPT_OTHER_DIST) >/dev/null 2>&1; then \
+	  echo "== switching IPOPT route: removing $(IPOPT_OTHER_DIST)"; \
+	  $(PY) -m pip uninstall -y -q $(IPOPT_OTHER_DIST); \
+	fi
+	$(PY) -m pip install --progress-bar off -e '.[dev,$(IPOPT_EXTRA)]'
+	@$(PY) -c 'import cyipopt, importlib.metadata as m; \
+	  print("== IPOPT route $(IPOPT):", m.packages_distributions()["cyipopt"][0], \
+	        cyipopt.__version__, "/ Ipopt", ".".join(map(str, cyipopt.IPOPT_VERSION)))'
+	@touch $@
+
+$(BENCH_STAMP): $(STAMP)
+	$(PY) -m pip install --progress-bar off -e '.[dev,bench,$(IPOPT_EXTRA)]'
+	@touch $@
+
+# ---- user targets --------------------------------------------------------------------------
+test: setup
+	$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
+
+figures: setup
+	@for s in $(FIGURE_SCRIPTS); do \
+	  if [ -f "$$s" ]; then echo "== $(PY) $$s"; $(PY) "$$s"; \
+	  else echo "== skipping $$s (does not exist yet)"; fi; \
+	done
+	@if [ -f $(REPORT_SCRIPT) ]; then echo "== $(PY) $(REPORT_SCRIPT)"; $(PY) $(REPORT_SCRIPT); \
+	else echo "== skipping $(REPORT_SCRIPT) (does not exist yet)"; fi
+
+bench: setup
+	@if [ -f $(BENCH_SCRIPT) ]; then \
+	  $(MAKE) --no-print-directory $(BENCH_STAMP) IPOPT=$(IPOPT) && \
+	  echo "== $(PY) $(BENCH_SCRIPT)" && $(PY) $(BENCH_SCRIPT) && $(PY) bench/splice_readme.py; \
+	else echo "== no benchmarks yet ($(BENCH_SCRIPT) does not exist)"; fi
+
+study: setup
+	@if [ -f $(STUDY_SCRIPT) ]; then echo "== $(PY) $(STUDY_SCRIPT)"; $(PY) $(STUDY_SCRIPT); \
+	else echo "== no study yet ($(STUDY_SCRIPT) does not exist)"; fi
+
+# Removes the venv, stamps and caches; keeps figures/ (the scripts' committed outputs).
+clean:
+	rm -rf $(VENV) $(STAMPS) build dist *.egg-info .pytest_cache .hypothesis dask-worker-space
+	find . -path ./.git -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +
