@@ -124,8 +124,9 @@ def _solve_ipopt(nlp, x0, options, multipliers):
     try:
         import cyipopt
     except ImportError as exc:  # pragma: no cover - installation problem
-        raise ImportError("solver='ipopt' needs cyipopt (run `make test` or `pip install "
-                          "cyipopt`)") from exc
+        raise ImportError("solver='ipopt' needs cyipopt: run `make test` (installs it), or "
+                          "`pip install -e '.[ipopt-wheels]'` (pip only) or "
+                          "`pip install -e '.[ipopt]'` (builds against a system Ipopt)") from exc
     opts = dict(DEFAULT_IPOPT_OPTIONS)
     opts.update(options)
     if multipliers is not None and "warm_start_init_point" not in options:
