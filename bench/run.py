@@ -1,0 +1,987 @@
+"""ntgpy benchmarks (``make bench``): Fig. 4's claim with modern solvers, and at scale.
+
+Dunbar (CDC 2006), Section V, Fig. 4: each agent's problem (27 variables) solved 43–58 times
+faster than the centralized one (81 variables), 50× on average (MATLAB fmincon, finite
+differences, ``cputime``). This script measures, with BLAS pinned to one thread
+(``OPENBLAS_NUM_THREADS=1`` and threadpoolctl):
+
+1. **The paper's problems (N = 3).** The NLP callback time per IPOPT iteration of the
+   81-variable problem (objective, constraints, gradient, Jacobian and Hessian at a new point);
+   the centralized problem of update 5 and the three agents' Problem 1 of update 2, captured
+   from the closed loops of Figs. 2 and 3 and solved repeatedly from the same warm start by
+   ntgpy + IPOPT, by CasADi + IPOPT on the *identical* transcription (the same B-spline
+   collocation matrices from :meth:`ntgpy.BSplineBasis.collocation`, 121 timepts, trapezoid
+   weights, constraints and bounds; ``nlpsol("ipopt")`` with the exact Hessian; skipped if
+   casadi is not installed), and by scipy SLSQP with finite differences (the fmincon analogue).
+2. **A chain of N oscillators** (:mod:`ntgpy.models.oscillator_chain`) for N = 3, 10, 30, 100,
+   300, 1000: Assumption 2–3 checks; the warm per-update centralized solve time (up to the
+   largest N where one solve takes under 60 s and building the problem fits the build
+   budget); the median and max per-agent solve time; the wall time of one distributed update
+   with the in-process executor, a 2-process ``ProcessPoolExecutor`` and a dask
+   ``LocalCluster(n_workers=2, threads_per_worker=1)`` (``client.get_executor``); peak memory
+   (``resource`` max RSS of this process, the pool's workers and the dask workers).
+
+All chain runs of Algorithm 1 start from the same kind of initial trajectory,
+:func:`ntgpy.models.oscillator_chain.closed_loop_initial` (the coupled plant under the
+saturated terminal controllers), so that N is the only thing that changes (a centralized t_0
+solve is impossible at large N). Agents' models are built on every worker before the timed
+update (one Problem 1 per agent type), so update times exclude building.
+
+Writes ``bench/results.json``, ``bench/README_performance.md`` (the README's "Performance"
+section, generated, never hand-typed) and ``figures/scaling.png``; prints a table.
+``--quick``: N = 3, 10, 30, fewer repeats (about 3 minutes). ``--full``: no build budget for
+the centralized problem (N = 100 takes ~5 min to build, N = 300 far longer).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # before numpy loads BLAS; workers inherit it
+
+import argparse  # noqa: E402
+import datetime  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import math  # noqa: E402
+import multiprocessing as mp  # noqa: E402
+import platform  # noqa: E402
+import resource  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+from concurrent.futures import Executor, ProcessPoolExecutor  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "paper"))
+
+import numpy as np  # noqa: E402
+from threadpoolctl import threadpool_info, threadpool_limits  # noqa: E402
+
+from _common import _clean  # noqa: E402  (paper/_common.py: NaN -> null, numpy -> lists)
+
+import ntgpy  # noqa: E402
+from ntgpy.distributed import InProcessExecutor, _agent_model, simulate_distributed  # noqa: E402
+from ntgpy.models import oscillator_chain as oc  # noqa: E402
+from ntgpy.models import walking_robot as wr  # noqa: E402
+from ntgpy.models import walking_robot_ocp as wo  # noqa: E402
+
+BENCH = ROOT / "bench"
+FIGURES = Path(os.environ.get("NTGPY_FIGURES", ROOT / "figures"))
+N_LIST = (3, 10, 30, 100, 300, 1000)
+N_QUICK = (3, 10, 30)
+SOLVE_LIMIT_S = 60.0
+IPOPT_OPTIONS = {"tol": 1e-8, "hessian_approximation": "exact"}  # = ntgpy's defaults
+
+
+# ---------------------------------------------------------------------------------------------
+# small helpers
+# ---------------------------------------------------------------------------------------------
+def log(msg):
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def cpu_model():
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_info():
+    import cyipopt
+    import scipy
+
+    info = {"platform": platform.platform(), "cpu": cpu_model(), "cores": os.cpu_count(),
+            "python": platform.python_version(), "numpy": np.__version__,
+            "scipy": scipy.__version__, "cyipopt": cyipopt.__version__,
+            "ipopt": ".".join(map(str, cyipopt.IPOPT_VERSION)),
+            "blas_threads_env": os.environ.get("OPENBLAS_NUM_THREADS"),
+            "loadavg_start": os.getloadavg()}
+    try:
+        import casadi
+        info["casadi"] = casadi.__version__
+        info["casadi_ipopt"] = _casadi_ipopt_version(casadi)
+    except ImportError:
+        info["casadi"] = None
+    try:
+        import dask
+        info["dask"] = dask.__version__
+    except ImportError:
+        info["dask"] = None
+    return info
+
+
+def _casadi_ipopt_version(casadi):
+    """The version of the Ipopt library casadi bundles (read from its banner string)."""
+    import glob
+    import re
+
+    for path in sorted(glob.glob(os.path.join(os.path.dirname(casadi.__file__), "libipopt*"))):
+        try:
+            with open(path, "rb") as f:
+                m = re.search(rb"This is Ipopt version (\d+\.\d+\.\d+)", f.read())
+        except OSError:
+            continue
+        if m:
+            return m.group(1).decode()
+    return None
+
+
+def maxrss_mb(who=resource.RUSAGE_SELF):
+    return resource.getrusage(who).ru_maxrss / 1024.0  # Linux: kilobytes
+
+
+def stats(x):
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return None
+    return {"median": float(np.median(x)), "min": float(np.min(x)), "max": float(np.max(x)),
+            "mean": float(np.mean(x)), "n": int(x.size)}
+
+
+class MapTimer(Executor):
+    """Wraps an executor and records the wall time of each ``map`` (one update's solves)."""
+
+    def __init__(self, inner, chunksize=None):
+        self.inner, self.chunksize, self.walls = inner, chunksize, []
+
+    def submit(self, fn, /, *args, **kwargs):
+        return self.inner.submit(fn, *args, **kwargs)
+
+    def map(self, fn, *iterables, timeout=None, chunksize=1):
+        kw = {"chunksize": self.chunksize} if self.chunksize else {}
+        t = time.perf_counter()
+        out = list(self.inner.map(fn, *iterables, **kw))
+        self.walls.append(time.perf_counter() - t)
+        return out
+
+
+def _prebuild(specs):
+    """Build (and cache) every agent type's model and Problem 1 in this process."""
+    for s in specs:
+        _agent_model(s)
+    return os.getpid()
+
+
+def _pid_after(sleep):
+    time.sleep(sleep)
+    return os.getpid()
+
+
+def _worker_maxrss_mb():
+    return maxrss_mb()
+
+
+def _power_extrapolate(points, n):
+    """Extrapolate y(n) from the last two (n, y) points by a power law (None if < 1 point)."""
+    if not points:
+        return None
+    if len(points) == 1:
+        (n0, y0), = points
+        return y0 * (n / n0) ** 1.5
+    (n0, y0), (n1, y1) = points[-2:]
+    p = math.log(max(y1, 1e-9) / max(y0, 1e-9)) / math.log(n1 / n0)
+    return y1 * (n / n1) ** max(p, 1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. the paper's problems: capture the NLPs of the closed loops
+# ---------------------------------------------------------------------------------------------
+class CaptureCentralized:
+    """``solver`` callable for simulate_rhc that keeps the NLP data of update ``at``."""
+
+    def __init__(self, at):
+        self.at, self.k, self.data = at, 0, None
+
+    def __call__(self, problem, initial_guess=None, **kw):
+        if self.k == self.at:
+            self.data = {"problem": problem, "guess": np.array(initial_guess),
+                         "bounds": dict(kw.get("bounds") or {}), "params": None}
+        self.k += 1
+        return ntgpy.solve(problem, initial_guess, **kw)
+
+
+class CaptureAgents:
+    """``solve_fn`` for simulate_distributed that keeps every agent's NLP of update ``at``."""
+
+    def __init__(self, at):
+        self.at, self.count, self.data = at, {}, {}
+
+    def __call__(self, problem, initial_guess=None, agent=None, t=None, **kw):
+        k = self.count.get(agent, 0) + 1
+        self.count[agent] = k
+        if k == self.at:
+            P = np.asarray(kw["params"](problem.timepts), dtype=float)
+            self.data[agent] = {"problem": problem, "guess": np.array(initial_guess),
+                                "bounds": dict(kw["bounds"]), "params": P, "t": t}
+        return ntgpy.solve(problem, initial_guess, **kw)
+
+
+def capture_paper_nlps():
+    cen = CaptureCentralized(at=5)
+    wo.run_centralized(n_updates=6, solver=cen, progress=False)
+    init = wo.initial_solve()
+    ag = CaptureAgents(at=2)
+    wo.run_distributed(n_updates=3, initial=init, solve_fn=ag, progress=False)
+    return cen.data, [ag.data[i] for i in sorted(ag.data)]
+
+
+def callback_time(problem, bounds, params, x, n_points=1000, repeats=5, seed=0):
+    """Objective + constraints + gradient + Jacobian + Hessian at a new point (per IPOPT
+    iteration), seconds: median over repeats of the mean over ``n_points`` points."""
+    nlp = problem.nlp(params=params, bounds=bounds)
+    rng = np.random.default_rng(seed)
+    lam = rng.normal(size=nlp.m)
+    walls, cpus = [], []
+    for _ in range(repeats):
+        X = x + 1e-3 * rng.normal(size=(n_points, nlp.n))
+        w0, c0 = time.perf_counter(), time.process_time()
+        for xk in X:
+            nlp.objective(xk)
+            nlp.constraints(xk)
+            nlp.gradient(xk)
+            nlp.jacobian(xk)
+            nlp.hessian(xk, lam, 1.0)
+        walls.append((time.perf_counter() - w0) / n_points)
+        cpus.append((time.process_time() - c0) / n_points)
+    return {"wall_s": float(np.median(walls)), "cpu_s": float(np.median(cpus)),
+            "n_points": n_points, "repeats": repeats, "nvars": nlp.n, "ncons": nlp.m}
+
+
+def ntgpy_solve_timed(d, **kw):
+    res = ntgpy.solve(d["problem"], d["guess"], params=d["params"], bounds=d["bounds"], **kw)
+    return {"wall_s": res.solve_wall_s, "cpu_s": res.solve_cpu_s, "iterations": res.iterations,
+            "success": bool(res.success), "cost": res.cost, "x": res.coefs}
+
+
+# -- CasADi: the identical transcription ------------------------------------------------------
+def _dm(A):
+    import casadi as ca
+    import scipy.sparse as sps
+
+    A = sps.csc_matrix(A)
+    return ca.DM(ca.Sparsity(A.shape[0], A.shape[1], A.indptr.tolist(), A.indices.tolist()),
+                 A.data.tolist())
+
+
+def _flags(ca, problem, c):
+    """θ, θ̇, θ̈ of every output at the timepts, and (θ, θ̇) at t_0 and T, as SX."""
+    b, tp = problem.basis, problem.timepts
+    nc = b.ncoef
+    D = [_dm(b.collocation(tp, d)) for d in range(3)]
+    E0 = [_dm(b.collocation([b.interval[0]], d)) for d in range(2)]
+    E1 = [_dm(b.collocation([b.interval[1]], d)) for d in range(2)]
+    out = []
+    for j in range(problem.system.noutputs):
+        cj = c[j * nc:(j + 1) * nc]
+        out.append({"tp": [ca.mtimes(M, cj) for M in D], "t0": [ca.mtimes(M, cj) for M in E0],
+                    "T": [ca.mtimes(M, cj) for M in E1]})
+    return out
+
+
+def _q(z0, z1, M):
+    return M[0, 0] * z0 * z0 + 2 * M[0, 1] * z0 * z1 + M[1, 1] * z1 * z1
+
+
+def casadi_centralized(problem, data):
+    """The paper's centralized problem (wo.centralized_problem) in CasADi SX, same rows."""
+    import casadi as ca
+
+    c = ca.SX.sym("c", problem.nvars)
+    F = _flags(ca, problem, c)
+    xe = wr.equilibrium()
+    w = problem.weights
+
+    def z_u(where):
+        th = [F[i][where][0] for i in range(3)]
+        dth = [F[i][where][1] for i in range(3)]
+        z = [(th[i] - xe[2 * i], dth[i]) for i in range(3)]
+        return th, dth, z
+
+    th, dth, z = z_u("tp")
+    f = wr.drift(th, dth)
+    u = [F[i]["tp"][2] - f[i] for i in range(3)]
+    stage = sum(_q(z[i][0], z[i][1], data.Q) + data.R * u[i] * u[i] for i in range(3))
+    _, _, zT = z_u("T")
+    _, _, zI = z_u("t0")
+    J = ca.dot(ca.DM(w), stage) + sum(_q(zT[i][0], zT[i][1], data.P[i]) for i in range(3))
+    g = ca.vertcat(*[zI[i][k] for i in range(3) for k in (0, 1)], *u,
+                   *[_q(zT[i][0], zT[i][1], data.P[i]) for i in range(3)])
+    return c, None, J, g
+
+
+def casadi_agent(model):
+    """Problem 1 (ntgpy.distributed.problem1) of one agent in CasADi SX, same rows."""
+    import casadi as ca
+
+    problem = model.problem
+    n, npar = model.n, problem.system.nparams
+    c = ca.SX.sym("c", problem.nvars)
+    p = ca.SX.sym("p", npar, problem.timepts.size)
+    F = _flags(ca, problem, c)[0]
+    s = model.system
+    te = -float(s.state_exprs[0].subs(s.flag[0][0], 0))
+    zo = [p[k, :].T for k in range(npar - n)]
+    own = [p[npar - n + k, :].T for k in range(n)]
+    z = [F["tp"][0] - te, F["tp"][1]]
+    f = model.dynamics_symbolic(z, zo, [0.0])[1]
+    u = F["tp"][2] - f
+    P, Q, R = model.P, model.Q, float(np.atleast_2d(model.R)[0, 0])
+    zT = [F["T"][0] - te, F["T"][1]]
+    zI = [F["t0"][0] - te, F["t0"][1]]
+    J = ca.dot(ca.DM(problem.weights), _q(z[0], z[1], Q) + R * u * u) + _q(zT[0], zT[1], P)
+    g = ca.vertcat(zI[0], zI[1], u, _q(z[0], z[1], P),
+                   _q(z[0] - own[0], z[1] - own[1], P), _q(zT[0], zT[1], P))
+    return c, p, J, g
+
+
+_TIMING_KEYS = {"OverallAlgorithm": "total", "ComputeSearchDirection": "search_direction",
+                "Function Evaluations": "function_evaluations"}
+
+
+def _ipopt_timing(path):
+    """CPU seconds of IPOPT's ``print_timing_statistics`` report (total, linear algebra of the
+    search direction, function evaluations = the NLP callbacks as IPOPT sees them)."""
+    out = {}
+    try:
+        with open(path) as f:
+            for line in f:
+                key = line.split(".", 1)[0].strip()
+                if key in _TIMING_KEYS and ":" in line:
+                    out[_TIMING_KEYS[key]] = float(line.split(":", 1)[1].split()[0])
+    except (OSError, ValueError, IndexError):
+        pass
+    return out
+
+
+def casadi_compare(d, build, repeats, label):
+    """Solve the captured NLP ``d`` with ntgpy + IPOPT and CasADi + IPOPT, interleaved."""
+    import casadi as ca
+
+    t0 = time.perf_counter()
+    c, p, J, g = build()
+    args = {"x": c, "f": J, "g": g}
+    if p is not None:
+        args["p"] = ca.vec(p)
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+    opts.update({f"ipopt.{k}": v for k, v in IPOPT_OPTIONS.items()})
+    solver = ca.nlpsol(f"bench_{label}", "ipopt", args, opts)
+    fg = ca.Function("fg", [c] + ([ca.vec(p)] if p is not None else []), [J, g])
+    build_s = time.perf_counter() - t0
+    nlp = d["problem"].nlp(params=d["params"], bounds=d["bounds"])
+    pv = [] if p is None else [np.asarray(d["params"], dtype=float).ravel(order="F")]
+    # the same NLP: objective and constraints at the warm start and at random points
+    rng = np.random.default_rng(7)
+    dev_f, dev_g = 0.0, 0.0
+    for x in [d["guess"]] + [d["guess"] + 1e-2 * rng.normal(size=nlp.n) for _ in range(3)]:
+        fv, gv = fg(x, *pv)
+        fv, gv = float(fv), np.asarray(gv).ravel()
+        dev_f = max(dev_f, abs(fv - nlp.objective(x)) / max(1.0, abs(fv)))
+        dev_g = max(dev_g, float(np.max(np.abs(gv - nlp.constraints(x)))))
+    ours, theirs = [], []
+    kw = {"x0": d["guess"], "lbg": nlp.cl, "ubg": nlp.cu}
+    if p is not None:
+        kw["p"] = pv[0]
+    for _ in range(repeats):
+        ours.append(ntgpy_solve_timed(d))
+        w0, c0 = time.perf_counter(), time.process_time()
+        sol = solver(**kw)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        st = solver.stats()
+        theirs.append({"wall_s": wall, "cpu_s": cpu, "iterations": int(st["iter_count"]),
+                       "success": bool(st["success"]), "cost": float(sol["f"]),
+                       "x": np.asarray(sol["x"]).ravel()})
+    dx = float(np.max(np.abs(ours[-1]["x"] - theirs[-1]["x"])))
+    # where the time goes inside IPOPT (its own timing statistics, CPU seconds), one more solve
+    timing = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        f_ours, f_theirs = os.path.join(tmp, "ntgpy.out"), os.path.join(tmp, "casadi.out")
+        ntgpy.solve(d["problem"], d["guess"], params=d["params"], bounds=d["bounds"],
+                    options={"print_timing_statistics": "yes", "output_file": f_ours,
+                             "file_print_level": 3})
+        diag = ca.nlpsol(f"bench_{label}_timing", "ipopt", args, dict(
+            opts, **{"ipopt.print_timing_statistics": "yes", "ipopt.output_file": f_theirs,
+                     "ipopt.file_print_level": 3}))
+        diag(**kw)
+        timing = {"ntgpy": _ipopt_timing(f_ours), "casadi": _ipopt_timing(f_theirs)}
+    out = {"nvars": nlp.n, "ncons": nlp.m, "casadi_build_s": build_s,
+           "identical_nlp": {"max_rel_objective_difference": dev_f,
+                             "max_abs_constraint_difference": dev_g},
+           "solution_max_abs_difference": dx, "ipopt_timing_statistics_cpu_s": timing}
+    for name, runs in (("ntgpy", ours), ("casadi", theirs)):
+        out[name] = {"wall_s": stats([r["wall_s"] for r in runs]),
+                     "cpu_s": stats([r["cpu_s"] for r in runs]),
+                     "iterations": [r["iterations"] for r in runs],
+                     "success": all(r["success"] for r in runs), "cost": runs[-1]["cost"]}
+    for clock in ("wall_s", "cpu_s"):
+        out[f"ratio_{clock}"] = out["ntgpy"][clock]["median"] / out["casadi"][clock]["median"]
+    return out
+
+
+def bench_paper(args):
+    log("paper problems: capturing the NLPs of the closed loops (Figs. 2, 3)")
+    cen, agents = capture_paper_nlps()
+    res = {"captured": {"centralized_update": 5, "agent_update": 2}}
+    log("paper problems: NLP callback time per IPOPT iteration")
+    x_c = ntgpy.solve(cen["problem"], cen["guess"], bounds=cen["bounds"]).coefs
+    res["callbacks_centralized"] = callback_time(cen["problem"], cen["bounds"], None, x_c,
+                                                 n_points=args.cb_points)
+    a0 = agents[0]
+    x_a = ntgpy.solve(a0["problem"], a0["guess"], params=a0["params"], bounds=a0["bounds"]).coefs
+    res["callbacks_agent"] = callback_time(a0["problem"], a0["bounds"], a0["params"], x_a,
+                                           n_points=args.cb_points)
+    # IPOPT per-iteration time of the same solves
+    r = ntgpy_solve_timed(cen)
+    res["ipopt_centralized_per_iteration_s"] = r["wall_s"] / max(r["iterations"], 1)
+    import importlib.util
+
+    have_casadi = importlib.util.find_spec("casadi") is not None
+    if not have_casadi:
+        res["casadi"] = {"skipped": "casadi is not installed (pip install .[bench])"}
+    if have_casadi:
+        log("paper problems: ntgpy + IPOPT vs CasADi + IPOPT on the identical NLPs")
+        data = wo.paper_data()
+        res["casadi"] = {"centralized": casadi_compare(
+            cen, lambda: casadi_centralized(cen["problem"], data), args.repeats, "cen")}
+        models = wo.coupled_agents().models()
+        res["casadi"]["agents"] = [casadi_compare(
+            agents[i], lambda i=i: casadi_agent(models[i]), args.repeats, f"agent{i}")
+            for i in range(3)]
+        for clock in ("wall_s", "cpu_s"):
+            res["casadi"][f"agent_ratio_{clock}"] = float(np.median(
+                [a[f"ratio_{clock}"] for a in res["casadi"]["agents"]]))
+    log("paper problems: scipy SLSQP with finite differences (the fmincon analogue)")
+    kw = dict(solver="scipy", method="SLSQP", derivatives="finite-difference")
+    sl_c = [ntgpy_solve_timed(cen, **kw) for _ in range(args.slsqp_repeats)]
+    sl_a = [[ntgpy_solve_timed(a, **kw) for _ in range(args.slsqp_repeats)] for a in agents]
+    ip_c = [ntgpy_solve_timed(cen) for _ in range(args.repeats)]
+    ip_a = [[ntgpy_solve_timed(a) for _ in range(args.repeats)] for a in agents]
+    for name, C, A in (("slsqp_fd", sl_c, sl_a), ("ipopt", ip_c, ip_a)):
+        cen_med = {k: float(np.median([r[k] for r in C])) for k in ("wall_s", "cpu_s")}
+        ag_med = [{k: float(np.median([r[k] for r in runs])) for k in ("wall_s", "cpu_s")}
+                  for runs in A]
+        res[name] = {
+            "centralized": dict(cen_med, iterations=[r["iterations"] for r in C],
+                                success=all(r["success"] for r in C)),
+            "agents": [dict(m, iterations=[r["iterations"] for r in runs],
+                            success=all(r["success"] for r in runs))
+                       for m, runs in zip(ag_med, A)],
+            # the agents solve in parallel: the update waits for the slowest
+            "ratio_cpu": cen_med["cpu_s"] / max(m["cpu_s"] for m in ag_med),
+            "ratio_wall": cen_med["wall_s"] / max(m["wall_s"] for m in ag_med),
+            "ratio_cpu_mean_agent": cen_med["cpu_s"] / np.mean([m["cpu_s"] for m in ag_med]),
+        }
+    return res
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. the chain of N oscillators
+# ---------------------------------------------------------------------------------------------
+def _agent_records(results, types):
+    """Per-agent statistics over one or more runs (``results``) of one distributed update;
+    ``types`` labels each agent (its :class:`~ntgpy.models.oscillator_chain.AgentType`)."""
+    recs = [r for res in results for up in res.updates for r in up]
+    labels = [types[i] for res in results for up in res.updates for i in range(len(up))]
+    by_type = {}
+    for lab, r in zip(labels, recs):
+        by_type.setdefault(lab, []).append(r)
+    return {"n_solves": len(recs),
+            "by_type": {lab: {"count": len(rs),
+                              "solve_wall_s_median": float(np.median([r.solve_wall_s
+                                                                      for r in rs])),
+                              "iterations_median": float(np.median([r.iterations for r in rs]))}
+                        for lab, rs in by_type.items()},
+            "solve_wall_s": stats([r.solve_wall_s for r in recs]),
+            "solve_cpu_s": stats([r.solve_cpu_s for r in recs]),
+            "iterations": stats([r.iterations for r in recs]),
+            "wall_per_iteration_s": stats([r.solve_wall_s / max(r.iterations, 1)
+                                           for r in recs]),
+            "n_fallbacks": int(sum(r.fallback for r in recs)),
+            "n_failed": int(sum(not r.success for r in recs)),
+            "status_counts": {str(k): int(v) for k, v in zip(*np.unique(
+                [r.status for r in recs], return_counts=True))}}
+
+
+_BARRIER = None  # set in each pool worker by _pool_init (a multiprocessing.Barrier)
+
+
+def _pool_init(barrier):
+    global _BARRIER
+    _BARRIER = barrier
+
+
+def _on_each_worker(fn, *args):
+    """Run in a pool worker, then wait until every worker runs one (one task per worker)."""
+    out = fn(*args)
+    _BARRIER.wait(timeout=600)
+    return out
+
+
+def start_pool(n_workers=2):
+    """A 2-process pool, forked now (before dask and any solve: its workers run the code this
+    process imported) with a barrier, so that :func:`on_each_worker` reaches every worker."""
+    ctx = mp.get_context("fork")
+    barrier = ctx.Barrier(n_workers)
+    pool = ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_pool_init,
+                               initargs=(barrier,))
+    pool.n_workers = n_workers
+    on_each_worker(pool, os.getpid)
+    return pool
+
+
+def on_each_worker(pool, fn, *args):
+    futs = [pool.submit(_on_each_worker, fn, *args) for _ in range(pool.n_workers)]
+    return [f.result() for f in futs]
+
+
+def bench_chain_n(N, args, pool, client, state):
+    s = oc.ChainSetup(N)
+    rec = {"N": N, "loadavg": os.getloadavg()}
+    log(f"N={N}: Assumptions 2-3")
+    t = time.perf_counter()
+    ch = oc.assumption_checks(s)
+    rec["assumptions"] = {
+        "seconds": time.perf_counter() - t,
+        "assumption2_holds": ch["assumption2"]["holds"],
+        "max_real_eig_Ac": ch["assumption2"]["max_real_eig_Ac"],
+        "Ac_lyapunov_bound": ch["assumption2"]["Ac_lyapunov_bound"],
+        "max_real_eig_Ad": ch["assumption2"]["max_real_eig_Ad"],
+        "assumption3_Qhat": ch["assumption3"]["Qhat"]["max_eig"],
+        "assumption3_Q": ch["assumption3"]["Q"]["max_eig"],
+        "assumption3_holds": ch["assumption3"]["Qhat"]["holds"],
+        "agent_types": {k: v["count"] for k, v in ch["assumption2"]["types"].items()},
+        "terminal_radius": ch["terminal_radius"]}
+    # -- centralized --------------------------------------------------------------------------
+    pred_build = _power_extrapolate(state["cen_build"], N)
+    pred_solve = _power_extrapolate(state["cen_solve"], N)
+    reason = None
+    if state["cen_solve"] and state["cen_solve"][-1][1] >= SOLVE_LIMIT_S:
+        reason = f"a solve at N={state['cen_solve'][-1][0]} already took >= {SOLVE_LIMIT_S} s"
+    elif pred_solve is not None and pred_solve > SOLVE_LIMIT_S:
+        reason = f"predicted solve {pred_solve:.0f} s > {SOLVE_LIMIT_S:.0f} s"
+    elif pred_build is not None and pred_build > args.build_budget:
+        reason = (f"predicted build {pred_build:.0f} s > build budget {args.build_budget:.0f} s"
+                  f" (--full raises it)")
+    if reason is None:
+        log(f"N={N}: centralized problem ({27 * N} variables): build")
+        t = time.perf_counter()
+        ocp = oc.centralized_problem(s)
+        build = time.perf_counter() - t
+        n_up = args.cen_updates if N < 100 else 3
+        log(f"N={N}: centralized: built in {build:.1f} s; closed loop, {n_up} updates")
+        r = oc.run_centralized(s, n_updates=n_up, problem=ocp, progress=False)
+        warm = r.updates[1:]
+        rec["centralized"] = {
+            "nvars": ocp.nvars, "ncons": ocp.ncons, "build_s": build,
+            "cold_solve_wall_s": r.updates[0].solve_wall_s,
+            "warm_solve_wall_s": stats([u.solve_wall_s for u in warm]),
+            "warm_solve_cpu_s": stats([u.solve_cpu_s for u in warm]),
+            "warm_iterations": [u.iterations for u in warm],
+            "success": all(u.success for u in r.updates)}
+        state["cen_build"].append((N, build))
+        state["cen_solve"].append((N, rec["centralized"]["warm_solve_wall_s"]["median"]))
+        del ocp, r
+    else:
+        rec["centralized"] = {"skipped": reason, "predicted_build_s": pred_build,
+                              "predicted_solve_s": pred_solve}
+        log(f"N={N}: centralized skipped: {reason}")
+    # -- distributed --------------------------------------------------------------------------
+    ca = oc.coupled_agents(s)
+    specs = tuple(dict.fromkeys(ca.agents))
+    t = time.perf_counter()
+    ca.models()
+    rec["agent_types"] = len(specs)
+    rec["agent_build_s"] = time.perf_counter() - t
+    init = oc.closed_loop_initial(s)
+    rec["initial"] = {"kind": "closed_loop_initial (saturated terminal controllers)",
+                      "max_terminal_norm": float(np.max(init.terminal_norms)),
+                      "terminal_radius": init.terminal_radius,
+                      "reaches_terminal_sets": bool(np.all(init.terminal_norms
+                                                           <= init.terminal_radius))}
+    runs = {}
+    execs = [("in_process", lambda: (MapTimer(InProcessExecutor()), None))]
+    if pool is not None:
+        execs.append(("process_pool_2", lambda: _pool_executor(pool, specs, N)))
+    if client is not None:
+        execs.append(("dask_localcluster_2", lambda: _dask_executor(client, specs)))
+    labels = [f"{t.kind}/hip={int(t.reads_hip)}/nbrs={t.n_knee_neighbours}"
+              for t in oc.agent_types(s, oc.coupling_graph(N, s.params, s.coupling))]
+    for name, make in execs:
+        # small N: repeat the (identical) update in-process so the per-agent statistics rest on
+        # at least ~30 solves
+        reps = max(1, math.ceil(30 / N)) if name == "in_process" else 1
+        log(f"N={N}: one distributed update, {name}" + (f" (x{reps})" if reps > 1 else ""))
+        ex, closer = make()
+        t = time.perf_counter()
+        out = [simulate_distributed(ca, s.z0(), init, delta=s.delta, n_updates=2, a=0.1, b=0.1,
+                                    executor=ex) for _ in range(reps)]
+        total = (time.perf_counter() - t) / reps
+        runs[name] = dict(_agent_records(out, labels), update_wall_s=float(np.median(ex.walls)),
+                          update_wall_s_all=ex.walls, simulate_wall_s=total)
+        if closer is not None:
+            runs[name].update(closer())
+        del out
+        log(f"N={N}: {name}: update {runs[name]['update_wall_s']:.2f} s (simulate_distributed "
+            f"{total:.1f} s), agent median {runs[name]['solve_wall_s']['median'] * 1e3:.1f} ms")
+    rec["distributed"] = runs
+    ip = runs["in_process"]
+    rec["agent_task_wall_s"] = ip["update_wall_s"] / N  # solve + feasible pair + overhead
+    rec["ideal_2_workers_s"] = N * ip["solve_wall_s"]["median"] / 2
+    if "warm_solve_wall_s" in rec["centralized"]:
+        rec["ratio_centralized_to_agent"] = (rec["centralized"]["warm_solve_wall_s"]["median"]
+                                             / ip["solve_wall_s"]["median"])
+        rec["ratio_centralized_to_agent_cpu"] = (
+            rec["centralized"]["warm_solve_cpu_s"]["median"] / ip["solve_cpu_s"]["median"])
+    rec["maxrss_mb"] = {"main": maxrss_mb()}
+    if pool is not None:
+        rec["maxrss_mb"]["pool_workers"] = max(on_each_worker(pool, _worker_maxrss_mb))
+    if client is not None:
+        rec["maxrss_mb"]["dask_workers"] = max(client.run(_worker_maxrss_mb).values())
+    return rec
+
+
+def _pool_executor(pool, specs, N):
+    on_each_worker(pool, _prebuild, specs)  # every worker builds each agent type once
+    chunk = max(1, math.ceil(N / 16))
+
+    def close():
+        return {"chunksize": chunk}
+
+    return MapTimer(pool, chunksize=chunk), close
+
+
+def _dask_executor(client, specs):
+    client.run(_prebuild, specs)  # every worker builds each agent type once
+    return MapTimer(client.get_executor(pure=False)), None
+
+
+def start_dask():
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        return None, None
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    return cluster, Client(cluster)
+
+
+# ---------------------------------------------------------------------------------------------
+# report
+# ---------------------------------------------------------------------------------------------
+def targets(results):
+    ch = {r["N"]: r for r in results["chain"]}
+    out = []
+
+    def add(name, value, limit, ok, note=""):
+        out.append({"target": name, "measured": value, "limit": limit,
+                    "met": None if ok is None else bool(ok), "note": note})
+
+    Ns = sorted(ch)
+    n_hi, n_lo = Ns[-1], Ns[0]
+    a_lo = ch[n_lo]["distributed"]["in_process"]["solve_wall_s"]["median"]
+    a_hi = ch[n_hi]["distributed"]["in_process"]["solve_wall_s"]["median"]
+    add(f"per-agent solve N={n_hi} / N={n_lo} (median, wall)", a_hi / a_lo, "<= 1.3",
+        a_hi / a_lo <= 1.3)
+    if 30 in ch and "ratio_centralized_to_agent" in ch[30]:
+        v = ch[30]["ratio_centralized_to_agent"]
+        add("centralized / agent, IPOPT, N=30 (median wall)", v, ">= 40", v >= 40)
+    else:
+        add("centralized / agent, IPOPT, N=30", None, ">= 40", None, "not measured")
+    p = results["paper"]
+    add("centralized / slowest agent, SLSQP-FD, N=3 (CPU)", p["slsqp_fd"]["ratio_cpu"],
+        ">= 10", p["slsqp_fd"]["ratio_cpu"] >= 10)
+    cas = p.get("casadi", {})
+    if "centralized" in cas:
+        v = cas["centralized"]["ratio_wall_s"]
+        add("ntgpy / CasADi+IPOPT, centralized (median wall)", v, "<= 1.0", v <= 1.0)
+        v = cas["agent_ratio_wall_s"]
+        add("ntgpy / CasADi+IPOPT, agent (median wall)", v, "<= 1.2", v <= 1.2)
+    else:
+        add("ntgpy / CasADi+IPOPT", None, "<= 1.0 / 1.2", None, cas.get("skipped", ""))
+    dk = ch[n_hi]["distributed"].get("dask_localcluster_2")
+    if dk is not None:
+        lim = 1.3 * ch[n_hi]["ideal_2_workers_s"]
+        add(f"dask 2 workers, one update, N={n_hi} (s)", dk["update_wall_s"],
+            f"<= 1.3 x N x agent / 2 = {lim:.1f} s", dk["update_wall_s"] <= lim)
+    return out
+
+
+def _f(v, scale=1.0, fmt="{:.1f}"):
+    return "—" if v is None else fmt.format(v * scale)
+
+
+def table_rows(results):
+    rows = []
+    for r in results["chain"]:
+        c = r["centralized"]
+        d = r["distributed"]
+        ip = d["in_process"]
+        cen = (_f(c["warm_solve_wall_s"]["median"], 1e3) if "warm_solve_wall_s" in c
+               else "skipped")
+        rows.append([
+            str(r["N"]), cen, _f(ip["solve_wall_s"]["median"], 1e3),
+            _f(ip["solve_wall_s"]["max"], 1e3), _f(ip["iterations"]["median"], 1, "{:.0f}"),
+            _f(ip["wall_per_iteration_s"]["median"], 1e3, "{:.2f}"),
+            _f(r.get("ratio_centralized_to_agent"), 1, "{:.1f}"),
+            _f(ip["update_wall_s"], 1, "{:.2f}"),
+            _f(d.get("process_pool_2", {}).get("update_wall_s"), 1, "{:.2f}"),
+            _f(d.get("dask_localcluster_2", {}).get("update_wall_s"), 1, "{:.2f}"),
+            _f(r["ideal_2_workers_s"], 1, "{:.2f}"),
+            _f(r["maxrss_mb"]["main"], 1, "{:.0f}")])
+    return rows
+
+
+HEAD = ["N", "centralized warm solve (ms)", "agent solve median (ms)", "agent max (ms)",
+        "agent IPOPT iter.", "agent ms / iter.", "centralized / agent", "update in-process (s)",
+        "update 2-proc pool (s)", "update dask 2 workers (s)", "N x agent / 2 (s)",
+        "peak RSS main (MB)"]
+
+
+def markdown_table(head, rows):
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def print_table(head, rows):
+    w = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
+    print("  ".join(h.rjust(w[i]) for i, h in enumerate(head)))
+    for r in rows:
+        print("  ".join(v.rjust(w[i]) for i, v in enumerate(r)))
+
+
+def paper_rows(p):
+    rows = []
+    for name, label in (("ipopt", "ntgpy + IPOPT (exact derivatives)"),
+                        ("slsqp_fd", "ntgpy + scipy SLSQP (finite differences)")):
+        d = p[name]
+        rows.append([label, _f(d["centralized"]["cpu_s"], 1e3),
+                     _f(max(a["cpu_s"] for a in d["agents"]), 1e3),
+                     _f(d["ratio_cpu"], 1, "{:.1f}"),
+                     str(int(np.median(d["centralized"]["iterations"]))),
+                     str(int(np.median([np.median(a["iterations"]) for a in d["agents"]])))])
+    cas = p.get("casadi", {})
+    if "centralized" in cas:
+        c = cas["centralized"]
+        ag = cas["agents"]
+        rows.append(["CasADi + IPOPT (identical NLP)", _f(c["casadi"]["cpu_s"]["median"], 1e3),
+                     _f(max(a["casadi"]["cpu_s"]["median"] for a in ag), 1e3),
+                     _f(c["casadi"]["cpu_s"]["median"]
+                        / max(a["casadi"]["cpu_s"]["median"] for a in ag), 1, "{:.1f}"),
+                     str(int(np.median(c["casadi"]["iterations"]))),
+                     str(int(np.median([np.median(a["casadi"]["iterations"]) for a in ag])))])
+    rows.append(["paper: MATLAB fmincon, finite differences", "—", "—", "43–58 (mean 50)",
+                 "—", "—"])
+    return rows
+
+
+PAPER_HEAD = ["solver (N = 3: 81 / 27 variables)", "centralized solve (ms CPU)",
+              "slowest agent (ms CPU)", "centralized / agent", "IPOPT/SLSQP iter. centr.",
+              "iter. agent"]
+
+
+def write_readme(results, path):
+    m = results["machine"]
+    p = results["paper"]
+    lines = ["<!-- generated by bench/run.py (make bench); do not edit by hand -->",
+             "## Performance", "",
+             f"Measured by `make bench` on {results['date']}: {m['cpu']}, {m['cores']} cores, "
+             f"{m['platform']}; Python {m['python']}, numpy {m['numpy']}, Ipopt {m['ipopt']} "
+             f"(cyipopt {m['cyipopt']}), casadi {m['casadi']}, dask {m['dask']}. BLAS on one "
+             f"thread (threadpoolctl, `OPENBLAS_NUM_THREADS=1`). The machine is shared: load "
+             f"average {m['loadavg_start'][0]:.1f} at the start, "
+             f"{m['loadavg_end'][0]:.1f} at the end (2 cores), so wall times carry noise; "
+             f"CPU times less so. Medians over repeated solves unless stated."
+             + (" Run with `--quick` (N ≤ 30)." if results["settings"]["quick"] else ""), "",
+             "### The paper's problems (Fig. 4: centralized / agent)", "",
+             markdown_table(PAPER_HEAD, paper_rows(p)), ""]
+    cb = p["callbacks_centralized"]
+    lines.append(
+        f"NLP callbacks per IPOPT iteration (objective, constraints, gradient, Jacobian, "
+        f"Hessian at a new point), 81-variable problem: {cb['cpu_s'] * 1e3:.3f} ms CPU "
+        f"({cb['wall_s'] * 1e3:.3f} ms wall); 27-variable agent problem: "
+        f"{p['callbacks_agent']['cpu_s'] * 1e3:.3f} ms CPU. A whole IPOPT iteration of the "
+        f"centralized problem takes {p['ipopt_centralized_per_iteration_s'] * 1e3:.2f} ms.")
+    cas = p.get("casadi", {})
+    if "centralized" in cas:
+        c = cas["centralized"]
+        dev = max(x["identical_nlp"]["max_rel_objective_difference"]
+                  for x in [c] + cas["agents"])
+        lines += ["", "ntgpy against CasADi + IPOPT on the identical NLP (same collocation "
+                  "matrices, timepts, weights, constraints, bounds, warm start and IPOPT "
+                  f"options; objectives agree to {dev:.1e} relative): "
+                  "ntgpy / CasADi solve time = "
+                  f"{c['ratio_wall_s']:.2f} (centralized, wall), "
+                  f"{cas['agent_ratio_wall_s']:.2f} (agents, median of 3, wall); CPU: "
+                  f"{c['ratio_cpu_s']:.2f} and {cas['agent_ratio_cpu_s']:.2f}."]
+        tc = c["ipopt_timing_statistics_cpu_s"]
+        ta = [a["ipopt_timing_statistics_cpu_s"] for a in cas["agents"]]
+        try:
+            def ms(t, k):
+                return 1e3 * t[k]
+
+            tools = ("ntgpy", "casadi")
+            fe = [ms(tc[k], "function_evaluations") for k in tools]
+            sd = [ms(tc[k], "search_direction") for k in tools]
+            fa = [np.median([ms(t[k], "function_evaluations") for t in ta]) for k in tools]
+            sa = [np.median([ms(t[k], "search_direction") for t in ta]) for k in tools]
+            lines.append(
+                f"IPOPT's own timing statistics (CPU, one solve each) split the time: function "
+                f"evaluations (the NLP callbacks as IPOPT sees them) {fe[0]:.0f} ms (ntgpy) vs "
+                f"{fe[1]:.0f} ms (CasADi) for the centralized problem and {fa[0]:.0f} vs "
+                f"{fa[1]:.0f} ms per agent; the search direction (MUMPS linear algebra) "
+                f"{sd[0]:.0f} vs {sd[1]:.0f} ms and {sa[0]:.0f} vs {sa[1]:.0f} ms. The two "
+                f"use different Ipopt builds: cyipopt-wheels' Ipopt {m['ipopt']} and "
+                f"casadi's own Ipopt {m.get('casadi_ipopt') or '?'}, both with MUMPS.")
+        except (KeyError, TypeError):
+            pass
+    lines += ["", "### Chain of N oscillators (`ntgpy.models.oscillator_chain`), IPOPT", "",
+              markdown_table(HEAD, table_rows(results)), "",
+              "Agent solves in-process, one at a time (wall); centralized: median of the "
+              "warm-started updates of a short closed loop; \"update\": wall time of one "
+              "distributed update (all agents' feasible trajectories and Problem 1 solves); "
+              "N x agent / 2 is the ideal 2-worker time from the median agent solve. All chain "
+              "runs start from `closed_loop_initial`. The terminal sets Ω_i(ε/2) shrink as "
+              "ε/(2√N): radius "
+              + ", ".join(f"{r['assumptions']['terminal_radius']:.4f} (N={r['N']})"
+                          for r in results["chain"]) + ".", ""]
+    lo, hi = results["chain"][0], results["chain"][-1]
+    bt_lo = lo["distributed"]["in_process"]["by_type"]
+    bt_hi = hi["distributed"]["in_process"]["by_type"]
+    common = [k for k in bt_hi if k in bt_lo]
+    if common and lo is not hi:
+        lines += ["Per agent type (median solve, median IPOPT iterations), N="
+                  f"{lo['N']} → N={hi['N']}: " + "; ".join(
+                      f"{k}: {bt_lo[k]['solve_wall_s_median'] * 1e3:.0f} → "
+                      f"{bt_hi[k]['solve_wall_s_median'] * 1e3:.0f} ms "
+                      f"({bt_lo[k]['iterations_median']:.0f} → {bt_hi[k]['iterations_median']:.0f}"
+                      " iter.)" for k in common) + ".", ""]
+    skipped = [f"N={r['N']}: {r['centralized']['skipped']}" for r in results["chain"]
+               if "skipped" in r["centralized"]]
+    if skipped:
+        lines += ["Centralized problem skipped at " + "; ".join(skipped) + ".", ""]
+    lines += ["### Targets", "", markdown_table(
+        ["target", "measured", "limit", "met"],
+        [[t["target"], _f(t["measured"], 1, "{:.2f}"), t["limit"],
+          {True: "yes", False: "**no**", None: "—"}[t["met"]]] for t in results["targets"]]),
+        ""]
+    lines.append(f"Full numbers: `bench/results.json`; plot: `figures/scaling.png`. The whole "
+                 f"benchmark took {results['wall_s'] / 60:.1f} min.")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def plot_scaling(results, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ch = results["chain"]
+    N = np.array([r["N"] for r in ch], dtype=float)
+    fig, ax = plt.subplots(figsize=(7.5, 5), constrained_layout=True)
+    cen = [(r["N"], r["centralized"]["warm_solve_wall_s"]["median"]) for r in ch
+           if "warm_solve_wall_s" in r["centralized"]]
+    if cen:
+        ax.plot(*zip(*cen), "ks-", label="centralized solve (warm, median)")
+    ip = [r["distributed"]["in_process"] for r in ch]
+    ax.plot(N, [d["solve_wall_s"]["median"] for d in ip], "o-", color="C0",
+            label="agent solve (median)")
+    ax.plot(N, [d["solve_wall_s"]["max"] for d in ip], "o:", color="C0", label="agent solve (max)")
+    for key, c, lab in (("in_process", "C1", "one update, in-process"),
+                        ("process_pool_2", "C2", "one update, 2-process pool"),
+                        ("dask_localcluster_2", "C3", "one update, dask LocalCluster (2)")):
+        pts = [(r["N"], r["distributed"][key]["update_wall_s"]) for r in ch
+               if key in r["distributed"]]
+        if pts:
+            ax.plot(*zip(*pts), "^-", color=c, label=lab)
+    ax.plot(N, [r["ideal_2_workers_s"] for r in ch], "--", color="0.5",
+            label="N x agent median / 2")
+    ax.set(xscale="log", yscale="log", xlabel="number of agents N",
+           ylabel="wall time (s)", title="Chain of N coupled oscillators: time vs N (IPOPT)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="ntgpy benchmarks (make bench)")
+    ap.add_argument("--quick", action="store_true", help="N = 3, 10, 30 and fewer repeats")
+    ap.add_argument("--full", action="store_true",
+                    help="no build budget for the centralized problem (slow)")
+    ap.add_argument("--n", type=int, nargs="*", help="chain sizes (default 3 ... 1000)")
+    ap.add_argument("--build-budget", type=float, default=240.0,
+                    help="skip the centralized problem when its predicted build time exceeds "
+                         "this (s; default 240)")
+    ap.add_argument("--no-dask", action="store_true")
+    ap.add_argument("--paper-only", action="store_true",
+                    help="only the paper's problems (N = 3), no chain (for development)")
+    args = ap.parse_args(argv)
+    if args.full:
+        args.build_budget = float("inf")
+    args.repeats = 3 if args.quick else 7
+    args.slsqp_repeats = 1 if args.quick else 2
+    args.cb_points = 300 if args.quick else 1000
+    args.cen_updates = 4
+    Ns = tuple(args.n) if args.n else (N_QUICK if args.quick else N_LIST)
+    warnings.filterwarnings("ignore")
+    t_start = time.perf_counter()
+    results = {"generated_by": "bench/run.py",
+               "date": datetime.datetime.now().isoformat(timespec="seconds"),
+               "machine": machine_info(),
+               "settings": {"quick": args.quick, "full": args.full, "N": Ns,
+                            "build_budget_s": args.build_budget, "repeats": args.repeats,
+                            "slsqp_repeats": args.slsqp_repeats, "ipopt_options": IPOPT_OPTIONS,
+                            "solve_limit_s": SOLVE_LIMIT_S}}
+    if args.paper_only:
+        with threadpool_limits(limits=1):
+            paper = bench_paper(args)
+        print(json.dumps(_clean(paper), indent=1))
+        print()
+        print_table(PAPER_HEAD, paper_rows(paper))
+        return
+    pool = start_pool()
+    with threadpool_limits(limits=1):
+        results["paper"] = bench_paper(args)
+        cluster, client = (None, None) if args.no_dask else start_dask()
+        try:
+            state = {"cen_build": [], "cen_solve": []}
+            results["chain"] = [bench_chain_n(N, args, pool, client, state) for N in Ns]
+        finally:
+            if client is not None:
+                client.close()
+                cluster.close()
+            pool.shutdown(wait=True)
+        results["blas"] = [{k: v for k, v in lib.items()
+                            if k in ("internal_api", "num_threads", "version", "filepath")}
+                           for lib in threadpool_info()]
+    results["machine"]["loadavg_end"] = os.getloadavg()
+    results["targets"] = targets(results)
+    results["wall_s"] = time.perf_counter() - t_start
+    (BENCH / "results.json").write_text(json.dumps(_clean(results), indent=1) + "\n")
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    plot_scaling(results, FIGURES / "scaling.png")
+    write_readme(results, BENCH / "README_performance.md")
+    print()
+    print_table(PAPER_HEAD, paper_rows(results["paper"]))
+    print()
+    print_table(HEAD, table_rows(results))
+    print()
+    for t in results["targets"]:
+        met = {True: "met", False: "MISSED", None: "n/a"}[t["met"]]
+        print(f"  {met:7s} {t['target']}: {_f(t['measured'], 1, '{:.2f}')} ({t['limit']}) "
+              f"{t['note']}")
+    print(f"\nbench: {results['wall_s']:.0f} s; wrote bench/results.json, "
+          f"bench/README_performance.md, figures/scaling.png")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1025 @@
+r"""A chain of N coupled walking-robot oscillators: Section V of Dunbar (CDC 2006), generalised.
+
+Agent 0 is the hip oscillator (the paper's θ1 equation); agents 1..N−1 are knees that alternate
+the two knee parameter sets of the STANCE gait: knee k odd uses (θ2e, p2) (the paper's θ2),
+knee k even (θ3e, p3) (the paper's θ3). Every knee is driven by the hip through
+κ·0.057 θ1 θ̇1 and coupled to its chain neighbours among the knees (k − 1 and k + 1 within
+1..N−1) through κ·0.1 (θ̇_k − θ̇_j), κ the coupling factor of
+:func:`ntgpy.models.walking_robot.drift`:
+
+.. math::
+
+    \ddot\theta_0 &= 0.1 (1 - 5.25 \theta_0^2) \dot\theta_0 - \theta_0 + u_0 \\
+    \ddot\theta_k &= 0.01 (1 - p_k (\theta_k - \theta_{ke})^2) \dot\theta_k
+        - 4 (\theta_k - \theta_{ke}) + \kappa 0.057 \theta_0 \dot\theta_0
+        + \sum_{j \in \{k-1, k+1\} \cap [1, N-1]} \kappa 0.1 (\dot\theta_k - \dot\theta_j) + u_k
+
+With N = 3 this is exactly the paper's model (same drift, linearisation and graph; tested
+against :mod:`ntgpy.models.walking_robot`). States are z_i = (θ_i − θ_ie, θ̇_i), agent-major;
+terminal gains K_hip = [3.6, 5.3], K_knee = [2.0, 5.0] applied as u_i = −K_i z_i (NOTES.md,
+erratum 1); P_i from :func:`ntgpy.theory.lyapunov_matrices`; the terminal set of Problem 1 is
+Ω_i(ε/2) with radius ε/(2√N_a), ε = 0.2 (eq. (8)), which **shrinks with N** (0.0577 for
+N = 3, 0.0032 for N = 1000): every agent's terminal constraint tightens as the chain grows.
+
+Agents of the same *type* (parameter set, whether they read the hip, number of knee
+neighbours) have the same flat system, dynamics, P_i and Problem 1, so
+:func:`coupled_agents` gives them the same :class:`ntgpy.distributed.AgentSpec` arguments and
+a worker builds one Problem 1 per type (at most five, whatever N is). A knee's velocity
+coupling is symmetric in its neighbours, so a knee with neighbours (k − 1, k + 1) and one with
+only k + 1 or only k − 1 differ only in the number of neighbours.
+
+Functions that evaluate the dynamics take plain arithmetic (floats, numpy arrays, SymPy
+symbols) like :func:`ntgpy.models.walking_robot.drift`; :func:`rhs` is the vectorised numpy
+plant for large N (same operations in the same order, so identical numbers).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from ntgpy import theory
+from ntgpy.flat import FlatSystem
+from ntgpy.ocp import Constraint, OptimalControlProblem
+from ntgpy.rhc import PredictedTrajectory
+
+from . import walking_robot as wr
+from .walking_robot import STANCE, CouplingGraph, GaitParameters
+from .walking_robot_ocp import PAPER_COLLOCATION, _OutputMap
+
+__all__ = ["ChainSetup", "PAPER_CHAIN", "AgentType", "knee_parameters", "drift", "rhs",
+           "equilibrium", "to_z", "from_z", "coupling_graph", "agent_types", "Linearization",
+           "linearization", "gains", "chain_spec", "ChainData", "chain_data",
+           "assumption_checks", "centralized_system", "centralized_problem", "plant_z",
+           "terminal_controller", "output_map", "agent_system", "agent_model",
+           "coupled_agents", "initial_solve", "closed_loop_initial", "SampledTrajectory",
+           "run_centralized", "run_distributed", "stage_costs"]
+
+
+# ---------------------------------------------------------------------------------------------
+# set-up
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ChainSetup:
+    """Data of an N-oscillator chain experiment (the paper's values by default).
+
+    Frozen and hashable: it is part of the agents' :class:`ntgpy.distributed.AgentSpec`
+    arguments, so equal set-ups share cached Problem 1 instances.
+
+    Attributes
+    ----------
+    n_agents : int
+        N ≥ 2 (the hip and N − 1 knees); 3 is the paper.
+    K_hip, K_knee : tuple
+        Terminal gains, u_i = −K_i z_i (Assumption 2).
+    Q_diag, R : weights of J_i (Section V: diag(30, 30), 0.1).
+    u_max, epsilon, delta : |u_i| ≤ 1, ε = 0.2, δ = 0.15 s (the horizon T = 6 s, the spline
+        space and the timepts are the :class:`~ntgpy.models.walking_robot_ocp.Collocation`).
+    theta0_hip_deg : float
+        Initial hip angle (40°).
+    theta0_knee_deg : (float, float)
+        Initial angle of odd and even knees (3°, −3°, the paper's θ2(0), θ3(0)).
+    params : GaitParameters
+        STANCE (the parameters used for control in Section V).
+    coupling : float
+        κ, scaling the hip drive and the knee velocity coupling (1 = paper).
+
+    Examples
+    --------
+    >>> ChainSetup(5).x0().round(4).tolist()[:6]
+    [0.6981, 0.0, 0.0524, 0.0, -0.0524, 0.0]
+    """
+
+    n_agents: int = 3
+    K_hip: tuple = (3.6, 5.3)
+    K_knee: tuple = (2.0, 5.0)
+    Q_diag: tuple = (30.0, 30.0)
+    R: float = 0.1
+    u_max: float = 1.0
+    epsilon: float = 0.2
+    delta: float = 0.15
+    theta0_hip_deg: float = 40.0
+    theta0_knee_deg: tuple = (3.0, -3.0)
+    params: GaitParameters = STANCE
+    coupling: float = 1.0
+
+    def __post_init__(self):
+        n = self.n_agents
+        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 2:
+            raise ValueError(f"n_agents must be an integer >= 2 (a hip and at least one knee), "
+                             f"got {n!r}")
+        object.__setattr__(self, "n_agents", int(n))
+        if not isinstance(self.params, GaitParameters):
+            raise TypeError(f"params must be a GaitParameters, got {type(self.params).__name__}")
+        c = self.coupling
+        if isinstance(c, bool) or not isinstance(c, numbers.Real) or not math.isfinite(c):
+            raise ValueError(f"coupling must be a finite real number, got {c!r}")
+        for name in ("K_hip", "K_knee", "Q_diag", "theta0_knee_deg"):
+            v = tuple(float(x) for x in getattr(self, name))
+            if len(v) != 2:
+                raise ValueError(f"{name} must have 2 entries, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        for name in ("R", "u_max", "epsilon", "delta"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (
+                    math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        object.__setattr__(self, "coupling", float(c))
+        object.__setattr__(self, "theta0_hip_deg", float(self.theta0_hip_deg))
+
+    def x0(self):
+        """Initial full state x = (θ_0, θ̇_0, θ_1, θ̇_1, ...) in radians, zero velocities."""
+        th = np.empty(self.n_agents)
+        th[0] = self.theta0_hip_deg
+        k = np.arange(1, self.n_agents)
+        th[1:] = np.where(k % 2 == 1, self.theta0_knee_deg[0], self.theta0_knee_deg[1])
+        x = np.zeros(2 * self.n_agents)
+        x[0::2] = np.deg2rad(th)
+        return x
+
+    def z0(self):
+        """Initial error state z = x − x_e."""
+        return to_z(self.x0(), self.params)
+
+    def with_n(self, n_agents):
+        """The same set-up with another N."""
+        from dataclasses import replace
+
+        return replace(self, n_agents=n_agents)
+
+
+PAPER_CHAIN = ChainSetup()
+"""N = 3: the paper's Section V set-up (equal to :data:`ntgpy.models.walking_robot.PAPER`)."""
+
+
+def _setup(setup):
+    if not isinstance(setup, ChainSetup):
+        raise TypeError(f"setup must be a ChainSetup, got {type(setup).__name__}")
+    return setup
+
+
+def knee_parameters(k, params=STANCE):
+    """(θ_ke, p_k) of knee k ≥ 1: (θ2e, p2) for odd k, (θ3e, p3) for even k (Section V).
+
+    Examples
+    --------
+    >>> knee_parameters(1), knee_parameters(2)
+    ((-0.227, 6070.0), (0.559, 192.0))
+    """
+    if isinstance(k, bool) or not isinstance(k, numbers.Integral) or k < 1:
+        raise ValueError(f"k must be a knee index >= 1, got {k!r}")
+    return (params.theta2e, params.p2) if k % 2 == 1 else (params.theta3e, params.p3)
+
+
+# ---------------------------------------------------------------------------------------------
+# dynamics (plain arithmetic: floats, arrays, SymPy)
+# ---------------------------------------------------------------------------------------------
+def _hip_drift(th, w):
+    """Hip oscillator, θ1's equation of Section V."""
+    return 0.1 * (1.0 - 5.25 * th**2) * w - th
+
+
+def _knee_drift(th, w, theta_e, p, th1, w1, w_nbrs, k):
+    """Knee drift, θ2/θ3's equation of Section V with the chain's neighbours.
+
+    Same operations in the same order as :func:`ntgpy.models.walking_robot.drift`, so a knee
+    with one neighbour reproduces the paper's numbers exactly. ``th1, w1`` is the hip (None if
+    the knee does not read it), ``w_nbrs`` the knee neighbours' velocities.
+    """
+    e = th - theta_e
+    f = 0.01 * (1.0 - p * e**2) * w - 4.0 * e
+    if th1 is not None:
+        f = f + k * 0.057 * th1 * w1
+    for wj in w_nbrs:
+        f = f + k * 0.1 * (w - wj)
+    return f
+
+
+def _knee_neighbours(k, n):
+    return tuple(j for j in (k - 1, k + 1) if 1 <= j <= n - 1)
+
+
+def drift(theta, dtheta, params=STANCE, coupling=1.0):
+    """Drifts f_i with θ̈_i = f_i(θ, θ̇) + u_i of the N-chain (module docstring).
+
+    Parameters
+    ----------
+    theta, dtheta : sequence of N ≥ 2 entries (floats, arrays or SymPy expressions)
+    params : GaitParameters
+    coupling : float or SymPy expression
+        κ (1 = paper). With N = 3 the result equals
+        :func:`ntgpy.models.walking_robot.drift`.
+
+    Returns
+    -------
+    list of N
+
+    Examples
+    --------
+    >>> [round(f, 6) for f in drift((0.1, 0.0, 0.5), (0.0, 0.2, 0.0))]
+    [-0.1, -1.511562, 0.216]
+    """
+    if not isinstance(params, GaitParameters):
+        raise TypeError(f"params must be a GaitParameters, got {type(params).__name__}")
+    theta, dtheta = list(theta), list(dtheta)
+    n = len(theta)
+    if n < 2 or len(dtheta) != n:
+        raise ValueError(f"theta and dtheta must have the same length N >= 2, got {len(theta)} "
+                         f"and {len(dtheta)}")
+    k = wr._coupling(coupling)
+    hip = k != 0 if not isinstance(k, sp.Basic) else True
+    out = [_hip_drift(theta[0], dtheta[0])]
+    for i in range(1, n):
+        te, p = knee_parameters(i, params)
+        nb = _knee_neighbours(i, n) if hip else ()
+        out.append(_knee_drift(theta[i], dtheta[i], te, p, theta[0] if hip else None,
+                               dtheta[0], [dtheta[j] for j in nb], k))
+    return out
+
+
+class _ChainArrays:
+    """Per-knee constants for the vectorised drift (built once per N)."""
+
+    def __init__(self, n, params, coupling):
+        kk = np.arange(1, n)
+        odd = kk % 2 == 1
+        self.n = n
+        self.theta_e = np.where(odd, params.theta2e, params.theta3e)
+        self.p = np.where(odd, params.p2, params.p3)
+        self.has_lo = kk - 1 >= 1
+        self.has_hi = kk + 1 <= n - 1
+        self.k = float(coupling)
+
+
+def _drift_array(th, w, ca):
+    """Vectorised :func:`drift` on arrays (N, ...) (identical arithmetic per element)."""
+    f = np.empty_like(th)
+    f[0] = _hip_drift(th[0], w[0])
+    thk, wk = th[1:], w[1:]
+    te = ca.theta_e.reshape((-1,) + (1,) * (th.ndim - 1))
+    p = ca.p.reshape(te.shape)
+    e = thk - te
+    fk = 0.01 * (1.0 - p * e**2) * wk - 4.0 * e
+    if ca.k != 0:
+        k = ca.k
+        fk = fk + k * 0.057 * th[0] * w[0]
+        zero = np.zeros_like(wk[:1])
+        lo = np.concatenate([zero, k * 0.1 * (wk[1:] - wk[:-1])])   # knee j with j − 1
+        hi = np.concatenate([k * 0.1 * (wk[:-1] - wk[1:]), zero])   # knee j with j + 1
+        m_lo = ca.has_lo.reshape(te.shape)
+        m_hi = ca.has_hi.reshape(te.shape)
+        fk = np.where(m_lo, fk + lo, fk)
+        fk = np.where(m_hi, fk + hi, fk)
+    f[1:] = fk
+    return f
+
+
+def equilibrium(n_agents, params=STANCE):
+    """Fixed point x_e: θ_0e = 0, θ_ke of each knee, zero velocities.
+
+    Examples
+    --------
+    >>> equilibrium(3).tolist() == wr.equilibrium().tolist()
+    True
+    """
+    xe = np.zeros(2 * n_agents)
+    for k in range(1, n_agents):
+        xe[2 * k] = knee_parameters(k, params)[0]
+    return xe
+
+
+def to_z(x, params=STANCE):
+    """Error state z = x − x_e (rows agent-major; N from the length)."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 0 or x.shape[0] % 2:
+        raise ValueError(f"x must have 2N rows, got shape {x.shape}")
+    xe = equilibrium(x.shape[0] // 2, params)
+    return x - xe.reshape((-1,) + (1,) * (x.ndim - 1))
+
+
+def from_z(z, params=STANCE):
+    """Full state x = z + x_e."""
+    z = np.asarray(z, dtype=float)
+    if z.ndim == 0 or z.shape[0] % 2:
+        raise ValueError(f"z must have 2N rows, got shape {z.shape}")
+    xe = equilibrium(z.shape[0] // 2, params)
+    return z + xe.reshape((-1,) + (1,) * (z.ndim - 1))
+
+
+class _Plant:
+    """ẋ = (θ̇, f(θ, θ̇) + u), vectorised over the N agents (and columns); picklable.
+
+    For N ≥ 64 it remembers its last ~1,000 pointwise (1-D) evaluations: at t_0,
+    :func:`ntgpy.distributed.simulate_distributed` evaluates the plant along the initial
+    prediction at every sample time once *per agent*, the same N·601 calls with only 601
+    distinct arguments (O(N²) work: ~30 s at N = 1000 without the memo).
+    """
+
+    _MEMO_MIN_N = 64
+    _MEMO_SIZE = 1024
+
+    def __init__(self, n, params, coupling, error_coords):
+        self.n, self.params, self.coupling = n, params, float(coupling)
+        self.ca = _ChainArrays(n, params, coupling)
+        self.xe = equilibrium(n, params) if error_coords else np.zeros(2 * n)
+        self._memo = {}
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_memo"] = {}
+        return state
+
+    def __call__(self, t, x, u=None):
+        if callable(u):
+            u = u(t)
+        x = np.asarray(x, dtype=float)
+        if x.shape[0] != 2 * self.n:
+            raise ValueError(f"x must have {2 * self.n} rows, got shape {x.shape}")
+        if x.ndim != 1 or self.n < self._MEMO_MIN_N:
+            return self._eval(x, u)
+        ub = None if u is None else np.asarray(u, dtype=float)
+        key = (float(t), x.tobytes(), None if ub is None else ub.tobytes())
+        hit = self._memo.get(key)
+        if hit is None:
+            if len(self._memo) >= self._MEMO_SIZE:
+                self._memo.clear()
+            hit = self._memo[key] = self._eval(x, ub)
+        return hit.copy()
+
+    def _eval(self, x, u):
+        xe = self.xe.reshape((-1,) + (1,) * (x.ndim - 1))
+        xx = x + xe
+        f = _drift_array(xx[0::2], xx[1::2], self.ca)
+        out = np.empty(np.broadcast_shapes(x.shape, (2 * self.n,) + np.shape(f)[1:]))
+        out[0::2] = x[1::2]
+        if u is None:
+            out[1::2] = f
+        else:
+            out[1::2] = f + np.asarray(u, dtype=float).reshape(f.shape[:1] + np.shape(u)[1:])
+        return out
+
+
+def rhs(t, x, u=None, params=STANCE, coupling=1.0):
+    """Full right-hand side dx/dt of the chain (N from x), for ``solve_ivp``.
+
+    Examples
+    --------
+    >>> rhs(0.0, equilibrium(5)).tolist() == [0.0] * 10
+    True
+    """
+    x = np.asarray(x, dtype=float)
+    return _Plant(x.shape[0] // 2, params, coupling, False)(t, x, u)
+
+
+def plant_z(setup):
+    """True dynamics in error coordinates, ż = f(z, u) (eq. (2)), vectorised, picklable."""
+    s = _setup(setup)
+    return _Plant(s.n_agents, s.params, s.coupling, True)
+
+
+# ---------------------------------------------------------------------------------------------
+# structure: graph, agent types, linearisation
+# ---------------------------------------------------------------------------------------------
+def _symbols(n):
+    th = sp.symbols(f"theta0:{n}", real=True)
+    w = sp.symbols(f"dtheta0:{n}", real=True)
+    return th, w
+
+
+def coupling_graph(n_agents, params=STANCE, coupling=1.0):
+    """N_i^u and N_i^d of the chain (Section II), read off the ``free_symbols`` of :func:`drift`.
+
+    Examples
+    --------
+    >>> coupling_graph(3).upstream == wr.coupling_graph().upstream
+    True
+    >>> coupling_graph(5).upstream
+    ((0,), (0, 1, 2), (0, 1, 2, 3), (0, 2, 3, 4), (0, 3, 4))
+    """
+    th, w = _symbols(n_agents)
+    with sp.evaluate(False):  # unevaluated: 10x faster to build, same free symbols
+        f = drift(th, w, params, coupling)
+    ups = []
+    owner = {s: j for j in range(n_agents) for s in (th[j], w[j])}
+    for i in range(n_agents):
+        free = set(sp.sympify(f[i]).free_symbols) | {w[i]}
+        ups.append(tuple(sorted({owner[s] for s in free if s in owner})))
+    down = [[] for _ in range(n_agents)]
+    for i, up in enumerate(ups):
+        for j in up:
+            down[j].append(i)
+    return CouplingGraph(tuple(ups), tuple(tuple(d) for d in down))
+
+
+@dataclass(frozen=True)
+class AgentType:
+    """What makes two agents identical: their Problem 1 depends on nothing else.
+
+    Attributes
+    ----------
+    kind : {"hip", "odd", "even"}
+        Hip, or knee with (θ2e, p2) (odd index) or (θ3e, p3) (even index).
+    reads_hip : bool
+        Whether the knee's drift reads the hip (κ ≠ 0).
+    n_knee_neighbours : int
+        Number of knee neighbours whose velocities it reads (0, 1 or 2).
+    """
+
+    kind: str
+    reads_hip: bool = False
+    n_knee_neighbours: int = 0
+
+    @property
+    def n_others(self):
+        """Upstream neighbours other than the agent itself."""
+        return int(self.reads_hip) + self.n_knee_neighbours
+
+
+def agent_types(setup, graph=None):
+    """The :class:`AgentType` of every agent, from the symbolic graph (or the given one).
+
+    Examples
+    --------
+    >>> [t.kind + str(t.n_others) for t in agent_types(ChainSetup(5))]
+    ['hip0', 'odd2', 'even3', 'odd3', 'even2']
+    """
+    s = _setup(setup)
+    g = coupling_graph(s.n_agents, s.params, s.coupling) if graph is None else graph
+    out = []
+    for i, up in enumerate(g.upstream):
+        if i == 0:
+            if up != (0,):
+                raise AssertionError(f"the hip must read only itself, graph says {up}")
+            out.append(AgentType("hip"))
+            continue
+        others = [j for j in up if j != i]
+        out.append(AgentType("odd" if i % 2 else "even", 0 in others,
+                             sum(1 for j in others if j != 0)))
+    return out
+
+
+class Linearization(wr.Linearization):
+    """A = ∂f/∂z (2N x 2N) and B = ∂f/∂u (2N x N) at (z, u) = (0, 0), agent-major
+    (Section II); :class:`ntgpy.models.walking_robot.Linearization` for N agents."""
+
+    @property
+    def B_blocks(self):
+        """Stack of B_i, shape (N, 2, 1)."""
+        n = self.B.shape[1]
+        return np.array([self.B[2 * i:2 * i + 2, i:i + 1] for i in range(n)])
+
+
+def _type_derivatives(atype, params, coupling):
+    """∂f_i/∂(own θ, own θ̇, hip θ, hip θ̇, knee-neighbour θ̇ ...) at the equilibrium."""
+    f, (th, w), at = _type_drift(atype, params, coupling)
+    syms = {s.name: s for s in f.free_symbols} if isinstance(f, sp.Basic) else {}
+    names = ["theta", "dtheta", "theta_hip", "dtheta_hip"] + [
+        f"dtheta_nbr{m}" for m in range(atype.n_knee_neighbours)]
+    out = []
+    for nm in names:
+        s = syms.get(nm)
+        out.append(0.0 if s is None else float(sp.diff(f, s).subs(at)))
+    return out
+
+
+def linearization(n_agents, params=STANCE, coupling=1.0, graph=None):
+    """Analytic A and B of the chain at its equilibrium (SymPy derivatives of the drift).
+
+    Differentiated once per agent type (:class:`AgentType`) and placed by the graph, so this
+    stays cheap for N = 1000. N = 3 gives the paper's blocks (A11 = [[0,1],[−1,0.1]],
+    A22 = A33 = [[0,1],[−4,0.11]], A23 = A32 = [[0,0],[0,−0.1]], A21 = A31 = 0: the hip term
+    0.057 θ1 θ̇1 is purely quadratic); a knee with two knee neighbours has
+    A_kk = [[0,1],[−4,0.21]].
+
+    Examples
+    --------
+    >>> np.array_equal(linearization(3).A, wr.linearization().A)
+    True
+    """
+    setup = ChainSetup(n_agents, params=params, coupling=coupling)
+    g = coupling_graph(n_agents, params, coupling) if graph is None else graph
+    types = agent_types(setup, g)
+    cache = {}
+    A = np.zeros((2 * n_agents, 2 * n_agents))
+    for i, t in enumerate(types):
+        if t not in cache:
+            cache[t] = _type_derivatives(t, params, coupling)
+        d = cache[t]
+        r = 2 * i + 1
+        A[2 * i, 2 * i + 1] = 1.0
+        A[r, 2 * i], A[r, 2 * i + 1] = d[0], d[1]
+        others = [j for j in g.upstream[i] if j != i]
+        if t.reads_hip:
+            A[r, 0], A[r, 1] = d[2], d[3]
+            others = others[1:]
+        for m, j in enumerate(others):
+            A[r, 2 * j + 1] = d[4 + m]
+    B = np.zeros((2 * n_agents, n_agents))
+    B[1::2, :] = np.eye(n_agents)
+    A.setflags(write=False)
+    B.setflags(write=False)
+    return Linearization(A, B)
+
+
+def gains(setup):
+    """K_i stacked, shape (N, 1, 2): K_hip for agent 0, K_knee for the knees (u = −Kz)."""
+    s = _setup(setup)
+    K = np.tile(np.asarray(s.K_knee, dtype=float), (s.n_agents, 1))
+    K[0] = s.K_hip
+    return K.reshape(s.n_agents, 1, 2)
+
+
+def chain_spec(setup, lyapunov="paper", graph=None):
+    """:class:`ntgpy.theory.CoupledLinearSpec` of the whole chain (N agents)."""
+    s = _setup(setup)
+    lin = linearization(s.n_agents, s.params, s.coupling, graph)
+    return theory.CoupledLinearSpec(A=lin.A, B=lin.B_blocks, K=gains(s), Q=np.diag(s.Q_diag),
+                                    R=[[s.R]], n_agents=s.n_agents, lyapunov=lyapunov)
+
+
+def _type_drift(atype, params, coupling):
+    """Symbolic drift of one agent type: (f, own (θ, θ̇), equilibrium substitution)."""
+    th, w = sp.symbols("theta dtheta", real=True)
+    if atype.kind == "hip":
+        return _hip_drift(th, w), (th, w), {th: 0.0, w: 0.0}
+    te, p = knee_parameters(1 if atype.kind == "odd" else 2, params)
+    th1, w1 = sp.symbols("theta_hip dtheta_hip", real=True)
+    wn = sp.symbols(f"dtheta_nbr0:{atype.n_knee_neighbours}", real=True)
+    f = _knee_drift(th, w, te, p, th1 if atype.reads_hip else None, w1, list(wn),
+                    wr._coupling(coupling))
+    at = {th: te, w: 0.0, th1: 0.0, w1: 0.0}
+    at.update({s: 0.0 for s in wn})
+    return f, (th, w), at
+
+
+def _type_linear_block(atype, params, coupling):
+    """A_ii of one agent type (2x2): ∂(θ̇_i, f_i)/∂z_i at the equilibrium."""
+    d = _type_derivatives(atype, params, coupling)
+    return np.array([[0.0, 1.0], [d[0], d[1]]])
+
+
+@dataclass(frozen=True, eq=False)
+class ChainData:
+    """Per-agent numbers of the problems: K_i, Q, R, P_i and the radius of Ω_i(ε/2)."""
+
+    K: np.ndarray          # (N, 2), applied as u_i = −K_i z_i
+    Q: np.ndarray          # (2, 2)
+    R: float
+    P: np.ndarray          # (N, 2, 2), the paper's Lyapunov equation
+    terminal_radius: float  # ε / (2 √N_a), eq. (8)
+    u_max: float
+    epsilon: float
+
+
+def _type_P(atype, setup, lyapunov="paper"):
+    """P_i of one agent type from :func:`ntgpy.theory.lyapunov_matrices` (a 1-agent spec).
+
+    P_i depends on A_di = A_ii − B_i K_i, Q_i, R_i only, so a one-agent spec with the agent's
+    own block gives the same matrix as the whole chain's spec.
+    """
+    s = setup
+    K = np.asarray(s.K_hip if atype.kind == "hip" else s.K_knee, dtype=float).reshape(1, 1, 2)
+    A = _type_linear_block(atype, s.params, s.coupling)
+    spec = theory.CoupledLinearSpec(A=A, B=[[0.0], [1.0]], K=K, Q=np.diag(s.Q_diag), R=[[s.R]],
+                                    n_agents=1, lyapunov=lyapunov)
+    return theory.lyapunov_matrices(spec)[0], A
+
+
+def chain_data(setup, lyapunov="paper"):
+    """:class:`ChainData` of a chain (P_i computed once per agent type)."""
+    s = _setup(setup)
+    types = agent_types(s)
+    cache = {}
+    P = np.empty((s.n_agents, 2, 2))
+    for i, t in enumerate(types):
+        if t not in cache:
+            cache[t] = _type_P(t, s, lyapunov)[0]
+        P[i] = cache[t]
+    return ChainData(K=gains(s)[:, 0, :], Q=np.diag(s.Q_diag), R=float(s.R), P=P,
+                     terminal_radius=theory.terminal_radius(s.epsilon, s.n_agents),
+                     u_max=float(s.u_max), epsilon=float(s.epsilon))
+
+
+def assumption_checks(setup, lyapunov="paper", dense_eig_max_n=300):
+    """Assumptions 2 and 3 for the chain, as plain numbers (for reports).
+
+    Parameters
+    ----------
+    setup : ChainSetup
+    lyapunov : {"paper", "transposed"}
+    dense_eig_max_n : int
+        Largest N for which the eigenvalues of A_c (2N x 2N, nonsymmetric) are computed
+        densely (``theory.assumption2``: ~4 s at N = 300, ~70 s at N = 1000 on one core).
+        Beyond, A_c's stability is certified by the Lyapunov bound below only.
+
+    Returns
+    -------
+    dict
+        ``assumption2``: largest real part of the eigenvalues of every A_di (per agent type)
+        and of A_c (dense, or None beyond ``dense_eig_max_n``), and whether all are negative;
+        ``Ac_lyapunov_bound``: λ_max(P^{-1/2}(P A_c + A_c^T P)P^{-1/2})/2, an upper bound on
+        the real parts of A_c's eigenvalues (negative: A_c Hurwitz; Assumption 3 implies it,
+        since P A_c + A_c^T P = −Q̂ + P A_o + A_o^T P); ``assumption3``:
+        λ_max(P A_o + A_o^T P − W/2) with W = Q̂ (as stated) and W = Q (as Section V prints);
+        ``terminal_radius``: ε/(2√N_a) (shrinks with N).
+    """
+    s = _setup(setup)
+    g = coupling_graph(s.n_agents, s.params, s.coupling)
+    spec = chain_spec(s, lyapunov, g)
+    A_d, A_o, A_c = theory.closed_loop_matrices(spec.A, spec.B, spec.K, spec.feedback_sign)
+    per_type = {}
+    max_ad = []
+    for i, t in enumerate(agent_types(s, g)):
+        key = f"{t.kind}/hip={int(t.reads_hip)}/nbrs={t.n_knee_neighbours}"
+        if key not in per_type:
+            P, A_ii = _type_P(t, s, lyapunov)
+            Adi = A_d[2 * i:2 * i + 2, 2 * i:2 * i + 2]
+            per_type[key] = {"count": 0, "first_agent": i, "A_ii": A_ii.tolist(),
+                             "eig_Ad": [complex(v) for v in np.linalg.eigvals(Adi)],
+                             "max_real_eig_Ad": float(np.max(np.linalg.eigvals(Adi).real)),
+                             "P": P.tolist()}
+            max_ad.append(per_type[key]["max_real_eig_Ad"])
+        per_type[key]["count"] += 1
+    for v in per_type.values():
+        v["eig_Ad"] = [[z.real, z.imag] for z in v["eig_Ad"]]
+    if s.n_agents <= dense_eig_max_n:
+        a2 = theory.assumption2(spec.A, spec.B, spec.K, spec.feedback_sign)
+        max_ac = a2.max_real_Ac
+    else:
+        max_ac = None
+    Pb = theory.lyapunov_matrices(spec)
+    L = theory.block_diag(Pb) @ A_c
+    L = L + L.T
+    Pih = theory.block_diag(np.array([_inv_sqrt(M) for M in Pb]))
+    bound = 0.5 * float(np.linalg.eigvalsh(Pih @ L @ Pih)[-1])
+    a3 = {w: theory.assumption3(spec, weight=w) for w in ("Qhat", "Q")}
+    max_ad = float(max(max_ad))
+    holds2 = max_ad < 0 and (max_ac < 0 if max_ac is not None else bound < 0)
+    return {
+        "n_agents": s.n_agents,
+        "lyapunov": lyapunov,
+        "assumption2": {"holds": bool(holds2), "max_real_eig_Ac": max_ac,
+                        "Ac_lyapunov_bound": bound, "max_real_eig_Ad": max_ad,
+                        "types": per_type},
+        "assumption3": {w: {"max_eig": r.max_eig, "holds": bool(r.holds)}
+                        for w, r in a3.items()},
+        "terminal_radius": theory.terminal_radius(s.epsilon, s.n_agents),
+    }
+
+
+def _inv_sqrt(M):
+    w, V = np.linalg.eigh(M)
+    return (V / np.sqrt(w)) @ V.T
+
+# ---------------------------------------------------------------------------------------------
+# centralized problem (Section V's, for N oscillators: 27 N variables)
+# ---------------------------------------------------------------------------------------------
+def _quad(z, M):
+    """z^T M z for a 2-vector of expressions (as walking_robot_ocp)."""
+    return M[0, 0] * z[0]**2 + 2 * M[0, 1] * z[0] * z[1] + M[1, 1] * z[1]**2
+
+
+def centralized_system(setup):
+    """The N oscillators as one flat system: outputs θ_0..θ_{N−1}, states z, inputs u.
+
+    u_i = θ̈_i − f_i(θ, θ̇) by flatness (Section V), z agent-major.
+    """
+    s = _setup(setup)
+    n = s.n_agents
+    xe = equilibrium(n, s.params)
+
+    def states(y, p):
+        return [y[i][0] - xe[2 * i] if d == 0 else y[i][1] for i in range(n) for d in (0, 1)]
+
+    def inputs(y, p):
+        f = drift([y[i][0] for i in range(n)], [y[i][1] for i in range(n)], s.params,
+                  s.coupling)
+        return [y[i][2] - f[i] for i in range(n)]
+
+    return FlatSystem(states=states, inputs=inputs, nderivs=2, noutputs=n,
+                      name=f"oscillator chain N={n} (centralized)",
+                      state_names=tuple(f"{v}{i}" for i in range(n) for v in ("z", "dtheta")),
+                      input_names=tuple(f"u{i}" for i in range(n)),
+                      output_names=tuple(f"theta{i}" for i in range(n)))
+
+
+def centralized_problem(setup, collocation=PAPER_COLLOCATION, data=None):
+    """Minimise Σ_i J_i over the 27 N coefficients (Section V's centralized problem).
+
+    Constraints as :func:`ntgpy.models.walking_robot_ocp.centralized_problem`: ``"x0"``
+    (initial state, bounds set per update), ``"u"`` (|u_i| ≤ u_max at every timept) and
+    ``"terminal"`` (‖z_i(T)‖²_{P_i} ≤ (ε/(2√N_a))², Ω_i(ε/2), eq. (8)). With N = 3 this is the
+    paper's 81-variable problem.
+    """
+    s = _setup(setup)
+    d = chain_data(s) if data is None else data
+    n = s.n_agents
+    sys_ = centralized_system(s)
+    Q, R, P = d.Q, d.R, d.P
+    r2 = d.terminal_radius**2
+
+    def stage(x, u, p):
+        return sum(_quad(x[2 * i:2 * i + 2], Q) + R * u[i]**2 for i in range(n))
+
+    def terminal(x, u, p):
+        return sum(_quad(x[2 * i:2 * i + 2], P[i]) for i in range(n))
+
+    return OptimalControlProblem(
+        sys_, collocation.basis(), collocation.timepts(),
+        integral_cost=stage, terminal_cost=terminal,
+        initial=[Constraint.equality(lambda x, u, p: list(x), np.zeros(2 * n), name="x0")],
+        trajectory=[Constraint(lambda x, u, p: list(u), -d.u_max, d.u_max, name="u")],
+        final=[Constraint(lambda x, u, p: [_quad(x[2 * i:2 * i + 2], P[i]) for i in range(n)],
+                          -np.inf, r2, name="terminal")])
+
+
+class _TerminalController:
+    """u_i = −K_i z_i for all agents (Assumption 2, u = −Kz), vectorised over columns."""
+
+    def __init__(self, K):
+        self.K = np.asarray(K, dtype=float).reshape(-1, 2)
+
+    def __call__(self, z):
+        z = np.asarray(z, dtype=float)
+        return -np.einsum("ij,ij...->i...", self.K, z.reshape((-1, 2) + z.shape[1:]))
+
+
+def terminal_controller(setup):
+    """The decoupled terminal controllers u_i = −K_i z_i of the chain."""
+    return _TerminalController(gains(setup)[:, 0, :])
+
+
+class _OutputMapAll:
+    def __init__(self, theta_e):
+        self.theta_e = np.asarray(theta_e, dtype=float)
+
+    def __call__(self, z):
+        z = np.asarray(z, dtype=float)
+        return z[0::2] + self.theta_e.reshape((-1,) + (1,) * (z.ndim - 1))
+
+
+def output_map(setup):
+    """Flat outputs θ_i from z (columns), for the warm start's tail."""
+    s = _setup(setup)
+    return _OutputMapAll(equilibrium(s.n_agents, s.params)[0::2])
+
+
+def stage_costs(z, u, data):
+    """Per-agent stage costs ‖z_i‖²_{Q_i} + R_i u_i², shape (N, T), from z (2N, T), u (N, T)."""
+    z = np.asarray(z, dtype=float)
+    z = z.reshape(-1, 2, z.shape[-1])
+    u = np.asarray(u, dtype=float).reshape(z.shape[0], -1)
+    return np.einsum("ijn,jk,ikn->in", z, data.Q, z) + data.R * u**2
+
+
+def initial_solve(setup, collocation=PAPER_COLLOCATION, problem=None, **solve_kw):
+    """The centralized solve at t_0 that initialises Algorithm 1 (Assumption 4)."""
+    from ntgpy.solvers import solve
+
+    s = _setup(setup)
+    ocp = centralized_problem(s, collocation) if problem is None else problem
+    z0 = s.z0()
+    res = solve(ocp, bounds={"x0": (z0, z0)}, **solve_kw)
+    if not res.success:
+        raise RuntimeError(f"the initial centralized solve (Assumption 4) failed for "
+                           f"N={s.n_agents}: {res.message}")
+    return res
+
+
+class SampledTrajectory(PredictedTrajectory):
+    """A trajectory of the whole chain on a sample grid, usable as Algorithm 1's ``initial``.
+
+    :func:`ntgpy.distributed.simulate_distributed` accepts a
+    :class:`ntgpy.rhc.PredictedTrajectory` and reads only ``t_start``, ``t_end``,
+    ``states(t)`` and ``inputs(t)``; this subclass provides them from samples (states by
+    cubic Hermite interpolation with the plant's derivative, inputs by cubic splines) instead
+    of from a centralized problem's spline coefficients, so no centralized problem (27 N
+    variables) has to be built. It does not call ``PredictedTrajectory.__init__``.
+    """
+
+    def __init__(self, t, z, zdot, u, t_start=0.0):
+        from scipy.interpolate import CubicHermiteSpline, make_interp_spline
+
+        self.t_start = float(t_start)
+        self.t0, self.t1 = 0.0, float(t[-1] - t[0])
+        self.problem = None
+        self.coefs = None
+        self.params = None
+        self._tau = np.asarray(t, dtype=float) - t[0]
+        self._S = CubicHermiteSpline(self._tau, z, zdot, axis=1)
+        self._U = make_interp_spline(self._tau, u, k=3, axis=1)
+
+    def _local(self, t):
+        return np.clip(np.atleast_1d(np.asarray(t, dtype=float)) - self.t_start, self.t0,
+                       self.t1)
+
+    def states(self, t):
+        return self._S(self._local(t))
+
+    def inputs(self, t):
+        return self._U(self._local(t))
+
+    def outputs(self, t):  # pragma: no cover - not used by the engine
+        raise NotImplementedError("a SampledTrajectory has states and inputs only")
+
+    def flag(self, t):  # pragma: no cover
+        raise NotImplementedError("a SampledTrajectory has states and inputs only")
+
+
+def closed_loop_initial(setup, collocation=PAPER_COLLOCATION, dt=0.01, rtol=1e-10, atol=1e-12):
+    """An initial trajectory for Algorithm 1 without a centralized solve (large N).
+
+    The true coupled dynamics (eq. (2)) from z(t_0) under the terminal controllers, saturated
+    to U: u_i = sat_{u_max}(−K_i z_i), over one horizon [0, T]. It is an exact solution of the
+    coupled system (to the integrator's tolerance) with admissible inputs, so each agent's
+    previous plan, assumed and feasible trajectories are consistent; unlike the optimal
+    centralized solution of Assumption 4 it need not reach the terminal sets Ω_i(ε/2): the
+    returned ``terminal_norms`` say how far it is (compare with ε/(2√N_a)).
+
+    Returns
+    -------
+    SampledTrajectory
+        with attributes ``terminal_norms`` (‖z_i(T)‖_{P_i}, (N,)), ``terminal_radius``,
+        ``max_abs_u``.
+    """
+    from scipy.integrate import solve_ivp
+
+    s = _setup(setup)
+    T = float(collocation.T)
+    plant = plant_z(s)
+    K = gains(s)[:, 0, :]
+    n = s.n_agents
+
+    def control(z):
+        z = np.asarray(z, dtype=float)
+        u = -np.einsum("ij,ij...->i...", K, z.reshape((n, 2) + z.shape[1:]))
+        return np.clip(u, -s.u_max, s.u_max)
+
+    t = np.linspace(0.0, T, int(round(T / dt)) + 1)
+    sol = solve_ivp(lambda tt, z: plant(tt, z, control(z)), (0.0, T), s.z0(), method="DOP853",
+                    t_eval=t, rtol=rtol, atol=atol)
+    if sol.status != 0:
+        raise RuntimeError(f"closed-loop initial trajectory failed: {sol.message}")
+    Z = sol.y
+    U = control(Z)
+    Zd = plant(0.0, Z, U)
+    traj = SampledTrajectory(t, Z, Zd, U)
+    d = chain_data(s)
+    zT = Z[:, -1].reshape(n, 2)
+    traj.terminal_norms = np.sqrt(np.einsum("ij,ijk,ik->i", zT, d.P, zT))
+    traj.terminal_radius = d.terminal_radius
+    traj.max_abs_u = float(np.max(np.abs(U)))
+    return traj
+
+
+def run_centralized(setup, n_updates=67, collocation=PAPER_COLLOCATION, problem=None,
+                    **kwargs):
+    """Centralized RHC of the chain (Fig. 2 for N = 3); ``kwargs`` go to
+    :func:`ntgpy.rhc.simulate_rhc`."""
+    from ntgpy.rhc import simulate_rhc
+
+    s = _setup(setup)
+    ocp = centralized_problem(s, collocation) if problem is None else problem
+    kwargs.setdefault("terminal_controller", terminal_controller(s))
+    kwargs.setdefault("output_map", output_map(s))
+    return simulate_rhc(ocp, plant_z(s), s.z0(), delta=s.delta, n_updates=n_updates, **kwargs)
+
+
+# ---------------------------------------------------------------------------------------------
+# distributed: one agent per oscillator, one Problem 1 per agent type
+# ---------------------------------------------------------------------------------------------
+def agent_system(atype, params=STANCE, coupling=1.0):
+    """Flat system of one agent type: output θ_i, states z_i, input u_i = θ̈_i − f_i.
+
+    Parameters (the upstream neighbours' states, eq. (3)): the hip's z_0 (if read), then the
+    knee neighbours' z_j in increasing index, 2 each; only the velocities θ̇_j enter.
+    """
+    if not isinstance(atype, AgentType):
+        raise TypeError(f"atype must be an AgentType, got {type(atype).__name__}")
+    if atype.kind == "hip":
+        te, p = 0.0, None
+    else:
+        te, p = knee_parameters(1 if atype.kind == "odd" else 2, params)
+    k = wr._coupling(coupling)
+    n_o = atype.n_others
+
+    def states(y, pr):
+        return [y[0][0] - te, y[0][1]]
+
+    def inputs(y, pr):
+        th, w, acc = y[0]
+        if atype.kind == "hip":
+            return [acc - _hip_drift(th, w)]
+        off = 2 if atype.reads_hip else 0
+        th1, w1 = (pr[0], pr[1]) if atype.reads_hip else (None, None)
+        wn = [pr[off + 2 * m + 1] for m in range(atype.n_knee_neighbours)]
+        return [acc - _knee_drift(th, w, te, p, th1, w1, wn, k)]
+
+    name = f"chain agent {atype.kind} (hip={int(atype.reads_hip)}, " \
+           f"nbrs={atype.n_knee_neighbours})"
+    return FlatSystem(states=states, inputs=inputs, nderivs=2, nparams=2 * n_o, name=name,
+                      state_names=("z", "dtheta"), input_names=("u",), output_names=("theta",))
+
+
+class _AgentDynamics:
+    """ż_i = f_i(z_i, z_{−i}, u_i) (eq. (1)) of one agent type, numpy, picklable.
+
+    Called by the feasible-trajectory integrator (RK4, ~2,400 calls per agent and update) with
+    1-D arrays, and on whole grids with (2, T) arrays: scalar-friendly arithmetic, no copies.
+    """
+
+    def __init__(self, atype, params, coupling):
+        self.atype = atype
+        self.hip = atype.kind == "hip"
+        if self.hip:
+            self.te, self.p = 0.0, None
+        else:
+            self.te, self.p = knee_parameters(1 if atype.kind == "odd" else 2, params)
+        self.k = float(coupling)
+        self.reads_hip = atype.reads_hip
+        self.nn = atype.n_knee_neighbours
+        self.off = 2 if atype.reads_hip else 0
+
+    def drift(self, z, zo):
+        """f_i from the agent's z_i and its upstream neighbours' stacked states."""
+        th = z[0] + self.te
+        if self.hip:
+            return _hip_drift(th, z[1])
+        th1, w1 = (zo[0], zo[1]) if self.reads_hip else (None, None)
+        wn = [zo[self.off + 2 * m + 1] for m in range(self.nn)]
+        return _knee_drift(th, z[1], self.te, self.p, th1, w1, wn, self.k)
+
+    def __call__(self, z, zo, u):
+        f = self.drift(z, zo)
+        out = np.empty((2,) + np.shape(z[1]))
+        out[0] = z[1]
+        out[1] = f + u[0]
+        return out
+
+
+class _AgentDynamicsSymbolic(_AgentDynamics):
+    """The same ż_i on SymPy symbols, for the compiled RK4 of eq. (6) (``ntgpy._rk4``)."""
+
+    def __call__(self, z, zo, u):
+        return [z[1], self.drift(z, zo) + u[0]]
+
+
+def agent_model(atype, setup, collocation=PAPER_COLLOCATION, lyapunov="paper"):
+    """:class:`ntgpy.distributed.AgentModel` of one agent type (no global index, shareable).
+
+    P_i from :func:`ntgpy.theory.lyapunov_matrices`, A_di = A_ii − B_i K_i, the terminal radius
+    ε/(2√N_a) of the chain (eq. (8)).
+    """
+    from ntgpy.distributed import AgentModel
+
+    s = _setup(setup)
+    P, A_ii = _type_P(atype, s, lyapunov)
+    K = np.asarray(s.K_hip if atype.kind == "hip" else s.K_knee, dtype=float).reshape(1, 2)
+    A_d = theory.closed_loop_matrices(A_ii, [[[0.0], [1.0]]], K.reshape(1, 1, 2))[0]
+    te = 0.0 if atype.kind == "hip" else knee_parameters(
+        1 if atype.kind == "odd" else 2, s.params)[0]
+    return AgentModel(
+        system=agent_system(atype, s.params, s.coupling),
+        dynamics=_AgentDynamics(atype, s.params, s.coupling),
+        dynamics_symbolic=_AgentDynamicsSymbolic(atype, s.params, s.coupling),
+        A_d=A_d, K=K, P=P, Q=np.diag(s.Q_diag), R=np.array([[s.R]]), u_max=s.u_max,
+        terminal_radius=theory.terminal_radius(s.epsilon, s.n_agents),
+        output_map=_OutputMap(te), basis=collocation.basis(),
+        timepts=collocation.timepts(), upstream=None)
+
+
+def coupled_agents(setup, collocation=PAPER_COLLOCATION):
+    """The chain as :class:`ntgpy.distributed.CoupledAgents`: agents of one type share one
+    :class:`ntgpy.distributed.AgentSpec` (equal args), hence one built Problem 1."""
+    from ntgpy.distributed import AgentSpec, CoupledAgents
+
+    s = _setup(setup)
+    g = coupling_graph(s.n_agents, s.params, s.coupling)
+    specs = {}
+    agents = []
+    for t in agent_types(s, g):
+        if t not in specs:
+            specs[t] = AgentSpec(agent_model, (t, s, collocation))
+        agents.append(specs[t])
+    return CoupledAgents(agents=tuple(agents), plant=plant_z(s), upstream=g.upstream)
+
+
+def run_distributed(setup, n_updates=67, collocation=PAPER_COLLOCATION, a=0.1, b=0.1,
+                    initial=None, **kwargs):
+    """Algorithm 1 on the chain (a = b = 0.1 as the paper ran); ``kwargs`` go to
+    :func:`ntgpy.distributed.simulate_distributed` (executor, solver, ...).
+
+    ``initial``: a centralized :class:`ntgpy.SolveResult` or a
+    :class:`ntgpy.rhc.PredictedTrajectory` (default: :func:`initial_solve`).
+    """
+    from ntgpy.distributed import simulate_distributed
+
+    s = _setup(setup)
+    init = initial_solve(s, collocation) if initial is None else initial
+    return simulate_distributed(coupled_agents(s, collocation), s.z0(), init, delta=s.delta,
+                                n_updates=n_updates, a=a, b=b, **kwargs)

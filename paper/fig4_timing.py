@@ -1,0 +1,205 @@
+"""Fig. 4 of Dunbar (CDC 2006): per-update solve time, centralized (top) and per agent (bottom).
+
+The paper timed, with MATLAB's ``cputime``, each receding horizon update of the centralized
+problem (81 variables, the run of Fig. 2) and of each agent's problem (27 variables, solved in
+parallel, the run of Fig. 3) with ``fmincon`` and finite-difference gradients, and reports the
+distributed problems solved 43–58 times faster, 50 times on average.
+
+This script repeats the measurement for two back ends of :func:`ntgpy.solve`:
+
+* ``slsqp-fd``: scipy's SLSQP with finite-difference gradients (the fmincon analogue:
+  ``solver="scipy", method="SLSQP", derivatives="finite-difference"``);
+* ``ipopt``: IPOPT with exact derivatives (ntgpy's default).
+
+Each solve is timed alone (process CPU time, as ``cputime``, and wall time; the numbers are the
+back end's ``solve_cpu_s``/``solve_wall_s``) with BLAS pinned to one thread (threadpoolctl and
+``OPENBLAS_NUM_THREADS=1``). The distributed run starts from the same back end's centralized
+solve at t_0 (Assumption 4), which is also update 0 of its centralized run.
+
+The ratio of update k is the centralized solve time divided by the agents' time "in parallel",
+i.e. the slowest agent of that update (``ratio``); ``ratio_mean_agent`` divides by the mean
+agent instead. Updates k = 1..K−1 (k = 0 is the centralized initial solve in both runs).
+
+SLSQP with finite differences takes seconds per centralized solve, so by default it runs on
+the first ``--slsqp-updates`` (10) updates of the closed loop only; ``--full`` runs the whole
+67-update closed loop for both back ends (several minutes). The JSON says which.
+
+Writes ``figures/fig4.png`` and ``figures/fig4.json``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # before numpy loads BLAS (threadpoolctl pins it again)
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+from _common import figure_path, write_json  # noqa: E402
+from fig2_centralized import N_UPDATES  # noqa: E402
+
+import ntgpy  # noqa: E402
+from ntgpy.models import walking_robot_ocp as wo  # noqa: E402
+
+PAPER_RATIO = {"min": 43.0, "mean": 50.0, "max": 58.0}
+BACKENDS = ("slsqp-fd", "ipopt")
+
+
+def _slsqp_fd_centralized(problem, initial_guess=None, **kw):
+    """:func:`ntgpy.solve` as scipy SLSQP with finite differences (simulate_rhc's solver)."""
+    return ntgpy.solve(problem, initial_guess, solver="scipy", method="SLSQP",
+                       derivatives="finite-difference", **kw)
+
+
+def _slsqp_fd_agent(problem, initial_guess=None, agent=None, t=None, **kw):
+    """The same for simulate_distributed's ``solve_fn`` (which adds ``agent`` and ``t``)."""
+    return ntgpy.solve(problem, initial_guess, derivatives="finite-difference", **kw)
+
+
+def run_backend(name, n_updates):
+    """Centralized (Fig. 2) and distributed (Fig. 3) closed loops with one back end."""
+    if name == "ipopt":
+        cen_kw, dis_kw = {}, {}
+    else:
+        cen_kw = {"solver": _slsqp_fd_centralized}
+        dis_kw = {"solver": "scipy", "method": "SLSQP", "solve_fn": _slsqp_fd_agent}
+    w0 = time.perf_counter()
+    cen = wo.run_centralized(n_updates=n_updates, progress=False, **cen_kw)
+    w1 = time.perf_counter()
+    init = cen.predictions[0]  # update 0 = the centralized solve at t_0 (Assumption 4)
+    if not cen.updates[0].success:
+        raise RuntimeError(f"{name}: the centralized solve at t_0 failed")
+    dis = wo.run_distributed(n_updates=n_updates, initial=init, progress=False, **dis_kw)
+    w2 = time.perf_counter()
+    return cen, dis, (w1 - w0, w2 - w1)
+
+
+def _stats(x):
+    x = np.asarray(x, dtype=float)
+    return {"min": float(np.min(x)), "mean": float(np.mean(x)), "median": float(np.median(x)),
+            "max": float(np.max(x))}
+
+
+def summarize(name, cen, dis, run_wall, n_updates, prefix):
+    c_cpu = np.array([u.solve_cpu_s for u in cen.updates])
+    c_wall = np.array([u.solve_wall_s for u in cen.updates])
+    a_cpu = np.array([[r.solve_cpu_s for r in up] for up in dis.updates])    # (K-1, 3)
+    a_wall = np.array([[r.solve_wall_s for r in up] for up in dis.updates])
+    k = np.arange(1, 1 + a_cpu.shape[0])
+    out = {
+        "solver": "scipy SLSQP, finite-difference gradients" if name == "slsqp-fd"
+        else "IPOPT (cyipopt), exact gradient/Jacobian/Hessian",
+        "n_updates": n_updates,
+        "closed_loop": "prefix" if prefix else "full",
+        "update_times": [float(u.t) for u in cen.updates],
+        "centralized": {"n_variables": int(cen.updates[0].coefs.size),
+                        "cpu_s": c_cpu, "wall_s": c_wall,
+                        "iterations": [u.iterations for u in cen.updates],
+                        "success": [u.success for u in cen.updates],
+                        # statistics over the warm-started updates k >= 1 (k = 0 starts from 0)
+                        "cpu_s_stats": _stats(c_cpu[1:]), "wall_s_stats": _stats(c_wall[1:])},
+        "agents": {"n_variables": int(wo.PAPER_COLLOCATION.basis().ncoef),
+                   "update_index": k, "cpu_s": a_cpu, "wall_s": a_wall,
+                   "iterations": [[r.iterations for r in up] for up in dis.updates],
+                   "success": [[r.success for r in up] for up in dis.updates],
+                   "n_fallbacks": dis.n_fallbacks,
+                   "cpu_s_stats": _stats(a_cpu), "wall_s_stats": _stats(a_wall)},
+        "run_wall_s": {"centralized": run_wall[0], "distributed": run_wall[1]},
+    }
+    for clock, C, A in (("cpu", c_cpu, a_cpu), ("wall", c_wall, a_wall)):
+        r = C[k] / A.max(axis=1)
+        rm = C[k] / A.mean(axis=1)
+        out[f"ratio_{clock}"] = dict(_stats(r), per_update=r)
+        out[f"ratio_mean_agent_{clock}"] = dict(_stats(rm), per_update=rm)
+    return out
+
+
+def plot(data, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(BACKENDS), figsize=(12, 6.5), sharex="col",
+                             constrained_layout=True)
+    for col, name in enumerate(BACKENDS):
+        d = data["backends"][name]
+        t = np.asarray(d["update_times"])
+        ax = axes[0, col]
+        ax.plot(t, d["centralized"]["cpu_s"], "k.-", label="CPU time")
+        ax.plot(t, d["centralized"]["wall_s"], color="0.6", ls="--", lw=0.8, label="wall")
+        ax.set(ylabel="centralized solve (s)", title=f"{name}: centralized problem "
+               f"({d['centralized']['n_variables']} variables)")
+        ax.legend(fontsize=8)
+        ax = axes[1, col]
+        ka = np.asarray(d["agents"]["update_index"])
+        cpu = np.asarray(d["agents"]["cpu_s"])
+        for i in range(cpu.shape[1]):
+            ax.plot(t[ka], cpu[:, i], ".-", color=f"C{i}", label=f"agent {i + 1} (CPU)")
+        r = d["ratio_cpu"]
+        ax.set(xlabel="update time t_k (s)", ylabel="agent solve (s)",
+               title=f"each agent ({d['agents']['n_variables']} variables), in parallel\n"
+                     f"centralized / slowest agent (CPU): {r['min']:.1f}–{r['max']:.1f}×, "
+                     f"mean {r['mean']:.1f}× (paper: 43–58×, mean 50×)")
+        ax.set_title(ax.get_title(), fontsize=9)
+        ax.legend(fontsize=8)
+        for a in axes[:, col]:
+            a.set_ylim(bottom=0)
+        if d["closed_loop"] == "prefix":
+            axes[0, col].text(0.99, 0.95, f"first {d['n_updates']} updates", ha="right",
+                              va="top", transform=axes[0, col].transAxes, fontsize=8)
+    fig.suptitle("Fig. 4: computation time per receding horizon update (BLAS on one thread)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--full", action="store_true",
+                    help=f"run SLSQP-FD over the whole closed loop ({N_UPDATES} updates)")
+    ap.add_argument("--slsqp-updates", type=int, default=10,
+                    help="updates of the SLSQP-FD prefix (default 10)")
+    args = ap.parse_args(argv)
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    t_start = time.perf_counter()
+    n_slsqp = N_UPDATES if args.full else max(2, min(args.slsqp_updates, N_UPDATES))
+    data = {"paper": {"ratio": PAPER_RATIO, "clock": "MATLAB cputime", "solver":
+                      "fmincon, finite differences", "n_variables": [81, 27]},
+            "definition": "ratio = centralized solve time / slowest agent's solve time at the "
+                          "same update (agents solve in parallel); updates k >= 1",
+            "machine": {"platform": platform.platform(), "cores": os.cpu_count(),
+                        "python": platform.python_version(), "loadavg_start": os.getloadavg()},
+            "backends": {}}
+    with threadpool_limits(limits=1):
+        for name in BACKENDS:
+            n = N_UPDATES if name == "ipopt" else n_slsqp
+            cen, dis, wall = run_backend(name, n)
+            data["backends"][name] = summarize(name, cen, dis, wall, n, n < N_UPDATES)
+        data["blas"] = [{k: v for k, v in lib.items() if k in ("internal_api", "num_threads",
+                                                                 "version")}
+                        for lib in threadpool_info()]
+    data["machine"]["loadavg_end"] = os.getloadavg()
+    data["script_wall_s"] = time.perf_counter() - t_start
+    write_json("fig4", data)
+    plot(data, figure_path("fig4"))
+    for name in BACKENDS:
+        d = data["backends"][name]
+        rc, rw = d["ratio_cpu"], d["ratio_wall"]
+        print(f"fig4 {name} ({d['closed_loop']}, {d['n_updates']} updates): centralized "
+              f"median {d['centralized']['cpu_s_stats']['median'] * 1e3:.1f} ms CPU, agent "
+              f"median {d['agents']['cpu_s_stats']['median'] * 1e3:.1f} ms CPU; ratio CPU "
+              f"{rc['min']:.1f}–{rc['max']:.1f}× (mean {rc['mean']:.1f}×), wall "
+              f"{rw['min']:.1f}–{rw['max']:.1f}× (mean {rw['mean']:.1f}×); paper 43–58× (50×);"
+              f" {d['agents']['n_fallbacks']} fallbacks")
+    print(f"fig4: {data['script_wall_s']:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

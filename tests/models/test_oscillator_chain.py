@@ -1,0 +1,217 @@
+"""Tests of ntgpy.models.oscillator_chain (the paper's oscillators as a chain of N agents)."""
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from ntgpy import theory
+from ntgpy.models import oscillator_chain as oc
+from ntgpy.models import walking_robot as wr
+from ntgpy.models import walking_robot_ocp as wo
+
+
+def random_states(n, k, seed=0):
+    return np.random.default_rng(seed).uniform(-1.0, 1.0, (2 * n, k))
+
+
+# --------------------------------------------------------------------------- #
+# N = 3 is exactly the paper's model
+# --------------------------------------------------------------------------- #
+@pytest.mark.parametrize("params, coupling", [(wr.STANCE, 1.0), (wr.SWING, 0.7),
+                                              (wr.STANCE, 0.0)])
+def test_n3_drift_and_rhs_equal_the_paper_model(params, coupling):
+    x = random_states(3, 200)
+    u = np.random.default_rng(1).uniform(-1, 1, (3, 200))
+    f_chain = oc.drift(x[0::2], x[1::2], params, coupling)
+    f_paper = wr.drift(x[0::2], x[1::2], params, coupling)
+    for a, b in zip(f_chain, f_paper):
+        # same operations in the same order: bitwise equal (tolerance 0)
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(oc.rhs(0.0, x, u, params, coupling),
+                                  wr.rhs(0.0, x, u, params, coupling))
+    # the vectorised plant in error coordinates, column by column and at once
+    setup = oc.ChainSetup(3, params=params, coupling=coupling)
+    z = wr.to_z(x, params)
+    np.testing.assert_array_equal(oc.plant_z(setup)(0.0, z, u),
+                                  wo.plant_z(params, coupling)(0.0, z, u))
+    np.testing.assert_array_equal(oc.plant_z(setup)(0.0, z[:, 7], u[:, 7]),
+                                  wo.plant_z(params, coupling)(0.0, z[:, 7], u[:, 7]))
+
+
+def test_n3_drift_on_symbols_equals_the_paper():
+    th, w = sp.symbols("a0:3"), sp.symbols("b0:3")
+    for a, b in zip(oc.drift(th, w), wr.drift(th, w)):
+        assert sp.expand(a - b) == 0
+
+
+@pytest.mark.parametrize("coupling", [1.0, 0.3, 0.0])
+def test_n3_graph_and_linearisation_equal_the_paper(coupling):
+    assert oc.coupling_graph(3, wr.STANCE, coupling) == wr.coupling_graph(wr.STANCE, coupling)
+    lin, ref = oc.linearization(3, wr.STANCE, coupling), wr.linearization(wr.STANCE, coupling)
+    np.testing.assert_array_equal(lin.A, ref.A)
+    np.testing.assert_array_equal(lin.B, ref.B)
+    np.testing.assert_array_equal(lin.B_blocks, ref.B_blocks)
+
+
+def test_n3_data_equal_the_paper():
+    d, ref = oc.chain_data(oc.PAPER_CHAIN), wo.paper_data()
+    np.testing.assert_array_equal(d.K, ref.K)
+    np.testing.assert_array_equal(d.Q, ref.Q)
+    assert d.R == ref.R and d.u_max == ref.u_max
+    # P_i from a one-agent spec per type vs the paper's 3-agent spec: same Lyapunov solve
+    np.testing.assert_allclose(d.P, ref.P, rtol=1e-14, atol=0)
+    assert d.terminal_radius == ref.terminal_radius
+    np.testing.assert_array_equal(oc.PAPER_CHAIN.x0(), wr.PAPER.x0())
+    np.testing.assert_array_equal(oc.equilibrium(3), wr.equilibrium())
+
+
+def test_n3_assumption_checks_reproduce_the_paper_numbers():
+    c = oc.assumption_checks(oc.PAPER_CHAIN)
+    a2 = theory.assumption2(*[getattr(wr.paper_spec(), k) for k in ("A", "B", "K")])
+    assert c["assumption2"]["holds"]
+    assert c["assumption2"]["max_real_eig_Ac"] == pytest.approx(a2.max_real_Ac, abs=1e-12)
+    assert c["assumption2"]["Ac_lyapunov_bound"] < 0
+    # NOTES.md: −14.93 with the paper's P (Q̂/2), −14.16 with Q/2
+    assert c["assumption3"]["Qhat"]["max_eig"] == pytest.approx(-14.93, abs=5e-3)
+    assert c["assumption3"]["Q"]["max_eig"] == pytest.approx(-14.16, abs=5e-3)
+    assert c["terminal_radius"] == pytest.approx(0.05774, abs=1e-5)
+
+
+def test_n3_centralized_problem_is_the_papers():
+    """Same NLP: objective and constraints at random coefficients agree (1e-12 relative:
+    the same expressions, printed in possibly different order by SymPy)."""
+    ours, ref = oc.centralized_problem(oc.PAPER_CHAIN), wo.centralized_problem()
+    assert ours.nvars == ref.nvars == 81 and ours.ncons == ref.ncons
+    assert ours.constraint_names == ref.constraint_names
+    z0 = oc.PAPER_CHAIN.z0()
+    a, b = ours.nlp(bounds={"x0": (z0, z0)}), ref.nlp(bounds={"x0": (z0, z0)})
+    np.testing.assert_array_equal(a.cl, b.cl)
+    np.testing.assert_array_equal(a.cu, b.cu)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        c = 0.3 * rng.normal(size=81)
+        assert a.objective(c) == pytest.approx(b.objective(c), rel=1e-12)
+        np.testing.assert_allclose(a.constraints(c), b.constraints(c), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a.gradient(c), b.gradient(c), rtol=1e-12, atol=1e-10)
+
+
+# --------------------------------------------------------------------------- #
+# N = 6: graph, types, linearisation
+# --------------------------------------------------------------------------- #
+def test_graph_n6():
+    g = oc.coupling_graph(6)
+    assert g.upstream == ((0,), (0, 1, 2), (0, 1, 2, 3), (0, 2, 3, 4), (0, 3, 4, 5),
+                          (0, 4, 5))
+    assert g.downstream == ((0, 1, 2, 3, 4, 5), (1, 2), (1, 2, 3), (2, 3, 4), (3, 4, 5),
+                            (4, 5))
+    # κ = 0: no coupling at all
+    assert oc.coupling_graph(6, coupling=0.0).upstream == tuple((i,) for i in range(6))
+    kinds = [(t.kind, t.reads_hip, t.n_knee_neighbours) for t in oc.agent_types(oc.ChainSetup(6))]
+    assert kinds == [("hip", False, 0), ("odd", True, 1), ("even", True, 2), ("odd", True, 2),
+                     ("even", True, 2), ("odd", True, 1)]
+
+
+def test_linearisation_n6_matches_sympy_jacobian_and_finite_differences():
+    n = 6
+    lin = oc.linearization(n)
+    # direct SymPy Jacobian of the whole drift (independent of the per-type shortcut)
+    th, w = sp.symbols(f"t0:{n}"), sp.symbols(f"w0:{n}")
+    f = oc.drift(th, w)
+    F = sp.Matrix([e for i in range(n) for e in (w[i], f[i])])
+    X = [s for i in range(n) for s in (th[i], w[i])]
+    xe = oc.equilibrium(n)
+    J = np.array(F.jacobian(X).subs(dict(zip(X, xe))).evalf(), dtype=float)
+    np.testing.assert_allclose(lin.A, J, rtol=0, atol=1e-13)
+    # central differences of the numpy plant (h = 1e-6: error ~1e-10 for these quadratics)
+    h = 1e-6
+    Jfd = np.column_stack([(oc.rhs(0, xe + h * e) - oc.rhs(0, xe - h * e)) / (2 * h)
+                           for e in np.eye(2 * n)])
+    np.testing.assert_allclose(lin.A, Jfd, rtol=0, atol=1e-8)
+    # the paper's blocks, and the middle knees' extra velocity coupling
+    np.testing.assert_array_equal(lin.block(0, 0), [[0, 1], [-1, 0.1]])
+    np.testing.assert_array_equal(lin.block(1, 1), [[0, 1], [-4, 0.11]])
+    np.testing.assert_allclose(lin.block(3, 3), [[0, 1], [-4, 0.21]], rtol=1e-15)
+    np.testing.assert_array_equal(lin.block(3, 2), [[0, 0], [0, -0.1]])
+    np.testing.assert_array_equal(lin.block(3, 0), np.zeros((2, 2)))  # quadratic hip term
+    np.testing.assert_array_equal(lin.B_blocks, np.tile([[0.0], [1.0]], (n, 1, 1)))
+
+
+def test_per_type_P_equals_the_whole_chain_spec():
+    s = oc.ChainSetup(6)
+    P_full = theory.lyapunov_matrices(oc.chain_spec(s))
+    np.testing.assert_allclose(oc.chain_data(s).P, P_full, rtol=1e-13, atol=0)
+    c = oc.assumption_checks(s)
+    assert c["assumption2"]["holds"] and c["assumption3"]["Qhat"]["holds"]
+    assert c["assumption3"]["Q"]["holds"]
+    assert sum(v["count"] for v in c["assumption2"]["types"].values()) == 6
+
+
+def test_terminal_radius_shrinks_with_n():
+    for n in (3, 10, 1000):
+        assert oc.chain_data(oc.ChainSetup(n)).terminal_radius == pytest.approx(
+            0.2 / (2 * np.sqrt(n)), rel=1e-15)
+
+
+def test_agent_dynamics_match_the_plant_rows():
+    n = 6
+    s = oc.ChainSetup(n)
+    ca = oc.coupled_agents(s)
+    z = random_states(n, 5, seed=4)
+    u = np.random.default_rng(5).uniform(-1, 1, (n, 5))
+    full = oc.plant_z(s)(0.0, z, u)
+    for i, m in enumerate(ca.models()):
+        others = [j for j in ca.upstream[i] if j != i]
+        zo = np.vstack([z[2 * j:2 * j + 2] for j in others]) if others else np.zeros((0, 5))
+        np.testing.assert_allclose(m.dynamics(z[2 * i:2 * i + 2], zo, u[i:i + 1]),
+                                   full[2 * i:2 * i + 2], rtol=1e-14, atol=1e-14)
+        # the symbolic twin (compiled RK4) is the same function
+        zs = sp.symbols("z0:2")
+        zos = sp.symbols(f"o0:{2 * len(others)}")
+        us = sp.symbols("u0:1")
+        fn = sp.lambdify(zs + zos + us, m.dynamics_symbolic(zs, zos, us), "numpy")
+        vals = fn(*z[2 * i:2 * i + 2], *zo, u[i])
+        np.testing.assert_allclose(np.array(vals, dtype=float), full[2 * i:2 * i + 2],
+                                   rtol=1e-13, atol=1e-13)
+
+
+def test_identical_agents_share_one_spec_and_problem():
+    s = oc.ChainSetup(40)
+    ca = oc.coupled_agents(s)
+    # hip, first knee (odd, 1 neighbour), middle odd, middle even, last knee 39 (odd, 1 nbr)
+    assert len(set(ca.agents)) == 4
+    models = ca.models()
+    assert len({id(m.problem) for m in models}) == 4
+    assert all(m.problem.nvars == 27 for m in models)
+    assert models[1] is models[39]
+    assert models[3] is models[5] is models[37]
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="n_agents must be an integer >= 2"):
+        oc.ChainSetup(1)
+    with pytest.raises(ValueError, match="coupling must be a finite real number"):
+        oc.ChainSetup(3, coupling=float("nan"))
+    with pytest.raises(TypeError, match="setup must be a ChainSetup"):
+        oc.chain_data(wr.PAPER)
+    with pytest.raises(ValueError, match="theta and dtheta must have the same length"):
+        oc.drift([0.0], [0.0])
+    with pytest.raises(ValueError, match="k must be a knee index"):
+        oc.knee_parameters(0)
+
+
+# --------------------------------------------------------------------------- #
+# a short distributed run
+# --------------------------------------------------------------------------- #
+def test_distributed_run_n5_completes():
+    s = oc.ChainSetup(5)
+    init = oc.closed_loop_initial(s)
+    # the saturated terminal-controller initial is admissible and (for N = 5) reaches Ω(ε/2)
+    assert init.max_abs_u <= s.u_max + 1e-12
+    assert np.all(init.terminal_norms <= init.terminal_radius)
+    res = oc.run_distributed(s, n_updates=2, initial=init)
+    assert res.states.shape[0] == 10 and np.all(np.isfinite(res.states))
+    assert len(res.updates) == 1 and len(res.updates[0]) == 5
+    assert res.n_fallbacks == 0
+    assert all(r.success for r in res.updates[0])
+    # state at t = 0 is the chain's initial condition
+    np.testing.assert_allclose(res.states[:, 0], s.z0(), rtol=0, atol=1e-12)
