@@ -382,6 +382,8 @@ class OptimalControlProblem:
         # Gradient
         self._A_grad = sp.csr_array((cat(gvals), (cat(gcols, np.intp), cat(gq, np.intp))),
                                     shape=(n, qj))
+        # gradient and Jacobian values in one product (IPOPT asks for both at each iterate)
+        self._A_gj = sp.csr_array(sp.vstack([self._A_grad, self._A_jac]))
         # Hessian (lower triangle)
         hr, hc, hq, hv = cat(hr, np.intp), cat(hc, np.intp), cat(hq, np.intp), cat(hv)
         key = hr * n + hc
@@ -593,6 +595,7 @@ class NLP:
         self._x_flag = None
         self._x_val = None
         self._x_der = None
+        self._x_gj = None
         self.nfev = 0
         self.ndev = 0
 
@@ -635,8 +638,14 @@ class NLP:
                 total += float(bufs[name][0][0] @ loc.w)
         return total
 
+    def _grad_jac(self, x):
+        if self._x_gj is None or not np.array_equal(x, self._x_gj):
+            self._gj = self.ocp._A_gj @ self._derivatives(x)[0]
+            self._x_gj = self._x_der
+        return self._gj
+
     def gradient(self, x):
-        return self.ocp._A_grad @ self._derivatives(x)[0]
+        return self._grad_jac(x)[: self.n]
 
     def constraints(self, x):
         bufs = self._values(x)
@@ -649,7 +658,7 @@ class NLP:
 
     def jacobian(self, x):
         """Nonzeros of the constraint Jacobian, in :meth:`jacobianstructure` order."""
-        return self.ocp._A_jac @ self._derivatives(x)[0]
+        return self._grad_jac(x)[self.n:]
 
     def hessianstructure(self):
         return self.ocp._hess_rows, self.ocp._hess_cols
