@@ -19,7 +19,9 @@ differences, ``cputime``). This script measures, with BLAS pinned to one thread
    budget); the median and max per-agent solve time; the wall time of one distributed update
    with the in-process executor, a 2-process ``ProcessPoolExecutor`` and a dask
    ``LocalCluster(n_workers=2, threads_per_worker=1)`` (``client.get_executor``); peak memory
-   (``resource`` max RSS of this process, the pool's workers and the dask workers).
+   (``resource`` max RSS of this process, the pool's workers and the dask workers). The pool
+   is forked at start-up (its workers run the code this process imported) and kept; the dask
+   cluster too; every worker builds the agent types before the timed update.
 
 All chain runs of Algorithm 1 start from the same kind of initial trajectory,
 :func:`ntgpy.models.oscillator_chain.closed_loop_initial` (the coupled plant under the
@@ -29,8 +31,16 @@ update (one Problem 1 per agent type), so update times exclude building.
 
 Writes ``bench/results.json``, ``bench/README_performance.md`` (the README's "Performance"
 section, generated, never hand-typed) and ``figures/scaling.png``; prints a table.
-``--quick``: N = 3, 10, 30, fewer repeats (about 3 minutes). ``--full``: no build budget for
-the centralized problem (N = 100 takes ~5 min to build, N = 300 far longer).
+
+Centralized problem: built and timed for increasing N while the last warm solve and the
+predicted next one (power law through the last two N) stay under 60 s and the predicted build
+time stays under ``--build-budget`` (240 s). Building, not solving, is the limit: with a warm
+compiled-code cache (``~/.cache/ntgpy/cgen``) N = 100 builds in ~100 s (200–300 s cold), N = 300
+is predicted at ~400 s. ``--full`` removes the build budget.
+
+Duration on this 2-core machine: ~9 min (quiet, warm cache) to ~15 min (loaded, cold cache);
+``--quick`` (N = 3, 10, 30, fewer repeats): ~2 min; ``--from-json``: seconds (regenerates the
+report from ``bench/results.json``). Peak memory ~10 GB at N = 1000 (see the JSON's maxrss).
 """
 
 from __future__ import annotations
@@ -699,6 +709,8 @@ def targets(results):
     p = results["paper"]
     add("centralized / slowest agent, SLSQP-FD, N=3 (CPU)", p["slsqp_fd"]["ratio_cpu"],
         ">= 10", p["slsqp_fd"]["ratio_cpu"] >= 10)
+    cb = p["callbacks_centralized"]["cpu_s"] * 1e3
+    add("NLP callbacks per IPOPT iteration, 81 variables (ms CPU)", cb, "< 0.3", cb < 0.3)
     cas = p.get("casadi", {})
     if "centralized" in cas:
         v = cas["centralized"]["ratio_wall_s"]
@@ -816,34 +828,35 @@ def write_readme(results, path):
         c = cas["centralized"]
         dev = max(x["identical_nlp"]["max_rel_objective_difference"]
                   for x in [c] + cas["agents"])
-        lines += ["", "ntgpy against CasADi + IPOPT on the identical NLP (same collocation "
-                  "matrices, timepts, weights, constraints, bounds, warm start and IPOPT "
-                  f"options; objectives agree to {dev:.1e} relative): "
-                  "ntgpy / CasADi solve time = "
-                  f"{c['ratio_wall_s']:.2f} (centralized, wall), "
-                  f"{cas['agent_ratio_wall_s']:.2f} (agents, median of 3, wall); CPU: "
-                  f"{c['ratio_cpu_s']:.2f} and {cas['agent_ratio_cpu_s']:.2f}."]
-        tc = c["ipopt_timing_statistics_cpu_s"]
-        ta = [a["ipopt_timing_statistics_cpu_s"] for a in cas["agents"]]
-        try:
-            def ms(t, k):
-                return 1e3 * t[k]
+        lines += ["", "### ntgpy against CasADi + IPOPT on the identical NLP", "",
+                  "Same collocation matrices, timepts, trapezoid weights, constraints, bounds, "
+                  f"warm start and IPOPT options (objectives agree to {dev:.1e} relative); the "
+                  "two tools solve in turn, so the ratio compares like with like. The last two "
+                  "columns are IPOPT's own timing statistics (one extra solve each, CPU): "
+                  "function evaluations (the NLP callbacks as IPOPT sees them) and the search "
+                  "direction (MUMPS linear algebra), ntgpy / CasADi.", ""]
+        rows = []
+        for lab, x in [("centralized (81 var.)", c)] + [
+                (f"agent {i + 1} (27 var.)", a) for i, a in enumerate(cas["agents"])]:
+            t = x.get("ipopt_timing_statistics_cpu_s", {})
 
-            tools = ("ntgpy", "casadi")
-            fe = [ms(tc[k], "function_evaluations") for k in tools]
-            sd = [ms(tc[k], "search_direction") for k in tools]
-            fa = [np.median([ms(t[k], "function_evaluations") for t in ta]) for k in tools]
-            sa = [np.median([ms(t[k], "search_direction") for t in ta]) for k in tools]
-            lines.append(
-                f"IPOPT's own timing statistics (CPU, one solve each) split the time: function "
-                f"evaluations (the NLP callbacks as IPOPT sees them) {fe[0]:.0f} ms (ntgpy) vs "
-                f"{fe[1]:.0f} ms (CasADi) for the centralized problem and {fa[0]:.0f} vs "
-                f"{fa[1]:.0f} ms per agent; the search direction (MUMPS linear algebra) "
-                f"{sd[0]:.0f} vs {sd[1]:.0f} ms and {sa[0]:.0f} vs {sa[1]:.0f} ms. The two "
-                f"use different Ipopt builds: cyipopt-wheels' Ipopt {m['ipopt']} and "
-                f"casadi's own Ipopt {m.get('casadi_ipopt') or '?'}, both with MUMPS.")
-        except (KeyError, TypeError):
-            pass
+            def part(key, t=t):
+                try:
+                    return (f"{1e3 * t['ntgpy'][key]:.0f} / {1e3 * t['casadi'][key]:.0f} ms")
+                except (KeyError, TypeError):
+                    return "—"
+
+            rows.append([lab, _f(x["ntgpy"]["wall_s"]["median"], 1e3),
+                         _f(x["casadi"]["wall_s"]["median"], 1e3),
+                         _f(x["ratio_wall_s"], 1, "{:.2f}"), _f(x["ratio_cpu_s"], 1, "{:.2f}"),
+                         f"{int(np.median(x['ntgpy']['iterations']))} / "
+                         f"{int(np.median(x['casadi']['iterations']))}",
+                         part("function_evaluations"), part("search_direction")])
+        lines += [markdown_table(["problem", "ntgpy (ms wall)", "CasADi (ms wall)",
+                                  "ntgpy / CasADi (wall)", "(CPU)", "iterations",
+                                  "function evaluations", "search direction"], rows), "",
+                  f"ntgpy runs cyipopt-wheels' Ipopt {m['ipopt']}; CasADi its own Ipopt "
+                  f"{m.get('casadi_ipopt') or '?'}; both with MUMPS."]
     lines += ["", "### Chain of N oscillators (`ntgpy.models.oscillator_chain`), IPOPT", "",
               markdown_table(HEAD, table_rows(results)), "",
               "Agent solves in-process, one at a time (wall); centralized: median of the "
@@ -922,6 +935,9 @@ def main(argv=None):
                     help="skip the centralized problem when its predicted build time exceeds "
                          "this (s; default 240)")
     ap.add_argument("--no-dask", action="store_true")
+    ap.add_argument("--from-json", action="store_true",
+                    help="measure nothing: regenerate the targets, bench/README_performance.md "
+                         "and figures/scaling.png from bench/results.json")
     ap.add_argument("--paper-only", action="store_true",
                     help="only the paper's problems (N = 3), no chain (for development)")
     args = ap.parse_args(argv)
@@ -941,6 +957,12 @@ def main(argv=None):
                             "build_budget_s": args.build_budget, "repeats": args.repeats,
                             "slsqp_repeats": args.slsqp_repeats, "ipopt_options": IPOPT_OPTIONS,
                             "solve_limit_s": SOLVE_LIMIT_S}}
+    if args.from_json:
+        results = json.loads((BENCH / "results.json").read_text())
+        results["targets"] = targets(results)
+        (BENCH / "results.json").write_text(json.dumps(_clean(results), indent=1) + "\n")
+        report(results)
+        return
     if args.paper_only:
         with threadpool_limits(limits=1):
             paper = bench_paper(args)
@@ -967,6 +989,11 @@ def main(argv=None):
     results["targets"] = targets(results)
     results["wall_s"] = time.perf_counter() - t_start
     (BENCH / "results.json").write_text(json.dumps(_clean(results), indent=1) + "\n")
+    report(results)
+
+
+def report(results):
+    """Plot, README section and the printed tables, from a results dict."""
     FIGURES.mkdir(parents=True, exist_ok=True)
     plot_scaling(results, FIGURES / "scaling.png")
     write_readme(results, BENCH / "README_performance.md")

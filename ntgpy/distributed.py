@@ -628,12 +628,14 @@ def _verify_graph(system, models, z0, rng_seed=0):
     for trial in range(2):
         z = np.asarray(z0, dtype=float) + 0.1 * rng.normal(size=offs[-1])
         f0 = np.asarray(system.plant(0.0, z, u), dtype=float)
+        owner = np.repeat(np.arange(N), ns)
+        reads = [set(up) for up in system.upstream]
         for j in range(N):
             dz = z.copy()
             dz[offs[j]:offs[j + 1]] += 0.05 * (1 + rng.random(ns[j]))
             df = np.asarray(system.plant(0.0, dz, u), dtype=float) - f0
-            for i in range(N):
-                if j not in system.upstream[i] and np.any(np.abs(df[offs[i]:offs[i + 1]]) > 1e-12):
+            for i in np.unique(owner[np.abs(df) > 1e-12]):
+                if j not in reads[i]:
                     raise ValueError(
                         f"agent {i}'s dynamics read the state of agent {j}, but the graph omits"
                         f" it (upstream[{i}] = {system.upstream[i]}); add {j} to upstream[{i}]")
@@ -734,14 +736,11 @@ def simulate_distributed(system, z0, initial, *, delta, n_updates, a=0.1, b=0.1,
     # update 0: the centralized prediction, split per agent (Assumption 4)
     Zc = pred0.states(t0 + tau)
     Uc = pred0.inputs(t0 + tau)
-    plans = []
-    for i, mdl in enumerate(models):
-        Zi = Zc[offs[i]:offs[i + 1]]
-        Ui = Uc[uoffs[i]:uoffs[i + 1]]
-        # ż from the true coupled dynamics along the centralized prediction (z^p(·; t_0) is a
-        # solution of the full system, Assumption 4)
-        F = np.array([system.plant(t0 + s, Zc[:, k], Uc[:, k]) for k, s in enumerate(tau)]).T
-        plans.append(Plan(t0, tau, Zi, F[offs[i]:offs[i + 1]], Ui))
+    # ż from the true coupled dynamics along the centralized prediction (z^p(·; t_0) is a
+    # solution of the full system, Assumption 4); evaluated once for all agents
+    F = np.array([system.plant(t0 + s, Zc[:, k], Uc[:, k]) for k, s in enumerate(tau)]).T
+    plans = [Plan(t0, tau, Zc[offs[i]:offs[i + 1]].copy(), F[offs[i]:offs[i + 1]].copy(),
+                  Uc[uoffs[i]:uoffs[i + 1]].copy()) for i in range(len(models))]
     opt = dict(integrator=integrator, delta=delta, a=a, b=b, solver=solver, method=method,
                solver_options=solver_options, time_budget=time_budget, solve_fn=solve_fn)
     T_out, X_out, U_out, records, tk_list = [], [], [], [], []

@@ -232,12 +232,13 @@ def drift(theta, dtheta, params=STANCE, coupling=1.0):
         raise ValueError(f"theta and dtheta must have the same length N >= 2, got {len(theta)} "
                          f"and {len(dtheta)}")
     k = wr._coupling(coupling)
-    hip = k != 0 if not isinstance(k, sp.Basic) else True
+    # κ = 0 (a number): no coupling terms at all, so the graph has no edges
+    coupled = True if isinstance(k, sp.Basic) else k != 0
     out = [_hip_drift(theta[0], dtheta[0])]
     for i in range(1, n):
         te, p = knee_parameters(i, params)
-        nb = _knee_neighbours(i, n) if hip else ()
-        out.append(_knee_drift(theta[i], dtheta[i], te, p, theta[0] if hip else None,
+        nb = _knee_neighbours(i, n) if coupled else ()
+        out.append(_knee_drift(theta[i], dtheta[i], te, p, theta[0] if coupled else None,
                                dtheta[0], [dtheta[j] for j in nb], k))
     return out
 
