@@ -271,8 +271,7 @@ def _solve_scipy(nlp, ocp, x0, method, options, derivatives):
             raise ValueError(f"scipy method {method!r} rejected options {options}: {exc}") from None
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     mult = np.zeros(nlp.m)
-    if method == "SLSQP" and getattr(res, "multipliers", None) is not None:
-        pass  # scipy does not return SLSQP's multipliers in all versions
+    # SLSQP: scipy does not return its multipliers in all versions; zeros are reported
     if method == "trust-constr" and hasattr(res, "v"):
         k = 0
         for c, rows in zip(cons, [lin_rows, ~lin_rows][: len(cons)] if lin_rows.any()

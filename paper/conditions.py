@@ -130,11 +130,8 @@ def derived_row(id_, quantity, computed, reading):
 
 
 def _ncoef_per_agent():
-    try:
-        from ntgpy.bspline import BSplineBasis
-    except ImportError:  # TODO: drop once ntgpy.bspline is always present
-        ninterv, order, mult = 8, 6, 3
-        return ninterv * (order - mult) + mult
+    from ntgpy.bspline import BSplineBasis
+
     return int(BSplineBasis(np.linspace(0.0, 6.0, 9), 5, 2).ncoef)
 
 
