@@ -83,27 +83,9 @@ def workload(n_points=N, switch=SWITCH):
 
 def model_loop(f, K, z0, tg, Og, Om, Ug, Um, head_m):
     """The RK4 loop of ``feasible_trajectory`` as it is, with the model's numpy dynamics."""
-    Z = np.empty((K.shape[1], tg.size))
-    z = z0.copy()
-    Z[:, 0] = z
-    h = np.diff(tg)
-    for j in range(tg.size - 1):
-        if head_m[j]:
-            k1 = f(z, Og[:, j], Ug[:, j])
-            k2 = f(z + 0.5 * h[j] * k1, Om[:, j], Um[:, j])
-            k3 = f(z + 0.5 * h[j] * k2, Om[:, j], Um[:, j])
-            k4 = f(z + h[j] * k3, Og[:, j + 1], Ug[:, j + 1])
-        else:
-            k1 = f(z, Og[:, j], -K @ z)
-            y2 = z + 0.5 * h[j] * k1
-            k2 = f(y2, Om[:, j], -K @ y2)
-            y3 = z + 0.5 * h[j] * k2
-            k3 = f(y3, Om[:, j], -K @ y3)
-            y4 = z + h[j] * k3
-            k4 = f(y4, Og[:, j + 1], -K @ y4)
-        z = z + (h[j] / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        Z[:, j + 1] = z
-    return Z
+    from ntgpy.distributed import _rk4_loop
+
+    return _rk4_loop(f, K, z0, tg, Og, Om, Ug, Um, head_m)
 
 
 def per_call_us(fn, repeat=15, min_time=0.2):
