@@ -653,7 +653,8 @@ def simulate_distributed(system, z0, initial, *, delta, n_updates, a=0.1, b=0.1,
     system : CoupledAgents
     z0 : array_like
         Initial state (agent-major).
-    initial : SolveResult or PredictedTrajectory
+    initial : SolveResult, PredictedTrajectory, or any object with ``t_start``,
+        ``states(t)`` and ``inputs(t)``
         The t_0 solution of Assumption 4 (the centralized solve in the paper) for the
         concatenated system: states and inputs agent-major.
     delta : float

@@ -45,7 +45,6 @@ import sympy as sp
 from ntgpy import theory
 from ntgpy.flat import FlatSystem
 from ntgpy.ocp import Constraint, OptimalControlProblem
-from ntgpy.rhc import PredictedTrajectory
 
 from . import walking_robot as wr
 from .walking_robot import STANCE, CouplingGraph, GaitParameters
@@ -792,15 +791,15 @@ def initial_solve(setup, collocation=PAPER_COLLOCATION, problem=None, **solve_kw
     return res
 
 
-class SampledTrajectory(PredictedTrajectory):
+class SampledTrajectory:
     """A trajectory of the whole chain on a sample grid, usable as Algorithm 1's ``initial``.
 
-    :func:`ntgpy.distributed.simulate_distributed` accepts a
-    :class:`ntgpy.rhc.PredictedTrajectory` and reads only ``t_start``, ``t_end``,
-    ``states(t)`` and ``inputs(t)``; this subclass provides them from samples (states by
+    :func:`ntgpy.distributed.simulate_distributed` takes as ``initial`` anything with
+    ``t_start``, ``states(t)`` and ``inputs(t)`` (the protocol of
+    :class:`ntgpy.rhc.PredictedTrajectory`); this class provides them from samples (states by
     cubic Hermite interpolation with the plant's derivative, inputs by cubic splines) instead
     of from a centralized problem's spline coefficients, so no centralized problem (27 N
-    variables) has to be built. It does not call ``PredictedTrajectory.__init__``.
+    variables) has to be built.
     """
 
     def __init__(self, t, z, zdot, u, t_start=0.0):
@@ -808,9 +807,6 @@ class SampledTrajectory(PredictedTrajectory):
 
         self.t_start = float(t_start)
         self.t0, self.t1 = 0.0, float(t[-1] - t[0])
-        self.problem = None
-        self.coefs = None
-        self.params = None
         self._tau = np.asarray(t, dtype=float) - t[0]
         self._S = CubicHermiteSpline(self._tau, z, zdot, axis=1)
         self._U = make_interp_spline(self._tau, u, k=3, axis=1)
@@ -822,14 +818,12 @@ class SampledTrajectory(PredictedTrajectory):
     def states(self, t):
         return self._S(self._local(t))
 
+    @property
+    def t_end(self):
+        return self.t_start + self.t1
+
     def inputs(self, t):
         return self._U(self._local(t))
-
-    def outputs(self, t):  # pragma: no cover - not used by the engine
-        raise NotImplementedError("a SampledTrajectory has states and inputs only")
-
-    def flag(self, t):  # pragma: no cover
-        raise NotImplementedError("a SampledTrajectory has states and inputs only")
 
 
 def closed_loop_initial(setup, collocation=PAPER_COLLOCATION, dt=0.01, rtol=1e-10, atol=1e-12):

@@ -75,8 +75,7 @@ def test_numbers_come_from_the_json(report, text):
 @pytest.fixture(scope="module")
 def rows():
     data = _load("conditions")
-    if data is None:
-        pytest.skip("figures/conditions.json not generated")
+    assert data is not None, "figures/conditions.json is committed; run `make figures`"
     return data
 
 
