@@ -438,6 +438,7 @@ class FlatSystem:
             set_(self, attr, names)
         set_(self, "_maps", PointwiseMap(sx + su, self.flag_variables, params))
 
+    maps = property(lambda self: self._maps)  # provisional public name (codegen branch)
     nstates = property(lambda self: len(self.state_exprs))
     ninputs = property(lambda self: len(self.input_exprs))
     nflag = property(lambda self: len(self.flag_variables))

@@ -48,15 +48,12 @@ from ntgpy.ocp import Constraint, OptimalControlProblem
 
 from . import walking_robot as wr
 from .walking_robot import STANCE, CouplingGraph, GaitParameters
-from .walking_robot_ocp import PAPER_COLLOCATION, _OutputMap
 
 __all__ = ["ChainSetup", "PAPER_CHAIN", "AgentType", "knee_parameters", "drift", "rhs",
            "equilibrium", "to_z", "from_z", "coupling_graph", "agent_types", "Linearization",
-           "linearization", "gains", "chain_spec", "ChainData", "chain_data",
-           "assumption_checks", "centralized_system", "centralized_problem", "plant_z",
-           "terminal_controller", "output_map", "agent_system", "agent_model",
-           "coupled_agents", "initial_solve", "closed_loop_initial", "SampledTrajectory",
-           "run_centralized", "run_distributed", "stage_costs"]
+           "linearization", "gains", "chain_spec", "ChainData", "chain_data", "check_setup",
+           "assumption_checks", "centralized_system", "plant_z", "terminal_controller",
+           "output_map", "agent_system", "AgentDynamics", "type_lyapunov", "type_offset"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -156,7 +153,8 @@ PAPER_CHAIN = ChainSetup()
 """N = 3: the paper's Section V set-up (equal to :data:`ntgpy.models.walking_robot.PAPER`)."""
 
 
-def _setup(setup):
+def check_setup(setup):
+    """``setup`` if it is a :class:`ChainSetup`, else a ``TypeError``."""
     if not isinstance(setup, ChainSetup):
         raise TypeError(f"setup must be a ChainSetup, got {type(setup).__name__}")
     return setup
@@ -230,7 +228,7 @@ def drift(theta, dtheta, params=STANCE, coupling=1.0):
     if n < 2 or len(dtheta) != n:
         raise ValueError(f"theta and dtheta must have the same length N >= 2, got {len(theta)} "
                          f"and {len(dtheta)}")
-    k = wr._coupling(coupling)
+    k = wr.check_coupling(coupling)
     # κ = 0 (a number): no coupling terms at all, so the graph has no edges
     coupled = True if isinstance(k, sp.Basic) else k != 0
     out = [_hip_drift(theta[0], dtheta[0])]
@@ -312,27 +310,12 @@ def from_z(z, params=STANCE):
 
 
 class _Plant:
-    """ẋ = (θ̇, f(θ, θ̇) + u), vectorised over the N agents (and columns); picklable.
-
-    For N ≥ 64 it remembers its last ~1,000 pointwise (1-D) evaluations: at t_0,
-    :func:`ntgpy.distributed.simulate_distributed` evaluates the plant along the initial
-    prediction at every sample time once *per agent*, the same N·601 calls with only 601
-    distinct arguments (O(N²) work: ~30 s at N = 1000 without the memo).
-    """
-
-    _MEMO_MIN_N = 64
-    _MEMO_SIZE = 1024
+    """ẋ = (θ̇, f(θ, θ̇) + u), vectorised over the N agents (and columns); picklable."""
 
     def __init__(self, n, params, coupling, error_coords):
         self.n, self.params, self.coupling = n, params, float(coupling)
         self.ca = _ChainArrays(n, params, coupling)
         self.xe = equilibrium(n, params) if error_coords else np.zeros(2 * n)
-        self._memo = {}
-
-    def __getstate__(self):
-        state = self.__dict__.copy()
-        state["_memo"] = {}
-        return state
 
     def __call__(self, t, x, u=None):
         if callable(u):
@@ -340,16 +323,7 @@ class _Plant:
         x = np.asarray(x, dtype=float)
         if x.shape[0] != 2 * self.n:
             raise ValueError(f"x must have {2 * self.n} rows, got shape {x.shape}")
-        if x.ndim != 1 or self.n < self._MEMO_MIN_N:
-            return self._eval(x, u)
-        ub = None if u is None else np.asarray(u, dtype=float)
-        key = (float(t), x.tobytes(), None if ub is None else ub.tobytes())
-        hit = self._memo.get(key)
-        if hit is None:
-            if len(self._memo) >= self._MEMO_SIZE:
-                self._memo.clear()
-            hit = self._memo[key] = self._eval(x, ub)
-        return hit.copy()
+        return self._eval(x, u)
 
     def _eval(self, x, u):
         xe = self.xe.reshape((-1,) + (1,) * (x.ndim - 1))
@@ -378,7 +352,7 @@ def rhs(t, x, u=None, params=STANCE, coupling=1.0):
 
 def plant_z(setup):
     """True dynamics in error coordinates, ż = f(z, u) (eq. (2)), vectorised, picklable."""
-    s = _setup(setup)
+    s = check_setup(setup)
     return _Plant(s.n_agents, s.params, s.coupling, True)
 
 
@@ -448,7 +422,7 @@ def agent_types(setup, graph=None):
     >>> [t.kind + str(t.n_others) for t in agent_types(ChainSetup(5))]
     ['hip0', 'odd2', 'even3', 'odd3', 'even2']
     """
-    s = _setup(setup)
+    s = check_setup(setup)
     g = coupling_graph(s.n_agents, s.params, s.coupling) if graph is None else graph
     out = []
     for i, up in enumerate(g.upstream):
@@ -528,7 +502,7 @@ def linearization(n_agents, params=STANCE, coupling=1.0, graph=None):
 
 def gains(setup):
     """K_i stacked, shape (N, 1, 2): K_hip for agent 0, K_knee for the knees (u = −Kz)."""
-    s = _setup(setup)
+    s = check_setup(setup)
     K = np.tile(np.asarray(s.K_knee, dtype=float), (s.n_agents, 1))
     K[0] = s.K_hip
     return K.reshape(s.n_agents, 1, 2)
@@ -536,7 +510,7 @@ def gains(setup):
 
 def chain_spec(setup, lyapunov="paper", graph=None):
     """:class:`ntgpy.theory.CoupledLinearSpec` of the whole chain (N agents)."""
-    s = _setup(setup)
+    s = check_setup(setup)
     lin = linearization(s.n_agents, s.params, s.coupling, graph)
     return theory.CoupledLinearSpec(A=lin.A, B=lin.B_blocks, K=gains(s), Q=np.diag(s.Q_diag),
                                     R=[[s.R]], n_agents=s.n_agents, lyapunov=lyapunov)
@@ -551,7 +525,7 @@ def _type_drift(atype, params, coupling):
     th1, w1 = sp.symbols("theta_hip dtheta_hip", real=True)
     wn = sp.symbols(f"dtheta_nbr0:{atype.n_knee_neighbours}", real=True)
     f = _knee_drift(th, w, te, p, th1 if atype.reads_hip else None, w1, list(wn),
-                    wr._coupling(coupling))
+                    wr.check_coupling(coupling))
     at = {th: te, w: 0.0, th1: 0.0, w1: 0.0}
     at.update({s: 0.0 for s in wn})
     return f, (th, w), at
@@ -576,7 +550,7 @@ class ChainData:
     epsilon: float
 
 
-def _type_P(atype, setup, lyapunov="paper"):
+def type_lyapunov(atype, setup, lyapunov="paper"):
     """P_i of one agent type from :func:`ntgpy.theory.lyapunov_matrices` (a 1-agent spec).
 
     P_i depends on A_di = A_ii − B_i K_i, Q_i, R_i only, so a one-agent spec with the agent's
@@ -592,13 +566,13 @@ def _type_P(atype, setup, lyapunov="paper"):
 
 def chain_data(setup, lyapunov="paper"):
     """:class:`ChainData` of a chain (P_i computed once per agent type)."""
-    s = _setup(setup)
+    s = check_setup(setup)
     types = agent_types(s)
     cache = {}
     P = np.empty((s.n_agents, 2, 2))
     for i, t in enumerate(types):
         if t not in cache:
-            cache[t] = _type_P(t, s, lyapunov)[0]
+            cache[t] = type_lyapunov(t, s, lyapunov)[0]
         P[i] = cache[t]
     return ChainData(K=gains(s)[:, 0, :], Q=np.diag(s.Q_diag), R=float(s.R), P=P,
                      terminal_radius=theory.terminal_radius(s.epsilon, s.n_agents),
@@ -628,7 +602,7 @@ def assumption_checks(setup, lyapunov="paper", dense_eig_max_n=300):
         λ_max(P A_o + A_o^T P − W/2) with W = Q̂ (as stated) and W = Q (as Section V prints);
         ``terminal_radius``: ε/(2√N_a) (shrinks with N).
     """
-    s = _setup(setup)
+    s = check_setup(setup)
     g = coupling_graph(s.n_agents, s.params, s.coupling)
     spec = chain_spec(s, lyapunov, g)
     A_d, A_o, A_c = theory.closed_loop_matrices(spec.A, spec.B, spec.K, spec.feedback_sign)
@@ -637,7 +611,7 @@ def assumption_checks(setup, lyapunov="paper", dense_eig_max_n=300):
     for i, t in enumerate(agent_types(s, g)):
         key = f"{t.kind}/hip={int(t.reads_hip)}/nbrs={t.n_knee_neighbours}"
         if key not in per_type:
-            P, A_ii = _type_P(t, s, lyapunov)
+            P, A_ii = type_lyapunov(t, s, lyapunov)
             Adi = A_d[2 * i:2 * i + 2, 2 * i:2 * i + 2]
             per_type[key] = {"count": 0, "first_agent": i, "A_ii": A_ii.tolist(),
                              "eig_Ad": [complex(v) for v in np.linalg.eigvals(Adi)],
@@ -677,19 +651,14 @@ def _inv_sqrt(M):
     return (V / np.sqrt(w)) @ V.T
 
 # ---------------------------------------------------------------------------------------------
-# centralized problem (Section V's, for N oscillators: 27 N variables)
+# flat systems, terminal laws (the control problems are in ntgpy.models.chain_rhc)
 # ---------------------------------------------------------------------------------------------
-def _quad(z, M):
-    """z^T M z for a 2-vector of expressions (as walking_robot_ocp)."""
-    return M[0, 0] * z[0]**2 + 2 * M[0, 1] * z[0] * z[1] + M[1, 1] * z[1]**2
-
-
 def centralized_system(setup):
     """The N oscillators as one flat system: outputs θ_0..θ_{N−1}, states z, inputs u.
 
     u_i = θ̈_i − f_i(θ, θ̇) by flatness (Section V), z agent-major.
     """
-    s = _setup(setup)
+    s = check_setup(setup)
     n = s.n_agents
     xe = equilibrium(n, s.params)
 
@@ -706,36 +675,6 @@ def centralized_system(setup):
                       state_names=tuple(f"{v}{i}" for i in range(n) for v in ("z", "dtheta")),
                       input_names=tuple(f"u{i}" for i in range(n)),
                       output_names=tuple(f"theta{i}" for i in range(n)))
-
-
-def centralized_problem(setup, collocation=PAPER_COLLOCATION, data=None):
-    """Minimise Σ_i J_i over the 27 N coefficients (Section V's centralized problem).
-
-    Constraints as :func:`ntgpy.models.walking_robot_ocp.centralized_problem`: ``"x0"``
-    (initial state, bounds set per update), ``"u"`` (|u_i| ≤ u_max at every timept) and
-    ``"terminal"`` (‖z_i(T)‖²_{P_i} ≤ (ε/(2√N_a))², Ω_i(ε/2), eq. (8)). With N = 3 this is the
-    paper's 81-variable problem.
-    """
-    s = _setup(setup)
-    d = chain_data(s) if data is None else data
-    n = s.n_agents
-    sys_ = centralized_system(s)
-    Q, R, P = d.Q, d.R, d.P
-    r2 = d.terminal_radius**2
-
-    def stage(x, u, p):
-        return sum(_quad(x[2 * i:2 * i + 2], Q) + R * u[i]**2 for i in range(n))
-
-    def terminal(x, u, p):
-        return sum(_quad(x[2 * i:2 * i + 2], P[i]) for i in range(n))
-
-    return OptimalControlProblem(
-        sys_, collocation.basis(), collocation.timepts(),
-        integral_cost=stage, terminal_cost=terminal,
-        initial=[Constraint.equality(lambda x, u, p: list(x), np.zeros(2 * n), name="x0")],
-        trajectory=[Constraint(lambda x, u, p: list(u), -d.u_max, d.u_max, name="u")],
-        final=[Constraint(lambda x, u, p: [_quad(x[2 * i:2 * i + 2], P[i]) for i in range(n)],
-                          -np.inf, r2, name="terminal")])
 
 
 class _TerminalController:
@@ -765,129 +704,10 @@ class _OutputMapAll:
 
 def output_map(setup):
     """Flat outputs θ_i from z (columns), for the warm start's tail."""
-    s = _setup(setup)
+    s = check_setup(setup)
     return _OutputMapAll(equilibrium(s.n_agents, s.params)[0::2])
 
 
-def stage_costs(z, u, data):
-    """Per-agent stage costs ‖z_i‖²_{Q_i} + R_i u_i², shape (N, T), from z (2N, T), u (N, T)."""
-    z = np.asarray(z, dtype=float)
-    z = z.reshape(-1, 2, z.shape[-1])
-    u = np.asarray(u, dtype=float).reshape(z.shape[0], -1)
-    return np.einsum("ijn,jk,ikn->in", z, data.Q, z) + data.R * u**2
-
-
-def initial_solve(setup, collocation=PAPER_COLLOCATION, problem=None, **solve_kw):
-    """The centralized solve at t_0 that initialises Algorithm 1 (Assumption 4)."""
-    from ntgpy.solvers import solve
-
-    s = _setup(setup)
-    ocp = centralized_problem(s, collocation) if problem is None else problem
-    z0 = s.z0()
-    res = solve(ocp, bounds={"x0": (z0, z0)}, **solve_kw)
-    if not res.success:
-        raise RuntimeError(f"the initial centralized solve (Assumption 4) failed for "
-                           f"N={s.n_agents}: {res.message}")
-    return res
-
-
-class SampledTrajectory:
-    """A trajectory of the whole chain on a sample grid, usable as Algorithm 1's ``initial``.
-
-    :func:`ntgpy.distributed.simulate_distributed` takes as ``initial`` anything with
-    ``t_start``, ``states(t)`` and ``inputs(t)`` (the protocol of
-    :class:`ntgpy.rhc.PredictedTrajectory`); this class provides them from samples (states by
-    cubic Hermite interpolation with the plant's derivative, inputs by cubic splines) instead
-    of from a centralized problem's spline coefficients, so no centralized problem (27 N
-    variables) has to be built.
-    """
-
-    def __init__(self, t, z, zdot, u, t_start=0.0):
-        from scipy.interpolate import CubicHermiteSpline, make_interp_spline
-
-        self.t_start = float(t_start)
-        self.t0, self.t1 = 0.0, float(t[-1] - t[0])
-        self._tau = np.asarray(t, dtype=float) - t[0]
-        self._S = CubicHermiteSpline(self._tau, z, zdot, axis=1)
-        self._U = make_interp_spline(self._tau, u, k=3, axis=1)
-
-    def _local(self, t):
-        return np.clip(np.atleast_1d(np.asarray(t, dtype=float)) - self.t_start, self.t0,
-                       self.t1)
-
-    def states(self, t):
-        return self._S(self._local(t))
-
-    @property
-    def t_end(self):
-        return self.t_start + self.t1
-
-    def inputs(self, t):
-        return self._U(self._local(t))
-
-
-def closed_loop_initial(setup, collocation=PAPER_COLLOCATION, dt=0.01, rtol=1e-10, atol=1e-12):
-    """An initial trajectory for Algorithm 1 without a centralized solve (large N).
-
-    The true coupled dynamics (eq. (2)) from z(t_0) under the terminal controllers, saturated
-    to U: u_i = sat_{u_max}(−K_i z_i), over one horizon [0, T]. It is an exact solution of the
-    coupled system (to the integrator's tolerance) with admissible inputs, so each agent's
-    previous plan, assumed and feasible trajectories are consistent; unlike the optimal
-    centralized solution of Assumption 4 it need not reach the terminal sets Ω_i(ε/2): the
-    returned ``terminal_norms`` say how far it is (compare with ε/(2√N_a)).
-
-    Returns
-    -------
-    SampledTrajectory
-        with attributes ``terminal_norms`` (‖z_i(T)‖_{P_i}, (N,)), ``terminal_radius``,
-        ``max_abs_u``.
-    """
-    from scipy.integrate import solve_ivp
-
-    s = _setup(setup)
-    T = float(collocation.T)
-    plant = plant_z(s)
-    K = gains(s)[:, 0, :]
-    n = s.n_agents
-
-    def control(z):
-        z = np.asarray(z, dtype=float)
-        u = -np.einsum("ij,ij...->i...", K, z.reshape((n, 2) + z.shape[1:]))
-        return np.clip(u, -s.u_max, s.u_max)
-
-    t = np.linspace(0.0, T, int(round(T / dt)) + 1)
-    sol = solve_ivp(lambda tt, z: plant(tt, z, control(z)), (0.0, T), s.z0(), method="DOP853",
-                    t_eval=t, rtol=rtol, atol=atol)
-    if sol.status != 0:
-        raise RuntimeError(f"closed-loop initial trajectory failed: {sol.message}")
-    Z = sol.y
-    U = control(Z)
-    Zd = plant(0.0, Z, U)
-    traj = SampledTrajectory(t, Z, Zd, U)
-    d = chain_data(s)
-    zT = Z[:, -1].reshape(n, 2)
-    traj.terminal_norms = np.sqrt(np.einsum("ij,ijk,ik->i", zT, d.P, zT))
-    traj.terminal_radius = d.terminal_radius
-    traj.max_abs_u = float(np.max(np.abs(U)))
-    return traj
-
-
-def run_centralized(setup, n_updates=67, collocation=PAPER_COLLOCATION, problem=None,
-                    **kwargs):
-    """Centralized RHC of the chain (Fig. 2 for N = 3); ``kwargs`` go to
-    :func:`ntgpy.rhc.simulate_rhc`."""
-    from ntgpy.rhc import simulate_rhc
-
-    s = _setup(setup)
-    ocp = centralized_problem(s, collocation) if problem is None else problem
-    kwargs.setdefault("terminal_controller", terminal_controller(s))
-    kwargs.setdefault("output_map", output_map(s))
-    return simulate_rhc(ocp, plant_z(s), s.z0(), delta=s.delta, n_updates=n_updates, **kwargs)
-
-
-# ---------------------------------------------------------------------------------------------
-# distributed: one agent per oscillator, one Problem 1 per agent type
-# ---------------------------------------------------------------------------------------------
 def agent_system(atype, params=STANCE, coupling=1.0):
     """Flat system of one agent type: output θ_i, states z_i, input u_i = θ̈_i − f_i.
 
@@ -900,7 +720,7 @@ def agent_system(atype, params=STANCE, coupling=1.0):
         te, p = 0.0, None
     else:
         te, p = knee_parameters(1 if atype.kind == "odd" else 2, params)
-    k = wr._coupling(coupling)
+    k = wr.check_coupling(coupling)
     n_o = atype.n_others
 
     def states(y, pr):
@@ -921,23 +741,22 @@ def agent_system(atype, params=STANCE, coupling=1.0):
                       state_names=("z", "dtheta"), input_names=("u",), output_names=("theta",))
 
 
-class _AgentDynamics:
-    """ż_i = f_i(z_i, z_{−i}, u_i) (eq. (1)) of one agent type, numpy, picklable.
+class AgentDynamics:
+    """ż_i = f_i(z_i, z_{−i}, u_i) of one agent type (eq. (1)), on plain arithmetic (SymPy
+    symbols for :class:`ntgpy.distributed.Agent`); picklable.
 
-    Called by the feasible-trajectory integrator (RK4, ~2,400 calls per agent and update) with
-    1-D arrays, and on whole grids with (2, T) arrays: scalar-friendly arithmetic, no copies.
+    ``z_others`` are the upstream neighbours' states (hip first if read, then the knee
+    neighbours in increasing index, 2 each), the agent's flat-system parameters.
     """
 
-    def __init__(self, atype, params, coupling):
+    def __init__(self, atype, params=STANCE, coupling=1.0):
         self.atype = atype
         self.hip = atype.kind == "hip"
         if self.hip:
             self.te, self.p = 0.0, None
         else:
             self.te, self.p = knee_parameters(1 if atype.kind == "odd" else 2, params)
-        self.k = float(coupling)
-        self.reads_hip = atype.reads_hip
-        self.nn = atype.n_knee_neighbours
+        self.k = wr.check_coupling(coupling)
         self.off = 2 if atype.reads_hip else 0
 
     def drift(self, z, zo):
@@ -945,76 +764,16 @@ class _AgentDynamics:
         th = z[0] + self.te
         if self.hip:
             return _hip_drift(th, z[1])
-        th1, w1 = (zo[0], zo[1]) if self.reads_hip else (None, None)
-        wn = [zo[self.off + 2 * m + 1] for m in range(self.nn)]
+        th1, w1 = (zo[0], zo[1]) if self.atype.reads_hip else (None, None)
+        wn = [zo[self.off + 2 * m + 1] for m in range(self.atype.n_knee_neighbours)]
         return _knee_drift(th, z[1], self.te, self.p, th1, w1, wn, self.k)
-
-    def __call__(self, z, zo, u):
-        f = self.drift(z, zo)
-        out = np.empty((2,) + np.shape(z[1]))
-        out[0] = z[1]
-        out[1] = f + u[0]
-        return out
-
-
-class _AgentDynamicsSymbolic(_AgentDynamics):
-    """The same ż_i on SymPy symbols, for the compiled RK4 of eq. (6) (``ntgpy._rk4``)."""
 
     def __call__(self, z, zo, u):
         return [z[1], self.drift(z, zo) + u[0]]
 
 
-def agent_model(atype, setup, collocation=PAPER_COLLOCATION, lyapunov="paper"):
-    """:class:`ntgpy.distributed.AgentModel` of one agent type (no global index, shareable).
-
-    P_i from :func:`ntgpy.theory.lyapunov_matrices`, A_di = A_ii − B_i K_i, the terminal radius
-    ε/(2√N_a) of the chain (eq. (8)).
-    """
-    from ntgpy.distributed import AgentModel
-
-    s = _setup(setup)
-    P, A_ii = _type_P(atype, s, lyapunov)
-    K = np.asarray(s.K_hip if atype.kind == "hip" else s.K_knee, dtype=float).reshape(1, 2)
-    A_d = theory.closed_loop_matrices(A_ii, [[[0.0], [1.0]]], K.reshape(1, 1, 2))[0]
-    te = 0.0 if atype.kind == "hip" else knee_parameters(
-        1 if atype.kind == "odd" else 2, s.params)[0]
-    return AgentModel(
-        system=agent_system(atype, s.params, s.coupling),
-        dynamics=_AgentDynamics(atype, s.params, s.coupling),
-        dynamics_symbolic=_AgentDynamicsSymbolic(atype, s.params, s.coupling),
-        A_d=A_d, K=K, P=P, Q=np.diag(s.Q_diag), R=np.array([[s.R]]), u_max=s.u_max,
-        terminal_radius=theory.terminal_radius(s.epsilon, s.n_agents),
-        output_map=_OutputMap(te), basis=collocation.basis(),
-        timepts=collocation.timepts(), upstream=None)
-
-
-def coupled_agents(setup, collocation=PAPER_COLLOCATION):
-    """The chain as :class:`ntgpy.distributed.CoupledAgents`: agents of one type share one
-    :class:`ntgpy.distributed.AgentSpec` (equal args), hence one built Problem 1."""
-    from ntgpy.distributed import AgentSpec, CoupledAgents
-
-    s = _setup(setup)
-    g = coupling_graph(s.n_agents, s.params, s.coupling)
-    specs = {}
-    agents = []
-    for t in agent_types(s, g):
-        if t not in specs:
-            specs[t] = AgentSpec(agent_model, (t, s, collocation))
-        agents.append(specs[t])
-    return CoupledAgents(agents=tuple(agents), plant=plant_z(s), upstream=g.upstream)
-
-
-def run_distributed(setup, n_updates=67, collocation=PAPER_COLLOCATION, a=0.1, b=0.1,
-                    initial=None, **kwargs):
-    """Algorithm 1 on the chain (a = b = 0.1 as the paper ran); ``kwargs`` go to
-    :func:`ntgpy.distributed.simulate_distributed` (executor, solver, ...).
-
-    ``initial``: a centralized :class:`ntgpy.SolveResult` or a
-    :class:`ntgpy.rhc.PredictedTrajectory` (default: :func:`initial_solve`).
-    """
-    from ntgpy.distributed import simulate_distributed
-
-    s = _setup(setup)
-    init = initial_solve(s, collocation) if initial is None else initial
-    return simulate_distributed(coupled_agents(s, collocation), s.z0(), init, delta=s.delta,
-                                n_updates=n_updates, a=a, b=b, **kwargs)
+def type_offset(atype, setup):
+    """θ_ie of an agent type (the flat output is θ_i = z_i[0] + θ_ie)."""
+    if atype.kind == "hip":
+        return 0.0
+    return knee_parameters(1 if atype.kind == "odd" else 2, check_setup(setup).params)[0]

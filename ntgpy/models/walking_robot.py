@@ -118,7 +118,8 @@ def _params(params):
     return params
 
 
-def _coupling(coupling):
+def check_coupling(coupling):
+    """κ as a float (or a SymPy expression), else a clear error."""
     if isinstance(coupling, sp.Basic):
         return coupling
     if isinstance(coupling, bool) or not isinstance(coupling, numbers.Real):
@@ -202,7 +203,7 @@ def drift(theta, dtheta, params=STANCE, coupling=1.0):
     ['dtheta1', 'theta1']
     """
     p = _params(params)
-    k = _coupling(coupling)
+    k = check_coupling(coupling)
     th1, th2, th3 = _three(theta, "theta")
     w1, w2, w3 = _three(dtheta, "dtheta")
     e2 = th2 - p.theta2e

@@ -1,0 +1,680 @@
+"""One closed-loop runner for every receding horizon controller (layer 5).
+
+At each update time ``t_k = t_0 + kδ`` (Dunbar, CDC 2006, Section III) the runner
+
+1. measures the plant's state ``x(t_k)`` and asks the controller for a decision
+   (:meth:`Controller.update`: plan, and the control until the next update);
+2. checks that control before applying it: finite, and within the input bounds on a fine
+   grid *between* the collocation timepts too, up to a stated tolerance; a decision that fails
+   the check, or an update that raised, is answered by the controller's fallback
+   (:meth:`Controller.fallback`), and when that fails too, by the saturated terminal feedback
+   (or the input nearest zero);
+3. applies it to the plant on ``[t_k, t_k + δ)`` (``scipy.integrate.solve_ivp``), eq. (5);
+   the integration is guarded (finite states, a cap on right-hand-side evaluations) so that it
+   never hangs;
+4. records the update (:class:`UpdateRecord`) and tells the controller what was applied
+   (:meth:`Controller.accept`).
+
+Nothing ends a run but the user: an exception at one update is recorded (type, message,
+where) and answered by the fallback (``on_error="raise"`` keeps the strict behaviour for
+debugging). Ctrl-C stops at the current update and raises ``KeyboardInterrupt`` with the
+finished part of the run attached as ``exc.result``. Only a plant whose integration fails
+(non-finite values, or the step cap) stops a run early, with ``status="plant failed"``:
+there is then no state to measure.
+
+The controllers are :class:`ntgpy.rhc.CentralizedRHC` and
+:class:`ntgpy.distributed.DistributedRHC`; the split of model (the plant), controller and
+simulator (this runner) follows do-mpc's.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import numbers
+import sys
+import time as _time
+import traceback
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Callable, Protocol
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .ocp import trapezoid_weights
+
+__all__ = ["IntegratorOptions", "ODE23_DEFAULTS", "RunOptions", "ControlSegment", "Decision",
+           "UpdateRecord", "Controller", "ClosedLoopResult", "run", "integrate",
+           "closed_loop_cost", "FALLBACK_REASONS"]
+
+logger = logging.getLogger("ntgpy.closed_loop")
+
+#: Why a fallback happened (``UpdateRecord.fallback_reason``).
+FALLBACK_REASONS = ("exception", "solver status", "time budget", "not finite",
+                    "bound violated")
+
+
+def _positive(name, v, allow_inf=False):
+    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not v > 0 or (
+            not allow_inf and not math.isfinite(v)) or math.isnan(v):
+        raise ValueError(f"{name} must be a positive {'' if allow_inf else 'finite '}number, "
+                         f"got {v!r}")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class IntegratorOptions:
+    """Options of ``scipy.integrate.solve_ivp`` for the closed loop, eq. (5).
+
+    The defaults (``RK23``, rtol 1e-8, atol 1e-10) are our choice, tight enough that no figure
+    depends on them. The paper names MATLAB's ``ode23`` and no tolerances; ``RK23`` is the
+    same Bogacki–Shampine pair, and :data:`ODE23_DEFAULTS` holds MATLAB's default tolerances
+    (an assumption about the paper's runs, not a statement of it).
+
+    ``max_evaluations`` caps the right-hand-side evaluations of one update interval, so that a
+    plant whose step size collapses cannot hang a run.
+    """
+
+    method: str = "RK23"
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    max_step: float = np.inf
+    max_evaluations: int = 1_000_000
+
+    def __post_init__(self):
+        if self.method not in ("RK23", "RK45", "DOP853", "Radau", "BDF", "LSODA"):
+            raise ValueError(f"method must be a solve_ivp method name, got {self.method!r}")
+        _positive("rtol", self.rtol)
+        _positive("atol", self.atol)
+        _positive("max_step", self.max_step, allow_inf=True)
+        if (isinstance(self.max_evaluations, bool)
+                or not isinstance(self.max_evaluations, numbers.Integral)
+                or self.max_evaluations < 10):
+            raise ValueError(f"max_evaluations must be an integer >= 10, got "
+                             f"{self.max_evaluations!r}")
+
+
+#: MATLAB ``ode23``'s default tolerances (RelTol 1e-3, AbsTol 1e-6). The paper names ode23 but
+#: no tolerances: using these is an assumption.
+ODE23_DEFAULTS = IntegratorOptions(method="RK23", rtol=1e-3, atol=1e-6)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Options of :func:`run`.
+
+    Attributes
+    ----------
+    dt : float
+        Step of the recorded grid (the plant is integrated adaptively in between).
+    integrator : IntegratorOptions
+    progress : bool or None
+        tqdm progress bar; None: on for runs of more than 50 updates attached to a terminal.
+    on_error : {"fallback", "raise"}
+        What an exception at an update does: recorded and answered by the fallback (default),
+        or raised (debugging).
+    input_tolerance : float
+        Inter-sample tolerance of the input check, relative to the bound's magnitude (an input
+        bound ``|u| <= 1`` accepts up to ``1 + input_tolerance``). Collocation enforces input
+        bounds at the timepts only; between them a spline input overshoots slightly (1.0098
+        for the paper's problem), hence the default 0.02.
+    check_points : int
+        Points of the fine grid on which each update's control is checked before it is applied.
+    """
+
+    dt: float = 0.01
+    integrator: IntegratorOptions = IntegratorOptions()
+    progress: bool | None = None
+    on_error: str = "fallback"
+    input_tolerance: float = 0.02
+    check_points: int = 61
+
+    def __post_init__(self):
+        _positive("dt", self.dt)
+        if not isinstance(self.integrator, IntegratorOptions):
+            raise TypeError(f"integrator must be an IntegratorOptions, got "
+                            f"{type(self.integrator).__name__}")
+        if self.progress not in (None, True, False):
+            raise ValueError(f"progress must be None, True or False, got {self.progress!r}")
+        if self.on_error not in ("fallback", "raise"):
+            raise ValueError(f"on_error must be 'fallback' or 'raise', got {self.on_error!r}")
+        t = self.input_tolerance
+        if isinstance(t, bool) or not isinstance(t, numbers.Real) or not (0 <= t < math.inf):
+            raise ValueError(f"input_tolerance must be a finite number >= 0, got {t!r}")
+        if (isinstance(self.check_points, bool) or not isinstance(self.check_points, numbers.Integral)
+                or self.check_points < 2):
+            raise ValueError(f"check_points must be an integer >= 2, got {self.check_points!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class ControlSegment:
+    """The control applied between two updates: open loop, then (optionally) a feedback law.
+
+    ``u(t, x) = open_loop(t)`` for ``t <= switch_time`` and ``feedback(x)`` after (the
+    prediction's remainder, then the terminal controller: eq. (7)'s structure). A feedback law
+    is saturated to the input bounds by the runner.
+
+    Parameters
+    ----------
+    open_loop : callable, optional
+        ``open_loop(t) -> (ninputs, len(t))`` for an array of global times.
+    feedback : callable, optional
+        ``feedback(x) -> (ninputs,)`` for a 1-D state.
+    switch_time : float
+        Global time after which ``feedback`` applies (default: never; ``-inf``: always).
+    """
+
+    open_loop: Callable | None = None
+    feedback: Callable | None = None
+    switch_time: float = math.inf
+
+    def __post_init__(self):
+        if self.open_loop is None and self.feedback is None:
+            raise ValueError("a ControlSegment needs open_loop or feedback")
+        if self.open_loop is None and self.switch_time > -math.inf:
+            object.__setattr__(self, "switch_time", -math.inf)
+        if self.feedback is None and self.switch_time < math.inf:
+            object.__setattr__(self, "switch_time", math.inf)
+
+
+@dataclass(frozen=True)
+class UpdateRecord:
+    """What happened at one update (JSON-ready through :meth:`as_dict`).
+
+    Attributes
+    ----------
+    t : float
+        Update time t_k.
+    state : ndarray
+        Measured state x(t_k).
+    success : bool
+        The controller's plan was applied (its solve succeeded and passed the runner's check).
+    fallback : bool
+        A fallback control was applied instead.
+    fallback_reason : str or None
+        One of :data:`FALLBACK_REASONS`.
+    message : str
+        The solver's status text, or the error that caused the fallback.
+    status, iterations : int
+        The back end's status code and iterations (-1: no solve).
+    cost : float
+        Predicted cost (NaN when no plan was applied).
+    solve_wall_s, solve_cpu_s : float
+        Time of the solve(s) of this update.
+    max_violation : float
+        The solver's largest constraint violation at the timepts.
+    error : str or None
+        ``"Type: message (file:line in function)"`` of an exception caught at this update.
+    coefs : ndarray or None
+        The applied prediction's coefficients (centralized).
+    predicted_state_next : ndarray or None
+        The prediction's state at the next update time (centralized).
+    agents : tuple
+        Per-agent records of a distributed update (``ntgpy.distributed.AgentUpdate``).
+    kind : str
+        ``"solve"``, ``"initial"`` (Algorithm 1's initial plan) or ``"dual mode"``.
+    """
+
+    t: float
+    state: np.ndarray
+    success: bool
+    fallback: bool = False
+    fallback_reason: str | None = None
+    message: str = ""
+    status: int = -1
+    iterations: int = -1
+    cost: float = math.nan
+    solve_wall_s: float = 0.0
+    solve_cpu_s: float = 0.0
+    max_violation: float = math.nan
+    error: str | None = None
+    coefs: np.ndarray | None = field(default=None, repr=False)
+    predicted_state_next: np.ndarray | None = field(default=None, repr=False)
+    agents: tuple = field(default=(), repr=False)
+    kind: str = "solve"
+
+    def __post_init__(self):
+        if self.fallback_reason is not None and self.fallback_reason not in FALLBACK_REASONS:
+            raise ValueError(f"fallback_reason must be None or one of {FALLBACK_REASONS}, got "
+                             f"{self.fallback_reason!r}")
+
+    @property
+    def n_fallbacks(self) -> int:
+        """Fallbacks at this update: agents that fell back, or 1 for a centralized one."""
+        if self.agents:
+            return sum(bool(a.fallback) for a in self.agents)
+        return int(self.fallback)
+
+    def as_dict(self) -> dict:
+        """Numbers, strings and lists only (``json.dumps`` accepts it; NaN → None)."""
+        d = {}
+        for k, v in asdict(self).items():
+            if k == "agents":
+                d[k] = [a.as_dict() for a in self.agents]
+            else:
+                d[k] = _jsonable(v)
+        return d
+
+
+def _jsonable(v):
+    if isinstance(v, np.ndarray):
+        return [_jsonable(x) for x in v.tolist()]
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, numbers.Integral):
+        return int(v)
+    if isinstance(v, numbers.Real):
+        v = float(v)
+        return v if math.isfinite(v) else None
+    return v
+
+
+@dataclass(frozen=True, eq=False)
+class Decision:
+    """A controller's answer at one update: the control to apply, its record and its plan.
+
+    ``memo`` is the controller's own bookkeeping for :meth:`Controller.accept` (e.g. the new
+    prediction and multipliers), opaque to the runner.
+    """
+
+    control: ControlSegment
+    record: UpdateRecord
+    plan: Any = None
+    memo: Any = None
+
+
+class Controller(Protocol):
+    """What :func:`run` needs of a receding horizon controller.
+
+    ``update`` and ``fallback`` must not change the controller's state: the runner applies
+    one decision per update and passes it to ``accept``.
+    """
+
+    period: float
+    nstates: int
+    ninputs: int
+    input_bounds: tuple | None
+
+    def start(self, t0: float, x0: np.ndarray) -> None: ...
+
+    def update(self, t: float, x: np.ndarray) -> Decision: ...
+
+    def fallback(self, t: float, x: np.ndarray, reason: str, message: str) -> Decision: ...
+
+    def accept(self, decision: Decision) -> None: ...
+
+    def safe_feedback(self) -> Callable | None: ...
+
+
+def closed_loop_cost(time, values):
+    """Trapezoid integral over ``time`` of stage costs ``values`` (k, N) → (k,).
+
+    For the closed loop of a run, e.g. per agent ``∫ ‖z_i‖²_{Q_i} + R_i u_i² dt``.
+    """
+    return np.asarray(values, dtype=float) @ trapezoid_weights(time)
+
+
+class _IntegrationAbort(RuntimeError):
+    pass
+
+
+def integrate(plant, t_span, x0, control, options=IntegratorOptions(), t_eval=None):
+    """Integrate ``ẋ = plant(t, x, control(t, x))`` over ``t_span`` (eq. (5)), guarded.
+
+    Raises ``RuntimeError`` (never hangs) when the state or its derivative is not finite, the
+    right-hand side is evaluated more than ``options.max_evaluations`` times, or the
+    integrator fails.
+
+    Returns
+    -------
+    scipy.integrate.OdeResult
+    """
+    count = [0]
+    cap = options.max_evaluations
+
+    def fun(t, x):
+        count[0] += 1
+        if count[0] > cap:
+            raise _IntegrationAbort(f"more than max_evaluations={cap} right-hand-side "
+                                    f"evaluations on {t_span}")
+        if not np.all(np.isfinite(x)):
+            raise _IntegrationAbort(f"the state became non-finite at t={t:.6g}")
+        dx = plant(t, x, control(t, x))
+        if not np.all(np.isfinite(dx)):
+            raise _IntegrationAbort(f"the plant returned non-finite values at t={t:.6g}")
+        return dx
+
+    try:
+        sol = solve_ivp(fun, t_span, np.asarray(x0, dtype=float), method=options.method,
+                        rtol=options.rtol, atol=options.atol, max_step=options.max_step,
+                        t_eval=t_eval)
+    except _IntegrationAbort as exc:
+        raise RuntimeError(f"integration stopped: {exc}") from None
+    if sol.status < 0 or not np.all(np.isfinite(sol.y)):
+        raise RuntimeError(f"integration failed on {t_span}: {sol.message}")
+    return sol
+
+
+def _where(exc):
+    tb = traceback.extract_tb(exc.__traceback__)
+    if not tb:
+        return f"{type(exc).__name__}: {exc}"
+    f = tb[-1]
+    return f"{type(exc).__name__}: {exc} ({f.filename.rsplit('/', 1)[-1]}:{f.lineno} in {f.name})"
+
+
+def _saturate(u, bounds):
+    if bounds is None:
+        return u
+    return np.clip(u, bounds[0], bounds[1])
+
+
+def _apply(segment, bounds):
+    """``u(t, x)`` of a segment, its feedback part saturated to the bounds."""
+    ol, fb, ts = segment.open_loop, segment.feedback, segment.switch_time
+
+    def control(t, x):
+        if t <= ts:
+            return np.asarray(ol(t), dtype=float).reshape(-1)
+        return _saturate(np.asarray(fb(x), dtype=float).reshape(-1), bounds)
+
+    return control
+
+
+def _check(segment, t0, t1, bounds, tol, npts, ninputs):
+    """(reason, message) if the open-loop part on [t0, t1] is not finite or out of bounds."""
+    if segment.open_loop is None or segment.switch_time < t0:
+        return None
+    tt = np.linspace(t0, min(t1, segment.switch_time), npts)
+    try:
+        U = np.asarray(segment.open_loop(tt), dtype=float).reshape(ninputs, npts)
+    except Exception as exc:  # noqa: BLE001 - a plan that cannot be evaluated is not applied
+        return "exception", f"the planned control could not be evaluated: {_where(exc)}"
+    if not np.all(np.isfinite(U)):
+        return "not finite", f"the planned control is not finite on [{t0:.6g}, {t1:.6g}]"
+    if bounds is not None:
+        lb, ub = bounds
+        slack_u = np.where(np.isfinite(ub), tol * np.maximum(np.abs(ub), 1e-300), np.inf)
+        slack_l = np.where(np.isfinite(lb), tol * np.maximum(np.abs(lb), 1e-300), np.inf)
+        over = U - (ub + slack_u)[:, None]
+        under = (lb - slack_l)[:, None] - U
+        worst = np.maximum(over, under)
+        if np.any(worst > 0):
+            i = int(np.argmax(worst.max(axis=1)))
+            return "bound violated", (
+                f"planned input {i} leaves [{lb[i]:.6g}, {ub[i]:.6g}] by "
+                f"{float(worst[i].max() + (slack_u[i] if over[i].max() >= under[i].max() else slack_l[i])):.3g}"
+                f" (tolerance {tol:g} relative) on [{t0:.6g}, {t1:.6g}]")
+    return None
+
+
+def _last_resort(controller, t, x, reason, message, bounds):
+    """The saturated terminal feedback, or the admissible input nearest zero."""
+    fb = controller.safe_feedback()
+    if fb is None:
+        u0 = _saturate(np.zeros(controller.ninputs), bounds)
+        fb = lambda x, u0=u0: u0  # noqa: E731
+        what = "the admissible input nearest zero"
+    else:
+        what = "the saturated terminal feedback"
+    rec = UpdateRecord(t=t, state=np.array(x), success=False, fallback=True,
+                       fallback_reason=reason, message=f"{message}; applied {what}")
+    return Decision(ControlSegment(feedback=fb, switch_time=-math.inf), rec)
+
+
+def _progress(total, enabled, desc):
+    if enabled is None:
+        enabled = total > 50 and sys.stderr.isatty()
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, leave=False)
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopResult:
+    """The closed loop of a run (python-control's vocabulary).
+
+    Attributes
+    ----------
+    time : ndarray (N,)
+        Recorded grid (step ``dt``), update times included.
+    states : ndarray (nstates, N)
+    inputs : ndarray (ninputs, N)
+        The applied control (right-continuous at the update times).
+    updates : tuple of UpdateRecord
+    plans : tuple
+        The trajectory planned at each update (None where none was applied).
+    input_bounds : (ndarray, ndarray) or None
+    wall_s : float
+        Wall time of the run (solves and simulation).
+    status : {"completed", "interrupted", "plant failed"}
+    message : str
+    """
+
+    time: np.ndarray
+    states: np.ndarray
+    inputs: np.ndarray
+    updates: tuple
+    plans: tuple = field(default=(), repr=False)
+    input_bounds: tuple | None = None
+    wall_s: float = math.nan
+    status: str = "completed"
+    message: str = ""
+
+    @property
+    def success(self) -> bool:
+        """Every update applied its controller's verified plan."""
+        return self.status == "completed" and all(u.success for u in self.updates)
+
+    @property
+    def n_fallbacks(self) -> int:
+        return sum(u.n_fallbacks for u in self.updates)
+
+    @property
+    def update_times(self) -> np.ndarray:
+        return np.array([u.t for u in self.updates])
+
+    @property
+    def max_abs_input(self) -> np.ndarray:
+        """Largest ``|u_j|`` on the recorded grid, per input (between timepts too)."""
+        return np.max(np.abs(self.inputs), axis=1) if self.inputs.size else np.zeros(0)
+
+    @property
+    def max_input_violation(self) -> np.ndarray:
+        """Largest excursion of each applied input beyond its bounds on the recorded grid (≥ 0).
+
+        Collocation enforces the bounds at the timepts; this measures them between.
+        """
+        if self.input_bounds is None or not self.inputs.size:
+            return np.zeros(self.inputs.shape[0])
+        lb, ub = self.input_bounds
+        v = np.maximum(self.inputs - ub[:, None], lb[:, None] - self.inputs)
+        return np.maximum(0.0, np.max(v, axis=1))
+
+    def as_dict(self) -> dict:
+        """The run as plain numbers, strings and lists (``json.dumps`` accepts it)."""
+        return {"time": _jsonable(self.time), "states": _jsonable(self.states),
+                "inputs": _jsonable(self.inputs),
+                "updates": [u.as_dict() for u in self.updates],
+                "input_bounds": None if self.input_bounds is None else _jsonable(
+                    list(self.input_bounds)),
+                "max_abs_input": _jsonable(self.max_abs_input),
+                "max_input_violation": _jsonable(self.max_input_violation),
+                "n_fallbacks": self.n_fallbacks, "success": self.success,
+                "wall_s": _jsonable(self.wall_s), "status": self.status,
+                "message": self.message}
+
+    def to_pandas(self):
+        """``(closed_loop, updates)`` as two ``pandas.DataFrame`` (pandas must be installed)."""
+        try:
+            import pandas as pd
+        except ImportError as exc:
+            raise ImportError("to_pandas() needs pandas: pip install pandas") from exc
+        cl = pd.DataFrame({"time": self.time,
+                           **{f"x{i}": r for i, r in enumerate(self.states)},
+                           **{f"u{i}": r for i, r in enumerate(self.inputs)}})
+        rows = [{k: v for k, v in u.as_dict().items()
+                 if k not in ("state", "coefs", "predicted_state_next", "agents")}
+                for u in self.updates]
+        return cl, pd.DataFrame(rows)
+
+
+def _check_times(t0, n_updates, t_final, period):
+    if isinstance(t0, bool) or not isinstance(t0, numbers.Real) or not math.isfinite(t0):
+        raise ValueError(f"t0 must be a finite number, got {t0!r}")
+    if (t_final is None) == (n_updates is None):
+        raise ValueError("give exactly one of n_updates and t_final")
+    if n_updates is None:
+        if (isinstance(t_final, bool) or not isinstance(t_final, numbers.Real)
+                or not math.isfinite(t_final) or not t_final > t0):
+            raise ValueError(f"t_final must be a finite number > t0={t0}, got {t_final!r}")
+        n_updates = int(math.ceil((t_final - t0) / period - 1e-9))
+    if isinstance(n_updates, bool) or not isinstance(n_updates, numbers.Integral) or n_updates < 1:
+        raise ValueError(f"n_updates must be a positive integer, got {n_updates!r}")
+    return float(t0), int(n_updates)
+
+
+def run(controller: Controller, plant: Callable, x0, *, t0: float = 0.0,
+        n_updates: int | None = None, t_final: float | None = None,
+        options: RunOptions = RunOptions()) -> ClosedLoopResult:
+    """Run a receding horizon controller on ``plant`` and simulate the closed loop.
+
+    Parameters
+    ----------
+    controller : Controller
+        :class:`ntgpy.rhc.CentralizedRHC` or :class:`ntgpy.distributed.DistributedRHC`.
+    plant : callable
+        True dynamics ``plant(t, x, u) -> ẋ`` (1-D arrays).
+    x0 : array_like (nstates,)
+        State at ``t0``.
+    t0 : float
+    n_updates, t_final : int or float
+        Exactly one: the number of update periods, or the end time
+        (``n_updates = ceil((t_final − t0)/δ)``).
+    options : RunOptions
+
+    Returns
+    -------
+    ClosedLoopResult
+    """
+    if not callable(plant):
+        raise TypeError(f"plant must be a callable plant(t, x, u) -> dx/dt, got "
+                        f"{type(plant).__name__}")
+    if not isinstance(options, RunOptions):
+        raise TypeError(f"options must be a RunOptions, got {type(options).__name__}")
+    for name in ("start", "update", "fallback", "accept", "safe_feedback"):
+        if not callable(getattr(controller, name, None)):
+            raise TypeError(f"controller must implement the Controller protocol (no "
+                            f"{name}()), got {type(controller).__name__}")
+    delta = float(controller.period)
+    t0, n_updates = _check_times(t0, n_updates, t_final, delta)
+    x = np.asarray(x0, dtype=float)
+    if x.shape != (controller.nstates,):
+        raise ValueError(f"x0 must have shape ({controller.nstates},) (the controller's "
+                         f"states), got {np.shape(x0)}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"x0 must be finite, got {x}")
+    dt = options.dt
+    bounds = controller.input_bounds
+    m = controller.ninputs
+    strict = options.on_error == "raise"
+    w0 = _time.perf_counter()
+    controller.start(t0, x)
+    records, plans, T_out, X_out, U_out = [], [], [], [], []
+    status, message = "completed", ""
+    bar = _progress(n_updates, options.progress, type(controller).__name__)
+    try:
+        for k in range(n_updates):
+            tk = t0 + k * delta
+            tn = tk + delta
+            dec = _decide(controller, tk, tn, x, bounds, options, strict, m)
+            control = _apply(dec.control, bounds)
+            nfine = max(int(math.floor(delta / dt + 1e-9)), 1)
+            te = tk + dt * np.arange(nfine + 1)
+            te = te[te < tn - 1e-9]
+            try:
+                sol = integrate(plant, (tk, tn), x, control, options.integrator,
+                                t_eval=np.append(te, tn))
+            except RuntimeError as exc:
+                if strict:
+                    raise
+                records.append(replace(dec.record, message=f"{dec.record.message}; {exc}"))
+                plans.append(dec.plan)
+                status, message = "plant failed", f"at update {k} (t={tk:.6g}): {exc}"
+                logger.error("run stopped: %s", message)
+                break
+            controller.accept(dec)
+            keep = sol.y.shape[1] if k == n_updates - 1 else sol.y.shape[1] - 1
+            Xf, tf = sol.y[:, :keep], sol.t[:keep]
+            Uf = np.array([control(t, Xf[:, i]) for i, t in enumerate(tf)]).T.reshape(m, -1)
+            T_out.append(tf)
+            X_out.append(Xf)
+            U_out.append(Uf)
+            records.append(dec.record)
+            plans.append(dec.plan)
+            x = sol.y[:, -1]
+            if bar is not None:
+                bar.update(1)
+    except KeyboardInterrupt as exc:
+        status, message = "interrupted", f"interrupted after {len(T_out)} updates"
+        exc.result = _result(T_out, X_out, U_out, records, plans, bounds, w0, status, message,
+                             controller.nstates, m)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    return _result(T_out, X_out, U_out, records, plans, bounds, w0, status, message,
+                   controller.nstates, m)
+
+
+def _decide(controller, tk, tn, x, bounds, options, strict, m):
+    """The controller's decision at t_k, checked; its fallback or the last resort otherwise."""
+    dec, reason, msg, err = None, None, "", None
+    try:
+        dec = controller.update(tk, x.copy())
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:  # noqa: BLE001 - nothing ends a run but the user
+        if strict:
+            raise
+        reason, msg, err = "exception", _where(exc), _where(exc)
+        logger.warning("update at t=%.6g raised %s; falling back", tk, err)
+    if dec is not None:
+        bad = _check(dec.control, tk, tn, bounds, options.input_tolerance, options.check_points,
+                     m)
+        if bad is None:
+            return dec
+        if strict:
+            raise RuntimeError(f"update at t={tk:.6g}: {bad[1]}")
+        reason, msg = bad
+        logger.warning("update at t=%.6g: %s; falling back", tk, msg)
+    try:
+        fb = controller.fallback(tk, x.copy(), reason, msg)
+        bad = _check(fb.control, tk, tn, bounds, options.input_tolerance, options.check_points,
+                     m)
+        if bad is None:
+            return replace(fb, record=replace(fb.record, error=err))
+        msg = f"{msg}; the fallback was rejected too: {bad[1]}"
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        msg = f"{msg}; the fallback raised {_where(exc)}"
+    last = _last_resort(controller, tk, x, reason, msg, bounds)
+    return replace(last, record=replace(last.record, error=err))
+
+
+def _result(T_out, X_out, U_out, records, plans, bounds, w0, status, message, n, m):
+    if T_out:
+        time, X, U = (np.concatenate(T_out), np.concatenate(X_out, axis=1),
+                      np.concatenate(U_out, axis=1))
+    else:
+        time, X, U = np.zeros(0), np.zeros((n, 0)), np.zeros((m, 0))
+    return ClosedLoopResult(time=time, states=X, inputs=U, updates=tuple(records),
+                            plans=tuple(plans), input_bounds=bounds,
+                            wall_s=_time.perf_counter() - w0, status=status, message=message)

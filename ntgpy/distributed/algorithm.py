@@ -1,0 +1,371 @@
+"""Algorithm 1 of Dunbar (CDC 2006) as a receding horizon controller.
+
+At every update t_k = t_0 + kδ all agents, in parallel and synchronously (Section III):
+
+* step 1(a) (optional dual mode): once ‖z(t_k)‖_P ≤ ε, every agent switches to its terminal
+  law u_i = −K_i z_i;
+* steps 1(b)–(c): compute the assumed trajectory ẑ_i(·; t_k), eq. (4), and send it to the
+  downstream neighbours;
+* step 2: measure z_i(t_k), compute the feasible pair (z̄_i, ū_i), eqs. (6)–(7), solve
+  Problem 1 (:func:`~ntgpy.distributed.local_problem`) and plan; the runner applies the plans
+  until the next update (step 1(d), eq. (5)).
+
+:class:`DistributedRHC` is the controller; :func:`ntgpy.closed_loop.run` runs it. The agents'
+updates are tasks on any ``concurrent.futures.Executor``. An agent whose solve fails applies
+ū_i (Theorem 1); one whose task raised, or missed the update's deadline, applies its previous
+plan's remainder (the first part of ū_i, eq. (7)); a broken executor is replaced (when given
+as a factory) or the update is retried in-process, once.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import pickle
+import time as _time
+from concurrent.futures import Executor
+from concurrent.futures import TimeoutError as FuturesTimeout
+from concurrent.futures import wait
+from concurrent.futures.process import BrokenProcessPool
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.interpolate import make_interp_spline
+
+from ..closed_loop import ControlSegment, Decision, UpdateRecord
+from ..trajectory import SampledTrajectory
+from .agents import AgentsPlant, CoupledAgents
+from .exchange import assumed_trajectory
+from .executors import InProcessExecutor
+from .update import AgentTask, AgentUpdate, DistributedOptions, agent_step
+
+__all__ = ["DistributedRHC", "saturated_terminal_plan"]
+
+logger = logging.getLogger("ntgpy.distributed")
+
+
+def _broken(exc):
+    try:
+        from concurrent.futures import BrokenExecutor
+    except ImportError:  # pragma: no cover
+        BrokenExecutor = BrokenProcessPool
+    return isinstance(exc, (BrokenExecutor, BrokenProcessPool))
+
+
+def saturated_terminal_plan(coupled: CoupledAgents, z0, t0, T, dt=0.01):
+    """An initial plan for Algorithm 1 without a centralized solve.
+
+    The true coupled dynamics (eq. (2)) from z(t_0) under the terminal laws saturated to the
+    input bounds, u_i = sat(−K_i z_i), over one horizon [t_0, t_0 + T] (``DOP853``, rtol 1e-10).
+    It is a solution of the coupled system with admissible inputs, so every agent's previous
+    plan, assumed and feasible trajectories are consistent; unlike the centralized optimum of
+    Assumption 4 it need not reach the terminal sets: the returned ``terminal_norms``
+    (‖z_i(t_0 + T)‖_{P_i}) say how far it is.
+
+    Returns
+    -------
+    (SampledTrajectory, ndarray)
+    """
+    offs, uoffs = coupled.state_offsets, coupled.input_offsets
+    lb = np.concatenate([a.input_bounds[0] for a in coupled.agents])
+    ub = np.concatenate([a.input_bounds[1] for a in coupled.agents])
+    Ks = [a.terminal.K for a in coupled.agents]
+
+    def control(z):
+        u = np.concatenate([-Ks[i] @ z[offs[i]:offs[i + 1]] for i in range(coupled.n_agents)])
+        return np.clip(u, lb[:, None] if u.ndim > 1 else lb, ub[:, None] if u.ndim > 1 else ub)
+
+    t = np.linspace(0.0, T, int(round(T / dt)) + 1)
+    sol = solve_ivp(lambda tt, z: coupled.plant(t0 + tt, z, control(z)), (0.0, T),
+                    np.asarray(z0, dtype=float), method="DOP853", t_eval=t, rtol=1e-10,
+                    atol=1e-12)
+    if sol.status != 0:
+        raise RuntimeError(f"the saturated terminal-law initial plan failed: {sol.message}")
+    Z = sol.y
+    U = np.array([control(Z[:, k]) for k in range(t.size)]).T
+    Zd = np.array([coupled.plant(t0 + tk, Z[:, k], U[:, k]) for k, tk in enumerate(t)]).T
+    norms = np.array([math.sqrt(Z[offs[i]:offs[i + 1], -1] @ a.terminal.P
+                                @ Z[offs[i]:offs[i + 1], -1])
+                      for i, a in enumerate(coupled.agents)])
+    return SampledTrajectory(t0, t, Z, Zd, U), norms
+
+
+class DistributedRHC:
+    """Algorithm 1 as a controller for :func:`ntgpy.closed_loop.run`.
+
+    Parameters
+    ----------
+    coupled : CoupledAgents
+    period : float
+        Update period δ, 0 < δ ≤ T / 2 (eq. (7) needs the previous plan to cover the next
+        period).
+    options : DistributedOptions
+    initial : trajectory or SolveResult, optional
+        The plan at t_0 (Assumption 4) for all agents together, states and inputs
+        agent-major: any :class:`ntgpy.trajectory.Trajectory` (e.g. a centralized solve's
+        ``result.trajectory()``), or a centralized :class:`ntgpy.SolveResult`. Default:
+        :func:`saturated_terminal_plan` (no centralized problem is built).
+    executor : concurrent.futures.Executor or callable, optional
+        Where the agents' updates run (default :class:`InProcessExecutor`). A zero-argument
+        callable returning an executor lets a broken pool be replaced.
+    """
+
+    def __init__(self, coupled: CoupledAgents, period: float, *,
+                 options: DistributedOptions = DistributedOptions(), initial=None,
+                 executor=None):
+        if not isinstance(coupled, CoupledAgents):
+            raise TypeError(f"coupled must be CoupledAgents, got {type(coupled).__name__}")
+        if not isinstance(options, DistributedOptions):
+            raise TypeError(f"options must be a DistributedOptions, got "
+                            f"{type(options).__name__}")
+        self.coupled = coupled
+        self.options = options
+        a0 = coupled.agents[0]
+        self.T = float(a0.timepts[-1] - a0.timepts[0])
+        for i, a in enumerate(coupled.agents):
+            Ti = float(a.timepts[-1] - a.timepts[0])
+            if abs(Ti - self.T) > 1e-12 or not np.array_equal(a.timepts, a0.timepts):
+                raise ValueError(f"agent {i}'s timepts differ from agent 0's: Algorithm 1 needs "
+                                 "one horizon T and one collocation grid for all agents")
+        try:
+            period = float(period)
+        except (TypeError, ValueError):
+            raise TypeError(f"period must be a number, got {period!r}") from None
+        if not (0 < period <= self.T / 2 + 1e-12):
+            raise ValueError(f"period must satisfy 0 < period <= T/2 = {self.T / 2:g} (the "
+                             f"previous plan must cover the next period), got {period!r}")
+        self.period = period
+        if initial is not None and not (_is_trajectory(initial) or _is_solve_result(initial)):
+            raise TypeError("initial must be None, a trajectory (t_start, states(t), inputs(t))"
+                            f" or a centralized SolveResult, got {type(initial).__name__}")
+        self.initial = initial
+        self._factory = None
+        if executor is None:
+            executor = InProcessExecutor()
+        elif not isinstance(executor, Executor):
+            if callable(executor):
+                self._factory = executor
+                executor = executor()
+            if not isinstance(executor, Executor):
+                raise TypeError(f"executor must be a concurrent.futures.Executor or a factory "
+                                f"returning one, got {type(executor).__name__}")
+        self.executor = executor
+        self.nstates = coupled.nstates
+        self.ninputs = coupled.ninputs
+        self.input_bounds = (np.concatenate([a.input_bounds[0] for a in coupled.agents]),
+                             np.concatenate([a.input_bounds[1] for a in coupled.agents]))
+        self._blobs = {}
+        for a in coupled.agents:
+            if a.key not in self._blobs:
+                self._blobs[a.key] = pickle.dumps(a)
+        self._plans = None
+        self.initial_plan = None
+        self.initial_terminal_norms = None
+
+    # -- the Controller protocol ---------------------------------------------------------------
+    def start(self, t0, z0):
+        z0 = np.asarray(z0, dtype=float)
+        c = self.coupled
+        if not isinstance(c.plant, AgentsPlant):
+            c.verify_graph(z0)
+        tp = c.agents[0].timepts
+        T, delta = self.T, self.period
+        # exchange grid: the timepts refined so that δ and the sample step are (near) multiples
+        h = min(self.options.sample_step, delta, float(np.min(np.diff(tp))))
+        tau = np.union1d(tp - tp[0], np.linspace(0.0, T, int(math.ceil(T / h - 1e-9)) + 1))
+        tau = np.union1d(tau, [T - delta])  # eq. (7)'s switch to −K z̄ lies on the grid
+        tau = tau[np.concatenate([[True], np.diff(tau) > 1e-9 * T])]  # merge near-duplicates
+        self.tau = tau
+        init = self.initial
+        if init is None:
+            init, self.initial_terminal_norms = saturated_terminal_plan(c, z0, t0, T)
+        elif _is_solve_result(init) and not _is_trajectory(init):
+            init = init.trajectory_at(t0) if hasattr(init, "trajectory_at") else \
+                _spline_from_result(init, t0)
+        if init.t_start > t0 + 1e-12 or init.t_end < t0 + T - 1e-9:
+            raise ValueError(f"the initial plan covers [{init.t_start:g}, {init.t_end:g}], not "
+                             f"the first window [{t0:g}, {t0 + T:g}] (Assumption 4)")
+        self.initial_plan = init
+        Zc = init.states(t0 + tau)
+        Uc = init.inputs(t0 + tau)
+        if Zc.shape != (self.nstates, tau.size) or Uc.shape != (self.ninputs, tau.size):
+            raise ValueError(f"the initial plan gives states {Zc.shape} and inputs {Uc.shape}; "
+                             f"expected ({self.nstates}, T) and ({self.ninputs}, T)")
+        # ż from the true coupled dynamics along the initial plan (Assumption 4: a solution of
+        # the full system), once for all agents
+        F = np.array([c.plant(t0 + s, Zc[:, k], Uc[:, k]) for k, s in enumerate(tau)]).T
+        offs, uoffs = c.state_offsets, c.input_offsets
+        self._plans = [SampledTrajectory(t0, tau, Zc[offs[i]:offs[i + 1]].copy(),
+                                         F[offs[i]:offs[i + 1]].copy(),
+                                         Uc[uoffs[i]:uoffs[i + 1]].copy())
+                       for i in range(c.n_agents)]
+        self._started = False
+        self._dual = False
+        self._P = [a.terminal.P for a in c.agents]
+
+    def update(self, t, z):
+        c = self.coupled
+        if not self._started:
+            msg = "initial plan (Assumption 4)"
+            if self.initial_terminal_norms is not None:
+                msg += (f"; saturated terminal laws, terminal norms "
+                        f"{np.round(self.initial_terminal_norms, 4).tolist()}")
+            rec = UpdateRecord(t=t, state=z, success=True, message=msg, kind="initial")
+            return Decision(self._segment(self._plans), rec, memo=("plans", self._plans))
+        if self._dual or (self.options.dual_mode and self._pnorm(z) <= self.options.dual_mode_radius):
+            rec = UpdateRecord(t=t, state=z, success=True, kind="dual mode",
+                               message="dual mode: u_i = -K_i z_i (Algorithm 1, step 1(a))")
+            return Decision(ControlSegment(feedback=self.safe_feedback(), switch_time=-math.inf),
+                            rec, memo=("dual", None))
+        plans, recs = self._agents_update(t, z)
+        ok = [r.success for r in recs]
+        costs = [r.cost for r in recs]
+        rec = UpdateRecord(
+            t=t, state=z, success=all(ok), fallback=not all(ok),
+            fallback_reason=None if all(ok) else next(r.fallback_reason for r in recs
+                                                      if not r.success),
+            message="; ".join(f"agent {i}: {r.message}" for i, r in enumerate(recs)
+                              if not r.success),
+            status=max(r.status for r in recs), iterations=max(r.iterations for r in recs),
+            cost=float(np.sum(costs)) if all(ok) else math.nan,
+            solve_wall_s=max(r.solve_wall_s for r in recs),
+            solve_cpu_s=float(np.nansum([r.solve_cpu_s for r in recs])), agents=tuple(recs))
+        return Decision(self._segment(plans), rec, memo=("plans", plans))
+
+    def fallback(self, t, z, reason, message):
+        recs = tuple(AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
+                                 solve_cpu_s=0.0, status=-1, success=False, fallback=True,
+                                 fallback_reason=reason, message=message)
+                     for _ in self.coupled.agents)
+        rec = UpdateRecord(t=t, state=z, success=False, fallback=True, fallback_reason=reason,
+                           message=f"{message}; every agent applies its previous plan's "
+                                   "remainder (eq. (7))", agents=recs)
+        return Decision(self._segment(self._plans), rec, memo=None)
+
+    def accept(self, decision):
+        self._started = True
+        if decision.memo is None:
+            return
+        kind, plans = decision.memo
+        if kind == "dual":
+            self._dual = True
+        else:
+            self._plans = plans
+
+    def safe_feedback(self):
+        c = self.coupled
+        offs = c.state_offsets
+        Ks = [a.terminal.K for a in c.agents]
+
+        def feedback(z):
+            return np.concatenate([-Ks[i] @ z[offs[i]:offs[i + 1]]
+                                   for i in range(c.n_agents)])
+
+        return feedback
+
+    # -- internals -----------------------------------------------------------------------------
+    def _pnorm(self, z):
+        offs = self.coupled.state_offsets
+        return math.sqrt(sum(float(z[offs[i]:offs[i + 1]] @ P @ z[offs[i]:offs[i + 1]])
+                             for i, P in enumerate(self._P)))
+
+    def _segment(self, plans):
+        """All agents' planned controls as one interpolant (the same as each plan's)."""
+        p0 = plans[0]
+        if all(p.t_start == p0.t_start and (p.tau is p0.tau or np.array_equal(p.tau, p0.tau))
+               for p in plans):
+            Uall = make_interp_spline(p0.time, np.vstack([p.u for p in plans]), k=3, axis=1)
+            ol = Uall
+        else:
+            its = [p.input_interpolant for p in plans]
+
+            def ol(t):
+                return np.concatenate([U(t) for U in its])
+        end = min(p.t_end for p in plans)
+        return ControlSegment(open_loop=ol, feedback=self.safe_feedback(), switch_time=end)
+
+    def _tasks(self, t, z):
+        c = self.coupled
+        offs = c.state_offsets
+        # steps 1(b)-(c): assumed trajectories, exchanged with the neighbours (eq. (4))
+        assumed = [assumed_trajectory(p, a.terminal.A_d, t)
+                   for p, a in zip(self._plans, c.agents)]
+        tasks = []
+        for i, a in enumerate(c.agents):
+            ups = {j: assumed[j] for j in c.upstream[i]}
+            tasks.append(AgentTask(a.key, self._blobs[a.key], i, c.neighbours(i), t,
+                                   z[offs[i]:offs[i + 1]].copy(), self._plans[i], ups,
+                                   self.options))
+        return tasks
+
+    def _agents_update(self, t, z):
+        tasks = self._tasks(t, z)
+        out = self._run_tasks(tasks)
+        if any(o is None or isinstance(o, BaseException) and _broken(o) for o in out):
+            broken = [o for o in out if isinstance(o, BaseException) and _broken(o)]
+            if broken:
+                logger.warning("the executor broke (%s); %s and retrying the update once",
+                               broken[0], "replacing it" if self._factory else
+                               "running in-process")
+                self.executor = self._factory() if self._factory else InProcessExecutor()
+                redo = [k for k, o in enumerate(out) if isinstance(o, BaseException)
+                        and _broken(o)]
+                again = self._run_tasks([tasks[k] for k in redo])
+                for k, o in zip(redo, again):
+                    out[k] = o
+        plans, recs = [], []
+        for i, o in enumerate(out):
+            if isinstance(o, tuple):
+                plans.append(o[0])
+                recs.append(o[1])
+                continue
+            # the task raised or was late: the previous plan's remainder (eq. (7))
+            reason = "time budget" if isinstance(o, FuturesTimeout) else "exception"
+            msg = ("no result before the update's deadline" if reason == "time budget"
+                   else f"the agent's update raised {type(o).__name__}: {o}")
+            plans.append(self._plans[i])
+            recs.append(AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
+                                    solve_cpu_s=0.0, status=-1, success=False, fallback=True,
+                                    fallback_reason=reason, message=msg,
+                                    error=None if reason == "time budget" else msg))
+        return plans, recs
+
+    def _run_tasks(self, tasks):
+        opt = self.options
+        timeout = opt.update_timeout
+        if timeout is None and opt.time_budget is not None:
+            timeout = opt.time_budget * len(tasks) + 1.0
+        try:
+            futs = [self.executor.submit(agent_step, task) for task in tasks]
+        except Exception as exc:  # noqa: BLE001 - a dead executor: recorded, retried
+            if _broken(exc) or isinstance(exc, RuntimeError):
+                return [BrokenProcessPool(str(exc))] * len(tasks)
+            raise
+        deadline = None if timeout is None else _time.perf_counter() + timeout
+        wait(futs, timeout=timeout)
+        out = []
+        for f in futs:
+            if not f.done():
+                f.cancel()
+                out.append(FuturesTimeout())
+                continue
+            try:
+                out.append(f.result(timeout=0 if deadline is not None else None))
+            except Exception as exc:  # noqa: BLE001
+                out.append(exc)
+        return out
+
+
+def _is_trajectory(obj):
+    return all(hasattr(obj, a) for a in ("t_start", "t_end")) and callable(
+        getattr(obj, "states", None)) and callable(getattr(obj, "inputs", None))
+
+
+def _is_solve_result(obj):
+    return hasattr(obj, "problem") and hasattr(obj, "coefs") and hasattr(obj, "success")
+
+
+def _spline_from_result(res, t0):
+    from ..trajectory import SplineTrajectory
+
+    return SplineTrajectory(res.problem.system, res.problem.basis, res.coefs, t_start=t0)

@@ -1,0 +1,277 @@
+"""One agent's update, Algorithm 1 step 2 (runs on a worker): measure, feasible pair, Problem 1.
+
+:func:`agent_step` takes an :class:`AgentTask` (plain, picklable data: the agent's state, its
+previous plan and the assumed trajectories of its upstream neighbours) and returns the agent's
+new plan and an :class:`AgentUpdate` record. A failed, late or non-finite solve returns the
+feasible pair (ū_i, z̄_i) of eqs. (6)–(7) instead (Theorem 1), and the record says why.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import time as _time
+import traceback
+from dataclasses import asdict, dataclass, field
+from types import MappingProxyType
+from typing import Callable, Mapping
+
+import numpy as np
+
+from ..solvers import solve
+from ..trajectory import SampledTrajectory, SplineTrajectory
+from .exchange import feasible_trajectory, neighbour_states
+from .executors import WORKER_CACHE
+from .problem import CONSISTENCY, DEVIATION, local_problem
+
+__all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "agent_step",
+           "WARM_START_IPOPT_OPTIONS"]
+
+#: IPOPT options added to warm-started solves unless the caller sets them: a small initial
+#: barrier parameter keeps IPOPT near the (good) warm start instead of re-centring it; on the
+#: paper's agent problems this cut the mean iterations from 11.9 to 8.0 (same solutions).
+WARM_START_IPOPT_OPTIONS = MappingProxyType({"mu_init": 1e-5})
+
+
+def _nonneg(name, v):
+    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (0 <= v < math.inf):
+        raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class DistributedOptions:
+    """Options of :class:`~ntgpy.distributed.DistributedRHC` (Algorithm 1).
+
+    Attributes
+    ----------
+    deviation_bound : float
+        a in constraint (9). The paper ran a = 0.1; the theory's value (≈1e−7 for the paper's
+        example) is :func:`ntgpy.theory.constraint_constants`.
+    consistency_bound : float
+        b in constraint (10) (the paper ran 0.1).
+    solver : str or callable
+        ``"ipopt"``, ``"scipy"``, or a callable with :func:`ntgpy.solve`'s signature.
+    method : str, optional
+    solver_options : mapping, optional
+    time_budget : float, optional
+        Wall seconds per agent solve; a slower solve is rejected (the agent applies ū_i).
+    update_timeout : float, optional
+        Wall seconds the controller waits for all agents of one update; a late agent applies
+        its previous plan's remainder (ū_i's first part). Default: ``time_budget × N + 1`` when a
+        budget is set, else no limit.
+    dual_mode : bool
+        Algorithm 1, step 1(a): switch every agent to u_i = −K_i z_i once
+        ‖z‖_P ≤ ``dual_mode_radius`` (P = diag(P_i)). Off by default, as in the paper's figures.
+    dual_mode_radius : float, optional
+        ε of the dual-mode switch (required with ``dual_mode``).
+    sample_step : float
+        Step of the grid on which trajectories are exchanged and eq. (6) is integrated (it is
+        refined to contain the collocation timepts and T − δ).
+    """
+
+    deviation_bound: float = 0.1
+    consistency_bound: float = 0.1
+    solver: str | Callable = "ipopt"
+    method: str | None = None
+    solver_options: Mapping | None = None
+    time_budget: float | None = None
+    update_timeout: float | None = None
+    dual_mode: bool = False
+    dual_mode_radius: float | None = None
+    sample_step: float = 0.01
+
+    def __post_init__(self):
+        object.__setattr__(self, "deviation_bound", _nonneg("deviation_bound",
+                                                            self.deviation_bound))
+        object.__setattr__(self, "consistency_bound", _nonneg("consistency_bound",
+                                                              self.consistency_bound))
+        if not (self.solver in ("ipopt", "scipy") or callable(self.solver)):
+            raise ValueError(f"solver must be 'ipopt', 'scipy' or a callable with "
+                             f"ntgpy.solve's signature, got {self.solver!r}")
+        if self.solver_options is not None:
+            if not isinstance(self.solver_options, Mapping):
+                raise TypeError(f"solver_options must be a mapping, got "
+                                f"{type(self.solver_options).__name__}")
+            object.__setattr__(self, "solver_options",
+                               MappingProxyType(dict(self.solver_options)))
+        for name in ("time_budget", "update_timeout", "dual_mode_radius"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, numbers.Real)
+                                  or not (0 < v < math.inf)):
+                raise ValueError(f"{name} must be None or a positive finite number, got {v!r}")
+        if self.dual_mode and self.dual_mode_radius is None:
+            raise ValueError("dual_mode=True needs dual_mode_radius (the ε of step 1(a))")
+        h = self.sample_step
+        if isinstance(h, bool) or not isinstance(h, numbers.Real) or not (0 < h < math.inf):
+            raise ValueError(f"sample_step must be a positive finite number, got {h!r}")
+
+    @property
+    def wait_timeout(self) -> float | None:
+        """How long one update waits for all agents (see ``update_timeout``)."""
+        return self.update_timeout
+
+
+@dataclass(frozen=True)
+class AgentUpdate:
+    """Record of one agent at one update (JSON-ready through :meth:`as_dict`).
+
+    ``feasible_violation`` is the largest violation of Problem 1's constraints (input bounds,
+    terminal set; (9) and (10) hold by construction) by the feasible pair (ū_i, z̄_i) of
+    eqs. (6)–(7) on the exchange grid, ``feasible_violation_timepts`` the same at the
+    collocation timepts, where the solver enforced the bounds. Theorem 1 says both are 0.
+    """
+
+    cost: float
+    iterations: int
+    solve_wall_s: float
+    solve_cpu_s: float
+    status: int
+    success: bool
+    fallback: bool
+    feasible_violation: float = math.nan
+    feasible_violation_timepts: float = math.nan
+    feasible_max_abs_u: float = math.nan
+    feasible_terminal_norm: float = math.nan
+    fallback_reason: str | None = None
+    message: str = ""
+    error: str | None = field(default=None)
+
+    def as_dict(self) -> dict:
+        out = {}
+        for k, v in asdict(self).items():
+            if isinstance(v, float) and not math.isfinite(v):
+                v = None
+            out[k] = v
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class AgentTask:
+    """What one agent's update needs, as plain picklable data (what a network carries)."""
+
+    key: str
+    blob: bytes
+    index: int
+    neighbours: tuple
+    t_now: float
+    z_now: np.ndarray
+    prev_plan: SampledTrajectory
+    assumed: dict
+    options: DistributedOptions
+
+
+def _build(agent):
+    """Problem 1 and the compiled RK4 of eq. (6) for one agent (once per process)."""
+    from .._rk4 import compile_rk4
+
+    prob = local_problem(agent)
+    z, zo, u = agent.symbols
+    rk4 = compile_rk4(agent.dynamics, z, zo, u, agent.terminal.K)
+    return agent, prob, rk4
+
+
+def _pnorm2(P, Z):
+    return np.einsum("in,ij,jn->n", Z, P, Z)
+
+
+def _where(exc):
+    tb = traceback.extract_tb(exc.__traceback__)
+    f = tb[-1] if tb else None
+    loc = f" ({f.filename.rsplit('/', 1)[-1]}:{f.lineno} in {f.name})" if f else ""
+    return f"{type(exc).__name__}: {exc}{loc}"
+
+
+def agent_step(task: AgentTask):
+    """Algorithm 1, step 2 for one agent at t_k: feasible pair (2(b)), Problem 1 (2(c)).
+
+    Returns ``(plan, AgentUpdate)``: the new prediction as a :class:`SampledTrajectory` on the
+    exchange grid, or the feasible pair (ū_i, z̄_i) when the solve fails.
+    """
+    agent, prob, rk4 = WORKER_CACHE.get(task.key, task.blob, _build)
+    opt = task.options
+    i, nbrs, t_now, z_now = task.index, task.neighbours, task.t_now, task.z_now
+    prev = task.prev_plan
+    assumed = task.assumed
+    # step 2(b): the feasible pair, eqs. (6)-(7)
+    feas = feasible_trajectory(agent, rk4, nbrs, z_now, t_now, prev, assumed)
+    tp = prob.timepts
+    zhat_i = assumed[i].state_interpolant
+
+    def params(tau):
+        tau = np.atleast_1d(tau)
+        return np.vstack([neighbour_states(assumed, nbrs, t_now + tau), zhat_i(t_now + tau)])
+
+    P = agent.terminal.P
+    Zb = feas.state_interpolant(t_now + tp)
+    Zh = zhat_i(t_now + tp)
+    ub9 = _pnorm2(P, Zb) + opt.deviation_bound
+    ub10 = _pnorm2(P, Zb - Zh) + opt.consistency_bound
+    # Theorem 1, checked: the feasible pair meets the input bounds and the terminal set on the
+    # exchange grid ((9) and (10) hold with equality by construction) ...
+    lb, ub = (b.reshape(-1, 1) for b in agent.input_bounds)
+    fe_u = float(np.max(np.abs(feas.u)))
+    fe_T = float(np.sqrt(_pnorm2(P, feas.x[:, -1:])[0]))
+    r = agent.terminal.radius
+
+    def viol(U):
+        return max(0.0, float(np.max(U - ub)), float(np.max(lb - U)), fe_T - r)
+
+    # ... and at the collocation timepts only: ū inherits u^p(·; t_{k−1}), which collocation
+    # bounds at the timepts but not between them
+    itp = np.clip(np.searchsorted(feas.tau, tp - tp[0] - 1e-12), 0, feas.tau.size - 1)
+    fe = dict(feasible_violation=viol(feas.u), feasible_violation_timepts=viol(feas.u[:, itp]),
+              feasible_max_abs_u=fe_u, feasible_terminal_norm=fe_T)
+    # step 2(c): Problem 1, warm-started from the agent's own assumed trajectory
+    guess = None
+    if agent.output_map is not None:
+        Y = np.asarray(agent.output_map(Zh), dtype=float).reshape(prob.system.noutputs, -1)
+        guess = prob.coefs_from_flat_outputs(tp, Y)
+    elif prev.coefs is not None:
+        Y = SplineTrajectory(prob.system, prob.basis, prev.coefs, prev.t_start).outputs(t_now + tp)
+        guess = prob.coefs_from_flat_outputs(tp, Y)
+    builtin = opt.solver in ("ipopt", "scipy")
+    sopts = dict(opt.solver_options or {})
+    if opt.solver == "ipopt":
+        sopts = {**WARM_START_IPOPT_OPTIONS, **sopts}
+    kw = dict(options=sopts, params=params,
+              bounds={"x0": (z_now, z_now), DEVIATION: (-np.inf, ub9),
+                      CONSISTENCY: (-np.inf, ub10)})
+    if builtin:
+        kw.update(solver=opt.solver, method=opt.method)
+    solve_fn = solve if builtin else opt.solver
+    w0 = _time.perf_counter()
+    try:
+        res = solve_fn(prob, guess, **kw)
+    except Exception as exc:  # noqa: BLE001 - a failed solve applies ū_i (Theorem 1)
+        rec = AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=_time.perf_counter() - w0,
+                          solve_cpu_s=math.nan, status=-1, success=False, fallback=True,
+                          fallback_reason="exception", message=_where(exc), error=_where(exc),
+                          **fe)
+        return feas, rec
+    ok, reason, msg = bool(res.success), None, str(res.message)
+    if not ok:
+        reason = "solver status"
+    elif opt.time_budget is not None and res.solve_wall_s > opt.time_budget:
+        ok, reason = False, "time budget"
+        msg = (f"solved in {res.solve_wall_s:.4g} s > time_budget {opt.time_budget:g} s "
+               f"(solver: {res.message})")
+    plan = feas
+    if ok:
+        coefs = np.asarray(res.coefs, dtype=float)
+        if not np.all(np.isfinite(coefs)):
+            ok, reason, msg = False, "not finite", "the solver returned non-finite coefficients"
+        else:
+            sp_ = SplineTrajectory(prob.system, prob.basis, coefs, t_now, params)
+            cand = sp_.sample(prev.tau)
+            X, U = cand.x, cand.u
+            if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+                ok, reason, msg = False, "not finite", "the predicted trajectory is not finite"
+            else:
+                Zd = agent.dynamics_value(X, neighbour_states(assumed, nbrs, t_now + prev.tau), U)
+                plan = SampledTrajectory(t_now, prev.tau, X, Zd, U, coefs=coefs)
+    rec = AgentUpdate(cost=float(res.cost) if ok else math.nan, iterations=int(res.iterations),
+                      solve_wall_s=float(res.solve_wall_s), solve_cpu_s=float(res.solve_cpu_s),
+                      status=int(res.status), success=ok, fallback=not ok,
+                      fallback_reason=reason, message=msg, **fe)
+    return plan, rec
