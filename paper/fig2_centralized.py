@@ -14,22 +14,23 @@ import numpy as np
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import figure_path, write_json  # noqa: E402
 
-from ntgpy.models import walking_robot as wr  # noqa: E402
-from ntgpy.models import walking_robot_ocp as wo  # noqa: E402
-from ntgpy.rhc import closed_loop_cost  # noqa: E402
+from ntgpy.closed_loop import closed_loop_cost  # noqa: E402
+from ntgpy.models import chain_rhc as cr  # noqa: E402
+from ntgpy.models import oscillator_chain as oc  # noqa: E402
 
 N_UPDATES = 67
 
 
-def closed_loop_json(res, setup=wr.PAPER):
+def closed_loop_json(res, setup=oc.PAPER_CHAIN):
     """The closed loop of a run as the figure JSON's common keys."""
-    xe = wr.equilibrium(setup.params)
+    xe = oc.equilibrium(setup.n_agents, setup.params)
     z, u = res.states, res.inputs
     theta = z[0::2] + xe[0::2, None]
-    cost = closed_loop_cost(res.time, wo.stage_costs(z, u))
+    cost = closed_loop_cost(res.time, cr.stage_costs(z, u, oc.chain_data(setup)))
     return {"t": res.time, "theta": theta, "theta_dot": z[1::2], "u": u,
             "theta_e": xe[0::2], "closed_loop_cost": cost,
-            "max_abs_u_between_timepts": res.max_abs_input_between_timepts,
+            "max_abs_u_between_timepts": float(max(res.max_abs_input)),
+            "max_abs_u_between_timepts_per_input": res.max_abs_input,
             "n_fallbacks": res.n_fallbacks, "run_wall_s": res.wall_s}
 
 
@@ -59,7 +60,7 @@ def plot_response(data, path, label, title):
 
 
 def main():
-    res = wo.run_centralized(n_updates=N_UPDATES, progress=None)
+    res = cr.run_centralized(n_updates=N_UPDATES)
     data = closed_loop_json(res)
     data.update(
         n_variables=res.updates[0].coefs.size,

@@ -17,19 +17,22 @@ sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from _common import figure_path, write_json  # noqa: E402
 from fig2_centralized import N_UPDATES, closed_loop_json, plot_response  # noqa: E402
 
-from ntgpy.models import walking_robot as wr  # noqa: E402
-from ntgpy.models import walking_robot_ocp as wo  # noqa: E402
+from ntgpy.distributed import DistributedOptions  # noqa: E402
+from ntgpy.models import chain_rhc as cr  # noqa: E402
+from ntgpy.models import oscillator_chain as oc  # noqa: E402
 
 
 def distributed_json(res):
     data = closed_loop_json(res)
-    data["n_variables_per_agent"] = int(wo.PAPER_COLLOCATION.basis().ncoef)
-    data["updates"] = [{"t": float(t), "agents": [r.as_dict() for r in recs]}
-                       for t, recs in zip(res.update_times[1:], res.updates)]
-    data["n_agent_solves"] = sum(len(u) for u in res.updates)
+    data["n_variables_per_agent"] = int(cr.PAPER_COLLOCATION.basis().ncoef)
+    solved = [u for u in res.updates if u.kind == "solve"]   # update 0 applies the initial plan
+    data["updates"] = [{"t": float(u.t), "agents": [r.as_dict() for r in u.agents]}
+                       for u in solved]
+    recs = [r for u in solved for r in u.agents]
+    data["n_agent_solves"] = len(recs)
     data["n_fallbacks"] = res.n_fallbacks
-    data["max_feasible_violation"] = res.max_feasible_violation
-    recs = [r for u in res.updates for r in u]
+    data["max_feasible_violation"] = max(r.feasible_violation for r in recs)
+    data["max_feasible_violation_timepts"] = max(r.feasible_violation_timepts for r in recs)
     data["agent_solve_wall_s_median"] = float(np.median([r.solve_wall_s for r in recs]))
     return data
 
@@ -63,16 +66,16 @@ def plot_compare(cen, dis, path):
 
 
 def main():
-    init = wo.initial_solve()
-    cen_res = wo.run_centralized(n_updates=N_UPDATES)
-    dis_res = wo.run_distributed(n_updates=N_UPDATES, initial=init)
+    init = cr.initial_solve()
+    cen_res = cr.run_centralized(n_updates=N_UPDATES)
+    dis_res = cr.run_distributed(n_updates=N_UPDATES, initial=init)
     cen, dis = closed_loop_json(cen_res), distributed_json(dis_res)
-    th_e = wr.equilibrium()[0::2]
+    th_e = oc.equilibrium(3)[0::2]
     diff = np.abs(np.subtract(dis["theta"], cen["theta"]))
     dis["summary"] = {
         "max_abs_theta_D_minus_C": diff.max(axis=1),
-        "overshoot_D": wo.overshoot(dis["theta"], th_e),
-        "overshoot_C": wo.overshoot(cen["theta"], th_e),
+        "overshoot_D": cr.overshoot(dis["theta"], th_e),
+        "overshoot_C": cr.overshoot(cen["theta"], th_e),
         "closed_loop_cost_D": dis["closed_loop_cost"],
         "closed_loop_cost_C": cen["closed_loop_cost"],
         "closed_loop_cost_total_D": float(np.sum(dis["closed_loop_cost"])),
@@ -90,13 +93,15 @@ def main():
           f" cost D {s['closed_loop_cost_total_D']:.3f} vs C {s['closed_loop_cost_total_C']:.3f};"
           f" max feasible-pair violation {dis['max_feasible_violation']:.3g}")
     # the theory's constants: the paper reports feasibility problems
-    a, b = wo.theory_constraint_constants()
-    th_res = wo.run_distributed(n_updates=N_UPDATES, initial=init, a=a, b=b)
+    a, b = cr.theory_constraint_constants()
+    th_res = cr.run_distributed(n_updates=N_UPDATES, initial=init, options=DistributedOptions(
+        deviation_bound=a, consistency_bound=b))
     th = distributed_json(th_res)
-    recs = [r for u in th_res.updates for r in u]
+    solved = [u for u in th_res.updates if u.kind == "solve"]
+    recs = [r for u in solved for r in u.agents]
     th["a"], th["b"] = a, b
     th["n_failed_solves"] = sum(not r.success for r in recs)
-    th["failed_by_agent"] = [sum(not u[i].success for u in th_res.updates) for i in range(3)]
+    th["failed_by_agent"] = [sum(not u.agents[i].success for u in solved) for i in range(3)]
     th["status_counts"] = {str(k): int(v) for k, v in zip(*np.unique(
         [r.status for r in recs], return_counts=True))}
     th["what_the_loop_did"] = ("each failed agent solve applied the agent's feasible control "

@@ -46,37 +46,31 @@ from _common import figure_path, write_json  # noqa: E402
 from fig2_centralized import N_UPDATES  # noqa: E402
 
 import ntgpy  # noqa: E402
-from ntgpy.models import walking_robot_ocp as wo  # noqa: E402
+from ntgpy.distributed import DistributedOptions  # noqa: E402
+from ntgpy.models import chain_rhc as cr  # noqa: E402
+from ntgpy.rhc import RHCOptions  # noqa: E402
 
 PAPER_RATIO = {"min": 43.0, "mean": 50.0, "max": 58.0}
 BACKENDS = ("slsqp-fd", "ipopt")
 
 
-def _slsqp_fd_centralized(problem, initial_guess=None, **kw):
-    """:func:`ntgpy.solve` as scipy SLSQP with finite differences (simulate_rhc's solver)."""
+def _slsqp_fd(problem, initial_guess=None, **kw):
+    """:func:`ntgpy.solve` as scipy SLSQP with finite differences (both controllers' solver)."""
     return ntgpy.solve(problem, initial_guess, solver="scipy", method="SLSQP",
                        derivatives="finite-difference", **kw)
 
 
-def _slsqp_fd_agent(problem, initial_guess=None, agent=None, t=None, **kw):
-    """The same for simulate_distributed's ``solve_fn`` (which adds ``agent`` and ``t``)."""
-    return ntgpy.solve(problem, initial_guess, derivatives="finite-difference", **kw)
-
-
 def run_backend(name, n_updates):
     """Centralized (Fig. 2) and distributed (Fig. 3) closed loops with one back end."""
-    if name == "ipopt":
-        cen_kw, dis_kw = {}, {}
-    else:
-        cen_kw = {"solver": _slsqp_fd_centralized}
-        dis_kw = {"solver": "scipy", "method": "SLSQP", "solve_fn": _slsqp_fd_agent}
+    solver = "ipopt" if name == "ipopt" else _slsqp_fd
     w0 = time.perf_counter()
-    cen = wo.run_centralized(n_updates=n_updates, progress=False, **cen_kw)
+    cen = cr.run_centralized(n_updates=n_updates, options=RHCOptions(solver=solver))
     w1 = time.perf_counter()
-    init = cen.predictions[0]  # update 0 = the centralized solve at t_0 (Assumption 4)
+    init = cen.plans[0]  # update 0 = the centralized solve at t_0 (Assumption 4)
     if not cen.updates[0].success:
         raise RuntimeError(f"{name}: the centralized solve at t_0 failed")
-    dis = wo.run_distributed(n_updates=n_updates, initial=init, progress=False, **dis_kw)
+    dis = cr.run_distributed(n_updates=n_updates, initial=init,
+                             options=DistributedOptions(solver=solver))
     w2 = time.perf_counter()
     return cen, dis, (w1 - w0, w2 - w1)
 
@@ -90,8 +84,9 @@ def _stats(x):
 def summarize(name, cen, dis, run_wall, n_updates, prefix):
     c_cpu = np.array([u.solve_cpu_s for u in cen.updates])
     c_wall = np.array([u.solve_wall_s for u in cen.updates])
-    a_cpu = np.array([[r.solve_cpu_s for r in up] for up in dis.updates])    # (K-1, 3)
-    a_wall = np.array([[r.solve_wall_s for r in up] for up in dis.updates])
+    solved = [u.agents for u in dis.updates if u.kind == "solve"]  # update 0: initial plan
+    a_cpu = np.array([[r.solve_cpu_s for r in up] for up in solved])    # (K-1, 3)
+    a_wall = np.array([[r.solve_wall_s for r in up] for up in solved])
     k = np.arange(1, 1 + a_cpu.shape[0])
     out = {
         "solver": "scipy SLSQP, finite-difference gradients" if name == "slsqp-fd"
@@ -105,10 +100,10 @@ def summarize(name, cen, dis, run_wall, n_updates, prefix):
                         "success": [u.success for u in cen.updates],
                         # statistics over the warm-started updates k >= 1 (k = 0 starts from 0)
                         "cpu_s_stats": _stats(c_cpu[1:]), "wall_s_stats": _stats(c_wall[1:])},
-        "agents": {"n_variables": int(wo.PAPER_COLLOCATION.basis().ncoef),
+        "agents": {"n_variables": int(cr.PAPER_COLLOCATION.basis().ncoef),
                    "update_index": k, "cpu_s": a_cpu, "wall_s": a_wall,
-                   "iterations": [[r.iterations for r in up] for up in dis.updates],
-                   "success": [[r.success for r in up] for up in dis.updates],
+                   "iterations": [[r.iterations for r in up] for up in solved],
+                   "success": [[r.success for r in up] for up in solved],
                    "n_fallbacks": dis.n_fallbacks,
                    "cpu_s_stats": _stats(a_cpu), "wall_s_stats": _stats(a_wall)},
         "run_wall_s": {"centralized": run_wall[0], "distributed": run_wall[1]},

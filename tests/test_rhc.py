@@ -1,61 +1,68 @@
-"""Tests of ntgpy.rhc on the paper's centralized problem (Section V, Fig. 2)."""
+"""Tests of ntgpy.rhc.CentralizedRHC on the paper's centralized problem (Section V, Fig. 2)."""
+
+import dataclasses
 
 import numpy as np
 import pytest
 
 from ntgpy import solve
-from ntgpy.models import walking_robot as wr
-from ntgpy.models import walking_robot_ocp as wo
-from ntgpy.rhc import PredictedTrajectory, simulate_rhc
+from ntgpy.closed_loop import RunOptions, run
+from ntgpy.models import chain_rhc as cr
+from ntgpy.models import oscillator_chain as oc
+from ntgpy.rhc import CentralizedRHC, RHCOptions
+from ntgpy.trajectory import SplineTrajectory
 
 N_TO_PI = 22  # 22 updates of 0.15 s cover [0, 3.3] ⊃ [0, π]
 
 
 @pytest.fixture(scope="module")
 def problem():
-    return wo.centralized_problem()
+    return cr.centralized_problem()
 
 
 @pytest.fixture(scope="module")
-def run(problem):
-    return wo.run_centralized(n_updates=N_TO_PI, problem=problem, progress=False)
+def paper_run(problem):
+    return cr.run_centralized(n_updates=N_TO_PI, problem=problem)
 
 
-def test_positions_reach_fixed_point_within_half_period(run):
+def test_positions_reach_fixed_point_within_half_period(paper_run):
     # Section V: "positions are brought suitably close to their fixed point values within a
-    # half-period of π seconds"; the issue quantifies it as 0.05 rad (measured 0.034).
-    k = np.searchsorted(run.time, np.pi)
-    assert np.max(np.abs(run.states[0::2, k])) < 0.05
-    assert run.success and run.n_fallbacks == 0
+    # half-period of π seconds"; we quantify it as 0.05 rad (measured 0.034).
+    k = np.searchsorted(paper_run.time, np.pi)
+    assert np.max(np.abs(paper_run.states[0::2, k])) < 0.05
+    assert paper_run.success and paper_run.n_fallbacks == 0
 
 
-def test_terminal_constraint_met_at_every_update(run, problem):
-    d = wo.paper_data()
-    for u in run.updates:
-        zT = PredictedTrajectory(problem, u.coefs, u.t).states(u.t + 6.0)[:, 0]
+def test_terminal_constraint_met_at_every_update(paper_run, problem):
+    d = oc.chain_data(oc.PAPER_CHAIN)
+    for u in paper_run.updates:
+        zT = SplineTrajectory(problem.system, problem.basis, u.coefs, u.t).states(u.t + 6.0)[:, 0]
         norms = [np.sqrt(zT[2 * i:2 * i + 2] @ d.P[i] @ zT[2 * i:2 * i + 2]) for i in range(3)]
         # Ω_i(ε/2): ‖z_i‖_P <= ε/(2√3) = 0.0577; IPOPT's constraint tolerance is 1e-8 on the
         # squared norm, i.e. ~1e-7 on the norm.
         assert max(norms) <= d.terminal_radius + 1e-6
 
 
-def test_prediction_matches_simulation_with_exact_model(run):
+def test_prediction_matches_simulation_with_exact_model(paper_run):
     # The plant is the model, so the predicted state at t_{k+1} equals the simulated one up to
-    # the integrator's tolerance (rtol 1e-8, atol 1e-10 over 0.15 s): 1e-6 is the issue's bound.
-    for prev, nxt in zip(run.updates[:-1], run.updates[1:]):
+    # the integrator's tolerance (rtol 1e-8, atol 1e-10 over 0.15 s): 1e-6.
+    for prev, nxt in zip(paper_run.updates[:-1], paper_run.updates[1:]):
         np.testing.assert_allclose(prev.predicted_state_next, nxt.state, atol=1e-6)
 
 
-def test_inputs_respect_bound_at_timepts_and_report_between(run):
+def test_inputs_respect_bound_at_timepts_and_report_between_per_input(paper_run):
     # Collocation enforces |u| <= 1 at the 121 timepts only: the fine-grid maximum between
-    # them is reported, and may exceed 1 slightly (measured 1.0098), never by much.
-    assert 1.0 <= run.max_abs_input_between_timepts < 1.05
-    assert run.time[1] - run.time[0] <= 0.01 + 1e-12
+    # them is reported per input, and exceeds 1 slightly (measured 1.0098, 1.0000, 1.0083
+    # over the whole run; 2 % is the runner's stated inter-sample tolerance).
+    m = paper_run.max_abs_input
+    assert m.shape == (3,) and np.all(m < 1.02) and np.max(m) > 1.0
+    np.testing.assert_allclose(paper_run.max_input_violation, np.maximum(m - 1, 0))
+    assert paper_run.time[1] - paper_run.time[0] <= 0.01 + 1e-12
 
 
 def test_warm_start_needs_fewer_iterations(problem):
-    warm = wo.run_centralized(n_updates=6, problem=problem, progress=False)
-    cold = wo.run_centralized(n_updates=6, problem=problem, progress=False, warm_start=False)
+    warm = cr.run_centralized(n_updates=6, problem=problem)
+    cold = cr.run_centralized(n_updates=6, problem=problem, options=RHCOptions(warm_start=False))
     it_w = sum(u.iterations for u in warm.updates[1:])
     it_c = sum(u.iterations for u in cold.updates[1:])
     assert it_w < it_c
@@ -69,33 +76,57 @@ def test_injected_solver_failure_falls_back_and_completes(problem):
         calls.append(1)
         res = solve(prob, guess, **kw)
         if len(calls) == 4:  # update k = 3
-            import dataclasses
             return dataclasses.replace(res, success=False, status=-99, message="injected")
         return res
 
-    out = wo.run_centralized(n_updates=8, problem=problem, progress=False, solver=flaky)
+    out = cr.run_centralized(n_updates=8, problem=problem, options=RHCOptions(solver=flaky))
     assert len(out.updates) == 8
-    flags = [u.fallback for u in out.updates]
-    assert flags == [False, False, False, True, False, False, False, False]
+    assert [u.fallback for u in out.updates] == [False] * 3 + [True] + [False] * 4
     bad = out.updates[3]
-    assert not bad.success and bad.status == -99 and np.all(np.isnan(bad.coefs))
+    assert not bad.success and bad.status == -99 and bad.fallback_reason == "solver status"
+    assert bad.coefs is None and bad.message == "injected"
     # the applied control at update 3 is the remainder of update 2's prediction
-    assert out.predictions[3] is out.predictions[2]
+    assert out.plans[3] is out.plans[2]
     assert np.all(np.isfinite(out.states))
 
 
+def test_time_budget_rejects_a_slow_solve(problem):
+    out = cr.run_centralized(n_updates=3, problem=problem,
+                             options=RHCOptions(time_budget=1e-6))
+    assert all(u.fallback_reason == "time budget" for u in out.updates)
+    assert all("time_budget" in u.message for u in out.updates)
+    # no verified prediction at all: the saturated terminal controller, |u| <= 1
+    assert np.max(np.abs(out.inputs)) <= 1.0 + 1e-12
+
+
 def test_bad_input(problem):
-    plant = wo.plant_z()
-    z0 = wr.to_z(wr.PAPER.x0())
-    with pytest.raises(ValueError, match="delta must be positive"):
-        simulate_rhc(problem, plant, z0, delta=0.0, n_updates=1)
-    with pytest.raises(ValueError, match="exceeds the horizon"):
-        simulate_rhc(problem, plant, z0, delta=7.0, n_updates=1)
-    with pytest.raises(ValueError, match=r"x0 must have shape \(6,\)"):
-        simulate_rhc(problem, plant, z0[:4], delta=0.15, n_updates=1)
-    with pytest.raises(ValueError, match="finite"):
-        simulate_rhc(problem, plant, np.full(6, np.nan), delta=0.15, n_updates=1)
-    with pytest.raises(ValueError, match="exactly one"):
-        simulate_rhc(problem, plant, z0, delta=0.15)
+    with pytest.raises(ValueError, match="period must satisfy"):
+        CentralizedRHC(problem, 0.0)
+    with pytest.raises(ValueError, match="period must satisfy"):
+        CentralizedRHC(problem, 7.0)
     with pytest.raises(ValueError, match="unknown constraint"):
-        simulate_rhc(problem, plant, z0, delta=0.15, n_updates=1, initial_constraint="z0")
+        CentralizedRHC(problem, 0.15, options=RHCOptions(initial_constraint="z0"))
+    with pytest.raises(ValueError, match="solver must be"):
+        RHCOptions(solver="fmincon")
+    with pytest.raises(ValueError, match="time_budget"):
+        RHCOptions(time_budget=-1)
+    with pytest.raises(ValueError, match="time_budget"):
+        RHCOptions(time_budget=float("nan"))
+    with pytest.raises(ValueError, match="initial_guess"):
+        CentralizedRHC(problem, 0.15, initial_guess=np.zeros(3))
+    with pytest.raises(ValueError, match="input_bounds"):
+        CentralizedRHC(problem, 0.15, input_bounds=(1, -1))
+    ctrl = cr.centralized_rhc(problem=problem)
+    plant, z0 = oc.plant_z(oc.PAPER_CHAIN), oc.PAPER_CHAIN.z0()
+    with pytest.raises(ValueError, match=r"x0 must have shape \(6,\)"):
+        run(ctrl, plant, z0[:4], n_updates=1)
+    with pytest.raises(ValueError, match="x0 must be finite"):
+        run(ctrl, plant, np.full(6, np.nan), n_updates=1)
+    with pytest.raises(ValueError, match="exactly one"):
+        run(ctrl, plant, z0)
+    with pytest.raises(ValueError, match="t0 must be a finite"):
+        run(ctrl, plant, z0, t0=float("nan"), n_updates=1)
+    with pytest.raises(ValueError, match="t0 must be a finite"):
+        run(ctrl, plant, z0, t0=float("inf"), n_updates=1)
+    with pytest.raises(ValueError, match="dt must be"):
+        RunOptions(dt=0)

@@ -155,12 +155,25 @@ class DistributedRHC:
         self.input_bounds = (np.concatenate([a.input_bounds[0] for a in coupled.agents]),
                              np.concatenate([a.input_bounds[1] for a in coupled.agents]))
         self._blobs = {}
-        for a in coupled.agents:
+        for i, a in enumerate(coupled.agents):
             if a.key not in self._blobs:
-                self._blobs[a.key] = pickle.dumps(a)
+                self._blobs[a.key] = self._payload(i, a)
         self._plans = None
         self.initial_plan = None
         self.initial_terminal_norms = None
+
+    def _payload(self, i, agent):
+        """What a task carries of its agent: the object in-process, else its pickle (sent with
+        every task, unpickled once per worker process)."""
+        if isinstance(self.executor, InProcessExecutor):
+            return agent
+        try:
+            return pickle.dumps(agent)
+        except Exception as exc:  # noqa: BLE001 - say which agent and why
+            raise TypeError(
+                f"agent {i} ({agent.name!r}) cannot be pickled for {type(self.executor).__name__}"
+                f" ({exc}); give it a picklable output_map (a module-level function or a class "
+                "instance), or use the in-process executor") from None
 
     # -- the Controller protocol ---------------------------------------------------------------
     def start(self, t0, z0):
@@ -180,8 +193,7 @@ class DistributedRHC:
         if init is None:
             init, self.initial_terminal_norms = saturated_terminal_plan(c, z0, t0, T)
         elif _is_solve_result(init) and not _is_trajectory(init):
-            init = init.trajectory_at(t0) if hasattr(init, "trajectory_at") else \
-                _spline_from_result(init, t0)
+            init = _spline_from_result(init, t0)
         if init.t_start > t0 + 1e-12 or init.t_end < t0 + T - 1e-9:
             raise ValueError(f"the initial plan covers [{init.t_start:g}, {init.t_end:g}], not "
                              f"the first window [{t0:g}, {t0 + T:g}] (Assumption 4)")
@@ -284,7 +296,14 @@ class DistributedRHC:
         end = min(p.t_end for p in plans)
         return ControlSegment(open_loop=ol, feedback=self.safe_feedback(), switch_time=end)
 
-    def _tasks(self, t, z):
+    @property
+    def plans(self) -> tuple:
+        """Every agent's current plan (a :class:`SampledTrajectory`), after :meth:`start`."""
+        return tuple(self._plans)
+
+    def tasks(self, t, z) -> list:
+        """The agents' tasks for an update at ``t`` with measured ``z`` (Algorithm 1, steps
+        1(b)–(c): the assumed trajectories of eq. (4), exchanged along the graph)."""
         c = self.coupled
         offs = c.state_offsets
         # steps 1(b)-(c): assumed trajectories, exchanged with the neighbours (eq. (4))
@@ -299,7 +318,7 @@ class DistributedRHC:
         return tasks
 
     def _agents_update(self, t, z):
-        tasks = self._tasks(t, z)
+        tasks = self.tasks(t, z)
         out = self._run_tasks(tasks)
         if any(o is None or isinstance(o, BaseException) and _broken(o) for o in out):
             broken = [o for o in out if isinstance(o, BaseException) and _broken(o)]

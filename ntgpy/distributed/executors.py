@@ -46,11 +46,11 @@ class LocalProblemCache:
         self.maxsize = int(maxsize)
         self._items = OrderedDict()
 
-    def get(self, key, blob, build):
-        """``build(agent)`` for the agent pickled in ``blob``, once per ``key``."""
+    def get(self, key, payload, build):
+        """``build(agent)`` for the agent ``payload`` (the agent or its pickle), once per key."""
         hit = self._items.get(key)
         if hit is None:
-            hit = build(pickle.loads(blob))
+            hit = build(pickle.loads(payload) if isinstance(payload, bytes) else payload)
             self._items[key] = hit
             while len(self._items) > self.maxsize:
                 self._items.popitem(last=False)

@@ -106,11 +106,6 @@ class DistributedOptions:
         if isinstance(h, bool) or not isinstance(h, numbers.Real) or not (0 < h < math.inf):
             raise ValueError(f"sample_step must be a positive finite number, got {h!r}")
 
-    @property
-    def wait_timeout(self) -> float | None:
-        """How long one update waits for all agents (see ``update_timeout``)."""
-        return self.update_timeout
-
 
 @dataclass(frozen=True)
 class AgentUpdate:
@@ -151,7 +146,7 @@ class AgentTask:
     """What one agent's update needs, as plain picklable data (what a network carries)."""
 
     key: str
-    blob: bytes
+    payload: object
     index: int
     neighbours: tuple
     t_now: float
@@ -188,7 +183,7 @@ def agent_step(task: AgentTask):
     Returns ``(plan, AgentUpdate)``: the new prediction as a :class:`SampledTrajectory` on the
     exchange grid, or the feasible pair (ū_i, z̄_i) when the solve fails.
     """
-    agent, prob, rk4 = WORKER_CACHE.get(task.key, task.blob, _build)
+    agent, prob, rk4 = WORKER_CACHE.get(task.key, task.payload, _build)
     opt = task.options
     i, nbrs, t_now, z_now = task.index, task.neighbours, task.t_now, task.z_now
     prev = task.prev_plan
