@@ -59,7 +59,7 @@ class IntegratorOptions:
                              f"atol={self.atol}")
 
 
-#: MATLAB ``ode23`` defaults (RelTol 1e-3, AbsTol 1e-6), the paper's integrator settings.
+#: MATLAB ``ode23`` defaults (RelTol 1e-3, AbsTol 1e-6); the paper names ode23 but no tolerances.
 ODE23_DEFAULTS = IntegratorOptions(method="RK23", rtol=1e-3, atol=1e-6)
 
 

@@ -2,12 +2,14 @@
 
 The paper timed, with MATLAB's ``cputime``, each receding horizon update of the centralized
 problem (81 variables, the run of Fig. 2) and of each agent's problem (27 variables, solved in
-parallel, the run of Fig. 3) with ``fmincon`` and finite-difference gradients, and reports the
-distributed problems solved 43–58 times faster, 50 times on average.
+parallel, the run of Fig. 3) with ``fmincon``, and reports the distributed problems solved
+43–58 times faster, 50 times on average. The text does not say how fmincon's gradients were
+obtained, nor its options, nor how many updates Fig. 4 shows.
 
 This script repeats the measurement for two back ends of :func:`ntgpy.solve`:
 
-* ``slsqp-fd``: scipy's SLSQP with finite-difference gradients (the fmincon analogue:
+* ``slsqp-fd``: scipy's SLSQP with finite-difference gradients (our stand-in for fmincon,
+  assuming no user-supplied gradients -- an assumption, not the paper's statement:
   ``solver="scipy", method="SLSQP", derivatives="finite-difference"``);
 * ``ipopt``: IPOPT with exact derivatives (ntgpy's default).
 
@@ -126,16 +128,20 @@ def plot(data, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, len(BACKENDS), figsize=(12, 6.5), sharex="col",
+    fig, axes = plt.subplots(2, len(BACKENDS), figsize=(12, 7), sharex="col",
                              constrained_layout=True)
     for col, name in enumerate(BACKENDS):
         d = data["backends"][name]
         t = np.asarray(d["update_times"])
+        span = (f"first {d['n_updates']} of {N_UPDATES} updates only (t_k ≤ {t[-1]:.2f} s)"
+                if d["closed_loop"] == "prefix" else f"all {d['n_updates']} updates")
         ax = axes[0, col]
         ax.plot(t, d["centralized"]["cpu_s"], "k.-", label="CPU time")
         ax.plot(t, d["centralized"]["wall_s"], color="0.6", ls="--", lw=0.8, label="wall")
-        ax.set(ylabel="centralized solve (s)", title=f"{name}: centralized problem "
-               f"({d['centralized']['n_variables']} variables)")
+        ax.set(ylabel="centralized solve (s)")
+        ax.set_title(f"{name}: centralized problem ({d['centralized']['n_variables']} "
+                     f"variables)\n{span}", fontsize=10,
+                     color="C3" if d["closed_loop"] == "prefix" else "k")
         ax.legend(fontsize=8)
         ax = axes[1, col]
         ka = np.asarray(d["agents"]["update_index"])
@@ -143,17 +149,14 @@ def plot(data, path):
         for i in range(cpu.shape[1]):
             ax.plot(t[ka], cpu[:, i], ".-", color=f"C{i}", label=f"agent {i + 1} (CPU)")
         r = d["ratio_cpu"]
-        ax.set(xlabel="update time t_k (s)", ylabel="agent solve (s)",
-               title=f"each agent ({d['agents']['n_variables']} variables), in parallel\n"
+        ax.set(xlabel="update time t_k (s)", ylabel="agent solve (s)")
+        ax.set_title(f"each agent ({d['agents']['n_variables']} variables), in parallel\n"
                      f"centralized / slowest agent (CPU): {r['min']:.1f}–{r['max']:.1f}×, "
-                     f"mean {r['mean']:.1f}× (paper: 43–58×, mean 50×)")
-        ax.set_title(ax.get_title(), fontsize=9)
+                     f"mean {r['mean']:.1f}×\n({span}; paper: 43–58×, mean 50×)",
+                     fontsize=9)
         ax.legend(fontsize=8)
         for a in axes[:, col]:
             a.set_ylim(bottom=0)
-        if d["closed_loop"] == "prefix":
-            axes[0, col].text(0.99, 0.95, f"first {d['n_updates']} updates", ha="right",
-                              va="top", transform=axes[0, col].transAxes, fontsize=8)
     fig.suptitle("Fig. 4: computation time per receding horizon update (BLAS on one thread)")
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -171,7 +174,7 @@ def main(argv=None):
     t_start = time.perf_counter()
     n_slsqp = N_UPDATES if args.full else max(2, min(args.slsqp_updates, N_UPDATES))
     data = {"paper": {"ratio": PAPER_RATIO, "clock": "MATLAB cputime", "solver":
-                      "fmincon, finite differences", "n_variables": [81, 27]},
+                      "fmincon (gradients and options not stated)", "n_variables": [81, 27]},
             "definition": "ratio = centralized solve time / slowest agent's solve time at the "
                           "same update (agents solve in parallel); updates k >= 1",
             "machine": {"platform": platform.platform(), "cores": os.cpu_count(),

@@ -12,7 +12,7 @@ from ntgpy.distributed import AgentSpec, CoupledAgents, simulate_distributed
 from ntgpy.models import walking_robot as wr
 from ntgpy.models import walking_robot_ocp as wo
 
-N_PAPER = 67  # the paper's run: 67 updates of 0.15 s ≈ 10 s
+N_PAPER = 67  # our run: 67 updates of 0.15 s ≈ 10 s (the paper's text gives no length)
 
 
 @pytest.fixture(scope="module")
