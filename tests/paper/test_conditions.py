@@ -86,16 +86,25 @@ def test_lyapunov_matrices_as_in_notes(spec):
 
 
 def test_assumption3_readings(spec, spec_t):
-    # published "-11" (+-0.5): only the transposed Lyapunov equation with
-    # Qhat/2 reproduces it; the paper's own P gives -14.93 (Qhat/2) / -14.16 (Q/2)
+    # published "-11" (+-0.5): the transposed Lyapunov equation with W = Qhat
+    # gives -10.905; the paper's own P gives -14.93 (W = Qhat) / -14.16 (W = Q)
     assert matches(theory.assumption3(spec_t).max_eig, "-11")
     assert not matches(theory.assumption3(spec).max_eig, "-11")
     assert theory.assumption3(spec).max_eig == pytest.approx(-14.928, abs=5e-4)
     assert theory.assumption3(spec, "Q").max_eig == pytest.approx(-14.156,
                                                                   abs=5e-4)
     assert not matches(theory.assumption3(spec_t, "Q").max_eig, "-11")  # -10.13
+    # ... and -11.369 when A_o is multiplied by T = 6 (P unchanged): -11 does not
+    # single out the transposed P.  Measured -11.36902; +-5e-4 is the 3-decimal print
+    script = load_script("conditions")
+    spec_6 = script._coupling_times(spec, 6.0)
+    np.testing.assert_allclose(spec_6.A_o, 6.0 * spec.A_o, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(theory.lyapunov_matrices(spec_6),
+                               theory.lyapunov_matrices(spec), rtol=1e-13)
+    assert theory.assumption3(spec_6).max_eig == pytest.approx(-11.369, abs=5e-4)
+    assert matches(theory.assumption3(spec_6).max_eig, "-11")
     # "Assumption 3 is satisfied" holds in every reading
-    for s in (spec, spec_t):
+    for s in (spec, spec_t, spec_6):
         for w in ("Qhat", "Q"):
             assert theory.assumption3(s, w).holds
 
@@ -113,6 +122,22 @@ def test_lipschitz_constants(spec):
     assert not matches(LP.alpha_hat, "4") and not matches(LP.gamma_hat, "1")
     assert (LP.alpha_hat, LP.beta_hat, LP.gamma_hat) == pytest.approx(
         (3.225, 0.1025, 1.960), abs=5e-4)
+
+
+def test_transposed_P_is_not_a_lyapunov_function_for_A_d(spec, spec_t):
+    # Section III: P A_d + A_d^T P = -Qhat.  The paper's P satisfies it (residual at
+    # rounding level, measured ~1e-14; 1e-10 allows for the 2x2 solves); the
+    # transposed P gives an indefinite matrix: agent 1's block has eigenvalues
+    # -209.831 and +145.726, agents 2-3 -249.251 and +186.351 (+-5e-4, 3 decimals)
+    script = load_script("conditions")
+    eig_p, _ = script._lyapunov_decrease_eigs(spec)
+    qhat = np.linalg.eigvalsh(theory.block_diag(theory.q_hat(spec)))
+    np.testing.assert_allclose(eig_p, -qhat[::-1], atol=1e-10)
+    eig_t, blocks = script._lyapunov_decrease_eigs(spec_t)
+    np.testing.assert_allclose(blocks[0], [-209.831, 145.726], atol=5e-4)
+    for i in (1, 2):
+        np.testing.assert_allclose(blocks[i], [-249.251, 186.351], atol=5e-4)
+    assert eig_t[-1] > 0 > eig_t[0]
 
 
 def test_theorem1_constants_as_in_notes(spec):
@@ -158,6 +183,45 @@ def test_condition12_readings(spec, spec_t, design):
     assert all(r.condition12.holds for r in (paper, trans, trans_computed))
     # the transposed P makes (11) infeasible: 0.0259 > 0.0206
     assert not trans.condition11.feasible
+
+
+def test_condition12_in_the_P_norm_is_violated(spec, design):
+    # Section V states the Lipschitz bound in the P-norm: beta_hat = 0.10252,
+    # gamma_hat = 1.95989 there.  Normalised by the printed 4: (12) = 1.03463;
+    # by the computed alpha_hat = 3.22498: 1.29381.  Both > 1 by far more than the
+    # tolerance (+-5e-5, a tenth of the last digit quoted in the report)
+    LP = theory.lipschitz_constants(spec, "P")
+    by4 = theory.evaluate_conditions(spec, design, "paper", beta=LP.beta_hat / 4,
+                                     gamma=LP.gamma_hat / 4)
+    byP = theory.evaluate_conditions(spec, design, "paper", lipschitz_norm="P")
+    assert by4.condition12.lhs == pytest.approx(1.03463, abs=5e-5)
+    assert byP.condition12.lhs == pytest.approx(1.29381, abs=5e-5)
+    assert not by4.condition12.holds and not byP.condition12.holds
+
+
+def test_gamma_K_bound_gives_0997_with_the_paper_P(spec, design):
+    # gamma ||K||_2 / sqrt(lambda_min(P)) with gamma = 0.25: 0.25 * 6.40703 /
+    # sqrt(3.42162) = 0.86593 (measured; +-5e-5), an upper bound of gamma_K =
+    # 0.68087; with it (12) = 0.99745, which prints as the published 0.997
+    script = load_script("conditions")
+    bound = script._gamma_k_bound(spec, 0.25)
+    assert bound == pytest.approx(0.86593, abs=5e-5)
+    assert bound >= theory.gamma_k(spec, 0.25)
+    lhs = theory.condition12(0.025, bound, 1.0, 0.025, 6).lhs
+    assert lhs == pytest.approx(0.99745, abs=5e-6)
+    assert matches(lhs, "0.997")
+
+
+def test_paper_problems_have_81_and_27_variables():
+    # Section V: "81 variables" (centralized), "27 variables" per agent, built as
+    # the paper's problems (order 6, C^2, 8 intervals on [0, 6], 121 timepts)
+    from ntgpy.models import walking_robot_ocp as wo
+
+    cen = wo.centralized_problem()
+    assert cen.nvars == 81 and cen.timepts.size == 121
+    for i in range(3):
+        agent = wo.agent_model(i)
+        assert agent.basis.ncoef == 27 and agent.timepts.size == 121
 
 
 def test_consistent_time_scaling_certifies_nothing(spec, design):
@@ -237,17 +301,19 @@ EXPECTED = [
     ("assumption3_max_eig", "not reproduced"),
     ("assumption3_max_eig", "not reproduced"),
     ("assumption3_max_eig", "exact"), ("assumption3_max_eig", "approximate"),
-    ("lipschitz_alpha", "exact"), ("lipschitz_alpha", "not reproduced"),
-    ("lipschitz_alpha", "not reproduced"),
-    ("lipschitz_beta", "exact"), ("lipschitz_beta", "exact"),
-    ("lipschitz_gamma", "exact"), ("lipschitz_gamma", "not reproduced"),
-    ("beta", "exact"), ("beta", "not reproduced"),
-    ("gamma", "exact"), ("gamma", "not reproduced"),
+    ("assumption3_max_eig", "exact"), ("assumption3_max_eig", "approximate"),
+    ("lyapunov_decrease", "consistent"), ("lyapunov_decrease", "not reproduced"),
+    ("lipschitz_alpha", "not a bound"), ("lipschitz_alpha", "valid bound"),
+    ("lipschitz_alpha", "not a bound"),
+    ("lipschitz_beta", "valid bound"), ("lipschitz_beta", "not a bound"),
+    ("lipschitz_gamma", "valid bound"), ("lipschitz_gamma", "not a bound"),
+    ("beta", "valid bound"), ("beta", "not a bound"),
+    ("gamma", "valid bound"), ("gamma", "not a bound"),
     ("lambda_min", "consistent"), ("c", "consistent"),
     ("lambda_min", "consistent"), ("c", "consistent"),
     ("lambda_min", "consistent"), ("c", "consistent"),
     ("gamma_K", "consistent"), ("gamma_K", "consistent"),
-    ("gamma_K", "consistent"),
+    ("gamma_K", "consistent"), ("gamma_K", "consistent"),
     ("cond11_lower", "exact"), ("cond11_lower", "approximate"),
     ("cond11_lower", "not reproduced"), ("cond11_lower", "not reproduced"),
     ("cond11_upper", "approximate"), ("cond11_upper", "approximate"),
@@ -258,7 +324,8 @@ EXPECTED = [
     ("cond11_upper", "not reproduced"),
     ("cond12_lhs", "approximate"), ("cond12_lhs", "approximate"),
     ("cond12_lhs", "approximate"), ("cond12_lhs", "exact"),
-    ("cond12_lhs", "not reproduced"),
+    ("cond12_lhs", "not reproduced"), ("cond12_lhs", "not reproduced"),
+    ("cond12_lhs", "not reproduced"), ("cond12_lhs", "exact"),
     ("cond13", "consistent"), ("cond13", "consistent"),
     ("a", "exact"), ("b", "exact"),
     ("epsilon_max_u", "consistent"), ("epsilon_max_u", "consistent"),
@@ -267,9 +334,9 @@ EXPECTED = [
     ("epsilon_invariant", "consistent"),
     ("epsilon_invariant", "not reproduced"),
     ("terminal_radius", "consistent"),
-    ("ncoef_agent", "exact"), ("ncoef_central", "exact"),
-    ("theta1_amplitude", "exact"), ("theta1_amplitude", "approximate"),
-    ("theta1_amplitude", "exact"), ("theta1_amplitude", "exact"),
+    ("ncoef_agent", "input"), ("ncoef_central", "input"),
+    ("theta1_amplitude", "input"), ("theta1_amplitude", "approximate"),
+    ("theta1_amplitude", "exact"), ("theta1_amplitude", "input"),
 ]
 
 
@@ -293,6 +360,17 @@ def test_status_rule(script):
     assert s(-11.0, -14.93, 0) == "not reproduced"
     assert s(1e-7, 1.3e-7, "order") == "exact"
     assert s([[0.05, 1.0]], [[0.05, 0.9987]], (2, 0)) == "exact"
+    # a published Lipschitz constant is a bound: 4 bounds 3.225, 0.1 does not
+    # bound 0.10252 although it rounds to it
+    b = script.bound_row
+    assert b("lipschitz_alpha", "q", 4.0, 3.225, "r", 0)["status"] == "valid bound"
+    assert b("lipschitz_beta", "q", 0.1, 0.1, "r", 1)["status"] == "valid bound"
+    low = b("lipschitz_beta", "q", 0.1, 0.10252, "r", 1)
+    assert low["status"] == "not a bound" and "exceeds it by 2.5 %" in low["reading"]
+    # a restated input is "input" only when it rounds to the printed value
+    assert script.input_row("ncoef_agent", "q", 27, 27, "r", 0)["status"] == "input"
+    assert script.input_row("ncoef_agent", "q", 27, 28, "r", 0)["status"] == \
+        "approximate"
 
 
 def test_write_outputs(rows, script, tmp_path):
@@ -300,4 +378,15 @@ def test_write_outputs(rows, script, tmp_path):
     data = json.loads((tmp_path / "conditions.json").read_text())
     assert data == json.loads(json.dumps(rows))
     md = (tmp_path / "conditions.md").read_text()
-    assert md.count("\n| ") == len(rows) + 1           # header + one per row
+    assert md.count("\n| ") == len(rows) + 2           # 2 headers + one per row
+    inputs = md.split("## Restated inputs")[1].split("## How to read")[0]
+    assert inputs.count("| input |") == sum(r["status"] == "input" for r in rows) == 4
+    main = md.split("## Restated inputs")[0]
+    assert "| input |" not in main
+    # the notes quote the rows' numbers (generated, not typed in)
+    notes = md.split("## What the readings show")[1]
+    for id_, parts in (("assumption3_max_eig", ("multiplied by T", "W = Qhat")),
+                       ("cond12_lhs", ("in place of gamma_K",)),
+                       ("cond12_lhs", ("normalised by the printed alpha_hat = 4",)),
+                       ("lipschitz_beta", ("P-norms",))):
+        assert script._fmt(script.find(rows, id_, *parts)["computed"]) in notes
