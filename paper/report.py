@@ -115,6 +115,21 @@ def status_counts(rows):
     return ", ".join(f"{fmt(n)} {s}" for s, n in counts.items())
 
 
+def _of(part, whole):
+    """"46 of 198 (23 %)" from two reported counts."""
+    if not isinstance(part, int) or not isinstance(whole, int) or whole <= 0:
+        return f"{fmt(part)} of {fmt(whole)}"
+    return f"{part} of {whole} ({100 * part / whole:.0f} %)"
+
+
+def _max_over_agents(d, key):
+    """Largest ``key`` over every agent record of every update (None if absent)."""
+    vals = [a.get(key) for u in get(d, "updates", default=[]) or []
+            for a in (u.get("agents", []) if isinstance(u, dict) else [])]
+    vals = [v for v in vals if isinstance(v, (int, float))]
+    return max(vals) if vals else None
+
+
 def _sentence(text):
     return "" if not text else str(text)[0].upper() + str(text)[1:] + "."
 
@@ -239,12 +254,14 @@ def section_glance(data):
                    f"{fmt(get(f3, 'n_fallbacks'))} fallbacks in {fmt(get(f3, 'n_agent_solves'))} "
                    "agent solves.")
     if th is not None:
-        out.append(f"- **Theory's a, b** (~1e−7): {fmt(get(th, 'n_failed_solves'))} of "
-                   f"{fmt(get(th, 'n_agent_solves'))} agent solves failed.")
+        out.append(f"- **Theory's a, b** (~1e−7): "
+                   f"{_of(get(th, 'n_failed_solves'), get(th, 'n_agent_solves'))} agent "
+                   "solves failed (the paper: “feasibility problems”).")
     out.append("- **Fig. 4** (timing): " + ("see below." if data["fig4"] is not None
                                             else f"`fig4.json` {NOT_GENERATED}."))
     if rows is not None:
-        out.append(f"- **Conditions table**: {status_counts(rows)} (of {fmt(len(rows))} rows).")
+        out.append(f"- **Conditions table**: {status_counts(rows)} (of {fmt(len(rows))} rows; "
+                   "“input” rows restate the paper's inputs and are not reproductions).")
     if cs is not None:
         parts = []
         for f in get(cs, "findings", default=[]):
@@ -307,13 +324,15 @@ def section_fig2(d, ctx):
         ["positions near their fixed points within a half-period (π s)", "claimed",
          f"max_i |θ_i − θ_ie| at t = π: {fmt(get(d, 'max_abs_theta_error_at_pi'))} rad"],
         ["NLP variables", "81", fmt(get(d, "n_variables"))],
-        ["updates (δ = 0.15 s)", "≈ 10 s shown", fmt(get(d, "n_updates"))],
+        ["updates (δ = 0.15 s)", "not stated in the text (our choice: ≈ 10 s)",
+         fmt(get(d, "n_updates"))],
         ["closed-loop cost per agent", "—", fmt(cost)],
         ["max |u| on the fine grid (bound 1 at the collocation timepts)", "|u_i| ≤ 1",
          fmt(get(d, "max_abs_u_between_timepts"))],
         ["failed solves (fallbacks)", "—", fmt(get(d, "n_fallbacks"))],
         ["median solve wall time (s)", "—", fmt(get(d, "solve_wall_s_median"))],
-        ["solver", "MATLAB fmincon (NTG)", fmt(get(d, "solver"))],
+        ["solver", "fmincon, collocation within MATLAB “in the spirit of” NTG",
+         fmt(get(d, "solver"))],
     ]
     out += table(["quantity", "paper", "ours (fig2.json)"], rows)
     out += [""] + map_section(ctx, r"^Fig\.? ?2\b|centralized cost|receding horizon: update|"
@@ -335,15 +354,20 @@ def section_fig3(d, th, ctx):
         rows = [
             ["distributed close to centralized", "claimed",
              f"max_t |θ_i,D − θ_i,C| = {fmt(get(s, 'max_abs_theta_D_minus_C'))} rad"],
-            ["slightly more overshoot in θ2, θ3", "claimed",
-             f"overshoot D {fmt(get(s, 'overshoot_D'))} vs C {fmt(get(s, 'overshoot_C'))} rad"],
+            ["slightly more overshoot in D, particularly θ2, θ3", "claimed",
+             f"overshoot D {fmt(get(s, 'overshoot_D'))} vs C {fmt(get(s, 'overshoot_C'))} rad "
+             "(θ1, θ2, θ3)"],
             ["closed-loop cost D vs C", "—",
              f"{fmt(cD)} vs {fmt(cC)} (gap (D − C)/C = {pct(gap)}, from the two totals)"],
             ["variables per agent", "27", fmt(get(d, "n_variables_per_agent"))],
             ["agent solves / fallbacks", "—",
              f"{fmt(get(d, 'n_agent_solves'))} / {fmt(get(d, 'n_fallbacks'))}"],
-            ["largest violation of Problem 1 by the feasible pair (ū, z̄) (Theorem 1)",
-             "0 (feasible)", fmt(get(d, "max_feasible_violation"))],
+            ["largest violation of Problem 1 by the feasible pair (ū, z̄), at the "
+             "collocation timepts (largest entry over the updates)", "feasible (Theorem 1)",
+             fmt(_max_over_agents(d, "feasible_violation_timepts"))],
+            ["the same between the timepts (fine grid): |ū_i| above 1 there; largest |ū_i| "
+             f"{fmt(_max_over_agents(d, 'feasible_max_abs_u'))}", "feasible (Theorem 1)",
+             fmt(get(d, "max_feasible_violation"))],
             ["median agent solve wall time (s)", "—", fmt(get(d, "agent_solve_wall_s_median"))],
         ]
         out += table(["quantity", "paper", "ours (fig3.json)"], rows)
@@ -353,8 +377,8 @@ def section_fig3(d, th, ctx):
     else:
         rows = [
             ["a, b", "~1e−7", f"{fmt(get(th, 'a'))}, {fmt(get(th, 'b'))}"],
-            ["failed agent solves", "feasibility problems reported",
-             f"{fmt(get(th, 'n_failed_solves'))} of {fmt(get(th, 'n_agent_solves'))} "
+            ["failed agent solves", "“small enough (~1e−7) to cause feasibility problems”",
+             f"{_of(get(th, 'n_failed_solves'), get(th, 'n_agent_solves'))} "
              f"(by agent {fmt(get(th, 'failed_by_agent'))})"],
             ["IPOPT statuses (count)", "—", fmt(get(th, "status_counts"))],
             ["what the loop did", "—", fmt(get(th, "what_the_loop_did"))],
@@ -393,8 +417,10 @@ def _ratio_entries(obj, path=()):
 def section_fig4(d, ctx):
     out = ["## Fig. 4: computation time", "",
            "Paper: each distributed problem (27 variables) solved 43–58× faster than the "
-           "centralized one (81 variables), 50× on average (MATLAB fmincon, finite "
-           "differences).", ""]
+           "centralized one (81 variables), 50× on average (fmincon within MATLAB 7.0, "
+           "timed with `cputime`; the text does not say how fmincon's gradients were "
+           "obtained, nor its options). Our `slsqp-fd` back end (finite differences) is an "
+           "assumed stand-in for fmincon, not the paper's stated method.", ""]
     if d is None:
         out.append(f"`fig4.json` {NOT_GENERATED}: the timing ratios are missing from this "
                    "report (run `paper/fig4_timing.py`, then regenerate).")
@@ -423,19 +449,28 @@ def section_conditions(rows, ctx):
     out = ["## Section V theory: the conditions table", ""]
     if rows is None:
         return out + [f"`conditions.json` {NOT_GENERATED}."]
-    out += [f"Statuses: {status_counts(rows)}. **exact**: rounds to the published value at its printed precision; "
-            "**approximate**: within 10 %; **not reproduced**: neither, or a claim the "
-            "computation contradicts; **consistent**: derived (no published number) or a "
-            "qualitative claim confirmed. Several rows share an id, one per reading.", ""]
-    body = []
-    for r in rows:
-        comp = r.get("computed")
-        comp_txt = fmt_eigs(comp) if str(r.get("id", "")).startswith("eig") else fmt(comp)
-        pub = r.get("published")
-        pub_txt = fmt_eigs(pub) if str(r.get("id", "")).startswith("eig") else fmt(pub)
-        body.append([r.get("id"), r.get("quantity"), r.get("reading"), pub_txt, comp_txt,
-                     f"**{r.get('status')}**"])
-    out += table(["id", "quantity", "reading", "published", "computed", "status"], body)
+    out += [f"Statuses: {status_counts(rows)}. **exact**: rounds to the published value at "
+            "its printed precision; **approximate**: within 10 %; **not reproduced**: "
+            "neither, or a claim the computation contradicts; **consistent**: derived (no "
+            "published number) or a qualitative claim confirmed; **valid bound** / **not a "
+            "bound**: a published Lipschitz constant that is / is not ≥ the computed one; "
+            "**input**: restates one of the paper's inputs (listed apart, not a "
+            "reproduction). Several rows share an id, one per reading.", ""]
+
+    def body(sel):
+        lines = []
+        for r in sel:
+            eig = str(r.get("id", "")).startswith("eig")
+            comp, pub = r.get("computed"), r.get("published")
+            lines.append([r.get("id"), r.get("quantity"), r.get("reading"),
+                          fmt_eigs(pub) if eig else fmt(pub),
+                          fmt_eigs(comp) if eig else fmt(comp), f"**{r.get('status')}**"])
+        return lines
+
+    head = ["id", "quantity", "reading", "published", "computed", "status"]
+    out += table(head, body([r for r in rows if r.get("status") != "input"]))
+    out += ["", "Restated inputs (not counted as reproductions):", ""]
+    out += table(head, body([r for r in rows if r.get("status") == "input"]))
     out += [""] + map_section(
         ctx, r"Assumption|condition \(|Lemma|^eq\. \(8\)|^eqs\. \(9\)|Lyapunov|time scaling|"
         r"published numbers|linearisation|Theorem 1 constants|example data|equations of motion|"
@@ -461,6 +496,14 @@ def _rows(rows, id_, reading=None, quantity=None):
 def _comp(rows, id_, reading=None, quantity=None, k=0):
     sel = _rows(rows, id_, reading, quantity)
     return sel[k].get("computed") if len(sel) > k else None
+
+
+def _fixed(x, decimals=2):
+    return f"{x:.{decimals}f}" if isinstance(x, (int, float)) else fmt(x)
+
+
+def _max_of(values):
+    return max(values) if isinstance(values, list) and values else None
 
 
 def _max_real(eigs):
@@ -492,8 +535,11 @@ def section_errata(rows, fig1, th, fig3):
          f"largest real part of eig A_c: {fmt(_max_real(ac_plus))} with u = +Kz, "
          f"{fmt(_max_real(ac_minus))} with u = −Kz (eig A_c = {fmt_eigs(ac_minus)})."),
         ("Assumption 3 is stated with Q̂/2, the example prints Q/2; neither gives the "
-         "published −11 with the paper's P (only the transposed Lyapunov equation does).",
-         f"λ_max(P A_o + A_o^T P − W/2): {a3_txt}."),
+         "published −11 with the paper's P as defined. The transposed Lyapunov equation "
+         "does, but then z^T P z is not a Lyapunov function for A_d; the paper's P also gives "
+         "−11 when A_o is multiplied by T = 6.",
+         f"λ_max(P A_o + A_o^T P − W/2): {a3_txt}. Largest eigenvalue of P A_d + A_d^T P "
+         f"with the transposed P: {fmt(_max_of(_comp(c, 'lyapunov_decrease', 'transposed')))}."),
         ("The time scaling T = 6 → 1 with α̂ → 1 is not a valid change of variables; "
          "read consistently (σ = α̂ t), (11) has no feasible δ and (12) is far above 1.",
          f"consistent scaling: (11) lower bound {fmt(lo_cons)} > largest δ "
@@ -519,17 +565,177 @@ def section_errata(rows, fig1, th, fig3):
         ev7 = f"`fig3_theory_ab.json` {NOT_GENERATED}."
     else:
         ev7 = (f"with the theory's a = {fmt(get(th, 'a'))}, b = {fmt(get(th, 'b'))}: "
-               f"{fmt(get(th, 'n_failed_solves'))} of {fmt(get(th, 'n_agent_solves'))} agent "
-               f"solves failed; with a = b = 0.1: "
+               f"{_of(get(th, 'n_failed_solves'), get(th, 'n_agent_solves'))} agent "
+               f"solves failed (the others succeeded); with a = b = 0.1: "
                f"{fmt(get(fig3, 'n_fallbacks'))} fallbacks "
                f"of {fmt(get(fig3, 'n_agent_solves'))} (fig3.json).")
-    items.append(("The paper's runs relaxed a, b of (9)–(10) to 0.1: the theoretical values "
-                  "(~1e−7) made the distributed problems infeasible.", ev7))
+    items.append(("The paper's runs relaxed a, b of (9)–(10) to 0.1: the paper says the "
+                  "theoretical values (~1e−7) are small enough “to cause feasibility problems”.",
+                  ev7))
     for k, (claim, ev) in enumerate(items, 1):
         out.append(f"{k}. {claim}  \n   *Computed:* {ev}")
     out += ["", "(The list is that of the project's paper notes; the evidence is read from "
             "`conditions.json`, `fig1.json`, `fig3.json` and `fig3_theory_ab.json`.)"]
     return out
+
+
+def _one(rows, id_, *parts, quantity=None):
+    """``computed`` of the one row with ``id_`` whose reading has every part (else None)."""
+    sel = [r for r in rows or [] if r.get("id") == id_
+           and all(p in str(r.get("reading", "")) for p in parts)
+           and (quantity is None or quantity in str(r.get("quantity", "")))]
+    return sel[0].get("computed") if len(sel) == 1 else None
+
+
+def _ratio_txt(b):
+    """"6.35–10.8× (mean 8.19×) over 10 updates (prefix)" from a fig4.json back end."""
+    r = get(b, "ratio_cpu", default={})
+    span = "the first" if get(b, "closed_loop") == "prefix" else "all"
+    return (f"{fmt(get(r, 'min'), 3)}–{fmt(get(r, 'max'), 3)}× (mean "
+            f"{fmt(get(r, 'mean'), 3)}×) over {span} {fmt(get(b, 'n_updates'))} updates")
+
+
+def section_verdicts(data):
+    """Per claim of Sections V–VI: reproduced / not reproduced / not testable, and why."""
+    c, f1, f2, f3 = data["conditions"], data["fig1"], data["fig2"], data["fig3"]
+    th, f4, cs = data["fig3_theory_ab"], data["fig4"], data["coupling_study"]
+    R, N, X = "**reproduced**", "**not reproduced**", "**not testable**"
+    P, T, PT = "paper Lyapunov", "transposed", "paper time"
+    s3 = get(f3, "summary", default={})
+    v = []
+
+    def add(claim, paper, verdict, why):
+        v.append([claim, paper, verdict, why])
+
+    add("§V linearisation", "eig A11 = 0.05 ± j, eig A22 = eig A33 = 0.055 ± 2j", R,
+        f"{fmt_eigs(_one(c, 'eig_A11', 'STANCE'))}; {fmt_eigs(_one(c, 'eig_A22', 'STANCE'))}")
+    add("§V closed loop A_c with K1 = [3.6 5.3], K2 = K3 = [2.0 5.0]",
+        "eig A_c = (−1.1, −4.1, −3, −2.4 ± 0.5j, −2)", f"{R} with u = −Kz only",
+        f"u = −Kz: {fmt_eigs(_one(c, 'eig_Ac', 'u = -Kz'))}; the printed u = +Kz: largest "
+        f"real part {fmt(_max_real(_one(c, 'eig_Ac', 'u = +Kz')))} (unstable)")
+    a3p = _one(c, "assumption3_max_eig", P, "Qhat; W = Qhat")
+    add("§V Assumption 3", "max eigenvalue of P A_o + A_o^T P − Q/2 is −11; satisfied",
+        f"{N} as defined; “satisfied” {R}",
+        f"paper's P, W = Q̂: {fmt(a3p)}; W = Q: "
+        f"{fmt(_one(c, 'assumption3_max_eig', P, 'Qhat; W = Q ('))}; −11 only under other "
+        f"readings (transposed P {fmt(_one(c, 'assumption3_max_eig', T, 'W = Qhat'))}, A_o "
+        f"× 6 {fmt(_one(c, 'assumption3_max_eig', 'multiplied by T', 'W = Qhat'))}); every "
+        "reading is negative")
+    add("§V Lemma 1", "ε = 0.2 satisfies the conditions of Lemma 1", R,
+        f"K z ∈ U on Ω_ε up to ε = {fmt(_one(c, 'epsilon_max_u', P, quantity='largest'))}; "
+        f"invariance (remainder test) up to ε = "
+        f"{fmt(_one(c, 'epsilon_invariant', P, quantity='(then'))}")
+    add("§V Assumption 4", "a centralized problem solved at t_0 = 0", R,
+        f"the centralized run starts from it: {fmt(get(f2, 'n_fallbacks'))} failed solves in "
+        f"{fmt(get(f2, 'n_updates'))} updates (fig2.json)")
+    add("§V Assumption 5", "‖F̂‖_P ≤ 4‖z‖_P + 0.1‖z'‖_P + 1‖u‖ (P-norm)",
+        f"{N} in the stated P-norm",
+        f"P-norm constants of the linear part: α̂ {fmt(_one(c, 'lipschitz_alpha', 'P-norms'))} "
+        f"(4 is a valid bound), β̂ {fmt(_one(c, 'lipschitz_beta', 'P-norms'))}, γ̂ "
+        f"{fmt(_one(c, 'lipschitz_gamma', 'P-norms'))} (0.1 and 1 are not bounds); the "
+        f"printed numbers match the Euclidean norms "
+        f"({fmt(_one(c, 'lipschitz_alpha', 'Euclidean'))}, "
+        f"{fmt(_one(c, 'lipschitz_beta', 'Euclidean'))}, "
+        f"{fmt(_one(c, 'lipschitz_gamma', 'Euclidean'))}), near the origin only (along the "
+        f"limit cycle {fmt(_one(c, 'lipschitz_alpha', 'limit cycle'))})")
+    add("§V normalised constants", "β = 0.1/4 = 0.025, γ = 1/4 = 0.25",
+        f"{R} (Euclidean reading)",
+        f"{fmt(_one(c, 'beta', 'Euclidean'))}, {fmt(_one(c, 'gamma', 'Euclidean'))}; P-norm: "
+        f"{fmt(_one(c, 'beta', 'P-norms'))}, {fmt(_one(c, 'gamma', 'P-norms'))}")
+    add("§V condition (11)", "lower bound 0.025, upper bound 0.028; δ = 0.025 chosen",
+        f"lower {R}; upper approximately; δ = 0.025 fails the unrounded lower bound",
+        f"lower {fmt(_one(c, 'cond11_lower', P, PT, quantity='ln['), 5)}; upper R = "
+        f"{fmt(_one(c, 'cond11_upper', P, PT, quantity='R = '))}, largest δ "
+        f"{fmt(_one(c, 'cond11_upper', P, PT, quantity='largest delta with'))}")
+    add("§V condition (12)", "left-hand side 0.997, so satisfied",
+        f"“satisfied” {R} with the paper's definitions; 0.997 only under other readings; "
+        f"{N} in the P-norm",
+        f"paper's P, printed β, γ: "
+        f"{fmt(_one(c, 'cond12_lhs', P, 'printed beta = 0.025, gamma = 0.25'), 5)}; 0.997 "
+        f"from the transposed P ({fmt(_one(c, 'cond12_lhs', T, 'printed beta'), 5)}) or from "
+        f"the paper's P with γ‖K‖/√λ_min(P) ({fmt(_one(c, 'cond12_lhs', 'in place of'), 5)}); "
+        f"P-norm constants: {fmt(_one(c, 'cond12_lhs', 'alpha_hat = 4'), 5)} (by 4), "
+        f"{fmt(_one(c, 'cond12_lhs', 'the norm Section V'), 5)} (by 3.225), > 1")
+    add("§V condition (13)", "satisfied for T = 1, δ = 0.025, q = 90", R,
+        f"[T, 8δ, q+1, 2(T−δ)/δ] = {fmt(_one(c, 'cond13', P, PT))}")
+    add("§V “the parametric conditions … are satisfied”", "theory certifies δ = 0.15 s",
+        f"{N} read strictly",
+        f"only with the paper's mixed time scaling; one consistent change of time gives (11) "
+        f"lower {fmt(_one(c, 'cond11_lower', 'consistent time', quantity='ln['))} > largest δ "
+        f"{fmt(_one(c, 'cond11_upper', 'consistent time', quantity='largest delta with'))} and (12) "
+        f"= {fmt(_one(c, 'cond12_lhs', 'consistent time'))}")
+    add("§V constants of (9)–(10)", "a, b ~1e−7", R,
+        f"a = {fmt(_one(c, 'a', 'theoretical'))}, b = {fmt(_one(c, 'b', 'theoretical'))}")
+    add("§V theory's a, b", "small enough “to cause feasibility problems”", R,
+        f"{_of(get(th, 'n_failed_solves'), get(th, 'n_agent_solves'))} agent solves failed "
+        "(fig3_theory_ab.json); the others succeeded, so not every problem was infeasible")
+    add("§V a = b = 0.1", "“worked quite well”", R,
+        f"{_of(get(f3, 'n_fallbacks'), get(f3, 'n_agent_solves'))} fallbacks (fig3.json)")
+    add("Fig. 1", "θ1 amplitude starts at 0.70 rad and approaches 0.87 rad", R,
+        f"{fmt(get(f1, 'theta1_amplitude_start'))} (the initial condition) → "
+        f"{fmt(get(f1, 'theta1_amplitude_end'))} at the end of the 30 s run; limit "
+        f"{fmt(get(f1, 'theta1_limit_amplitude_averaging'))} (averaging)")
+    add("Fig. 2", "positions suitably close to their fixed points within π s", R,
+        f"max_i |θ_i − θ_ie| at t = π: {fmt(get(f2, 'max_abs_theta_error_at_pi'))} rad")
+    add("§V NLP size", "81 variables centralized, 27 per agent", f"{R} (an input)",
+        f"{fmt(get(f2, 'n_variables'))} / {fmt(get(f3, 'n_variables_per_agent'))}; the "
+        "number of intervals (8) is our choice to match 27")
+    add("Fig. 3", "distributed response quite close to centralized", R,
+        f"max_t |θ_D − θ_C| = {fmt(get(s3, 'max_abs_theta_D_minus_C'))} rad")
+    od, oc = get(s3, "overshoot_D", default=[]), get(s3, "overshoot_C", default=[])
+    add("Fig. 3", "slightly more overshoot in D, particularly θ2 and θ3",
+        f"θ3 {R}; θ2 {N}",
+        f"θ2: D {fmt(get(od, 1))} vs C {fmt(get(oc, 1))} rad (no overshoot in either run); θ3: "
+        f"D {fmt(get(od, 2))} vs C {fmt(get(oc, 2))} rad")
+    add("Theorem 1", "(ū_i, z̄_i) of (6)–(7) feasible for Problem 1 at every update",
+        f"{R} at the collocation timepts; {N} between them",
+        f"largest violation at the timepts {fmt(_max_over_agents(f3, 'feasible_violation_timepts'))}"
+        f"; between them (fine grid) {fmt(get(f3, 'max_feasible_violation'))}, |ū_i| up to "
+        f"{fmt(_max_over_agents(f3, 'feasible_max_abs_u'))} (fig3.json)")
+    add("§V “attributed in part to the weak coupling β = 0.025”", "an explanation", X,
+        "a causal attribution; the coupling study below varies κ, which also changes each "
+        "knee's own damping (see its row)")
+    fd, ip = get(f4, "backends", "slsqp-fd"), get(f4, "backends", "ipopt")
+    add("Fig. 4", "distributed problems solved 43–58× faster, 50× on average",
+        f"{N}",
+        f"centralized / slowest agent, CPU (fig4.json): finite-difference SLSQP "
+        f"{_ratio_txt(fd)} (a prefix; our stand-in for fmincon); exact-derivative IPOPT "
+        f"{_ratio_txt(ip)}. The ratio depends on the solver, whose settings the paper does "
+        "not give")
+    add("§V “consistent with the complexity comparison in [6]”", "—", X,
+        "[6] is not part of this reproduction")
+    fk = [f for f in get(cs, "findings", default=[]) if f.get("kappa") == 10.0]
+    if fk and fk[0].get("deltas_run"):
+        f = fk[0]
+        pts = {(p.get("kappa"), p.get("delta")): p for p in get(cs, "points", default=[])}
+        d0, d1 = f["deltas_run"][0], f["deltas_run"][-1]
+        th0 = get(pts.get((10.0, d0), {}), "max_abs_theta_D_minus_C_all")
+        th1 = get(pts.get((10.0, d1), {}), "max_abs_theta_D_minus_C_all")
+        fb = f.get("distributed_fallback_fraction", [])
+        why = (f"not run by the paper. Coupling study at κ = 10: cost gap {pct(f['cost_gap'][0])}"
+               f" at δ = {fmt(d0)} s → {pct(f['cost_gap'][-1])} at δ = {fmt(d1)} s, but max "
+               f"|θ_D − θ_C| grows {_fixed(th0)} → {_fixed(th1)} rad, with "
+               f"{fmt(min(fb), 2)}–{fmt(max(fb), 2)} of the agent solves falling back: not "
+               "close. κ multiplies 0.1(θ̇_2 − θ̇_3), so it scales each knee's own damping "
+               "(0.01 + 0.1κ) as well as the coupling: the study does not vary the coupling "
+               "alone")
+    else:
+        why = f"`coupling_study.json` {NOT_GENERATED} or κ = 10 not run"
+    add("§V hypothesis: stronger coupling, δ small ⇒ distributed close to centralized",
+        "“a hypothesis worth testing”",
+        f"{X} as a reproduction (a hypothesis, no result); not supported at κ = 10", why)
+    r4 = get(f4, "paper", "ratio", "mean")
+    add("§VI", "distributed solve time “two orders of magnitude less”", N,
+        f"Section V's own figure is {fmt(r4)}× on average (43–58×), under 100×; ntgpy: "
+        f"{_ratio_txt(fd)} (SLSQP-FD), {_ratio_txt(ip)} (IPOPT)")
+    add("§VI", "distributed response “quite close” to centralized", R, "as Fig. 3 above")
+    add("§VI", "applicable with minor relaxations", R,
+        "a = b = 0.1 and no switch to the terminal controllers, as the paper ran")
+    out = ["## Verdicts: the claims of Sections V–VI", "",
+           "Each claim as the paper states it, and whether ntgpy's computation reproduces it. "
+           "Numbers are read from the JSON files; the conditions rows are those of the table "
+           "below.", ""]
+    return out + table(["claim", "paper", "verdict", "why"], v)
 
 
 def section_study(d, ctx):
@@ -622,6 +828,7 @@ def build(directory, base=None):
         lines += ["*No paper → code → test map found (paper/README.md); links below list the "
                   "scripts and tests present in the tree.*", ""]
     lines += section_glance(data) + [""]
+    lines += section_verdicts(data) + [""]
     lines += section_inputs(problems) + [""]
     lines += section_fig1(data["fig1"], ctx) + [""]
     lines += section_fig2(data["fig2"], ctx) + [""]

@@ -39,13 +39,41 @@ def test_fig1_data(data):
     assert data["theta1_amplitude_start"] == pytest.approx(0.70, abs=0.005)
     assert 0.85 < data["theta1_amplitude_end"] < 2 / math.sqrt(5.25)
     assert abs(data["theta1_amplitude_end"] - 0.87) > 0.005
+    # regression: measured 0.8586938 (refined extremum, not the grid); DOP853 at
+    # rtol 1e-7 or RK45 at 1e-8 move it by <= 1.2e-9, so 1e-6 is a ~1000x margin
+    assert data["theta1_amplitude_end"] == pytest.approx(0.8586938, abs=1e-6)
     peaks = np.asarray(data["theta1_half_cycle_peaks"])
     assert np.all(np.diff(peaks) > 0)
     assert len(peaks) == len(data["theta1_half_cycle_peak_times"])
     json.dumps(data)
 
 
-def test_fig1_png(script, data, tmp_path):
+def test_fig1_png(script, data, tmp_path, monkeypatch):
+    # the figure shows the data: three simulated angles and their harmonic balance
+    # (dashed), gait switches every pi s, the paper's initial condition in the title
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.figure
+    import matplotlib.image
+
+    saved = []
+    real = matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig",
+                        lambda fig, *a, **k: (saved.append(fig), real(fig, *a, **k)))
     path = tmp_path / "fig1.png"
     script.plot(data, path)
-    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (fig,) = saved
+    (ax,) = fig.axes
+    solid = [ln for ln in ax.get_lines() if ln.get_linestyle() == "-" and
+             len(ln.get_xdata()) == len(data["t"])]
+    dashed = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
+    assert len(solid) == len(dashed) == 3
+    for i in range(3):
+        np.testing.assert_array_equal(solid[i].get_ydata(), data["theta"][i])
+        np.testing.assert_array_equal(dashed[i].get_ydata(), data["theta_c"][i])
+    switches = [ln.get_xdata()[0] for ln in ax.get_lines() if len(ln.get_xdata()) == 2]
+    np.testing.assert_allclose(switches, math.pi * np.arange(1, 10))
+    assert "(40, 3, $-3$)" in ax.get_title()
+    img = matplotlib.image.imread(path)
+    assert img.shape[:2] == (624, 1170)          # 9 x 4.8 in at 130 dpi
+    assert img[..., :3].std() > 0.05             # not blank

@@ -25,8 +25,10 @@ def report():
 
 
 def _load(name):
+    """A committed figures/<name>.json (all are committed: a missing one is a failure)."""
     path = FIGURES / f"{name}.json"
-    return json.loads(path.read_text()) if path.is_file() else None
+    assert path.is_file(), f"figures/{name}.json is committed; run `make figures`"
+    return json.loads(path.read_text())
 
 
 @pytest.fixture(scope="module")
@@ -38,38 +40,81 @@ def text(report, tmp_path_factory):
 
 
 def test_sections_and_inputs(report, text):
-    for head in ("## At a glance", "## Inputs", "## Fig. 1", "## Fig. 2", "## Fig. 3",
+    for head in ("## At a glance", "## Verdicts", "## Inputs", "## Fig. 1", "## Fig. 2",
+                 "## Fig. 3",
                  "## Fig. 4", "## Section V theory: the conditions table", "## Errata",
                  "## Beyond the paper"):
         assert head in text
     for name in report.FILES:
-        state = "read" if (FIGURES / f"{name}.json").is_file() else "not generated"
-        assert f"| `{name}.json` | {state} |" in text
+        assert f"| `{name}.json` | read |" in text
     assert "do not edit by hand" in text
 
 
 def test_numbers_come_from_the_json(report, text):
     fmt = report.fmt
     f1, f2, f3, th = _load("fig1"), _load("fig2"), _load("fig3"), _load("fig3_theory_ab")
-    if f1 is not None:
-        assert fmt(f1["theta1_amplitude_start"]) in text
-        assert fmt(f1["theta1_amplitude_end"]) in text
-    if f2 is not None:
-        assert fmt(f2["max_abs_theta_error_at_pi"]) in text
-        assert f"| NLP variables | 81 | {f2['n_variables']} |" in text
-    if f3 is not None:
-        assert fmt(f3["summary"]["max_abs_theta_D_minus_C"]) in text
-        assert fmt(f3["max_feasible_violation"]) in text
-    if th is not None:
-        assert f"{th['n_failed_solves']} of {th['n_agent_solves']}" in text
+    assert fmt(f1["theta1_amplitude_start"]) in text
+    assert fmt(f1["theta1_amplitude_end"]) in text
+    assert fmt(f2["max_abs_theta_error_at_pi"]) in text
+    assert f"| NLP variables | 81 | {f2['n_variables']} |" in text
+    assert fmt(f3["summary"]["max_abs_theta_D_minus_C"]) in text
+    assert fmt(f3["max_feasible_violation"]) in text
+    pct = round(100 * th["n_failed_solves"] / th["n_agent_solves"])
+    assert f"{th['n_failed_solves']} of {th['n_agent_solves']} ({pct} %)" in text
     cs = _load("coupling_study")
-    if cs is not None:
-        study = text.split("## Beyond the paper")[1]
-        for p in cs["points"]:
-            if p.get("status") == "ran":
-                assert report.pct(p["cost_gap"]) in study
-            elif p.get("marked_unstable"):
-                assert "not Hurwitz (not run)" in study
+    study = text.split("## Beyond the paper")[1]
+    for p in cs["points"]:
+        if p.get("status") == "ran":
+            assert report.pct(p["cost_gap"]) in study
+        elif p.get("marked_unstable"):
+            assert "not Hurwitz (not run)" in study
+
+
+def _verdict(text, claim_start, paper_part):
+    rows = [ln for ln in text.split("## Verdicts")[1].split("## Inputs")[0].splitlines()
+            if ln.startswith(f"| {claim_start}") and paper_part in ln]
+    assert len(rows) == 1, (claim_start, paper_part, rows)
+    return rows[0]
+
+
+def test_verdicts_read_the_json(report, text):
+    fmt = report.fmt
+    f3, f4 = _load("fig3"), _load("fig4")
+    # Theorem 1: both readings of the feasible pair's violation, labelled
+    at_timepts = max(a["feasible_violation_timepts"] for u in f3["updates"]
+                     for a in u["agents"])
+    row = _verdict(text, "Theorem 1", "feasible")
+    assert f"at the timepts {fmt(at_timepts)}" in row
+    assert f"between them (fine grid) {fmt(f3['max_feasible_violation'])}" in row
+    assert at_timepts < 1e-6 < f3["max_feasible_violation"]
+    # Fig. 4 and Section VI: the JSON's ratios and spans, against the paper's 43-58x / 50x
+    for name in ("slsqp-fd", "ipopt"):
+        b = f4["backends"][name]
+        txt = (f"{fmt(b['ratio_cpu']['min'], 3)}–{fmt(b['ratio_cpu']['max'], 3)}× (mean "
+               f"{fmt(b['ratio_cpu']['mean'], 3)}×)")
+        assert txt in _verdict(text, "Fig. 4", "43–58×")
+        assert txt in _verdict(text, "§VI", "two orders")
+    assert "over the first 10 updates" in _verdict(text, "Fig. 4", "43–58×")
+    assert f"{fmt(f4['paper']['ratio']['mean'])}× on average" in _verdict(text, "§VI",
+                                                                           "two orders")
+    # theta2's overshoot: zero in both runs
+    s = f3["summary"]
+    assert s["overshoot_D"][1] == s["overshoot_C"][1] == 0.0
+    row = _verdict(text, "Fig. 3", "overshoot")
+    assert "θ2 **not reproduced**" in row and "no overshoot in either run" in row
+    # the coupling study's kappa = 10 finding, and the damping caveat
+    row = _verdict(text, "§V hypothesis", "worth testing")
+    k10 = next(f for f in _load("coupling_study")["findings"] if f["kappa"] == 10.0)
+    assert report.pct(k10["cost_gap"][0]) in row and report.pct(k10["cost_gap"][-1]) in row
+    assert "0.01 + 0.1κ" in row
+
+
+def test_no_attribution_beyond_the_paper_text(text):
+    # issue 11: sentences that said "the paper" beyond what its text says
+    for wrong in ("MATLAB fmincon (NTG)", "≈ 10 s shown", "fmincon, finite differences",
+                  "made the distributed problems infeasible", "W = Qhat/2", "0 (feasible)",
+                  "only the transposed Lyapunov equation does"):
+        assert wrong not in text, wrong
 
 
 @pytest.fixture(scope="module")
@@ -82,8 +127,11 @@ def rows():
 def test_conditions_table_is_the_json(report, text, rows):
     section = text.split("## Section V theory")[1].split("## Errata")[0]
     body = [ln for ln in section.splitlines() if ln.startswith("| ") and "**" in ln]
+    ordered = [r for r in rows if r["status"] != "input"] + \
+        [r for r in rows if r["status"] == "input"]       # inputs in their own table
     assert len(body) == len(rows)
-    for ln, r in zip(body, rows):
+    assert "Restated inputs (not counted as reproductions)" in section
+    for ln, r in zip(body, ordered):
         assert ln.startswith(f"| {r['id']} |")
         assert f"**{r['status']}**" in ln
         comp = report.fmt_eigs(r["computed"]) if r["id"].startswith("eig") \
@@ -100,6 +148,9 @@ def test_errata_evidence(report, text, rows):
     errata = text.split("## Errata")[1].split("## Beyond")[0]
     assert errata.count("*Computed:*") == 7
     assert "not generated" not in errata
+    transposed = next(r for r in rows if r["id"] == "lyapunov_decrease"
+                      and "transposed" in r["reading"])
+    assert report.fmt(max(transposed["computed"])) in errata
     plus = next(r for r in rows if r["id"] == "eig_Ac" and "+Kz" in r["reading"])
     worst = max(x[0] if isinstance(x, list) else x for x in plus["computed"])
     assert report.fmt(worst) in errata
@@ -112,10 +163,8 @@ def test_links_are_relative_and_exist(report, tmp_path):
     src = tmp_path / "figures"
     src.mkdir()
     for name in ("fig2",):
-        if (FIGURES / f"{name}.json").is_file():
-            shutil.copy(FIGURES / f"{name}.json", src)
-            if (FIGURES / f"{name}.png").is_file():
-                shutil.copy(FIGURES / f"{name}.png", src)
+        shutil.copy(FIGURES / f"{name}.json", src)
+        shutil.copy(FIGURES / f"{name}.png", src)
     out = tmp_path / "figures" / "REPORT.md"
     report.main(["--figures", str(src), "--out", str(out)])
     for target in re.findall(r"\]\(([^)]+)\)", out.read_text()):
