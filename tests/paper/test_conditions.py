@@ -75,6 +75,16 @@ def test_eig_Ac_under_printed_u_plus_Kz_is_unstable():
     assert not r.holds and r.max_real_Ac > 4.0        # 5.84: erratum 1
 
 
+def test_assumption2_needs_A_c_stable_not_only_A_d():
+    # with the coupling scaled by 30 each A_di stays Hurwitz but A_c does not
+    # (largest real part of eig A_c measured +0.505, of the A_di -0.995): Assumption 2 fails
+    # on A_c alone.  Margins of +-0.1 around the measured values
+    lin = wr.linearization(coupling=30.0)
+    r = theory.assumption2(lin.A, lin.B_blocks, wr.PAPER.gains(), -1)
+    assert np.all(r.max_real_Ad < -0.1) and r.max_real_Ac > 0.1
+    assert not r.holds
+
+
 def test_lyapunov_matrices_as_in_notes(spec):
     # NOTES.md prints P to 3 decimals: +-5e-4
     P = theory.lyapunov_matrices(spec)
