@@ -677,7 +677,8 @@ def section_verdicts(data):
         f"{fmt(get(f1, 'theta1_limit_amplitude_averaging'))} (averaging)")
     add("Fig. 2", "positions suitably close to their fixed points within π s", R,
         f"max_i |θ_i − θ_ie| at t = π: {fmt(get(f2, 'max_abs_theta_error_at_pi'))} rad")
-    add("§V NLP size", "81 variables centralized, 27 per agent", f"{R} (an input)",
+    add("§V NLP size", "81 variables centralized, 27 per agent",
+        f"{X} (a restated input)",
         f"{fmt(get(f2, 'n_variables'))} / {fmt(get(f3, 'n_variables_per_agent'))}; the "
         "number of intervals (8) is our choice to match 27")
     add("Fig. 3", "distributed response quite close to centralized", R,
