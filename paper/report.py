@@ -662,8 +662,8 @@ def section_verdicts(data):
         f"{N} read strictly",
         f"only with the paper's mixed time scaling; one consistent change of time gives (11) "
         f"lower {fmt(_one(c, 'cond11_lower', 'consistent time', quantity='ln['))} > largest δ "
-        f"{fmt(_one(c, 'cond11_upper', 'consistent time', quantity='largest delta with'))} and (12) "
-        f"= {fmt(_one(c, 'cond12_lhs', 'consistent time'))}")
+        f"{fmt(_one(c, 'cond11_upper', 'consistent time', quantity='largest delta with'))} "
+        f"and (12) = {fmt(_one(c, 'cond12_lhs', 'consistent time'))}")
     add("§V constants of (9)–(10)", "a, b ~1e−7", R,
         f"a = {fmt(_one(c, 'a', 'theoretical'))}, b = {fmt(_one(c, 'b', 'theoretical'))}")
     add("§V theory's a, b", "small enough “to cause feasibility problems”", R,
@@ -690,8 +690,8 @@ def section_verdicts(data):
         f"D {fmt(get(od, 2))} vs C {fmt(get(oc, 2))} rad")
     add("Theorem 1", "(ū_i, z̄_i) of (6)–(7) feasible for Problem 1 at every update",
         f"{R} at the collocation timepts; {N} between them",
-        f"largest violation at the timepts {fmt(_max_over_agents(f3, 'feasible_violation_timepts'))}"
-        f"; between them (fine grid) {fmt(get(f3, 'max_feasible_violation'))}, |ū_i| up to "
+        "largest violation at the timepts "
+        f"{fmt(_max_over_agents(f3, 'feasible_violation_timepts'))}; between them (fine grid) {fmt(get(f3, 'max_feasible_violation'))}, |ū_i| up to "
         f"{fmt(_max_over_agents(f3, 'feasible_max_abs_u'))} (fig3.json)")
     add("§V “attributed in part to the weak coupling β = 0.025”", "an explanation", X,
         "a causal attribution; the coupling study below varies κ, which also changes each "
