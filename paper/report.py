@@ -9,8 +9,9 @@ test links per item come from the paper → code → test map (``paper/README.md
 else ``paper/README_rows_theory.md``) and from the scripts and tests present in the tree.
 
 This script arranges numbers; it computes nothing beyond selecting, formatting, the
-difference or ratio of two reported numbers, and the largest entry of a reported array (each
-labelled where it appears).
+difference or ratio of two reported numbers (a percentage), and the largest or smallest entry
+of a reported array (each labelled where it appears). The "Verdicts" section states, per claim
+of Sections V–VI, reproduced / not reproduced / not testable and why, from those numbers.
 
 Run ``python paper/report.py [--figures DIR] [--out PATH]``.
 """
