@@ -15,8 +15,8 @@ For every grid point (κ, δ):
   (11)–(13) for the paper's design (q = 90, r = 6, ε = 0.2) with this δ, in the reading of
   ``paper/conditions.py``: the paper's Lyapunov equation and the paper's time scaling (T → 1,
   δ_scaled = δ/T = δ/6; P, Q̂, K, A_o in seconds; β = β̂/α̂, γ = γ̂/α̂ computed, Euclidean).
-  Also: whether *some* design (q, r) satisfies (11)–(13) at this δ (the conditions are
-  monotone in q, so a bisection per r decides it), and the consistent time scaling
+  Also: whether *some* design (q, r) satisfies (11)–(13) at this δ
+  (:func:`ntgpy.theory.find_certifying_q_r`), and the consistent time scaling
   (σ = α̂ t, NOTES.md erratum 3), which certifies nothing;
 * where the terminal gains stop stabilising (A_c, or A_di, not Hurwitz) nothing is run: the
   point is marked. (For κ ≳ 25 A_c is unstable; for κ ≳ 50 even A_d2 = A_d3 are, so the
@@ -100,44 +100,14 @@ def figures_dir():
 # theory at one grid point (no simulation)
 # --------------------------------------------------------------------------------------------
 def certifying_design(constants, delta_scaled, n_agents=wr.N_AGENTS, q_max=Q_MAX, r_max=R_MAX):
-    """A design (q, r), q ≤ q_max, r ≤ r_max, satisfying (11)–(13) at δ, or None if none does.
+    """A design {"q", "r"}, q ≤ q_max, r ≤ r_max, satisfying (11)–(13) at δ, or None if none does.
 
-    The smallest r that admits some q, and for it the smallest q.
-
-    ``constants`` = (λ, c, γ_K, β) of Theorem 1 in the chosen reading (independent of q, r,
-    δ). In the paper's time scaling T = 1. (11)'s lower bound ln[(q+1)²/q²]/λ ≤ δ and (13)'s
-    q + 1 ≥ 2(T − δ)/δ hold from some q on, (11)'s upper bound δ e^{δ(1+γ_K)} ≤
-    (r/(r+1))/(c (q+1) √N_a) up to some q, and (12) does not involve q: so for each r the
-    admissible q form an interval, found by bisection on :func:`ntgpy.theory.condition11`.
+    ``constants`` = (λ, c, γ_K, β) of Theorem 1 in the paper's time scaling (T = 1); the search
+    (smallest r that admits some q, and for it the smallest q) is
+    :func:`ntgpy.theory.find_certifying_q_r`.
     """
-    lam, c, gk, beta = constants
-    T = 1.0
-    if not (0 < delta_scaled <= T) or 8.0 * delta_scaled > T:
-        return None                                   # (13): T >= 8 delta fails for every q
-
-    def lower_ok(q, r):
-        return theory.condition11(lam, c, gk, q, r, delta_scaled, n_agents).lower_holds
-
-    def upper_ok(q, r):
-        return theory.condition11(lam, c, gk, q, r, delta_scaled, n_agents).upper_holds
-
-    q13 = max(1, math.ceil(2.0 * (T - delta_scaled) / delta_scaled - 1.0 - 1e-12))
-    for r in range(1, r_max + 1):
-        if not theory.condition12(beta, gk, T, delta_scaled, r).holds:
-            break                                     # (12) only gets worse as r grows
-        if not upper_ok(1, r):
-            continue
-        lo, hi = 1, q_max                             # smallest q with the lower bound
-        if not lower_ok(hi, r):
-            continue
-        while lo < hi:
-            mid = (lo + hi) // 2
-            lo, hi = (lo, mid) if lower_ok(mid, r) else (mid + 1, hi)
-        q_lo = max(lo, q13)
-        if q_lo <= q_max and upper_ok(q_lo, r) and theory.condition13(
-                T, delta_scaled, q_lo).holds:
-            return {"q": int(q_lo), "r": int(r)}
-    return None
+    found = theory.find_certifying_q_r(*constants, 1.0, delta_scaled, n_agents, q_max, r_max)
+    return None if found is None else {"q": found[0], "r": found[1]}
 
 
 def theory_point(kappa, delta, setup=wr.PAPER):

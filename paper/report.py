@@ -440,7 +440,7 @@ def section_conditions(rows, ctx):
         ctx, r"Assumption|condition \(|Lemma|^eq\. \(8\)|^eqs\. \(9\)|Lyapunov|time scaling|"
         r"published numbers|linearisation|Theorem 1 constants|example data|equations of motion|"
         r"§II graph",
-        ("paper/conditions.py", "ntgpy/theory.py", "tests/paper/test_conditions.py",
+        ("paper/conditions.py", "ntgpy/theory", "tests/paper/test_conditions.py",
          "tests/test_theory.py"))
     return out
 
