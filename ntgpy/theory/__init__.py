@@ -18,8 +18,10 @@ bottom-up (each imports only those above it):
 * :mod:`~ntgpy.theory.assumptions`: Assumptions 2, 3 and 5;
 * :mod:`~ntgpy.theory.assumption_checks`: Assumptions 2 and 3 for many
   agents, per distinct agent block;
-* :mod:`~ntgpy.theory.conditions`: Theorem 1 constants, conditions
-  (11)-(13), constants (8)-(10), time scaling;
+* :mod:`~ntgpy.theory.constants`: ``c``, ``gamma_K`` of Theorem 1, ``a``,
+  ``b`` of (9)-(10), the radius of (8);
+* :mod:`~ntgpy.theory.conditions`: conditions (11)-(13), time scaling,
+  :func:`evaluate_conditions`;
 * :mod:`~ntgpy.theory.design`: a design ``(q, r)`` satisfying (11)-(13);
 * :mod:`~ntgpy.theory.lemma1`: Lemma 1 (input constraint, invariance).
 
@@ -68,11 +70,12 @@ from .assumptions import (Assumption2Result, Assumption3Result,
                           LipschitzConstants, assumption2, assumption3,
                           lipschitz_constants)
 from .blocks import block_diag, split_blocks
-from .conditions import (Condition11, Condition12, Condition13, ConstantC,
+from .conditions import (Condition11, Condition12, Condition13,
                          TheoremConditions, condition11, condition12,
-                         condition13, constant_c, constraint_constants,
-                         evaluate_conditions, gamma_k, largest_delta_upper,
-                         terminal_radius, time_scaled)
+                         condition13, evaluate_conditions, largest_delta_upper,
+                         time_scaled)
+from .constants import (ConstantC, constant_c, constraint_constants, gamma_k,
+                        terminal_radius)
 from .design import find_certifying_design, find_certifying_q_r
 from .lemma1 import (Lemma1Input, Lemma1Invariance, SupEstimate, input_bound,
                      largest_epsilon_input, largest_epsilon_invariant,

@@ -1,16 +1,15 @@
-r"""Theorem 1 constants ``c``, ``gamma_K`` and conditions (11)-(13).
+r"""Conditions (11)-(13) of Theorems 1-2 and their evaluation for one reading.
 
-Also the constants ``a``, ``b`` of constraints (9)-(10), the terminal-set
-radius of eq. (8), the change of time of Section V and
-:func:`evaluate_conditions`, which puts them together for one reading.
+Also the change of time of Section V (:func:`time_scaled`) and
+:func:`evaluate_conditions`, which puts the constants of
+:mod:`ntgpy.theory.constants` and the conditions together.
 The search for a design ``(q, r)`` that satisfies (11)-(13) is in
 :mod:`ntgpy.theory.design`.
 
 Examples
 --------
->>> a, b = constraint_constants(0.025, 0.2, 1.0, 90, 3)
->>> condition13(1.0, 0.025, 90).holds, f"{a:.2e}"
-(True, '1.30e-07')
+>>> condition13(1.0, 0.025, 90).holds
+True
 """
 
 from __future__ import annotations
@@ -18,12 +17,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-import numpy as np
 import scipy.special
 
 from .assumptions import LipschitzConstants, lipschitz_constants
-from .blocks import block_diag, spd_power, symmetric_part
-from .lyapunov import decay_rate, lyapunov_matrices, q_hat
+from .constants import ConstantC, constant_c, constraint_constants, gamma_k
+from .lyapunov import decay_rate
 from .specification import CoupledLinearSpec, DesignParameters, require_spec
 from .validation import (as_nonnegative_float, as_positive_float,
                          as_positive_int, check_choice)
@@ -33,85 +31,17 @@ __all__ = [
     "Condition11",
     "Condition12",
     "Condition13",
-    "ConstantC",
     "TheoremConditions",
     "condition11",
     "condition12",
     "condition13",
-    "constant_c",
-    "constraint_constants",
     "evaluate_conditions",
-    "gamma_k",
     "largest_delta_upper",
-    "terminal_radius",
     "time_scaled",
 ]
 
 TIME_SCALINGS = ("paper", "consistent")
 """``time_scaling`` readings of :func:`evaluate_conditions`."""
-
-
-@dataclass(frozen=True)
-class ConstantC:
-    """``c`` of Theorem 1 and its two terms."""
-
-    value: float
-    decay_term: float
-    coupling_term: float
-
-
-def constant_c(spec: CoupledLinearSpec) -> ConstantC:
-    """Constant ``c`` of Theorem 1, condition (11).
-
-    ``c = 1/(10 lambda_max(Qhat^{-1/2} P Qhat^{-1/2}))
-    + lambda_max^{1/2}(P^{-1/2} A_o^T P A_o P^{-1/2})``.
-
-    Evaluated literally on the full
-    ``blkdiag`` matrices; the first term equals ``decay_rate(spec)/10`` and
-    the second is the induced P-norm ``||A_o||_P``.
-
-    Examples
-    --------
-    >>> spec = CoupledLinearSpec(A=[[1.0, 0.5], [0.0, 0.0]], B=[[1.0]],
-    ...     K=[[[3.0]], [[1.0]]], Q=[[[1.0]], [[3.0]]], R=1.0, n_agents=2)
-    >>> round(constant_c(spec).value, 5)     # 0.2 + 0.5 sqrt(2.5/2)
-    0.75902
-    """
-    spec = require_spec(spec)
-    P = block_diag(lyapunov_matrices(spec))
-    Qh = block_diag(q_hat(spec))
-    Qmh = spd_power(Qh, -0.5)
-    Pmh = spd_power(P, -0.5)
-    first = 1.0 / (10.0 * np.linalg.eigvalsh(symmetric_part(Qmh @ P @ Qmh))[-1])
-    A_o = spec.A_o
-    second = math.sqrt(max(0.0, np.linalg.eigvalsh(
-        symmetric_part(Pmh @ A_o.T @ P @ A_o @ Pmh))[-1]))
-    return ConstantC(float(first + second), float(first), float(second))
-
-
-def gamma_k(spec: CoupledLinearSpec, gamma: float) -> float:
-    """``gamma_K = gamma lambda_max^{1/2}(P^{-1/2} K^T K P^{-1/2})`` (Theorem 1).
-
-    Parameters
-    ----------
-    spec : CoupledLinearSpec
-    gamma : float
-        Normalised input Lipschitz constant of Assumption 5.
-
-    Examples
-    --------
-    >>> spec = CoupledLinearSpec(A=[[1.0, 0.5], [0.0, 0.0]], B=[[1.0]],
-    ...     K=[[[3.0]], [[1.0]]], Q=[[[1.0]], [[3.0]]], R=1.0, n_agents=2)
-    >>> round(gamma_k(spec, 1.0), 4)     # max(3/sqrt(2.5), 1/sqrt(2))
-    1.8974
-    """
-    spec = require_spec(spec)
-    gamma = as_positive_float(gamma, "gamma")
-    P = block_diag(lyapunov_matrices(spec))
-    Pmh = spd_power(P, -0.5)
-    K = spec.K_full
-    lam = np.linalg.eigvalsh(symmetric_part(Pmh @ K.T @ K @ Pmh))[-1]
-    return float(gamma * math.sqrt(max(0.0, lam)))
 
 
 @dataclass(frozen=True)
@@ -151,6 +81,17 @@ def largest_delta_upper(R: float, gamma_k: float) -> float:
 
     ``delta = W(R (1 + gamma_K)) / (1 + gamma_K)`` with ``W`` the principal
     Lambert function.
+
+    Parameters
+    ----------
+    R : float
+        Right-hand side ``(r/(r+1)) / (c (q+1) sqrt(N_a))`` of (11), > 0.
+    gamma_k : float
+        ``gamma_K >= 0`` of Theorem 1.
+
+    Returns
+    -------
+    float
 
     Examples
     --------
@@ -208,7 +149,13 @@ def condition11(decay_rate: float, c: float, gamma_k: float, q: int, r: int,
 
 @dataclass(frozen=True)
 class Condition12:
-    """Condition (12): ``lhs = beta 2T(r+1) exp[T + delta(1+beta+gamma_K)] <= 1``."""
+    """Condition (12): ``lhs = beta 2T(r+1) exp[T + delta(1+beta+gamma_K)] <= 1``.
+
+    Attributes
+    ----------
+    lhs : float
+    holds : bool
+    """
 
     lhs: float
     holds: bool
@@ -217,6 +164,18 @@ class Condition12:
 def condition12(beta: float, gamma_k: float, T: float, delta: float,
                 r: int) -> Condition12:
     """Condition (12): ``beta 2T(r+1) exp[T + delta(1 + beta + gamma_K)] <= 1`` (Theorem 1).
+
+    Parameters
+    ----------
+    beta, gamma_k : float
+        Normalised coupling Lipschitz constant (Assumption 5) and ``gamma_K``.
+    T, delta : float
+        Horizon and update period, ``0 < delta <= T`` (scaled time).
+    r : int
+
+    Returns
+    -------
+    Condition12
 
     Examples
     --------
@@ -235,7 +194,17 @@ def condition12(beta: float, gamma_k: float, T: float, delta: float,
 
 @dataclass(frozen=True)
 class Condition13:
-    """Condition (13): ``T >= 8 delta`` and ``(q+1) >= 2 (T - delta)/delta``."""
+    """Condition (13): ``T >= 8 delta`` and ``(q+1) >= 2 (T - delta)/delta``.
+
+    Attributes
+    ----------
+    T, eight_delta : float
+        Both sides of ``T >= 8 delta``.
+    q_plus_1 : int
+    q_bound : float
+        ``2 (T - delta)/delta``; requires ``q_plus_1 >= q_bound``.
+    holds : bool
+    """
 
     T: float
     eight_delta: float
@@ -246,6 +215,17 @@ class Condition13:
 
 def condition13(T: float, delta: float, q: int) -> Condition13:
     """Condition (13) of Theorem 2: ``T >= 8 delta`` and ``q + 1 >= 2(T - delta)/delta``.
+
+    Parameters
+    ----------
+    T, delta : float
+        Horizon and update period, ``0 < delta <= T``.
+    q : int
+
+    Returns
+    -------
+    Condition13
+        ``eight_delta = 8 delta``, ``q_plus_1``, ``q_bound = 2(T - delta)/delta``.
 
     Examples
     --------
@@ -262,47 +242,6 @@ def condition13(T: float, delta: float, q: int) -> Condition13:
     return Condition13(T, 8.0 * delta, q + 1, qb, T >= 8.0 * delta and q + 1 >= qb)
 
 
-def constraint_constants(delta: float, epsilon: float, T: float, q: int,
-                         n_agents: int) -> tuple[float, float]:
-    """Constants of constraints (9) and (10) of Problem 1.
-
-    ``a = [delta epsilon / (8 T sqrt(N_a))]^2``,
-    ``b = [epsilon / (2 (q+1) N_a)]^2``.
-
-    Examples
-    --------
-    >>> a, b = constraint_constants(0.025, 0.2, 1.0, 90, 3)
-    >>> f"{a:.3e} {b:.3e}"
-    '1.302e-07 1.342e-07'
-    """
-    delta = as_positive_float(delta, "delta")
-    epsilon = as_positive_float(epsilon, "epsilon")
-    T = as_positive_float(T, "T")
-    q = as_positive_int(q, "q")
-    n_agents = as_positive_int(n_agents, "n_agents")
-    a = (delta * epsilon / (8.0 * T * math.sqrt(n_agents))) ** 2
-    b = (epsilon / (2.0 * (q + 1) * n_agents)) ** 2
-    return a, b
-
-
-def terminal_radius(epsilon: float, n_agents: int,
-                    fraction: float = 0.5) -> float:
-    """Radius ``fraction * epsilon / sqrt(N_a)`` of ``Omega_i(fraction * epsilon)``, eq. (8).
-
-    The terminal constraint of Problem 1 is ``Omega_i(epsilon/2)``
-    (``fraction=0.5``): ``||z_i||_{P_i} <= epsilon / (2 sqrt(N_a))``.
-
-    Examples
-    --------
-    >>> round(terminal_radius(0.2, 3), 5)
-    0.05774
-    """
-    epsilon = as_positive_float(epsilon, "epsilon")
-    n_agents = as_positive_int(n_agents, "n_agents")
-    fraction = as_positive_float(fraction, "fraction")
-    return fraction * epsilon / math.sqrt(n_agents)
-
-
 def time_scaled(spec: CoupledLinearSpec, factor: float) -> CoupledLinearSpec:
     """The spec in the time ``sigma = factor * t``.
 
@@ -312,6 +251,16 @@ def time_scaled(spec: CoupledLinearSpec, factor: float) -> CoupledLinearSpec:
     homogeneous in ``(A_d, Qhat)``).  With ``factor = alpha_hat`` the scaled
     linear part has ``alpha_hat = 1`` (the normalised form of Assumption 5)
     and horizon and update period become ``factor*T`` and ``factor*delta``.
+
+    Parameters
+    ----------
+    spec : CoupledLinearSpec
+    factor : float
+        ``sigma = factor * t``, > 0.
+
+    Returns
+    -------
+    CoupledLinearSpec
 
     Examples
     --------

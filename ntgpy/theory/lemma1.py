@@ -55,6 +55,15 @@ def input_bound(spec: CoupledLinearSpec, epsilon: float) -> np.ndarray:
     ``Omega_eps = {||z||_P <= eps}``; the maximum is attained with all other
     agents at zero.  Returns shape (N, m).
 
+    Parameters
+    ----------
+    spec : CoupledLinearSpec
+    epsilon : float
+
+    Returns
+    -------
+    ndarray, shape (N, m)
+
     Examples
     --------
     >>> spec = CoupledLinearSpec(A=[[1.0, 0.5], [0.0, 0.0]], B=[[1.0]],
@@ -76,6 +85,15 @@ def largest_epsilon_input(spec: CoupledLinearSpec, u_max: float = 1.0) -> float:
 
     Closed form ``u_max / max_{i,k} sqrt((K_i P_i^{-1} K_i^T)_kk)``.
 
+    Parameters
+    ----------
+    spec : CoupledLinearSpec
+    u_max : float, default 1.0
+
+    Returns
+    -------
+    float
+
     Examples
     --------
     >>> spec = CoupledLinearSpec(A=[[1.0, 0.5], [0.0, 0.0]], B=[[1.0]],
@@ -89,7 +107,19 @@ def largest_epsilon_input(spec: CoupledLinearSpec, u_max: float = 1.0) -> float:
 
 @dataclass(frozen=True)
 class Lemma1Input:
-    """Lemma 1, input part: ``K z in U`` on ``Omega_eps``."""
+    """Lemma 1, input part: ``K z in U`` on ``Omega_eps``.
+
+    Attributes
+    ----------
+    epsilon : float
+    max_abs_u : ndarray, shape (N, m)
+        ``max_{z in Omega_eps} |(K_i z_i)_k|`` (:func:`input_bound`).
+    u_max : float
+    epsilon_max : float
+        Largest ``eps`` with ``K z in U`` (:func:`largest_epsilon_input`).
+    holds : bool
+        ``max_abs_u <= u_max`` everywhere.
+    """
 
     epsilon: float
     max_abs_u: np.ndarray
@@ -101,6 +131,15 @@ class Lemma1Input:
 def lemma1_input(spec: CoupledLinearSpec, epsilon: float,
                  u_max: float = 1.0) -> Lemma1Input:
     """Lemma 1 (input constraint): is ``K z in U^{N_a}`` for all ``z in Omega_eps``?
+
+    Parameters
+    ----------
+    spec : CoupledLinearSpec
+    epsilon, u_max : float
+
+    Returns
+    -------
+    Lemma1Input
 
     Examples
     --------
@@ -295,6 +334,7 @@ class Lemma1Invariance:
     remainder_holds : bool
         ``rho <= margin * lambda`` (the remainder test).
     mu_c : float
+        :func:`~ntgpy.theory.lyapunov.closed_loop_decay_rate`,
         ``lambda_min(P^{-1/2} (-(P A_c + A_c^T P)) P^{-1/2})``: the linear
         decay rate of ``||z||_P^2`` (``>= lambda/2`` under Assumption 3).
     guaranteed_rate : float

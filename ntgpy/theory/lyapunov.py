@@ -36,6 +36,14 @@ __all__ = [
 def q_hat(spec: CoupledLinearSpec) -> np.ndarray:
     """``Qhat_i = Q_i + K_i^T R_i K_i`` (Section III), shape (N, n, n).
 
+    Parameters
+    ----------
+    spec : CoupledLinearSpec
+
+    Returns
+    -------
+    ndarray, shape (N, n, n)
+
     Examples
     --------
     >>> from ntgpy.theory import CoupledLinearSpec
@@ -55,6 +63,14 @@ def lyapunov_matrices(spec: CoupledLinearSpec) -> np.ndarray:
     ``lyapunov="paper"`` solves ``P_i A_di + A_di^T P_i = -Qhat_i``;
     ``lyapunov="transposed"`` solves ``A_di P_i + P_i A_di^T = -Qhat_i``
     (``scipy.linalg.solve_continuous_lyapunov``).
+
+    Parameters
+    ----------
+    spec : CoupledLinearSpec
+
+    Returns
+    -------
+    ndarray, shape (N, n, n)
 
     Examples
     --------
@@ -79,6 +95,14 @@ def decay_rate(spec: CoupledLinearSpec) -> float:
     The rate in ``z^T Qhat z >= lambda ||z||_P^2``; it is the denominator of
     the lower bound of condition (11) and ``lambda/10`` is the first term of
     ``c`` in Theorem 1.
+
+    Parameters
+    ----------
+    spec : CoupledLinearSpec
+
+    Returns
+    -------
+    float
 
     Examples
     --------
@@ -105,6 +129,14 @@ def closed_loop_decay_rate(spec: CoupledLinearSpec) -> float:
     problem.  Under Assumption 3, ``mu_c >= lambda / 2``.
 
     ``P^{-1/2} = blkdiag(P_i^{-1/2})`` is formed per agent.
+
+    Parameters
+    ----------
+    spec : CoupledLinearSpec
+
+    Returns
+    -------
+    float
 
     Examples
     --------
