@@ -3,10 +3,14 @@
 * it imports nothing else of ntgpy (only its own modules, the standard library, numpy, scipy);
 * no private name (leading underscore) is imported from a sibling module;
 * every ``theory.<name>`` used anywhere in the repository resolves on the package;
-* modules stay under about 500 lines.
+* modules stay under about 500 lines;
+* the hand-checkable docstring examples run (as ``pytest --doctest-modules ntgpy/theory``
+  does, so that the default test run covers them too).
 """
 
 import ast
+import doctest
+import importlib
 import pathlib
 import re
 
@@ -59,3 +63,11 @@ def test_every_name_used_in_the_repository_is_exported():
     assert not missing
     for name in theory.__all__:
         assert getattr(theory, name) is not None
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: p.name)
+def test_docstring_examples(path):
+    name = "ntgpy.theory" if path.stem == "__init__" else f"ntgpy.theory.{path.stem}"
+    result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS)
+    assert result.failed == 0
+    assert result.attempted > 0, f"{name} has no docstring example"
