@@ -580,79 +580,18 @@ def chain_data(setup, lyapunov="paper"):
 
 
 def assumption_checks(setup, lyapunov="paper", dense_eig_max_n=300):
-    """Assumptions 2 and 3 for the chain, as plain numbers (for reports).
+    """Assumptions 2 and 3 for the chain (:func:`ntgpy.theory.check_assumptions`), as a dict.
 
-    Parameters
-    ----------
-    setup : ChainSetup
-    lyapunov : {"paper", "transposed"}
-    dense_eig_max_n : int
-        Largest N for which the eigenvalues of A_c (2N x 2N, nonsymmetric) are computed
-        densely (``theory.assumption2``: ~4 s at N = 300, ~70 s at N = 1000 on one core).
-        Beyond, A_c's stability is certified by the Lyapunov bound below only.
-
-    Returns
-    -------
-    dict
-        ``assumption2``: largest real part of the eigenvalues of every A_di (per agent type)
-        and of A_c (dense, or None beyond ``dense_eig_max_n``), and whether all are negative;
-        ``Ac_lyapunov_bound``: λ_max(P^{-1/2}(P A_c + A_c^T P)P^{-1/2})/2, an upper bound on
-        the real parts of A_c's eigenvalues (negative: A_c Hurwitz; Assumption 3 implies it,
-        since P A_c + A_c^T P = −Q̂ + P A_o + A_o^T P); ``assumption3``:
-        λ_max(P A_o + A_o^T P − W/2) with W = Q̂ (as stated) and W = Q (as Section V prints);
-        ``terminal_radius``: ε/(2√N_a) (shrinks with N).
+    ``dense_eig_max_n``: largest N for which A_c's eigenvalues are computed densely; beyond,
+    A_c's stability is certified by the Lyapunov bound only. Adds the terminal radius
+    ε/(2√N_a), which shrinks with N.
     """
     s = check_setup(setup)
-    g = coupling_graph(s.n_agents, s.params, s.coupling)
-    spec = chain_spec(s, lyapunov, g)
-    A_d, A_o, A_c = theory.closed_loop_matrices(spec.A, spec.B, spec.K, spec.feedback_sign)
-    per_type = {}
-    max_ad = []
-    for i, t in enumerate(agent_types(s, g)):
-        key = f"{t.kind}/hip={int(t.reads_hip)}/nbrs={t.n_knee_neighbours}"
-        if key not in per_type:
-            P, A_ii = type_lyapunov(t, s, lyapunov)
-            Adi = A_d[2 * i:2 * i + 2, 2 * i:2 * i + 2]
-            per_type[key] = {"count": 0, "first_agent": i, "A_ii": A_ii.tolist(),
-                             "eig_Ad": [complex(v) for v in np.linalg.eigvals(Adi)],
-                             "max_real_eig_Ad": float(np.max(np.linalg.eigvals(Adi).real)),
-                             "P": P.tolist()}
-            max_ad.append(per_type[key]["max_real_eig_Ad"])
-        per_type[key]["count"] += 1
-    for v in per_type.values():
-        v["eig_Ad"] = [[z.real, z.imag] for z in v["eig_Ad"]]
-    if s.n_agents <= dense_eig_max_n:
-        a2 = theory.assumption2(spec.A, spec.B, spec.K, spec.feedback_sign)
-        max_ac = a2.max_real_Ac
-    else:
-        max_ac = None
-    Pb = theory.lyapunov_matrices(spec)
-    L = theory.block_diag(Pb) @ A_c
-    L = L + L.T
-    Pih = theory.block_diag(np.array([_inv_sqrt(M) for M in Pb]))
-    bound = 0.5 * float(np.linalg.eigvalsh(Pih @ L @ Pih)[-1])
-    a3 = {w: theory.assumption3(spec, weight=w) for w in ("Qhat", "Q")}
-    max_ad = float(max(max_ad))
-    holds2 = max_ad < 0 and (max_ac < 0 if max_ac is not None else bound < 0)
-    return {
-        "n_agents": s.n_agents,
-        "lyapunov": lyapunov,
-        "assumption2": {"holds": bool(holds2), "max_real_eig_Ac": max_ac,
-                        "Ac_lyapunov_bound": bound, "max_real_eig_Ad": max_ad,
-                        "types": per_type},
-        "assumption3": {w: {"max_eig": r.max_eig, "holds": bool(r.holds)}
-                        for w, r in a3.items()},
-        "terminal_radius": theory.terminal_radius(s.epsilon, s.n_agents),
-    }
+    out = theory.check_assumptions(chain_spec(s, lyapunov), dense_eig_max_n).as_dict()
+    out["terminal_radius"] = theory.terminal_radius(s.epsilon, s.n_agents)
+    return out
 
 
-def _inv_sqrt(M):
-    w, V = np.linalg.eigh(M)
-    return (V / np.sqrt(w)) @ V.T
-
-# ---------------------------------------------------------------------------------------------
-# flat systems, terminal laws (the control problems are in ntgpy.models.chain_rhc)
-# ---------------------------------------------------------------------------------------------
 def centralized_system(setup):
     """The N oscillators as one flat system: outputs θ_0..θ_{N−1}, states z, inputs u.
 

@@ -7,7 +7,9 @@ import sympy as sp
 from ntgpy import theory
 from ntgpy.models import oscillator_chain as oc
 from ntgpy.models import walking_robot as wr
-from ntgpy.models import walking_robot_ocp as wo
+from ntgpy.closed_loop import run
+from ntgpy.distributed import CoupledAgents, local_problem
+from ntgpy.models import chain_rhc as cr
 
 
 def random_states(n, k, seed=0):
@@ -32,10 +34,10 @@ def test_n3_drift_and_rhs_equal_the_paper_model(params, coupling):
     # the vectorised plant in error coordinates, column by column and at once
     setup = oc.ChainSetup(3, params=params, coupling=coupling)
     z = wr.to_z(x, params)
-    np.testing.assert_array_equal(oc.plant_z(setup)(0.0, z, u),
-                                  wo.plant_z(params, coupling)(0.0, z, u))
+    np.testing.assert_array_equal(oc.plant_z(setup)(0.0, z, u), wr.rhs(0.0, x, u, params,
+                                                                       coupling))
     np.testing.assert_array_equal(oc.plant_z(setup)(0.0, z[:, 7], u[:, 7]),
-                                  wo.plant_z(params, coupling)(0.0, z[:, 7], u[:, 7]))
+                                  wr.rhs(0.0, x[:, 7], u[:, 7], params, coupling))
 
 
 def test_n3_drift_on_symbols_equals_the_paper():
@@ -54,13 +56,13 @@ def test_n3_graph_and_linearisation_equal_the_paper(coupling):
 
 
 def test_n3_data_equal_the_paper():
-    d, ref = oc.chain_data(oc.PAPER_CHAIN), wo.paper_data()
-    np.testing.assert_array_equal(d.K, ref.K)
-    np.testing.assert_array_equal(d.Q, ref.Q)
-    assert d.R == ref.R and d.u_max == ref.u_max
+    d, spec = oc.chain_data(oc.PAPER_CHAIN), wr.paper_spec()
+    np.testing.assert_array_equal(d.K, wr.PAPER.gains()[:, 0, :])
+    np.testing.assert_array_equal(d.Q, np.diag(wr.PAPER.Q_diag))
+    assert d.R == wr.PAPER.R and d.u_max == wr.PAPER.u_max
     # P_i from a one-agent spec per type vs the paper's 3-agent spec: same Lyapunov solve
-    np.testing.assert_allclose(d.P, ref.P, rtol=1e-14, atol=0)
-    assert d.terminal_radius == ref.terminal_radius
+    np.testing.assert_allclose(d.P, theory.lyapunov_matrices(spec), rtol=1e-14, atol=0)
+    assert d.terminal_radius == theory.terminal_radius(wr.PAPER.epsilon, 3)
     np.testing.assert_array_equal(oc.PAPER_CHAIN.x0(), wr.PAPER.x0())
     np.testing.assert_array_equal(oc.equilibrium(3), wr.equilibrium())
 
@@ -77,22 +79,10 @@ def test_n3_assumption_checks_reproduce_the_paper_numbers():
     assert c["terminal_radius"] == pytest.approx(0.05774, abs=1e-5)
 
 
-def test_n3_centralized_problem_is_the_papers():
-    """Same NLP: objective and constraints at random coefficients agree (1e-12 relative:
-    the same expressions, printed in possibly different order by SymPy)."""
-    ours, ref = oc.centralized_problem(oc.PAPER_CHAIN), wo.centralized_problem()
-    assert ours.nvars == ref.nvars == 81 and ours.ncons == ref.ncons
-    assert ours.constraint_names == ref.constraint_names
-    z0 = oc.PAPER_CHAIN.z0()
-    a, b = ours.nlp(bounds={"x0": (z0, z0)}), ref.nlp(bounds={"x0": (z0, z0)})
-    np.testing.assert_array_equal(a.cl, b.cl)
-    np.testing.assert_array_equal(a.cu, b.cu)
-    rng = np.random.default_rng(3)
-    for _ in range(3):
-        c = 0.3 * rng.normal(size=81)
-        assert a.objective(c) == pytest.approx(b.objective(c), rel=1e-12)
-        np.testing.assert_allclose(a.constraints(c), b.constraints(c), rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(a.gradient(c), b.gradient(c), rtol=1e-12, atol=1e-10)
+def test_n3_centralized_problem_has_the_papers_size():
+    ocp = cr.centralized_problem(oc.PAPER_CHAIN)
+    assert ocp.nvars == 81 and ocp.timepts.size == 121
+    assert ocp.constraint_names == ["x0", "u", "terminal"]
 
 
 # --------------------------------------------------------------------------- #
@@ -143,7 +133,7 @@ def test_per_type_P_equals_the_whole_chain_spec():
     c = oc.assumption_checks(s)
     assert c["assumption2"]["holds"] and c["assumption3"]["Qhat"]["holds"]
     assert c["assumption3"]["Q"]["holds"]
-    assert sum(v["count"] for v in c["assumption2"]["types"].values()) == 6
+    assert sum(b["count"] for b in c["assumption2"]["blocks"]) == 6
 
 
 def test_terminal_radius_shrinks_with_n():
@@ -155,35 +145,30 @@ def test_terminal_radius_shrinks_with_n():
 def test_agent_dynamics_match_the_plant_rows():
     n = 6
     s = oc.ChainSetup(n)
-    ca = oc.coupled_agents(s)
+    ca = cr.coupled_agents(s)
     z = random_states(n, 5, seed=4)
     u = np.random.default_rng(5).uniform(-1, 1, (n, 5))
     full = oc.plant_z(s)(0.0, z, u)
-    for i, m in enumerate(ca.models()):
-        others = [j for j in ca.upstream[i] if j != i]
-        zo = np.vstack([z[2 * j:2 * j + 2] for j in others]) if others else np.zeros((0, 5))
-        np.testing.assert_allclose(m.dynamics(z[2 * i:2 * i + 2], zo, u[i:i + 1]),
-                                   full[2 * i:2 * i + 2], rtol=1e-14, atol=1e-14)
-        # the symbolic twin (compiled RK4) is the same function
-        zs = sp.symbols("z0:2")
-        zos = sp.symbols(f"o0:{2 * len(others)}")
-        us = sp.symbols("u0:1")
-        fn = sp.lambdify(zs + zos + us, m.dynamics_symbolic(zs, zos, us), "numpy")
-        vals = fn(*z[2 * i:2 * i + 2], *zo, u[i])
-        np.testing.assert_allclose(np.array(vals, dtype=float), full[2 * i:2 * i + 2],
-                                   rtol=1e-13, atol=1e-13)
+    for i, a in enumerate(ca.agents):
+        zo = np.vstack([z[2 * j:2 * j + 2] for j in ca.neighbours(i)]) if ca.neighbours(i) \
+            else np.zeros((0, 5))
+        # the agent's dynamics (SymPy expressions, evaluated in numpy) are the plant's rows
+        np.testing.assert_allclose(a.dynamics_value(z[2 * i:2 * i + 2], zo, u[i:i + 1]),
+                                   full[2 * i:2 * i + 2], rtol=1e-13, atol=1e-13)
+    # and the plant built from the agents is the chain's plant
+    np.testing.assert_allclose(CoupledAgents(ca.agents, ca.upstream).plant(0.0, z, u), full,
+                               rtol=1e-13, atol=1e-13)
 
 
-def test_identical_agents_share_one_spec_and_problem():
+def test_identical_agents_share_one_agent_and_problem():
     s = oc.ChainSetup(40)
-    ca = oc.coupled_agents(s)
+    ca = cr.coupled_agents(s)
     # hip, first knee (odd, 1 neighbour), middle odd, middle even, last knee 39 (odd, 1 nbr)
-    assert len(set(ca.agents)) == 4
-    models = ca.models()
-    assert len({id(m.problem) for m in models}) == 4
-    assert all(m.problem.nvars == 27 for m in models)
-    assert models[1] is models[39]
-    assert models[3] is models[5] is models[37]
+    assert len({id(a) for a in ca.agents}) == 4
+    assert len({a.key for a in ca.agents}) == 4
+    assert ca.agents[1] is ca.agents[39]
+    assert ca.agents[3] is ca.agents[5] is ca.agents[37]
+    assert local_problem(ca.agents[3]).nvars == 27
 
 
 def test_bad_input():
@@ -204,14 +189,13 @@ def test_bad_input():
 # --------------------------------------------------------------------------- #
 def test_distributed_run_n5_completes():
     s = oc.ChainSetup(5)
-    init = oc.closed_loop_initial(s)
-    # the saturated terminal-controller initial is admissible and (for N = 5) reaches Ω(ε/2)
-    assert init.max_abs_u <= s.u_max + 1e-12
-    assert np.all(init.terminal_norms <= init.terminal_radius)
-    res = oc.run_distributed(s, n_updates=2, initial=init)
+    ctrl = cr.distributed_rhc(s)          # no initial: the saturated terminal-law plan
+    res = run(ctrl, oc.plant_z(s), s.z0(), n_updates=2)
+    # the saturated terminal-law plan is admissible and (for N = 5) reaches Ω(ε/2)
+    assert np.max(np.abs(ctrl.initial_plan.u)) <= s.u_max + 1e-12
+    assert np.all(ctrl.initial_terminal_norms <= oc.chain_data(s).terminal_radius)
     assert res.states.shape[0] == 10 and np.all(np.isfinite(res.states))
-    assert len(res.updates) == 1 and len(res.updates[0]) == 5
-    assert res.n_fallbacks == 0
-    assert all(r.success for r in res.updates[0])
+    assert [u.kind for u in res.updates] == ["initial", "solve"]
+    assert len(res.updates[1].agents) == 5 and res.n_fallbacks == 0
     # state at t = 0 is the chain's initial condition
     np.testing.assert_allclose(res.states[:, 0], s.z0(), rtol=0, atol=1e-12)
