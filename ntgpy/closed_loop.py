@@ -35,13 +35,14 @@ import numbers
 import sys
 import time as _time
 import traceback
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Protocol
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
 from .ocp import trapezoid_weights
+from .results import FALLBACK_REASONS, ClosedLoopResult, UpdateRecord
 
 __all__ = ["IntegratorOptions", "ODE23_DEFAULTS", "RunOptions", "ControlSegment", "Decision",
            "UpdateRecord", "Controller", "ClosedLoopResult", "run", "integrate",
@@ -49,9 +50,6 @@ __all__ = ["IntegratorOptions", "ODE23_DEFAULTS", "RunOptions", "ControlSegment"
 
 logger = logging.getLogger("ntgpy.closed_loop")
 
-#: Why a fallback happened (``UpdateRecord.fallback_reason``).
-FALLBACK_REASONS = ("exception", "solver status", "time budget", "not finite",
-                    "bound violated")
 
 
 def _positive(name, v, allow_inf=False):
@@ -141,8 +139,8 @@ class RunOptions:
         t = self.input_tolerance
         if isinstance(t, bool) or not isinstance(t, numbers.Real) or not (0 <= t < math.inf):
             raise ValueError(f"input_tolerance must be a finite number >= 0, got {t!r}")
-        if (isinstance(self.check_points, bool) or not isinstance(self.check_points, numbers.Integral)
-                or self.check_points < 2):
+        n = self.check_points
+        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 2:
             raise ValueError(f"check_points must be an integer >= 2, got {self.check_points!r}")
 
 
@@ -175,102 +173,6 @@ class ControlSegment:
             object.__setattr__(self, "switch_time", -math.inf)
         if self.feedback is None and self.switch_time < math.inf:
             object.__setattr__(self, "switch_time", math.inf)
-
-
-@dataclass(frozen=True)
-class UpdateRecord:
-    """What happened at one update (JSON-ready through :meth:`as_dict`).
-
-    Attributes
-    ----------
-    t : float
-        Update time t_k.
-    state : ndarray
-        Measured state x(t_k).
-    success : bool
-        The controller's plan was applied (its solve succeeded and passed the runner's check).
-    fallback : bool
-        A fallback control was applied instead.
-    fallback_reason : str or None
-        One of :data:`FALLBACK_REASONS`.
-    message : str
-        The solver's status text, or the error that caused the fallback.
-    status, iterations : int
-        The back end's status code and iterations (-1: no solve).
-    cost : float
-        Predicted cost (NaN when no plan was applied).
-    solve_wall_s, solve_cpu_s : float
-        Time of the solve(s) of this update.
-    max_violation : float
-        The solver's largest constraint violation at the timepts.
-    error : str or None
-        ``"Type: message (file:line in function)"`` of an exception caught at this update.
-    coefs : ndarray or None
-        The applied prediction's coefficients (centralized).
-    predicted_state_next : ndarray or None
-        The prediction's state at the next update time (centralized).
-    agents : tuple
-        Per-agent records of a distributed update (``ntgpy.distributed.AgentUpdate``).
-    kind : str
-        ``"solve"``, ``"initial"`` (Algorithm 1's initial plan) or ``"dual mode"``.
-    """
-
-    t: float
-    state: np.ndarray
-    success: bool
-    fallback: bool = False
-    fallback_reason: str | None = None
-    message: str = ""
-    status: int = -1
-    iterations: int = -1
-    cost: float = math.nan
-    solve_wall_s: float = 0.0
-    solve_cpu_s: float = 0.0
-    max_violation: float = math.nan
-    error: str | None = None
-    coefs: np.ndarray | None = field(default=None, repr=False)
-    predicted_state_next: np.ndarray | None = field(default=None, repr=False)
-    agents: tuple = field(default=(), repr=False)
-    kind: str = "solve"
-
-    def __post_init__(self):
-        if self.fallback_reason is not None and self.fallback_reason not in FALLBACK_REASONS:
-            raise ValueError(f"fallback_reason must be None or one of {FALLBACK_REASONS}, got "
-                             f"{self.fallback_reason!r}")
-
-    @property
-    def n_fallbacks(self) -> int:
-        """Fallbacks at this update: agents that fell back, or 1 for a centralized one."""
-        if self.agents:
-            return sum(bool(a.fallback) for a in self.agents)
-        return int(self.fallback)
-
-    def as_dict(self) -> dict:
-        """Numbers, strings and lists only (``json.dumps`` accepts it; NaN → None)."""
-        d = {}
-        for k, v in asdict(self).items():
-            if k == "agents":
-                d[k] = [a.as_dict() for a in self.agents]
-            else:
-                d[k] = _jsonable(v)
-        return d
-
-
-def _jsonable(v):
-    if isinstance(v, np.ndarray):
-        return [_jsonable(x) for x in v.tolist()]
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, numbers.Integral):
-        return int(v)
-    if isinstance(v, numbers.Real):
-        v = float(v)
-        return v if math.isfinite(v) else None
-    return v
 
 
 @dataclass(frozen=True, eq=False)
@@ -400,15 +302,13 @@ def _check(segment, t0, t1, bounds, tol, npts, ninputs):
         lb, ub = bounds
         slack_u = np.where(np.isfinite(ub), tol * np.maximum(np.abs(ub), 1e-300), np.inf)
         slack_l = np.where(np.isfinite(lb), tol * np.maximum(np.abs(lb), 1e-300), np.inf)
-        over = U - (ub + slack_u)[:, None]
-        under = (lb - slack_l)[:, None] - U
-        worst = np.maximum(over, under)
-        if np.any(worst > 0):
-            i = int(np.argmax(worst.max(axis=1)))
+        outside = (U > (ub + slack_u)[:, None]) | (U < (lb - slack_l)[:, None])
+        if np.any(outside):
+            i = int(np.flatnonzero(outside.any(axis=1))[0])
+            excess = float(np.max(np.maximum(U[i] - ub[i], lb[i] - U[i])))
             return "bound violated", (
-                f"planned input {i} leaves [{lb[i]:.6g}, {ub[i]:.6g}] by "
-                f"{float(worst[i].max() + (slack_u[i] if over[i].max() >= under[i].max() else slack_l[i])):.3g}"
-                f" (tolerance {tol:g} relative) on [{t0:.6g}, {t1:.6g}]")
+                f"planned input {i} leaves [{lb[i]:.6g}, {ub[i]:.6g}] by {excess:.3g} "
+                f"(tolerance {tol:g} relative) on [{t0:.6g}, {t1:.6g}]")
     return None
 
 
@@ -434,95 +334,6 @@ def _progress(total, enabled, desc):
     from tqdm.auto import tqdm
 
     return tqdm(total=total, desc=desc, leave=False)
-
-
-@dataclass(frozen=True, eq=False)
-class ClosedLoopResult:
-    """The closed loop of a run (python-control's vocabulary).
-
-    Attributes
-    ----------
-    time : ndarray (N,)
-        Recorded grid (step ``dt``), update times included.
-    states : ndarray (nstates, N)
-    inputs : ndarray (ninputs, N)
-        The applied control (right-continuous at the update times).
-    updates : tuple of UpdateRecord
-    plans : tuple
-        The trajectory planned at each update (None where none was applied).
-    input_bounds : (ndarray, ndarray) or None
-    wall_s : float
-        Wall time of the run (solves and simulation).
-    status : {"completed", "interrupted", "plant failed"}
-    message : str
-    """
-
-    time: np.ndarray
-    states: np.ndarray
-    inputs: np.ndarray
-    updates: tuple
-    plans: tuple = field(default=(), repr=False)
-    input_bounds: tuple | None = None
-    wall_s: float = math.nan
-    status: str = "completed"
-    message: str = ""
-
-    @property
-    def success(self) -> bool:
-        """Every update applied its controller's verified plan."""
-        return self.status == "completed" and all(u.success for u in self.updates)
-
-    @property
-    def n_fallbacks(self) -> int:
-        return sum(u.n_fallbacks for u in self.updates)
-
-    @property
-    def update_times(self) -> np.ndarray:
-        return np.array([u.t for u in self.updates])
-
-    @property
-    def max_abs_input(self) -> np.ndarray:
-        """Largest ``|u_j|`` on the recorded grid, per input (between timepts too)."""
-        return np.max(np.abs(self.inputs), axis=1) if self.inputs.size else np.zeros(0)
-
-    @property
-    def max_input_violation(self) -> np.ndarray:
-        """Largest excursion of each applied input beyond its bounds on the recorded grid (≥ 0).
-
-        Collocation enforces the bounds at the timepts; this measures them between.
-        """
-        if self.input_bounds is None or not self.inputs.size:
-            return np.zeros(self.inputs.shape[0])
-        lb, ub = self.input_bounds
-        v = np.maximum(self.inputs - ub[:, None], lb[:, None] - self.inputs)
-        return np.maximum(0.0, np.max(v, axis=1))
-
-    def as_dict(self) -> dict:
-        """The run as plain numbers, strings and lists (``json.dumps`` accepts it)."""
-        return {"time": _jsonable(self.time), "states": _jsonable(self.states),
-                "inputs": _jsonable(self.inputs),
-                "updates": [u.as_dict() for u in self.updates],
-                "input_bounds": None if self.input_bounds is None else _jsonable(
-                    list(self.input_bounds)),
-                "max_abs_input": _jsonable(self.max_abs_input),
-                "max_input_violation": _jsonable(self.max_input_violation),
-                "n_fallbacks": self.n_fallbacks, "success": self.success,
-                "wall_s": _jsonable(self.wall_s), "status": self.status,
-                "message": self.message}
-
-    def to_pandas(self):
-        """``(closed_loop, updates)`` as two ``pandas.DataFrame`` (pandas must be installed)."""
-        try:
-            import pandas as pd
-        except ImportError as exc:
-            raise ImportError("to_pandas() needs pandas: pip install pandas") from exc
-        cl = pd.DataFrame({"time": self.time,
-                           **{f"x{i}": r for i, r in enumerate(self.states)},
-                           **{f"u{i}": r for i, r in enumerate(self.inputs)}})
-        rows = [{k: v for k, v in u.as_dict().items()
-                 if k not in ("state", "coefs", "predicted_state_next", "agents")}
-                for u in self.updates]
-        return cl, pd.DataFrame(rows)
 
 
 def _check_times(t0, n_updates, t_final, period):

@@ -77,7 +77,8 @@ def main():
     )
     write_json("fig2", data)
     plot_response(data, figure_path("fig2"), "C", "Centralized RHC")
-    print(f"fig2: {len(res.updates)} updates, median solve {data['solve_wall_s_median']*1e3:.1f} ms,"
+    print(f"fig2: {len(res.updates)} updates, "
+          f"median solve {data['solve_wall_s_median']*1e3:.1f} ms,"
           f" run {res.wall_s:.2f} s, max|θ−θe| at π = {data['max_abs_theta_error_at_pi']:.4f} rad,"
           f" max|u| between timepts = {data['max_abs_u_between_timepts']:.4f},"
           f" closed-loop cost = {np.round(data['closed_loop_cost'], 3).tolist()}")

@@ -55,7 +55,8 @@ def plot_compare(cen, dis, path):
         axes[0, 1].plot(t, dis["u"][i], color=c, ls="--", label=fr"$u_{{{i+1},D}}$")
         axes[1, 1].plot(t, np.subtract(dis["u"][i], cen["u"][i]), color=c,
                         label=fr"$u_{{{i+1},D}} - u_{{{i+1},C}}$")
-    axes[0, 0].set(ylabel="angle (deg)", title="positions: centralized (solid), distributed (dashed)")
+    axes[0, 0].set(ylabel="angle (deg)",
+                   title="positions: centralized (solid), distributed (dashed)")
     axes[1, 0].set(xlabel="time (s)", ylabel="difference (deg)")
     axes[0, 1].set(ylabel="torque", title="controls")
     axes[1, 1].set(xlabel="time (s)", ylabel="difference")

@@ -66,7 +66,7 @@ def saturated_terminal_plan(coupled: CoupledAgents, z0, t0, T, dt=0.01):
     -------
     (SampledTrajectory, ndarray)
     """
-    offs, uoffs = coupled.state_offsets, coupled.input_offsets
+    offs = coupled.state_offsets
     lb = np.concatenate([a.input_bounds[0] for a in coupled.agents])
     ub = np.concatenate([a.input_bounds[1] for a in coupled.agents])
     Ks = [a.terminal.K for a in coupled.agents]
@@ -216,7 +216,6 @@ class DistributedRHC:
         self._P = [a.terminal.P for a in c.agents]
 
     def update(self, t, z):
-        c = self.coupled
         if not self._started:
             msg = "initial plan (Assumption 4)"
             if self.initial_terminal_norms is not None:
@@ -224,7 +223,8 @@ class DistributedRHC:
                         f"{np.round(self.initial_terminal_norms, 4).tolist()}")
             rec = UpdateRecord(t=t, state=z, success=True, message=msg, kind="initial")
             return Decision(self._segment(self._plans), rec, memo=("plans", self._plans))
-        if self._dual or (self.options.dual_mode and self._pnorm(z) <= self.options.dual_mode_radius):
+        o = self.options
+        if self._dual or (o.dual_mode and self._pnorm(z) <= o.dual_mode_radius):
             rec = UpdateRecord(t=t, state=z, success=True, kind="dual mode",
                                message="dual mode: u_i = -K_i z_i (Algorithm 1, step 1(a))")
             return Decision(ControlSegment(feedback=self.safe_feedback(), switch_time=-math.inf),

@@ -44,7 +44,6 @@ import sympy as sp
 
 from ntgpy import theory
 from ntgpy.flat import FlatSystem
-from ntgpy.ocp import Constraint, OptimalControlProblem
 
 from . import walking_robot as wr
 from .walking_robot import STANCE, CouplingGraph, GaitParameters
