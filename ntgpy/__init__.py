@@ -8,8 +8,8 @@ Beside them: :mod:`ntgpy.theory` and :mod:`ntgpy.models`.
 
 from .bspline import BSplineBasis, uniform_breakpoints
 from .flat import FlatSystem, PointwiseMap
-from .ocp import (NLP, Constraint, OptimalControlProblem, Trajectory, quadrature_weights,
-                  trapezoid_weights)
+from .nlp import NLP
+from .ocp import Constraint, OptimalControlProblem, Trajectory, quadrature_weights, trapezoid_weights
 from .solvers import SolveResult, solve
 
 __version__ = "0.1.0"

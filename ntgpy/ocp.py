@@ -1,4 +1,4 @@
-"""Optimal control problems over flat outputs, transcribed to an NLP by collocation (layer 3).
+"""Optimal control problems over flat outputs, collocated on timepts (layer 3, the definition).
 
 This is the NTG transcription used in Section V of Dunbar (CDC 2006): every flat output is a
 B-spline (:class:`ntgpy.bspline.BSplineBasis`); costs and constraints are evaluated at
@@ -13,31 +13,27 @@ coefficients, and states and inputs follow from the flag through the flat system
   be replaced per solve (the RHC loop moves the initial condition; Problem 1's constraints (9)
   and (10) have time-varying right-hand sides).
 
-Every pointwise function and its exact first and second derivatives with respect to the flag
-come from :class:`ntgpy.flat.PointwiseMap`; they are chained to the coefficients through the
-constant collocation matrices. Because a flag entry at time t depends on at most
-``degree + 1`` coefficients of one output, all the chain-rule sums are fixed sparse linear maps
-from pointwise derivative values to the nonzeros of the gradient, the Jacobian and the Hessian
-of the Lagrangian. They are built once (at problem construction) and applied in each callback
-as one sparse matrix-vector product.
+This module holds the definition: it turns the user's costs and constraints into SymPy
+expressions of the flag, one :class:`ntgpy.nlp.CollocationBlock` per location, and names the
+constraint rows (:class:`TranscribedConstraint`). The sparse chain rule to the coefficients
+(:class:`ntgpy.nlp.Transcription`, built once per problem) and the callbacks of each solve
+(:class:`ntgpy.nlp.NLP`) are in :mod:`ntgpy.nlp`.
 """
 
 from __future__ import annotations
 
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-import sympy
 
 from .bspline import BSplineBasis
 from .flat import FlatSystem, PointwiseMap, _as_expr_list
+from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
 
-__all__ = ["Constraint", "OptimalControlProblem", "NLP", "Trajectory", "trapezoid_weights",
-           "quadrature_weights"]
+__all__ = ["Constraint", "OptimalControlProblem", "TranscribedConstraint", "Trajectory",
+           "trapezoid_weights", "quadrature_weights"]
 
-_LOCATIONS = ("initial", "trajectory", "final")
+LOCATIONS = ("initial", "trajectory", "final")
 
 
 @dataclass(frozen=True)
@@ -132,40 +128,71 @@ class Trajectory:
     flag: np.ndarray
 
 
-def _broadcast_bounds(name, value, nrows, T):
-    a = np.asarray(value, dtype=float)
-    if a.ndim == 1 and nrows > 1 and a.size == nrows:
-        a = a[:, None]
-    try:
-        return np.array(np.broadcast_to(a, (nrows, T)), dtype=float)
-    except ValueError:
-        raise ValueError(
-            f"bounds of constraint {name!r} must broadcast to (nrows={nrows}, T={T}), "
-            f"got shape {a.shape}") from None
+@dataclass(frozen=True, eq=False)
+class TranscribedConstraint:
+    """A named constraint as placed in the NLP (what :meth:`OptimalControlProblem.constraint`
+    returns).
+
+    Attributes
+    ----------
+    name : str
+    location : {"initial", "trajectory", "final"}
+    rows : slice
+        Its rows in the NLP constraint vector: ``nfun * npoints`` rows, function-major and
+        time-minor (row ``rows.start + f * npoints + t``).
+    functions : slice
+        Its functions in the :class:`~ntgpy.nlp.CollocationBlock` of its location.
+    npoints : int
+        Points of its location (1, or the number of timepts).
+    lb, ub : ndarray (nfun, npoints)
+        Bounds given at construction (read-only); :meth:`OptimalControlProblem.nlp` may
+        replace them per solve.
+    linear : bool
+        Affine in the coefficients with a Jacobian that is the same at every solve (no
+        second derivative, reads no parameter).
+    """
+
+    name: str
+    location: str
+    rows: slice
+    functions: slice
+    npoints: int
+    lb: np.ndarray
+    ub: np.ndarray
+    linear: bool
+
+    @property
+    def nfun(self):
+        """Functions (rows per point)."""
+        return self.functions.stop - self.functions.start
 
 
-class _Location:
-    """Collocation data of one location (initial point, trajectory timepts or final point)."""
-
-    def __init__(self, name, times, basis, system):
-        self.name = name
-        self.times = np.asarray(times, dtype=float)
-        self.T = self.times.size
-        nc = basis.ncoef
-        blocks = []
-        cache = {}
-        for j, d in system.flag_index:
-            if d not in cache:
-                cache[d] = sp.csr_array(basis.collocation(self.times, d))
-            row = [None] * system.noutputs
-            row[j] = cache[d]
-            for k in range(system.noutputs):
-                if row[k] is None:
-                    row[k] = sp.csr_array((self.T, nc))
-            blocks.append(row)
-        # M maps stacked coefficients to the flag at every point: row v*T + t is flag entry v
-        # at time t.
-        self.M = sp.csr_array(sp.block_array(blocks, format="csr"))
+def _bounds(name, lb, ub, nfun, T):
+    """``lb`` and ``ub`` broadcast to ``(nfun, T)``, checked, read-only."""
+    out = []
+    for value in (lb, ub):
+        a = np.asarray(value, dtype=float)
+        if a.ndim == 1 and nfun > 1 and a.size == nfun:
+            a = a[:, None]
+        try:
+            a = np.array(np.broadcast_to(a, (nfun, T)), dtype=float)
+        except ValueError:
+            raise ValueError(
+                f"bounds of constraint {name!r} must broadcast to (nrows={nfun}, T={T}), "
+                f"got shape {a.shape}") from None
+        a.setflags(write=False)
+        out.append(a)
+    lb, ub = out
+    if np.any(np.isnan(lb)) or np.any(np.isnan(ub)):
+        raise ValueError(f"bounds of constraint {name!r} contain NaN")
+    if np.any(lb == np.inf) or np.any(ub == -np.inf):
+        raise ValueError(f"bounds of constraint {name!r}: lb may not be +inf nor ub -inf")
+    bad = lb > ub
+    if np.any(bad):
+        i = tuple(np.argwhere(bad)[0])
+        raise ValueError(f"bounds of constraint {name!r}: lb > ub at index {i} "
+                         f"({lb[i]} > {ub[i]})")
+    return lb, ub
 
 
 class OptimalControlProblem:
@@ -185,6 +212,19 @@ class OptimalControlProblem:
         Constraints at ``t0``, at every timept, and at ``t0 + T``.
     quadrature : {"trapezoid", "simpson"}
         Rule for the integral cost over the timepts (NTG and the paper: trapezoid).
+
+    Attributes
+    ----------
+    system, basis, timepts, quadrature :
+        As given.
+    weights : ndarray (len(timepts),)
+        Quadrature weights of the integral cost.
+    nvars, ncons : int
+        Numbers of NLP variables (stacked coefficients) and constraint rows.
+    constraints : tuple of TranscribedConstraint
+        In row order.
+    transcription : ntgpy.nlp.Transcription
+        The blocks (initial point, timepts, final point) and the sparse chain rule, built once.
 
     Notes
     -----
@@ -234,184 +274,115 @@ class OptimalControlProblem:
         self.quadrature = quadrature
         self.weights = quadrature_weights(tp, quadrature)
         self.nvars = system.noutputs * basis.ncoef
-        x = system.state_exprs
-        u = system.input_exprs
-        p = system.param_symbols
-        loc_times = {"initial": [t0], "trajectory": tp, "final": [t1]}
+        times = {"initial": np.array([t0]), "trajectory": tp, "final": np.array([t1])}
         costs = {"initial": initial_cost, "trajectory": integral_cost, "final": terminal_cost}
         cons = {"initial": initial, "trajectory": trajectory, "final": final}
-        self.locations = {}
-        self.constraints = []  # (name, location, first row, nrows, lb, ub, linear)
-        self._cost_rows = {}
-        names = set()
-        row = 0
-        self._loc_data = []
-        for L in _LOCATIONS:
-            loc = _Location(L, loc_times[L], basis, system)
-            exprs = []
-            has_cost = costs[L] is not None
-            if has_cost:
-                if not callable(costs[L]):
-                    raise TypeError(f"the {L} cost must be a callable (x, u, p) -> expression")
-                ce = _as_expr_list(f"{L} cost", costs[L](x, u, p))
-                if len(ce) != 1:
-                    raise ValueError(f"the {L} cost must return one expression, got {len(ce)}")
-                exprs.append(ce[0])
-            loc.has_cost = has_cost
-            loc.row0 = row
-            cons_list = list(cons[L])
-            for k, c in enumerate(cons_list):
-                if not isinstance(c, Constraint):
-                    raise TypeError(f"{L} constraints must be Constraint objects, got {c!r}")
-                if not callable(c.fun):
-                    raise TypeError(f"Constraint.fun must be callable, got {c.fun!r}")
-                name = c.name if c.name is not None else f"{L}[{k}]"
-                if name in names:
-                    raise ValueError(f"duplicate constraint name {name!r}")
-                names.add(name)
-                ge = _as_expr_list(f"constraint {name!r}", c.fun(x, u, p))
-                lb = _broadcast_bounds(name, c.lb, len(ge), loc.T)
-                ub = _broadcast_bounds(name, c.ub, len(ge), loc.T)
-                _check_bounds(name, lb, ub)
-                first_fun = len(exprs)
+        blocks, records, row = [], [], 0
+        for loc in LOCATIONS:
+            T = times[loc].size
+            exprs = self._cost_expressions(loc, costs[loc])
+            has_cost = bool(exprs)
+            first_row = row
+            placed = []  # (name, functions, rows, lb, ub)
+            for k, c in enumerate(cons[loc]):
+                name, ge = self._constraint_expressions(loc, k, c, records, placed)
+                lb, ub = _bounds(name, c.lb, c.ub, len(ge), T)
+                placed.append((name, slice(len(exprs), len(exprs) + len(ge)),
+                               slice(row, row + len(ge) * T), lb, ub))
                 exprs.extend(ge)
-                self.constraints.append(dict(name=name, location=L, fun0=first_fun,
-                                             nrows=len(ge), row0=row, lb=lb, ub=ub))
-                row += len(ge) * loc.T
-            loc.ncons_fun = len(exprs) - int(has_cost)
-            loc.map = PointwiseMap(exprs, system.flag_variables, p)
-            self.locations[L] = loc
-        self.ncons = row
-        self._constraint_by_name = {c["name"]: c for c in self.constraints}
-        for c in self.constraints:
-            m = self.locations[c["location"]].map
-            sl = slice(c["fun0"], c["fun0"] + c["nrows"])
-            c["linear"] = bool(np.all(m.linear[sl]) and not np.any(m.reads_params[sl]))
-        self._build_assembly()
+                row += len(ge) * T
+            fun = PointwiseMap(exprs, system.flag_variables, system.param_symbols)
+            blocks.append(CollocationBlock(
+                name=loc, times=times[loc], flag_matrix=flag_collocation_matrix(basis, system,
+                                                                                times[loc]),
+                functions=fun, has_cost=has_cost,
+                cost_weights=self.weights if loc == "trajectory" else np.ones(T),
+                first_row=first_row))
+            for name, fs, rows, lb, ub in placed:
+                linear = bool(np.all(fun.linear[fs]) and not np.any(fun.reads_params[fs]))
+                records.append(TranscribedConstraint(name, loc, rows, fs, T, lb, ub, linear))
+        self.constraints = tuple(records)
+        self._by_name = {c.name: c for c in records}
+        self.transcription = Transcription.build(blocks, self.nvars)
+        self.ncons = self.transcription.ncons
 
-    # ----------------------------------------------------------------------------------------
-    def _build_assembly(self):
-        """Sparse maps from pointwise derivative values to gradient/Jacobian/Hessian nonzeros.
+    def _cost_expressions(self, loc, cost):
+        """``[expression]`` of the cost at ``loc`` (``[]`` without one)."""
+        if cost is None:
+            return []
+        if not callable(cost):
+            raise TypeError(f"the {loc} cost must be a callable (x, u, p) -> expression, got "
+                            f"{cost!r}")
+        s = self.system
+        ce = _as_expr_list(f"{loc} cost", cost(s.state_exprs, s.input_exprs, s.param_symbols))
+        if len(ce) != 1:
+            raise ValueError(f"the {loc} cost must return one expression, got {len(ce)}")
+        return ce
 
-        Chain rule through the collocation matrices: with flag entry v at time t equal to
-        ``M[v*T + t] @ c``, a pointwise function g has ``∂g/∂c = Σ_v ∂g/∂v · M[v*T + t]`` and
-        ``∂²g/∂c² = Σ_{v,w} ∂²g/∂v∂w · M[v*T+t]^T M[w*T+t]``; every term is fixed but for the
-        pointwise factor, so each callback is one sparse product.
-        """
-        n = self.nvars
-        # Stacked flag matrix over locations.
-        self._M_all = sp.csr_array(sp.vstack([loc.M for loc in self.locations.values()]))
-        off = 0
-        for loc in self.locations.values():
-            loc.flag_slice = slice(off, off + loc.M.shape[0])
-            off += loc.M.shape[0]
-        # Pointwise value index space: all functions at all locations, f-major, time-minor.
-        jrows, jcols, jq, jvals = [], [], [], []     # constraint Jacobian
-        gcols, gq, gvals = [], [], []                # objective gradient
-        hr, hc, hq, hv = [], [], [], []              # Hessian lower triangle
-        hmult_row = []                               # per Hessian pointwise value: row or -1
-        hmult_w = []                                 # ... and its cost weight
-        qj = qh = qp = 0
-        rrow = []
-        self._value_cost_w = []
-        for loc in self.locations.values():
-            T = loc.T
-            Mcoo = loc.M.tocoo()
-            mrow, mcol, mval = Mcoo.row, Mcoo.col, Mcoo.data
-            mvar, mt = np.divmod(mrow, T)
-            order = np.argsort(mvar, kind="stable")
-            mvar, mt, mcol, mval = mvar[order], mt[order], mcol[order], mval[order]
-            starts = np.searchsorted(mvar, np.arange(loc.map.variables.__len__() + 1))
-            w = self.weights if loc.name == "trajectory" else np.ones(T)
-            loc.w = w
-            m = loc.map
-            cost_f = 0 if loc.has_cost else -1
-            # rows of constraint function f at time t
-            def conrow(f, t, loc=loc):
-                return loc.row0 + (f - int(loc.has_cost)) * T + t
-            loc.jq0 = qj
-            for k, (f, v) in enumerate(zip(m.jac_fun, m.jac_var)):
-                s = slice(starts[v], starts[v + 1])
-                t, col, val = mt[s], mcol[s], mval[s]
-                q = qj + k * T + t
-                if f == cost_f:
-                    gcols.append(col); gq.append(q); gvals.append(val * w[t])
-                else:
-                    jrows.append(conrow(f, t)); jcols.append(col); jq.append(q); jvals.append(val)
-            qj += len(m.jac_fun) * T
-            loc.hq0 = qh
-            # Second derivatives of different functions w.r.t. the same pair (v, w) are summed
-            # first (matrix R below), so B works on distinct pairs only.
-            nh = len(m.hess_fun)
-            pairs, pidx = np.unique(np.stack([m.hess_var, m.hess_var2]).reshape(2, -1), axis=1,
-                                    return_inverse=True)
-            pidx = np.asarray(pidx).ravel()
-            for k, (v, v2) in enumerate(pairs.T):
-                s1 = slice(starts[v], starts[v + 1])
-                s2 = slice(starts[v2], starts[v2 + 1])
-                t1, c1, a1 = mt[s1], mcol[s1], mval[s1]
-                t2, c2, a2 = mt[s2], mcol[s2], mval[s2]
-                # all pairs of entries at the same time t
-                i1, i2 = _same_time_pairs(t1, t2)
-                t, ca, cb = t1[i1], c1[i1], c2[i2]
-                val = a1[i1] * a2[i2]
-                if v == v2:
-                    keep = ca >= cb
-                    t, ca, cb, val = t[keep], ca[keep], cb[keep], val[keep]
-                else:
-                    val = np.where(ca == cb, 2.0 * val, val)
-                hr.append(np.maximum(ca, cb)); hc.append(np.minimum(ca, cb))
-                hq.append(qp + k * T + t); hv.append(val)
-            if nh:
-                ff = np.repeat(m.hess_fun, T)
-                tt = np.tile(np.arange(T), nh)
-                is_cost = ff == cost_f
-                hmult_row.append(np.where(is_cost, -1, conrow(ff, tt)))
-                hmult_w.append(np.where(is_cost, w[tt], 0.0))
-                rrow.append(qp + np.repeat(pidx, T) * T + tt)
-            qh += nh * T
-            qp += pairs.shape[1] * T
-        self._nq_jac, self._nq_hess = qj, qh
-        cat = lambda parts, dt=float: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt)
-        # Jacobian
-        jrows, jcols, jq, jvals = cat(jrows, np.intp), cat(jcols, np.intp), cat(jq, np.intp), cat(jvals)
-        key = jrows * n + jcols
-        ukey, e = np.unique(key, return_inverse=True)
-        self._jac_rows, self._jac_cols = np.divmod(ukey, n)
-        self._A_jac = sp.csr_array((jvals, (e, jq)), shape=(ukey.size, qj))
-        # Gradient
-        self._A_grad = sp.csr_array((cat(gvals), (cat(gcols, np.intp), cat(gq, np.intp))),
-                                    shape=(n, qj))
-        # gradient and Jacobian values in one product (IPOPT asks for both at each iterate)
-        self._A_gj = sp.csr_array(sp.vstack([self._A_grad, self._A_jac]))
-        # Hessian (lower triangle)
-        hr, hc, hq, hv = cat(hr, np.intp), cat(hc, np.intp), cat(hq, np.intp), cat(hv)
-        key = hr * n + hc
-        ukey, e = np.unique(key, return_inverse=True)
-        self._hess_rows, self._hess_cols = np.divmod(ukey, n)
-        self._B_hess = sp.csr_array((hv, (e, hq)), shape=(ukey.size, qp))
-        rrow = cat(rrow, np.intp)
-        self._R_hess = sp.csr_array((np.ones(qh), (rrow, np.arange(qh))), shape=(qp, qh))
-        self._hmult_row = cat(hmult_row, np.intp)
-        self._hmult_w = cat(hmult_w)
-        self._hmult_is_cost = self._hmult_row < 0
-        self._hmult_row_safe = np.where(self._hmult_is_cost, 0, self._hmult_row)
+    def _constraint_expressions(self, loc, k, c, records, placed):
+        """Name and expressions of constraint ``c``, the ``k``-th at ``loc``."""
+        if not isinstance(c, Constraint):
+            raise TypeError(f"{loc} constraints must be Constraint objects, got {c!r}")
+        if not callable(c.fun):
+            raise TypeError(f"Constraint.fun must be callable, got {c.fun!r}")
+        name = c.name if c.name is not None else f"{loc}[{k}]"
+        if name in {r.name for r in records} | {p[0] for p in placed}:
+            raise ValueError(f"duplicate constraint name {name!r}")
+        s = self.system
+        return name, _as_expr_list(f"constraint {name!r}",
+                                   c.fun(s.state_exprs, s.input_exprs, s.param_symbols))
 
     # ----------------------------------------------------------------------------------------
     @property
     def constraint_names(self):
-        return [c["name"] for c in self.constraints]
+        return [c.name for c in self.constraints]
+
+    def constraint(self, name):
+        """The :class:`TranscribedConstraint` called ``name``.
+
+        Raises
+        ------
+        ValueError
+            No constraint has that name.
+        """
+        try:
+            return self._by_name[name]
+        except (KeyError, TypeError):
+            raise ValueError(f"unknown constraint name {name!r}; known: "
+                             f"{self.constraint_names}") from None
 
     def constraint_slice(self, name):
         """Rows of constraint ``name`` in the NLP constraint vector (f-major, time-minor)."""
-        c = self._get_constraint(name)
-        return slice(c["row0"], c["row0"] + c["nrows"] * self.locations[c["location"]].T)
+        return self.constraint(name).rows
 
-    def _get_constraint(self, name):
-        try:
-            return self._constraint_by_name[name]
-        except KeyError:
-            raise ValueError(f"unknown constraint name {name!r}; known: {self.constraint_names}") from None
+    def constraint_bounds(self, bounds=None):
+        """The NLP's bound vectors ``(cl, cu)``, shape ``(ncons,)`` each.
+
+        Parameters
+        ----------
+        bounds : dict, optional
+            ``{constraint name: (lb, ub)}`` replacing the bounds given at construction
+            (broadcast like :class:`Constraint`'s).
+        """
+        if bounds is not None and not isinstance(bounds, dict):
+            raise TypeError(f"bounds must be a dict {{name: (lb, ub)}}, got {bounds!r}")
+        bounds = dict(bounds or {})
+        cl = np.empty(self.ncons)
+        cu = np.empty(self.ncons)
+        for c in self.constraints:
+            lb, ub = c.lb, c.ub
+            if c.name in bounds:
+                try:
+                    blb, bub = bounds.pop(c.name)
+                except (TypeError, ValueError):
+                    raise TypeError(f"bounds[{c.name!r}] must be a pair (lb, ub)") from None
+                lb, ub = _bounds(c.name, blb, bub, c.nfun, c.npoints)
+            cl[c.rows] = lb.ravel()
+            cu[c.rows] = ub.ravel()
+        if bounds:
+            raise ValueError(f"unknown constraint name(s) in bounds: {sorted(bounds)}; "
+                             f"known: {self.constraint_names}")
+        return cl, cu
 
     def nlp(self, params=None, bounds=None):
         """The NLP of this problem for given parameters and bounds.
@@ -426,9 +397,11 @@ class OptimalControlProblem:
 
         Returns
         -------
-        NLP
+        ntgpy.nlp.NLP
         """
-        return NLP(self, params, bounds)
+        block_params = [self.params_at(params, b.times) for b in self.transcription.blocks]
+        cl, cu = self.constraint_bounds(bounds)
+        return NLP(self.transcription, block_params, cl, cu)
 
     def params_at(self, params, times):
         """Parameter values ``(nparams, len(times))`` from an array on timepts or a callable."""
@@ -458,14 +431,12 @@ class OptimalControlProblem:
             raise ValueError("params must be finite")
         return np.ascontiguousarray(P)
 
-    def flag(self, coefs, times, deriv_offset=0):
+    def flag(self, coefs, times):
         """Flag ``(nflag, len(times))`` of the splines with stacked ``coefs`` at ``times``."""
         c = self._check_coefs(coefs)
         nc = self.basis.ncoef
-        out = []
-        for j, d in self.system.flag_index:
-            out.append(self.basis.collocation(times, d) @ c[j * nc:(j + 1) * nc])
-        return np.array(out)
+        return np.array([self.basis.collocation(times, d) @ c[j * nc:(j + 1) * nc]
+                         for j, d in self.system.flag_index])
 
     def _check_coefs(self, coefs):
         c = np.asarray(coefs, dtype=float)
@@ -484,10 +455,9 @@ class OptimalControlProblem:
         times = self.timepts if times is None else np.asarray(times, dtype=float)
         F = self.flag(coefs, times)
         P = self.params_at(params, times)
-        vals = self.system._maps.value(F, P)
-        ns = self.system.nstates
         rows0 = [k for k, (j, d) in enumerate(self.system.flag_index) if d == 0]
-        return Trajectory(time=times, states=vals[:ns], inputs=vals[ns:], outputs=F[rows0], flag=F)
+        return Trajectory(time=times, states=self.system.states_from_flag(F, P),
+                          inputs=self.system.inputs_from_flag(F, P), outputs=F[rows0], flag=F)
 
     def coefs_from_flat_outputs(self, times, outputs):
         """Least-squares coefficients whose flat outputs fit ``outputs`` ``(noutputs, T)``."""
@@ -501,186 +471,3 @@ class OptimalControlProblem:
         return (f"OptimalControlProblem(system={self.system.name!r}, nvars={self.nvars}, "
                 f"ncons={self.ncons}, timepts={self.timepts.size}, "
                 f"constraints={self.constraint_names})")
-
-
-def _same_time_pairs(t1, t2):
-    """Index pairs (i, j) with ``t1[i] == t2[j]`` (entries sorted by row order in M)."""
-    o1 = np.argsort(t1, kind="stable")
-    o2 = np.argsort(t2, kind="stable")
-    s1, s2 = t1[o1], t2[o2]
-    T = int(max(s1.max(initial=-1), s2.max(initial=-1))) + 1
-    c1 = np.bincount(s1, minlength=T)
-    c2 = np.bincount(s2, minlength=T)
-    st1 = np.concatenate([[0], np.cumsum(c1)])
-    st2 = np.concatenate([[0], np.cumsum(c2)])
-    npair = c1 * c2
-    tot = int(npair.sum())
-    tt = np.repeat(np.arange(T), npair)
-    within = np.arange(tot) - np.repeat(np.concatenate([[0], np.cumsum(npair)[:-1]]), npair)
-    cc2 = np.repeat(c2, npair)
-    a = within // np.maximum(cc2, 1)
-    b = within % np.maximum(cc2, 1)
-    return o1[st1[tt] + a], o2[st2[tt] + b]
-
-
-def _check_bounds(name, lb, ub):
-    if np.any(np.isnan(lb)) or np.any(np.isnan(ub)):
-        raise ValueError(f"bounds of constraint {name!r} contain NaN")
-    if np.any(lb == np.inf) or np.any(ub == -np.inf):
-        raise ValueError(f"bounds of constraint {name!r}: lb may not be +inf nor ub -inf")
-    bad = lb > ub
-    if np.any(bad):
-        i = np.argwhere(bad)[0]
-        raise ValueError(f"bounds of constraint {name!r}: lb > ub at index {tuple(i)} "
-                         f"({lb[tuple(i)]} > {ub[tuple(i)]})")
-
-
-class NLP:
-    """Callbacks of the transcribed problem for one solve (cyipopt's ``problem_obj`` protocol).
-
-    Built by :meth:`OptimalControlProblem.nlp`. Holds the per-solve data (parameters, bounds)
-    and small caches keyed on the last ``x``; it shares everything else with its problem, so
-    many NLPs of one problem can be solved at once in different threads.
-
-    Attributes
-    ----------
-    n, m : int
-        Numbers of variables and constraints.
-    cl, cu : ndarray (m,)
-        Constraint bounds.
-    """
-
-    def __init__(self, ocp, params=None, bounds=None):
-        self.ocp = ocp
-        self.n = ocp.nvars
-        self.m = ocp.ncons
-        self.params = params
-        P = {}
-        for name, loc in ocp.locations.items():
-            P[name] = ocp.params_at(params, loc.times)
-        self._P = P
-        cl = np.empty(self.m)
-        cu = np.empty(self.m)
-        bounds = dict(bounds or {})
-        for c in ocp.constraints:
-            T = ocp.locations[c["location"]].T
-            lb, ub = c["lb"], c["ub"]
-            if c["name"] in bounds:
-                try:
-                    blb, bub = bounds.pop(c["name"])
-                except (TypeError, ValueError):
-                    raise TypeError(f"bounds[{c['name']!r}] must be a pair (lb, ub)") from None
-                lb = _broadcast_bounds(c["name"], blb, c["nrows"], T)
-                ub = _broadcast_bounds(c["name"], bub, c["nrows"], T)
-                _check_bounds(c["name"], lb, ub)
-            sl = slice(c["row0"], c["row0"] + c["nrows"] * T)
-            cl[sl] = lb.ravel()
-            cu[sl] = ub.ravel()
-        if bounds:
-            raise ValueError(f"unknown constraint name(s) in bounds: {sorted(bounds)}; "
-                             f"known: {ocp.constraint_names}")
-        self.cl, self.cu = cl, cu
-        # Persistent output buffers (constant rows filled once); the per-location Jacobian and
-        # Hessian buffers are views into one vector each, the inputs of the assembly products.
-        self._jall = np.empty(ocp._nq_jac)
-        self._hall = np.empty(ocp._nq_hess)
-        self._bufs = {}
-        for name, loc in ocp.locations.items():
-            vb, jb, hb = loc.map.buffers(loc.T)
-            jv = self._jall[loc.jq0:loc.jq0 + jb.size].reshape(jb.shape)
-            hv = self._hall[loc.hq0:loc.hq0 + hb.size].reshape(hb.shape)
-            jv[...] = jb
-            hv[...] = hb
-            self._bufs[name] = (vb, jv, hv)
-        self._x_flag = None
-        self._x_val = None
-        self._x_der = None
-        self._x_gj = None
-        self.nfev = 0
-        self.ndev = 0
-
-    # -- pointwise evaluation with caches -----------------------------------------------------
-    def _flags(self, x):
-        if self._x_flag is None or not np.array_equal(x, self._x_flag):
-            Fall = self.ocp._M_all @ x
-            self._F = {name: Fall[loc.flag_slice].reshape(-1, loc.T)
-                       for name, loc in self.ocp.locations.items()}
-            self._x_flag = np.array(x, dtype=float)
-        return self._F
-
-    def _values(self, x):
-        if self._x_val is None or not np.array_equal(x, self._x_val):
-            F = self._flags(x)
-            for name, loc in self.ocp.locations.items():
-                loc.map._value(F[name], self._P[name], self._bufs[name][0])
-            self._x_val = self._x_flag
-            self.nfev += 1
-        return self._bufs
-
-    def _derivatives(self, x):
-        """Pointwise first and second derivatives at ``x`` (computed together, cached)."""
-        if self._x_der is None or not np.array_equal(x, self._x_der):
-            F = self._flags(x)
-            for name, loc in self.ocp.locations.items():
-                _, jb, hb = self._bufs[name]
-                loc.map._derivs(F[name], self._P[name], jb, hb)
-            self._x_der = self._x_flag
-            self.ndev += 1
-        return self._jall, self._hall
-
-    # -- callbacks ----------------------------------------------------------------------------
-    def objective(self, x):
-        """Trapezoid integral cost plus initial and terminal costs."""
-        bufs = self._values(x)
-        total = 0.0
-        for name, loc in self.ocp.locations.items():
-            if loc.has_cost:
-                total += float(bufs[name][0][0] @ loc.w)
-        return total
-
-    def _grad_jac(self, x):
-        if self._x_gj is None or not np.array_equal(x, self._x_gj):
-            self._gj = self.ocp._A_gj @ self._derivatives(x)[0]
-            self._x_gj = self._x_der
-        return self._gj
-
-    def gradient(self, x):
-        return self._grad_jac(x)[: self.n]
-
-    def constraints(self, x):
-        bufs = self._values(x)
-        parts = [bufs[name][0][int(loc.has_cost):].ravel()
-                 for name, loc in self.ocp.locations.items()]
-        return np.concatenate(parts) if parts else np.zeros(0)
-
-    def jacobianstructure(self):
-        return self.ocp._jac_rows, self.ocp._jac_cols
-
-    def jacobian(self, x):
-        """Nonzeros of the constraint Jacobian, in :meth:`jacobianstructure` order."""
-        return self._grad_jac(x)[self.n:]
-
-    def hessianstructure(self):
-        return self.ocp._hess_rows, self.ocp._hess_cols
-
-    def hessian(self, x, lagrange, obj_factor):
-        """Lower triangle of ``obj_factor ∇²f + Σ λ_i ∇²g_i``, in :meth:`hessianstructure` order."""
-        o = self.ocp
-        if o._nq_hess == 0:
-            return np.zeros(o._B_hess.shape[0])
-        hv = self._derivatives(x)[1]
-        lam = np.asarray(lagrange, dtype=float)
-        mult = np.where(o._hmult_is_cost, obj_factor * o._hmult_w,
-                        lam[o._hmult_row_safe] if lam.size else 0.0)
-        return o._B_hess @ (o._R_hess @ (hv * mult))
-
-    # -- dense/sparse helpers for the scipy back ends -----------------------------------------
-    def jacobian_sparse(self, x):
-        r, c = self.jacobianstructure()
-        return sp.csr_array((self.jacobian(x), (r, c)), shape=(self.m, self.n))
-
-    def hessian_sparse(self, x, lagrange, obj_factor):
-        r, c = self.hessianstructure()
-        L = sp.coo_array((self.hessian(x, lagrange, obj_factor), (r, c)), shape=(self.n, self.n))
-        D = sp.diags_array(L.diagonal())
-        return sp.csr_array(L + L.T - D)

@@ -389,7 +389,7 @@ def simulate_rhc(problem, plant, x0, *, delta, t_final=None, n_updates=None, t0=
         raise ValueError(f"delta={delta} exceeds the horizon T={T}; need 0 < delta <= T")
     n = problem.system.nstates
     x = _check_state(x0, n)
-    problem._get_constraint(initial_constraint)
+    problem.constraint(initial_constraint)
     if (t_final is None) == (n_updates is None):
         raise ValueError("give exactly one of t_final and n_updates")
     if n_updates is None:

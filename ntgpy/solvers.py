@@ -164,8 +164,8 @@ def _scipy_constraints(nlp, ocp, x0, exact, method):
     """Linear constraints as ``LinearConstraint``, the rest as one ``NonlinearConstraint``."""
     lin_rows = np.zeros(nlp.m, dtype=bool)
     for c in ocp.constraints:
-        if c["linear"]:
-            lin_rows[ocp.constraint_slice(c["name"])] = True
+        if c.linear:
+            lin_rows[c.rows] = True
     nl_rows = ~lin_rows
     cons = []
     if lin_rows.any():
@@ -208,8 +208,8 @@ def _slsqp_constraints(nlp, ocp, x0, exact):
     m, n = nlp.m, nlp.n
     lin_rows = np.zeros(m, dtype=bool)
     for c in ocp.constraints:
-        if c["linear"]:
-            lin_rows[ocp.constraint_slice(c["name"])] = True
+        if c.linear:
+            lin_rows[c.rows] = True
     eq = nlp.cl == nlp.cu
     lo = ~eq & np.isfinite(nlp.cl)
     hi = ~eq & np.isfinite(nlp.cu)

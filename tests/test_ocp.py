@@ -83,7 +83,7 @@ def test_objective_is_trapezoid_rule():
 
 def test_linear_constraints_are_detected():
     ocp = vdp_problem(nparams=0)
-    lin = {c["name"]: c["linear"] for c in ocp.constraints}
+    lin = {c.name: c.linear for c in ocp.constraints}
     assert lin == {"x0": True, "path": False, "xf": False}
 
 
