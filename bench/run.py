@@ -9,8 +9,8 @@ differences, ``cputime``). This script measures, with BLAS pinned to one thread
    81-variable problem (objective, constraints, gradient, Jacobian and Hessian at a new point);
    the centralized problem of update 5 and the three agents' Problem 1 of update 2, captured
    from the closed loops of Figs. 2 and 3 and solved repeatedly from the same warm start by
-   ntgpy + IPOPT, by CasADi + IPOPT on the *identical* transcription (the same B-spline
-   collocation matrices from :meth:`ntgpy.BSplineBasis.collocation`, 121 timepts, trapezoid
+   ntgpy + IPOPT, by CasADi + IPOPT on the *identical* NLP (the problem exported by
+   :func:`ntgpy.interop.casadi.export`: the same collocation matrices, 121 timepts, trapezoid
    weights, constraints and bounds; ``nlpsol("ipopt")`` with the exact Hessian; skipped if
    casadi is not installed), and by scipy SLSQP with finite differences (the fmincon analogue).
 2. **A chain of N oscillators** (:mod:`ntgpy.models.oscillator_chain`) for N = 3, 10, 30, 100,
@@ -77,7 +77,6 @@ from _common import _clean  # noqa: E402  (paper/_common.py: NaN -> null, numpy 
 import ntgpy  # noqa: E402
 from ntgpy.distributed import InProcessExecutor, _agent_model, simulate_distributed  # noqa: E402
 from ntgpy.models import oscillator_chain as oc  # noqa: E402
-from ntgpy.models import walking_robot as wr  # noqa: E402
 from ntgpy.models import walking_robot_ocp as wo  # noqa: E402
 
 BENCH = ROOT / "bench"
@@ -273,87 +272,7 @@ def ntgpy_solve_timed(d, **kw):
             "success": bool(res.success), "cost": res.cost, "x": res.coefs}
 
 
-# -- CasADi: the identical transcription ------------------------------------------------------
-def _dm(A):
-    import casadi as ca
-    import scipy.sparse as sps
-
-    A = sps.csc_matrix(A)
-    return ca.DM(ca.Sparsity(A.shape[0], A.shape[1], A.indptr.tolist(), A.indices.tolist()),
-                 A.data.tolist())
-
-
-def _flags(ca, problem, c):
-    """θ, θ̇, θ̈ of every output at the timepts, and (θ, θ̇) at t_0 and T, as SX."""
-    b, tp = problem.basis, problem.timepts
-    nc = b.ncoef
-    D = [_dm(b.collocation(tp, d)) for d in range(3)]
-    E0 = [_dm(b.collocation([b.interval[0]], d)) for d in range(2)]
-    E1 = [_dm(b.collocation([b.interval[1]], d)) for d in range(2)]
-    out = []
-    for j in range(problem.system.noutputs):
-        cj = c[j * nc:(j + 1) * nc]
-        out.append({"tp": [ca.mtimes(M, cj) for M in D], "t0": [ca.mtimes(M, cj) for M in E0],
-                    "T": [ca.mtimes(M, cj) for M in E1]})
-    return out
-
-
-def _q(z0, z1, M):
-    return M[0, 0] * z0 * z0 + 2 * M[0, 1] * z0 * z1 + M[1, 1] * z1 * z1
-
-
-def casadi_centralized(problem, data):
-    """The paper's centralized problem (wo.centralized_problem) in CasADi SX, same rows."""
-    import casadi as ca
-
-    c = ca.SX.sym("c", problem.nvars)
-    F = _flags(ca, problem, c)
-    xe = wr.equilibrium()
-    w = problem.weights
-
-    def z_u(where):
-        th = [F[i][where][0] for i in range(3)]
-        dth = [F[i][where][1] for i in range(3)]
-        z = [(th[i] - xe[2 * i], dth[i]) for i in range(3)]
-        return th, dth, z
-
-    th, dth, z = z_u("tp")
-    f = wr.drift(th, dth)
-    u = [F[i]["tp"][2] - f[i] for i in range(3)]
-    stage = sum(_q(z[i][0], z[i][1], data.Q) + data.R * u[i] * u[i] for i in range(3))
-    _, _, zT = z_u("T")
-    _, _, zI = z_u("t0")
-    J = ca.dot(ca.DM(w), stage) + sum(_q(zT[i][0], zT[i][1], data.P[i]) for i in range(3))
-    g = ca.vertcat(*[zI[i][k] for i in range(3) for k in (0, 1)], *u,
-                   *[_q(zT[i][0], zT[i][1], data.P[i]) for i in range(3)])
-    return c, None, J, g
-
-
-def casadi_agent(model):
-    """Problem 1 (ntgpy.distributed.problem1) of one agent in CasADi SX, same rows."""
-    import casadi as ca
-
-    problem = model.problem
-    n, npar = model.n, problem.system.nparams
-    c = ca.SX.sym("c", problem.nvars)
-    p = ca.SX.sym("p", npar, problem.timepts.size)
-    F = _flags(ca, problem, c)[0]
-    s = model.system
-    te = -float(s.state_exprs[0].subs(s.flag[0][0], 0))
-    zo = [p[k, :].T for k in range(npar - n)]
-    own = [p[npar - n + k, :].T for k in range(n)]
-    z = [F["tp"][0] - te, F["tp"][1]]
-    f = model.dynamics_symbolic(z, zo, [0.0])[1]
-    u = F["tp"][2] - f
-    P, Q, R = model.P, model.Q, float(np.atleast_2d(model.R)[0, 0])
-    zT = [F["T"][0] - te, F["T"][1]]
-    zI = [F["t0"][0] - te, F["t0"][1]]
-    J = ca.dot(ca.DM(problem.weights), _q(z[0], z[1], Q) + R * u * u) + _q(zT[0], zT[1], P)
-    g = ca.vertcat(zI[0], zI[1], u, _q(z[0], z[1], P),
-                   _q(z[0] - own[0], z[1] - own[1], P), _q(zT[0], zT[1], P))
-    return c, p, J, g
-
-
+# -- CasADi: the identical NLP, exported by ntgpy.interop.casadi -------------------------------
 _TIMING_KEYS = {"OverallAlgorithm": "total", "ComputeSearchDirection": "search_direction",
                 "Function Evaluations": "function_evaluations"}
 
@@ -373,34 +292,31 @@ def _ipopt_timing(path):
     return out
 
 
-def casadi_compare(d, build, repeats, label):
-    """Solve the captured NLP ``d`` with ntgpy + IPOPT and CasADi + IPOPT, interleaved."""
-    import casadi as ca
+def casadi_compare(d, repeats, label):
+    """Solve the captured NLP ``d`` with ntgpy + IPOPT and CasADi + IPOPT, interleaved.
+
+    CasADi's NLP is the problem's own export (:func:`ntgpy.interop.casadi.export`): the same
+    collocation matrices, timepts, weights, constraint rows and bounds."""
+    from ntgpy.interop.casadi import export
 
     t0 = time.perf_counter()
-    c, p, J, g = build()
-    args = {"x": c, "f": J, "g": g}
-    if p is not None:
-        args["p"] = ca.vec(p)
-    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+    cnlp = export(d["problem"], params=d["params"], bounds=d["bounds"])
+    opts = {"ipopt.print_level": 0, "ipopt.sb": "yes"}
     opts.update({f"ipopt.{k}": v for k, v in IPOPT_OPTIONS.items()})
-    solver = ca.nlpsol(f"bench_{label}", "ipopt", args, opts)
-    fg = ca.Function("fg", [c] + ([ca.vec(p)] if p is not None else []), [J, g])
+    solver = cnlp.nlpsol(f"bench_{label}", options=opts)
+    fg = cnlp.function()
     build_s = time.perf_counter() - t0
     nlp = d["problem"].nlp(params=d["params"], bounds=d["bounds"])
-    pv = [] if p is None else [np.asarray(d["params"], dtype=float).ravel(order="F")]
     # the same NLP: objective and constraints at the warm start and at random points
     rng = np.random.default_rng(7)
     dev_f, dev_g = 0.0, 0.0
     for x in [d["guess"]] + [d["guess"] + 1e-2 * rng.normal(size=nlp.n) for _ in range(3)]:
-        fv, gv = fg(x, *pv)
+        fv, gv = fg(x, cnlp.p_value)
         fv, gv = float(fv), np.asarray(gv).ravel()
         dev_f = max(dev_f, abs(fv - nlp.objective(x)) / max(1.0, abs(fv)))
         dev_g = max(dev_g, float(np.max(np.abs(gv - nlp.constraints(x)))))
     ours, theirs = [], []
-    kw = {"x0": d["guess"], "lbg": nlp.cl, "ubg": nlp.cu}
-    if p is not None:
-        kw["p"] = pv[0]
+    kw = cnlp.arguments(d["guess"])
     for _ in range(repeats):
         ours.append(ntgpy_solve_timed(d))
         w0, c0 = time.perf_counter(), time.process_time()
@@ -418,7 +334,7 @@ def casadi_compare(d, build, repeats, label):
         ntgpy.solve(d["problem"], d["guess"], params=d["params"], bounds=d["bounds"],
                     options={"print_timing_statistics": "yes", "output_file": f_ours,
                              "file_print_level": 3})
-        diag = ca.nlpsol(f"bench_{label}_timing", "ipopt", args, dict(
+        diag = cnlp.nlpsol(f"bench_{label}_timing", options=dict(
             opts, **{"ipopt.print_timing_statistics": "yes", "ipopt.output_file": f_theirs,
                      "ipopt.file_print_level": 3}))
         diag(**kw)
@@ -459,13 +375,9 @@ def bench_paper(args):
         res["casadi"] = {"skipped": "casadi is not installed (pip install .[bench])"}
     if have_casadi:
         log("paper problems: ntgpy + IPOPT vs CasADi + IPOPT on the identical NLPs")
-        data = wo.paper_data()
-        res["casadi"] = {"centralized": casadi_compare(
-            cen, lambda: casadi_centralized(cen["problem"], data), args.repeats, "cen")}
-        models = wo.coupled_agents().models()
-        res["casadi"]["agents"] = [casadi_compare(
-            agents[i], lambda i=i: casadi_agent(models[i]), args.repeats, f"agent{i}")
-            for i in range(3)]
+        res["casadi"] = {"centralized": casadi_compare(cen, args.repeats, "cen")}
+        res["casadi"]["agents"] = [casadi_compare(agents[i], args.repeats, f"agent{i}")
+                                   for i in range(3)]
         for clock in ("wall_s", "cpu_s"):
             res["casadi"][f"agent_ratio_{clock}"] = float(np.median(
                 [a[f"ratio_{clock}"] for a in res["casadi"]["agents"]]))

@@ -25,12 +25,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import sympy
 
 from .bspline import BSplineBasis
 from .flat import FlatSystem, PointwiseMap, _as_expr_list
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
 
-__all__ = ["Constraint", "OptimalControlProblem", "TranscribedConstraint", "Trajectory",
+__all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
+           "Trajectory",
            "trapezoid_weights", "quadrature_weights"]
 
 LOCATIONS = ("initial", "trajectory", "final")
@@ -126,6 +128,27 @@ class Trajectory:
     inputs: np.ndarray
     outputs: np.ndarray
     flag: np.ndarray
+
+
+@dataclass(frozen=True)
+class LocationFunctions:
+    """The cost and constraint functions of one location as the user wrote them.
+
+    Expressions in :attr:`OptimalControlProblem.state_symbols`, ``input_symbols`` and the
+    system's ``param_symbols``, before the flat maps are substituted (the NLP evaluates them on
+    the flag, ``x = x(flag)``, ``u = u(flag)``). Exporters use them (:mod:`ntgpy.interop`).
+
+    Attributes
+    ----------
+    location : {"initial", "trajectory", "final"}
+    cost : sympy.Expr or None
+    constraints : tuple of sympy.Expr
+        Every constraint function of the location, in row order.
+    """
+
+    location: str
+    cost: object
+    constraints: tuple
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,6 +248,9 @@ class OptimalControlProblem:
         In row order.
     transcription : ntgpy.nlp.Transcription
         The blocks (initial point, timepts, final point) and the sparse chain rule, built once.
+    functions : tuple of LocationFunctions
+        The costs and constraints per location in symbols ``state_symbols``,
+        ``input_symbols`` (tuples of sympy.Symbol) and the system's parameters.
 
     Notes
     -----
@@ -277,20 +303,26 @@ class OptimalControlProblem:
         times = {"initial": np.array([t0]), "trajectory": tp, "final": np.array([t1])}
         costs = {"initial": initial_cost, "trajectory": integral_cost, "final": terminal_cost}
         cons = {"initial": initial, "trajectory": trajectory, "final": final}
-        blocks, records, row = [], [], 0
+        self.state_symbols = tuple(sympy.Symbol(f"x_{k}", real=True)
+                                   for k in range(system.nstates))
+        self.input_symbols = tuple(sympy.Symbol(f"u_{k}", real=True)
+                                   for k in range(system.ninputs))
+        blocks, records, functions, row = [], [], [], 0
         for loc in LOCATIONS:
             T = times[loc].size
-            exprs = self._cost_expressions(loc, costs[loc])
+            exprs, cost = self._cost_expressions(loc, costs[loc])
             has_cost = bool(exprs)
             first_row = row
-            placed = []  # (name, functions, rows, lb, ub)
+            placed, plain = [], []  # (name, functions, rows, lb, ub); expressions in x, u, p
             for k, c in enumerate(cons[loc]):
-                name, ge = self._constraint_expressions(loc, k, c, records, placed)
+                name, ge, gs = self._constraint_expressions(loc, k, c, records, placed)
                 lb, ub = _bounds(name, c.lb, c.ub, len(ge), T)
                 placed.append((name, slice(len(exprs), len(exprs) + len(ge)),
                                slice(row, row + len(ge) * T), lb, ub))
                 exprs.extend(ge)
+                plain.extend(gs)
                 row += len(ge) * T
+            functions.append(LocationFunctions(loc, cost[0] if cost else None, tuple(plain)))
             fun = PointwiseMap(exprs, system.flag_variables, system.param_symbols)
             blocks.append(CollocationBlock(
                 name=loc, times=times[loc], flag_matrix=flag_collocation_matrix(basis, system,
@@ -301,26 +333,38 @@ class OptimalControlProblem:
             for name, fs, rows, lb, ub in placed:
                 linear = bool(np.all(fun.linear[fs]) and not np.any(fun.reads_params[fs]))
                 records.append(TranscribedConstraint(name, loc, rows, fs, T, lb, ub, linear))
+        self.functions = tuple(functions)
         self.constraints = tuple(records)
         self._by_name = {c.name: c for c in records}
         self.transcription = Transcription.build(blocks, self.nvars)
         self.ncons = self.transcription.ncons
 
+    def _expressions(self, label, fun):
+        """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u."""
+        s = self.system
+        on_flag = _as_expr_list(label, fun(s.state_exprs, s.input_exprs, s.param_symbols))
+        plain = _as_expr_list(label, fun(self.state_symbols, self.input_symbols,
+                                         s.param_symbols))
+        if len(plain) != len(on_flag):  # a function that inspects its arguments
+            raise ValueError(f"{label} returned {len(on_flag)} expressions on the flat maps but "
+                             f"{len(plain)} on plain symbols")
+        return on_flag, plain
+
     def _cost_expressions(self, loc, cost):
-        """``[expression]`` of the cost at ``loc`` (``[]`` without one)."""
+        """``[expression]`` of the cost at ``loc`` on the flag and on x, u (``[]`` without)."""
         if cost is None:
-            return []
+            return [], []
         if not callable(cost):
             raise TypeError(f"the {loc} cost must be a callable (x, u, p) -> expression, got "
                             f"{cost!r}")
-        s = self.system
-        ce = _as_expr_list(f"{loc} cost", cost(s.state_exprs, s.input_exprs, s.param_symbols))
+        ce, cs = self._expressions(f"{loc} cost", cost)
         if len(ce) != 1:
             raise ValueError(f"the {loc} cost must return one expression, got {len(ce)}")
-        return ce
+        return ce, cs
 
     def _constraint_expressions(self, loc, k, c, records, placed):
-        """Name and expressions of constraint ``c``, the ``k``-th at ``loc``."""
+        """Name and expressions (on the flag, on x, u) of constraint ``c``, the ``k``-th at
+        ``loc``."""
         if not isinstance(c, Constraint):
             raise TypeError(f"{loc} constraints must be Constraint objects, got {c!r}")
         if not callable(c.fun):
@@ -328,9 +372,7 @@ class OptimalControlProblem:
         name = c.name if c.name is not None else f"{loc}[{k}]"
         if name in {r.name for r in records} | {p[0] for p in placed}:
             raise ValueError(f"duplicate constraint name {name!r}")
-        s = self.system
-        return name, _as_expr_list(f"constraint {name!r}",
-                                   c.fun(s.state_exprs, s.input_exprs, s.param_symbols))
+        return (name, *self._expressions(f"constraint {name!r}", c.fun))
 
     # ----------------------------------------------------------------------------------------
     @property
