@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import sympy
 
 from ntgpy import BSplineBasis, Constraint, OptimalControlProblem, quadrature_weights
 

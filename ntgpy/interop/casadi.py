@@ -4,8 +4,9 @@
 expressions: the same decision variables (stacked spline coefficients), the same collocation
 matrices (the problem's :class:`ntgpy.nlp.Transcription`), the same timepts and quadrature
 weights, the same constraint rows in the same order with the same bounds. The pointwise
-functions are the problem's own SymPy expressions (costs, constraints, and through them the
-flat maps), translated node by node (:func:`sympy_to_casadi`); CasADi then differentiates them
+functions are the problem's own SymPy expressions, translated node by node
+(:func:`sympy_to_casadi`): the flat maps x(flag, p), u(flag, p) and the costs and constraints
+in x, u, p, composed in CasADi (:func:`location_function`); CasADi then differentiates them
 itself. So ``nlpsol`` solves the problem ntgpy solves, by other code: the comparison in
 ``bench/run.py`` (Dunbar, CDC 2006, Fig. 4 with modern solvers) and a cross-check of ntgpy's
 sparse derivatives (``tests/interop``).
@@ -34,6 +35,7 @@ import operator
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 import sympy
 
 try:
@@ -180,8 +182,6 @@ def location_function(problem, index, name=None):
 
 def _dm(A):
     """A scipy sparse matrix as a CasADi sparse DM (same pattern and values)."""
-    import scipy.sparse as sp
-
     A = sp.csc_array(A)
     A.sort_indices()
     return ca.DM(ca.Sparsity(A.shape[0], A.shape[1], A.indptr.tolist(), A.indices.tolist()),
