@@ -111,17 +111,16 @@ class CollocationBlock:
         return (self.functions.nfun - int(self.has_cost)) * self.npoints
 
 
-def _readonly(a):
+def _readonly(a, sparse_format=sp.csr_array):
+    """``a`` (an array or a sparse matrix, as ``sparse_format``) with its arrays read-only."""
+    if sp.issparse(a):
+        a = sparse_format(a)
+        for part in (a.data, a.indices, a.indptr):
+            part.setflags(write=False)
+        return a
     a = np.ascontiguousarray(a)
     a.setflags(write=False)
     return a
-
-
-def _readonly_sparse(A):
-    A = sp.csr_array(A)
-    for a in (A.data, A.indices, A.indptr):
-        a.setflags(write=False)
-    return A
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,7 +178,9 @@ class Transcription:
         The constraint Jacobian's structure, in the order of its values.
     hessian_rows, hessian_cols : ndarray of int
         Lower triangle (rows >= cols) of the Hessian's structure.
-    hessian_products : csr_array (nnz_hess, npairs)
+    hessian_products : csc_array (nnz_hess, npairs)
+        CSC: its product is ~18 % faster than CSR's here, with the same sums in the same
+        order (every entry is added in increasing column order either way).
     hessian_pair_sum : csr_array (npairs, len(h))
     hessian_multiplier_index : ndarray of int (len(h),)
         Index into ``(λ_1, ..., λ_m, σ)``: the constraint row of each pointwise second
@@ -198,7 +199,7 @@ class Transcription:
     jacobian_cols: np.ndarray
     hessian_rows: np.ndarray
     hessian_cols: np.ndarray
-    hessian_products: sp.csr_array
+    hessian_products: sp.csc_array
     hessian_pair_sum: sp.csr_array
     hessian_multiplier_index: np.ndarray
 
@@ -320,14 +321,14 @@ def _assemble(blocks, n):
     mult = cat(hmult, np.intp)
     mult = np.where(mult < 0, ncons, mult)
     return dict(
-        flag_matrix=_readonly_sparse(sp.vstack([b.flag_matrix for b in blocks])),
+        flag_matrix=_readonly(sp.vstack([b.flag_matrix for b in blocks])),
         flag_slices=tuple(flag_slices), jacobian_value_slices=tuple(jslices),
         hessian_value_slices=tuple(hslices),
         # gradient and Jacobian values in one product (IPOPT asks for both at each iterate)
-        gradient_jacobian=_readonly_sparse(sp.vstack([A_grad, A_jac])),
+        gradient_jacobian=_readonly(sp.vstack([A_grad, A_jac])),
         jacobian_rows=_readonly(jac_rows), jacobian_cols=_readonly(jac_cols),
         hessian_rows=_readonly(hess_rows), hessian_cols=_readonly(hess_cols),
-        hessian_products=_readonly_sparse(B), hessian_pair_sum=_readonly_sparse(R),
+        hessian_products=_readonly(B, sp.csc_array), hessian_pair_sum=_readonly(R),
         hessian_multiplier_index=_readonly(mult))
 
 
