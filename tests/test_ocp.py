@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import sympy
 
 from ntgpy import BSplineBasis, Constraint, OptimalControlProblem, quadrature_weights
 
@@ -83,7 +82,7 @@ def test_objective_is_trapezoid_rule():
 
 def test_linear_constraints_are_detected():
     ocp = vdp_problem(nparams=0)
-    lin = {c["name"]: c["linear"] for c in ocp.constraints}
+    lin = {c.name: c.linear for c in ocp.constraints}
     assert lin == {"x0": True, "path": False, "xf": False}
 
 
