@@ -257,7 +257,10 @@ class Agent:
                 raise ValueError(f"input_bounds must satisfy lb <= ub without NaN, got {lb}, "
                                  f"{ub}")
             set_(self, "input_bounds", (lb, ub))
-        x, uu, p = s.state_exprs, s.input_exprs, s.param_symbols
+        # costs and constraints are kept as expressions in plain state/input symbols (the
+        # local problem substitutes its own), so the agent pickles whatever built them
+        x, uu = self.cost_symbols
+        p = s.param_symbols
         for attr, fn in (("integral_cost_expr", self.integral_cost),
                          ("terminal_cost_expr", self.terminal_cost)):
             if fn is not None:
@@ -271,6 +274,8 @@ class Agent:
         for c in tuple(self.constraints):
             if not isinstance(c, Constraint):
                 raise TypeError(f"constraints must be Constraint objects, got {c!r}")
+            if not c.name:
+                raise ValueError("an agent's constraints need names (Constraint(..., name=))")
             cons.append((c.name, _exprs(f"constraint {c.name!r}", c.fun(x, uu, p)), c.lb, c.ub))
         set_(self, "constraint_exprs", tuple(cons))
         # the callables are not needed any more (and may not pickle)
@@ -292,6 +297,17 @@ class Agent:
     def n_neighbours(self) -> int:
         """Upstream neighbours other than the agent itself (``nparams // n``)."""
         return self.system.nparams // self.n
+
+    @property
+    def cost_symbols(self):
+        """The symbols ``(x, u)`` the costs and constraints are kept in."""
+        return (tuple(sympy.symbols(f"agent_x0:{self.n}", real=True)),
+                tuple(sympy.symbols(f"agent_u0:{self.m}", real=True)))
+
+    def substitute(self, expr, x, u):
+        """``expr`` (in :attr:`cost_symbols`) with the states ``x`` and inputs ``u``."""
+        xs, us = self.cost_symbols
+        return sympy.sympify(expr).xreplace({**dict(zip(xs, x)), **dict(zip(us, u))})
 
     @property
     def symbols(self):

@@ -52,16 +52,18 @@ def local_problem(agent: Agent) -> OptimalControlProblem:
     traj = []
     if np.any(np.isfinite(lb)) or np.any(np.isfinite(ub)):
         traj.append(Constraint(lambda x, u, p: list(u), lb, ub, name="u"))
+    sub = agent.substitute
     for name, exprs, clb, cub in agent.constraint_exprs:
-        traj.append(Constraint(lambda x, u, p, e=exprs: list(e), clb, cub, name=name))
+        traj.append(Constraint(lambda x, u, p, e=exprs: [sub(v, x, u) for v in e], clb, cub,
+                               name=name))
     traj += [
         Constraint(lambda x, u, p: [quadratic_form(x, P)], -np.inf, np.inf, name=DEVIATION),
         Constraint(lambda x, u, p: [quadratic_form([x[k] - own[k] for k in range(n)], P)],
                    -np.inf, np.inf, name=CONSISTENCY)]
     return OptimalControlProblem(
         ext, agent.basis, agent.timepts,
-        integral_cost=None if L is None else (lambda x, u, p: L),
-        terminal_cost=None if V is None else (lambda x, u, p: V),
+        integral_cost=None if L is None else (lambda x, u, p: sub(L, x, u)),
+        terminal_cost=None if V is None else (lambda x, u, p: sub(V, x, u)),
         initial=[Constraint.equality(lambda x, u, p: list(x), np.zeros(n), name="x0")],
         trajectory=traj,
         final=[Constraint(lambda x, u, p: [quadratic_form(x, P)], -np.inf, r2,

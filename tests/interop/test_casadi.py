@@ -14,20 +14,21 @@ ca = pytest.importorskip("casadi", reason="casadi is not installed (optional ext
 import ntgpy  # noqa: E402
 from ntgpy.interop import casadi as nc  # noqa: E402
 from ntgpy.models import walking_robot as wr  # noqa: E402
-from ntgpy.models import walking_robot_ocp as wo  # noqa: E402
+from ntgpy.distributed import CONSISTENCY, DEVIATION, local_problem  # noqa: E402
+from ntgpy.models import chain_rhc as cr  # noqa: E402
 
 from conftest import vdp_problem  # noqa: E402
 
 
 def _paper_centralized():
     z0 = wr.to_z(wr.PAPER.x0(), wr.PAPER.params)
-    return wo.centralized_problem(), None, {"x0": (z0, z0)}
+    return cr.centralized_problem(), None, {"x0": (z0, z0)}
 
 
 def _paper_agent():
-    problem = wo.coupled_agents().models()[1].problem  # the middle oscillator: 2 neighbours
+    problem = local_problem(cr.coupled_agents().agents[1])  # the middle oscillator: 2 neighbours
     P = 0.1 * np.random.default_rng(5).normal(size=(problem.system.nparams, problem.timepts.size))
-    return problem, P, {"c9": (-np.inf, 2.0), "c10": (-np.inf, 3.0)}
+    return problem, P, {DEVIATION: (-np.inf, 2.0), CONSISTENCY: (-np.inf, 3.0)}
 
 
 def _small():
