@@ -22,18 +22,15 @@ from __future__ import annotations
 import logging
 import math
 import pickle
-import time as _time
-from concurrent.futures import Executor
+from concurrent.futures import BrokenExecutor, Executor, wait
 from concurrent.futures import TimeoutError as FuturesTimeout
-from concurrent.futures import wait
-from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.interpolate import make_interp_spline
 
 from ..closed_loop import ControlSegment, Decision, UpdateRecord
-from ..trajectory import SampledTrajectory
+from ..trajectory import SampledTrajectory, SplineTrajectory, Trajectory
 from .agents import AgentsPlant, CoupledAgents
 from .exchange import assumed_trajectory
 from .executors import InProcessExecutor
@@ -42,14 +39,6 @@ from .update import AgentTask, AgentUpdate, DistributedOptions, agent_step
 __all__ = ["DistributedRHC", "saturated_terminal_plan"]
 
 logger = logging.getLogger("ntgpy.distributed")
-
-
-def _broken(exc):
-    try:
-        from concurrent.futures import BrokenExecutor
-    except ImportError:  # pragma: no cover
-        BrokenExecutor = BrokenProcessPool
-    return isinstance(exc, (BrokenExecutor, BrokenProcessPool))
 
 
 def saturated_terminal_plan(coupled: CoupledAgents, z0, t0, T, dt=0.01):
@@ -135,7 +124,8 @@ class DistributedRHC:
             raise ValueError(f"period must satisfy 0 < period <= T/2 = {self.T / 2:g} (the "
                              f"previous plan must cover the next period), got {period!r}")
         self.period = period
-        if initial is not None and not (_is_trajectory(initial) or _is_solve_result(initial)):
+        if not (initial is None or isinstance(initial, Trajectory)
+                or _is_solve_result(initial)):
             raise TypeError("initial must be None, a trajectory (t_start, states(t), inputs(t))"
                             f" or a centralized SolveResult, got {type(initial).__name__}")
         self.initial = initial
@@ -192,7 +182,7 @@ class DistributedRHC:
         init = self.initial
         if init is None:
             init, self.initial_terminal_norms = saturated_terminal_plan(c, z0, t0, T)
-        elif _is_solve_result(init) and not _is_trajectory(init):
+        elif _is_solve_result(init) and not isinstance(init, Trajectory):
             init = _spline_from_result(init, t0)
         if init.t_start > t0 + 1e-12 or init.t_end < t0 + T - 1e-9:
             raise ValueError(f"the initial plan covers [{init.t_start:g}, {init.t_end:g}], not "
@@ -320,18 +310,14 @@ class DistributedRHC:
     def _agents_update(self, t, z):
         tasks = self.tasks(t, z)
         out = self._run_tasks(tasks)
-        if any(o is None or isinstance(o, BaseException) and _broken(o) for o in out):
-            broken = [o for o in out if isinstance(o, BaseException) and _broken(o)]
-            if broken:
-                logger.warning("the executor broke (%s); %s and retrying the update once",
-                               broken[0], "replacing it" if self._factory else
-                               "running in-process")
-                self.executor = self._factory() if self._factory else InProcessExecutor()
-                redo = [k for k, o in enumerate(out) if isinstance(o, BaseException)
-                        and _broken(o)]
-                again = self._run_tasks([tasks[k] for k in redo])
-                for k, o in zip(redo, again):
-                    out[k] = o
+        redo = [k for k, o in enumerate(out) if isinstance(o, BrokenExecutor)]
+        if redo:  # the executor died: replace it (or run in-process) and retry once
+            logger.warning("the executor broke (%s); %s and retrying the update once",
+                           out[redo[0]], "replacing it" if self._factory else
+                           "running in-process")
+            self.executor = self._factory() if self._factory else InProcessExecutor()
+            for k, o in zip(redo, self._run_tasks([tasks[k] for k in redo])):
+                out[k] = o
         plans, recs = [], []
         for i, o in enumerate(out):
             if isinstance(o, tuple):
@@ -339,45 +325,39 @@ class DistributedRHC:
                 recs.append(o[1])
                 continue
             # the task raised or was late: the previous plan's remainder (eq. (7))
-            reason = "time budget" if isinstance(o, FuturesTimeout) else "exception"
-            msg = ("no result before the update's deadline" if reason == "time budget"
+            late = isinstance(o, FuturesTimeout)
+            msg = ("no result before the update's deadline" if late
                    else f"the agent's update raised {type(o).__name__}: {o}")
             plans.append(self._plans[i])
             recs.append(AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
                                     solve_cpu_s=0.0, status=-1, success=False, fallback=True,
-                                    fallback_reason=reason, message=msg,
-                                    error=None if reason == "time budget" else msg))
+                                    fallback_reason="time budget" if late else "exception",
+                                    message=msg, error=None if late else msg))
         return plans, recs
 
     def _run_tasks(self, tasks):
+        """Each task's ``(plan, record)``, or the exception it raised (a ``TimeoutError``
+        when it missed the update's deadline, a ``BrokenExecutor`` when the executor died)."""
         opt = self.options
         timeout = opt.update_timeout
         if timeout is None and opt.time_budget is not None:
             timeout = opt.time_budget * len(tasks) + 1.0
         try:
             futs = [self.executor.submit(agent_step, task) for task in tasks]
-        except Exception as exc:  # noqa: BLE001 - a dead executor: recorded, retried
-            if _broken(exc) or isinstance(exc, RuntimeError):
-                return [BrokenProcessPool(str(exc))] * len(tasks)
-            raise
-        deadline = None if timeout is None else _time.perf_counter() + timeout
+        except (BrokenExecutor, RuntimeError) as exc:  # a dead or shut-down executor
+            return [BrokenExecutor(str(exc))] * len(tasks)
         wait(futs, timeout=timeout)
         out = []
         for f in futs:
             if not f.done():
-                f.cancel()
+                f.cancel()  # a late result is discarded
                 out.append(FuturesTimeout())
                 continue
             try:
-                out.append(f.result(timeout=0 if deadline is not None else None))
-            except Exception as exc:  # noqa: BLE001
+                out.append(f.result())
+            except Exception as exc:  # noqa: BLE001 - recorded per agent
                 out.append(exc)
         return out
-
-
-def _is_trajectory(obj):
-    return all(hasattr(obj, a) for a in ("t_start", "t_end")) and callable(
-        getattr(obj, "states", None)) and callable(getattr(obj, "inputs", None))
 
 
 def _is_solve_result(obj):
@@ -385,6 +365,4 @@ def _is_solve_result(obj):
 
 
 def _spline_from_result(res, t0):
-    from ..trajectory import SplineTrajectory
-
     return SplineTrajectory(res.problem.system, res.problem.basis, res.coefs, t_start=t0)
