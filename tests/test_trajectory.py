@@ -1,0 +1,79 @@
+"""The one trajectory type: protocol, spline-backed and sample-backed implementations."""
+
+import numpy as np
+import pytest
+
+from ntgpy import BSplineBasis, FlatSystem
+from ntgpy.trajectory import SampledTrajectory, SplineTrajectory, Trajectory
+
+from conftest import vdp_system
+
+
+def _cubic():
+    di = FlatSystem(states=lambda y, p: [y[0][0], y[0][1]], inputs=lambda y, p: [y[0][2]])
+    basis = BSplineBasis.uniform(0, 2, 1, 3, 2)
+    c = basis.fit(np.linspace(0, 2, 9), (np.linspace(0, 2, 9) ** 3)[:, None]).ravel()
+    return SplineTrajectory(di, basis, c, t_start=5.0)
+
+
+def test_spline_trajectory_is_exact_through_the_flat_maps():
+    tr = _cubic()            # y = τ³ on [0, 2], shifted to global [5, 7]
+    t = np.array([5.0, 5.5, 6.0, 7.0])
+    tau = t - 5.0
+    np.testing.assert_allclose(tr.states(t), [tau**3, 3 * tau**2], atol=1e-12)
+    np.testing.assert_allclose(tr.inputs(t), [6 * tau], atol=1e-11)
+    np.testing.assert_allclose(tr.outputs(t, deriv=1), [3 * tau**2], atol=1e-12)
+    assert (tr.t_start, tr.t_end) == (5.0, 7.0) and isinstance(tr, Trajectory)
+    # outside the window: clipped
+    np.testing.assert_allclose(tr.states([4.0, 9.0]), tr.states([5.0, 7.0]))
+
+
+def test_spline_trajectory_with_parameters_and_sampling():
+    vdp = vdp_system(nparams=1)
+    basis = BSplineBasis.uniform(0, 1, 2, 5, 2)
+    c = np.linspace(0.1, 1.0, basis.ncoef)
+    tr = SplineTrajectory(vdp, basis, c, t_start=1.0, params=lambda tau: np.cos(tau)[None])
+    tau = np.linspace(0, 1, 11)
+    s = tr.sample(tau)
+    np.testing.assert_allclose(s.x, tr.states(1.0 + tau), atol=1e-13)
+    np.testing.assert_allclose(s.u, tr.inputs(1.0 + tau), atol=1e-13)
+    no_params = SplineTrajectory(vdp, basis, c)
+    no_params.outputs([0.5])                           # outputs need no parameters ...
+    with pytest.raises(ValueError, match="no params"):
+        no_params.inputs([0.5])                        # ... the maps do
+    bad = SplineTrajectory(vdp, basis, c, params=lambda tau: np.zeros((2, tau.size)))
+    with pytest.raises(ValueError, match="params"):
+        bad.states([0.5])
+
+
+def test_sampled_trajectory_hermite_is_fourth_order():
+    # states with their derivatives: cubic Hermite, error O(h^4)
+    errs = []
+    for n in (11, 21, 41):
+        tau = np.linspace(0, 1, n)
+        tr = SampledTrajectory(2.0, tau, np.sin(3 * tau)[None], (3 * np.cos(3 * tau))[None],
+                               np.cos(tau)[None])
+        t = 2.0 + np.linspace(0, 1, 997)
+        errs.append(np.max(np.abs(tr.states(t)[0] - np.sin(3 * (t - 2.0)))))
+    rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(rates > 3.7)            # 4 in theory; measured 3.96-3.99
+    assert tr.inputs(2.5).shape == (1, 1) and isinstance(tr, Trajectory)
+
+
+def test_bad_input():
+    tau = np.linspace(0, 1, 5)
+    with pytest.raises(ValueError, match="tau must be an increasing"):
+        SampledTrajectory(0.0, tau[::-1], np.zeros((1, 5)))
+    with pytest.raises(ValueError, match="x must have shape"):
+        SampledTrajectory(0.0, tau, np.zeros((1, 4)))
+    with pytest.raises(ValueError, match="xdot must have shape"):
+        SampledTrajectory(0.0, tau, np.zeros((1, 5)), np.zeros((2, 5)))
+    with pytest.raises(ValueError, match="carries no inputs"):
+        SampledTrajectory(0.0, tau, np.zeros((1, 5))).inputs(0.5)
+    tr = _cubic()
+    with pytest.raises(ValueError, match="coefs must have shape"):
+        SplineTrajectory(tr.system, tr.basis, np.zeros(3))
+    with pytest.raises(ValueError, match="coefs must be finite"):
+        SplineTrajectory(tr.system, tr.basis, np.full(4, np.nan))
+    with pytest.raises(TypeError, match="system must be a FlatSystem"):
+        SplineTrajectory("sys", tr.basis, np.zeros(4))
