@@ -1,4 +1,4 @@
-"""Benchmark of the pointwise routines: generated numpy against compiled C (ntgpy._cgen).
+"""Benchmark of the pointwise routines: generated numpy against compiled C (ntgpy.codegen).
 
 Expression set: the walking-robot oscillators of Dunbar (CDC 2006), Section V, as the NLP
 sees them. Three coupled Van der Pol oscillators θ̈_i = f_i(θ, θ̇) + u_i with
@@ -39,8 +39,11 @@ import sympy
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from ntgpy import _cgen  # noqa: E402
-from ntgpy.flat import PointwiseMap, _generate  # noqa: E402
+from ntgpy.codegen import CompilerUnavailable  # noqa: E402
+from ntgpy.codegen.c import generate_c  # noqa: E402
+from ntgpy.codegen.cache import cflags, compiler_command  # noqa: E402
+from ntgpy.codegen.numpy_gen import generate_numpy  # noqa: E402
+from ntgpy.flat import PointwiseMap  # noqa: E402
 
 T = 121
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -92,10 +95,10 @@ def build_time(exprs, variables, codegen):
 
 def compiler_version():
     try:
-        cmd = _cgen.compiler_command()
+        cmd = compiler_command()
         out = subprocess.run(cmd + ["--version"], capture_output=True, text=True, check=False)
         return {"command": shlex.join(cmd), "version": out.stdout.splitlines()[0]}
-    except (_cgen.CompilerUnavailable, OSError, IndexError):
+    except (CompilerUnavailable, OSError, IndexError):
         return None
 
 
@@ -118,7 +121,7 @@ def main():
     record = {"T": T, "nvar": len(variables), "nfun": len(exprs),
               "python": sys.version.split()[0], "numpy": np.__version__,
               "sympy": sympy.__version__, "machine": platform.machine(), "cpu": cpu_model(),
-              "compiler": compiler_version(), "cflags": _cgen._cflags()}
+              "compiler": compiler_version(), "cflags": cflags()}
     with tempfile.TemporaryDirectory() as cache:
         os.environ["NTGPY_CACHE_DIR"] = cache
         build_time(exprs, variables, "numpy")  # warm SymPy's caches: time the back ends alike
@@ -137,14 +140,14 @@ def main():
                               ("hessian", {"out": mn._hess_exprs}),
                               ("derivatives", {"jout": mn._jac_exprs, "hout": mn._hess_exprs})):
             t0 = time.perf_counter()
-            _generate(outputs, mn.variables, mn.params, name)
+            generate_numpy(outputs, mn.variables, mn.params, name)
             t_np = time.perf_counter() - t0
             t0 = time.perf_counter()
-            fn = _cgen.generate_c(outputs, mn.variables, mn.params, name)
+            fn = generate_c(outputs, mn.variables, mn.params, name)
             per_routine[name] = {"numpy_s": t_np, "cold_s": time.perf_counter() - t0,
                                  "source_lines": fn.__source__.count("\n")}
             t0 = time.perf_counter()
-            _cgen.generate_c(outputs, mn.variables, mn.params, name)
+            generate_c(outputs, mn.variables, mn.params, name)
             per_routine[name]["cached_s"] = time.perf_counter() - t0
         record["build_s"] = {"numpy": t_numpy, "c_cold": t_cold, "c_cached": t_cached,
                              "c_per_routine": per_routine}
@@ -163,7 +166,7 @@ def main():
 
         # Bare overhead: one-row routine, T = 1, through the fast C entry and the slow path.
         x = sympy.Symbol("x")
-        tiny = _cgen.generate_c({"out": [x + 1]}, [x], [], "tiny")
+        tiny = generate_c({"out": [x + 1]}, [x], [], "tiny")
         tiny_np = PointwiseMap([x + 1], [x], codegen="numpy")._value
         F1, P1, o1 = np.ones((1, 1)), np.zeros((0, 1)), np.empty((1, 1))
         F1f = F1.view(type=type("NdarraySubclass", (np.ndarray,), {}))  # takes the slow path

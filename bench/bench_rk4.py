@@ -1,4 +1,4 @@
-"""Benchmark of the RK4 loop of eq. (6): compiled C against the numpy fallback (ntgpy._rk4).
+"""Benchmark of the RK4 loop of eq. (6): compiled C against the numpy fallback (ntgpy.codegen.rk4).
 
 Workload: the feasible-trajectory integration of ``ntgpy.distributed.feasible_trajectory`` for
 the walking robot's agent 1 (0-based; Dunbar, CDC 2006, Section V), whose dynamics read both
@@ -11,7 +11,7 @@ on N = 616 grid points (step 0.01 s), neighbour states given at the grid points 
 midpoints, the previous plan's input on the first 600 steps and the terminal law
 u = −K_2 z (K_2 = (2, 5)) on the last 15. Measured: time per call of
 
-* ``c``: :func:`ntgpy._rk4.compile_rk4`, C back end, arrays as the driver has them (fast entry);
+* ``c``: :func:`ntgpy.codegen.compile_rk4`, C back end, arrays as the driver has them (fast entry);
 * ``c_converted``: the same with a list ``z0`` and an int ``head_m`` (the converting path);
 * ``numpy``: the numpy back end (the fallback without a compiler);
 * ``model_loop``: the loop of ``feasible_trajectory`` today, calling the model's numpy
@@ -44,8 +44,8 @@ sys.path.insert(0, os.path.join(HERE, ".."))
 
 from bench_cgen import compiler_version, cpu_model  # noqa: E402
 
-from ntgpy import _cgen  # noqa: E402
-from ntgpy._rk4 import compile_rk4  # noqa: E402
+from ntgpy.codegen import compile_rk4  # noqa: E402
+from ntgpy.codegen.cache import cflags  # noqa: E402
 from ntgpy.models import walking_robot as wr  # noqa: E402
 from ntgpy.models.walking_robot_ocp import _AgentDynamics  # noqa: E402
 
@@ -105,7 +105,7 @@ def main():
               "feedback_steps": int((~args[-1]).sum()), "rhs_calls": 4 * (N - 1),
               "python": sys.version.split()[0], "numpy": np.__version__,
               "sympy": sympy.__version__, "machine": platform.machine(), "cpu": cpu_model(),
-              "compiler": compiler_version(), "cflags": _cgen._cflags(),
+              "compiler": compiler_version(), "cflags": cflags(),
               "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
               "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
     with tempfile.TemporaryDirectory() as cache:

@@ -152,7 +152,7 @@ def _agent_model(spec):
     if model.rk4 is None and model.dynamics_symbolic is not None:
         import sympy
 
-        from ._rk4 import compile_rk4
+        from .codegen import compile_rk4
 
         z = sympy.symbols(f"z0:{model.n}", real=True)
         zo = sympy.symbols(f"w0:{model.n * model.n_others}", real=True) if model.n_others else ()

@@ -14,7 +14,7 @@ small closed-form expressions evaluated at ~100 timepts at once; symbolic deriva
 exact sparsity pattern (which flag entries each function reads, which second derivatives
 vanish) once, at build time. :class:`PointwiseMap` then writes one routine per derivative
 order that fills preallocated ``(n, T)`` arrays with common subexpressions shared
-(``sympy.cse``): in C, compiled and cached by :mod:`ntgpy._cgen` when a C compiler works
+(``sympy.cse``): in C, compiled and cached by :mod:`ntgpy.codegen` when a C compiler works
 (15-27x faster than numpy on the paper's maps, where numpy's per-operation overhead
 dominates), else in numpy. ``NTGPY_CODEGEN=numpy|c|auto`` chooses. SymPy's ``lambdify`` is
 not used because it returns lists mixing arrays and unbroadcast scalars, which would need a
@@ -28,13 +28,13 @@ numbers at evaluation time, so changing them never rebuilds anything.
 from __future__ import annotations
 
 import numbers
-import os
 from dataclasses import dataclass
 
 import numpy as np
 import sympy
 
-from ntgpy import _cgen
+from .codegen import routine_generator
+from .codegen.backend import resolve_codegen
 
 __all__ = ["FlatSystem", "PointwiseMap", "flag_symbols"]
 
@@ -112,7 +112,7 @@ class PointwiseMap:
     params : sequence of sympy.Symbol
         The parameters, in the order of the rows of ``P``.
     codegen : {None, "auto", "c", "numpy"}
-        Back end of the routines (see ``_code_generator``): compiled C (:mod:`ntgpy._cgen`) or
+        Back end of the routines (see :func:`ntgpy.codegen.routine_generator`): compiled C or
         generated numpy. None (default) reads ``$NTGPY_CODEGEN`` (default ``"auto"``: C when a
         compiler works, else numpy) each time the routines are built, including on unpickling.
 
@@ -129,8 +129,7 @@ class PointwiseMap:
     """
 
     def __init__(self, exprs, variables, params=(), codegen=None):
-        if codegen not in (None, *_CODEGENS):
-            raise ValueError(f"codegen must be None or one of {_CODEGENS}, got {codegen!r}")
+        resolve_codegen(codegen)  # checks the value
         self.codegen = codegen
         self.exprs = tuple(sympy.sympify(e) for e in exprs)
         self.variables = tuple(variables)
@@ -180,7 +179,7 @@ class PointwiseMap:
 
     def _compile(self):
         je, he = self._jac_exprs, self._hess_exprs
-        gen = _code_generator(getattr(self, "codegen", None))
+        gen = routine_generator(self.codegen)
         self._value = gen({"out": self.exprs}, self.variables, self.params, "value")
         self._jac = gen({"out": je}, self.variables, self.params, "jacobian")
         self._hess = gen({"out": he}, self.variables, self.params, "hessian")
@@ -235,91 +234,6 @@ class PointwiseMap:
         """Structurally nonzero second derivatives (lower triangle), ``(len(hess_fun), T)``."""
         F, P = self._check(F, P)
         return self._hess(F, P, self._hess.new_buffer(F.shape[1]))
-
-
-_CODEGENS = ("auto", "c", "numpy")
-
-
-def _code_generator(codegen):
-    """The routine generator for ``codegen`` (None: ``$NTGPY_CODEGEN``, default ``"auto"``).
-
-    ``"numpy"``: :func:`_generate`. ``"c"``: :func:`ntgpy._cgen.generate_c`, which raises
-    ``CompilerUnavailable`` without a working C compiler. ``"auto"``: C when a compiler works,
-    else numpy, silently; a routine with an expression that C cannot express falls back to
-    numpy alone, silently too. A compiler error on the generated source (``CodegenError``, a
-    bug) is raised in every mode.
-    """
-    if codegen is None:
-        codegen = os.environ.get("NTGPY_CODEGEN", "").strip().lower() or "auto"
-        if codegen not in _CODEGENS:
-            raise ValueError(f"NTGPY_CODEGEN must be one of {_CODEGENS}, got {codegen!r}")
-    if codegen == "numpy":
-        return _generate
-    if codegen == "c":
-        return _cgen.generate_c
-    use_c = [_cgen.c_available()]
-
-    def generate(outputs, variables, params, name):
-        if use_c[0]:
-            try:
-                return _cgen.generate_c(outputs, variables, params, name)
-            except _cgen.CompilerUnavailable:
-                use_c[0] = False  # the compiler does not work: numpy for the remaining routines
-            except _cgen.UnsupportedExpression:
-                pass
-        return _generate(outputs, variables, params, name)
-
-    return generate
-
-
-def _generate(outputs, variables, params, name):
-    """Write a numpy function ``f(F, P, *outs)`` storing expressions into rows of ``outs``.
-
-    ``outputs`` maps each output argument name to its expressions. Common subexpressions are
-    evaluated once across all outputs (``sympy.cse``); rows whose expression is a number are
-    not written (see ``new_buffer``, which returns output arrays with them filled in). Written
-    here because ``sympy.lambdify`` returns lists mixing arrays and unbroadcast scalars, which
-    would need a second, slower assembly step in every NLP callback.
-    """
-    from sympy.printing.numpy import NumPyPrinter
-
-    printer = NumPyPrinter({"fully_qualified_modules": False, "allow_unknown_functions": False})
-    argnames = list(outputs)
-    allexprs = [e for k in argnames for e in outputs[k]]
-    const = [[(i, float(e)) for i, e in enumerate(outputs[k]) if not e.free_symbols]
-             for k in argnames]
-    varying = [(k, i, e) for k in argnames for i, e in enumerate(outputs[k]) if e.free_symbols]
-    lines = [f"def {name}(F, P, {', '.join(argnames)}):"]
-    used = set().union(*(e.free_symbols for e in allexprs)) if allexprs else set()
-    rename = {}
-    for i, v in enumerate(variables):
-        rename[v] = sympy.Symbol(f"v{i}")
-        if v in used:
-            lines.append(f"    v{i} = F[{i}]")
-    for i, p in enumerate(params):
-        rename[p] = sympy.Symbol(f"p{i}")
-        if p in used:
-            lines.append(f"    p{i} = P[{i}]")
-    if varying:
-        reps, reduced = sympy.cse([e for _, _, e in varying],
-                                  symbols=sympy.numbered_symbols("c"), optimizations="basic")
-        for sym, e in reps:
-            lines.append(f"    {sym} = {printer.doprint(e.xreplace(rename))}")
-        for (k, i, _), e in zip(varying, reduced):
-            lines.append(f"    {k}[{i}] = {printer.doprint(e.xreplace(rename))}")
-    lines.append(f"    return {', '.join(argnames)}")
-    src = "\n".join(lines)
-    namespace = {"numpy": np, "np": np}
-    namespace.update({k: getattr(np, k) for k in ("sin", "cos", "tan", "exp", "log", "sqrt",
-                                                   "arctan2", "arcsin", "arccos", "arctan",
-                                                   "sinh", "cosh", "tanh", "abs", "sign",
-                                                   "pi", "e")})
-    code = compile(src, f"<ntgpy.flat generated {name}>", "exec")
-    exec(code, namespace)  # noqa: S102 -- the source is generated above from SymPy expressions
-    fn = namespace[name]
-    fn.__source__ = src
-    fn.new_buffer = _cgen.new_buffer_factory([len(outputs[k]) for k in argnames], const)
-    return fn
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,4 +1,4 @@
-"""Tests of the compiled C back end (ntgpy._cgen) against the numpy generator (ntgpy.flat).
+"""Tests of the compiled C back end (ntgpy.codegen.c) against the numpy generator.
 
 Tolerance: 1e-13 relative. Both back ends evaluate the same common-subexpression trees in the
 same order; they differ only in libm against numpy's own transcendental functions and in
@@ -16,8 +16,10 @@ import numpy as np
 import pytest
 import sympy
 
-from ntgpy import _cgen
-from ntgpy.flat import PointwiseMap, _generate
+from ntgpy import codegen
+from ntgpy.codegen import c as cgen
+from ntgpy.codegen.numpy_gen import generate_numpy
+from ntgpy.flat import PointwiseMap
 
 RTOL = 1e-13
 
@@ -33,8 +35,8 @@ def cache_dir(tmp_path_factory):
         mp.setenv("NTGPY_CACHE_DIR", str(path))
         mp.delenv("NTGPY_CODEGEN", raising=False)
         try:
-            _cgen.generate_c({"out": [x + 1]}, [x], [], "probe")
-        except _cgen.CompilerUnavailable as exc:
+            cgen.generate_c({"out": [x + 1]}, [x], [], "probe")
+        except codegen.CompilerUnavailable as exc:
             pytest.skip(f"no working C compiler: {exc}")
         yield path
 
@@ -48,8 +50,8 @@ def _inputs(nvar, npar, T, seed=0):
 
 def _both(outputs, variables, params, name, T):
     outputs = {k: [sympy.sympify(e) for e in v] for k, v in outputs.items()}
-    fc = _cgen.generate_c(outputs, variables, params, name)
-    fn = _generate(outputs, variables, params, name)
+    fc = cgen.generate_c(outputs, variables, params, name)
+    fn = generate_numpy(outputs, variables, params, name)
     F, P = _inputs(len(variables), len(params), T)
     rc, rn = fc(F, P, *_as_tuple(fc.new_buffer(T))), fn(F, P, *_as_tuple(fn.new_buffer(T)))
     return fc, _as_tuple(rc), _as_tuple(rn)
@@ -106,7 +108,7 @@ def test_parameters_constants_several_and_empty_outputs(cache_dir, T):
 
 
 def test_single_output_returns_array(cache_dir):
-    fc = _cgen.generate_c({"out": [x * y]}, [x, y], [], "single")
+    fc = cgen.generate_c({"out": [x * y]}, [x, y], [], "single")
     F, P = _inputs(2, 0, 5)
     buf = fc.new_buffer(5)
     assert fc(F, P, buf) is buf
@@ -116,7 +118,7 @@ def test_single_output_returns_array(cache_dir):
 
 def test_slow_path_converts_like_numpy(cache_dir):
     """Arguments the C entry rejects are converted (inputs) or written through (outputs)."""
-    fc = _cgen.generate_c({"out": [x * p, sympy.Integer(2), y**3]}, [x, y], [p], "slow")
+    fc = cgen.generate_c({"out": [x * p, sympy.Integer(2), y**3]}, [x, y], [p], "slow")
     F, P = _inputs(2, 1, 9)
     ref = fc(F, P, fc.new_buffer(9)).copy()
     np.testing.assert_allclose(ref[[0, 2]], [F[0] * P[0], F[1]**3], rtol=RTOL)
@@ -145,17 +147,17 @@ def test_cache_is_reused(tmp_path, monkeypatch):
     monkeypatch.setenv("NTGPY_CACHE_DIR", str(tmp_path))
     outputs = {"out": [x**2 * sympy.sin(y)]}
     try:
-        f1 = _cgen.generate_c(outputs, [x, y], [], "cached")
-    except _cgen.CompilerUnavailable as exc:
+        f1 = cgen.generate_c(outputs, [x, y], [], "cached")
+    except codegen.CompilerUnavailable as exc:
         pytest.skip(f"no working C compiler: {exc}")
     assert f1.__compiled__ and os.path.dirname(f1.__library__) == str(tmp_path / "cgen")
     mtime = os.stat(f1.__library__).st_mtime_ns
-    f2 = _cgen.generate_c(outputs, [x, y], [], "cached")
+    f2 = cgen.generate_c(outputs, [x, y], [], "cached")
     assert not f2.__compiled__ and f2.__library__ == f1.__library__
     assert os.stat(f2.__library__).st_mtime_ns == mtime
     # Other flags are another library; no temporary files are left behind.
     monkeypatch.setenv("NTGPY_CFLAGS", "-O1")
-    f3 = _cgen.generate_c(outputs, [x, y], [], "cached")
+    f3 = cgen.generate_c(outputs, [x, y], [], "cached")
     assert f3.__compiled__ and f3.__library__ != f1.__library__
     assert not [f for f in os.listdir(tmp_path / "cgen") if ".tmp." in f]
 
@@ -164,7 +166,7 @@ def test_concurrent_builds_of_one_source(tmp_path, monkeypatch, cache_dir):
     monkeypatch.setenv("NTGPY_CACHE_DIR", str(tmp_path))
     outputs = {"out": [sympy.exp(x) * y, x / y]}
     with concurrent.futures.ThreadPoolExecutor(4) as pool:
-        fns = list(pool.map(lambda _: _cgen.generate_c(outputs, [x, y], [], "race"), range(4)))
+        fns = list(pool.map(lambda _: cgen.generate_c(outputs, [x, y], [], "race"), range(4)))
     F, P = _inputs(2, 0, 11)
     results = [f(F, P, f.new_buffer(11)) for f in fns]
     for r in results[1:]:
@@ -220,31 +222,31 @@ def test_numpy_path_without_cache_or_compiler(tmp_path, monkeypatch):
     m = PointwiseMap([x**2 * y], [x, y])
     assert m._value.__source__.startswith("def value(")
     np.testing.assert_array_equal(m.jacobian(F), [[6.0, 16.0], [1.0, 4.0]])
-    with pytest.raises(_cgen.CompilerUnavailable):
+    with pytest.raises(codegen.CompilerUnavailable):
         PointwiseMap([x**2 * y], [x, y], codegen="c")
-    assert not _cgen.c_available()
+    assert not codegen.c_available()
 
 
 def test_broken_compiler_is_unavailable(tmp_path, monkeypatch, cache_dir):
     """A compiler that cannot build anything (here: a bad flag) raises CompilerUnavailable."""
     monkeypatch.setenv("NTGPY_CACHE_DIR", str(tmp_path))
     monkeypatch.setenv("NTGPY_CFLAGS", "-fno-such-flag-for-ntgpy")
-    with pytest.raises(_cgen.CompilerUnavailable, match="does not work"):
-        _cgen.generate_c({"out": [x * y]}, [x, y], [], "broken")
+    with pytest.raises(codegen.CompilerUnavailable, match="does not work"):
+        cgen.generate_c({"out": [x * y]}, [x, y], [], "broken")
     m = PointwiseMap([x * y], [x, y], codegen="auto")
     assert m._value.__source__.startswith("def value(")
 
 
 def test_unsupported_and_bad_input(cache_dir):
-    with pytest.raises(_cgen.UnsupportedExpression):
-        _cgen.generate_c({"out": [sympy.besselj(0, x)]}, [x], [], "bessel")
+    with pytest.raises(codegen.UnsupportedExpression):
+        cgen.generate_c({"out": [sympy.besselj(0, x)]}, [x], [], "bessel")
     with pytest.raises(ValueError, match="neither variables nor params"):
-        _cgen.generate_c({"out": [x * y]}, [x], [], "unknown")
+        cgen.generate_c({"out": [x * y]}, [x], [], "unknown")
     with pytest.raises(ValueError, match="identifiers"):
-        _cgen.generate_c({"F": [x]}, [x], [], "badname")
+        cgen.generate_c({"F": [x]}, [x], [], "badname")
 
 
 def test_math_macros_cover_printer():
     from sympy.printing.c import get_math_macros
 
-    assert set(get_math_macros().values()) <= set(_cgen._MATH_MACROS)
+    assert set(get_math_macros().values()) <= set(cgen.MATH_MACROS)

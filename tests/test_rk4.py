@@ -1,4 +1,4 @@
-"""Tests of the compiled RK4 loop of eq. (6) (ntgpy._rk4) against an RK4 written here.
+"""Tests of the compiled RK4 loop of eq. (6) (ntgpy.codegen.rk4) against an RK4 written here.
 
 Tolerance: 1e-13 relative to max |Z| (``RTOL``). The C back end, the numpy back end and the
 reference loop below perform the RK4 combination in the same order; they differ only in how
@@ -17,8 +17,8 @@ import pytest
 import scipy.linalg
 import sympy
 
-from ntgpy import _cgen
-from ntgpy._rk4 import RK4, compile_rk4
+from ntgpy import codegen
+from ntgpy.codegen import RK4, compile_rk4
 from ntgpy.models import walking_robot as wr
 from ntgpy.models.walking_robot_ocp import _AgentDynamics
 
@@ -43,7 +43,7 @@ def no_c(cache_dir):
     x = sympy.Symbol("x")
     try:
         compile_rk4([-x], [x], [], [], np.zeros((0, 1)), codegen="c")
-    except _cgen.CompilerUnavailable as exc:
+    except codegen.CompilerUnavailable as exc:
         return str(exc)
     return ""
 
@@ -306,7 +306,7 @@ def test_auto_falls_back_without_compiler(monkeypatch, tmp_path):
     x, u = sympy.symbols("x u")
     rk = compile_rk4([-x + u], [x], [], [u], [[0.5]], codegen="auto")
     assert rk.backend == "numpy"
-    with pytest.raises(_cgen.CompilerUnavailable):
+    with pytest.raises(codegen.CompilerUnavailable):
         compile_rk4([-x + u], [x], [], [u], [[0.5]], codegen="c")
     tg = np.linspace(0, 1, 11)
     Z = rk([1.0], tg, np.zeros((0, 11)), np.zeros((0, 10)), np.zeros((1, 11)),
@@ -322,12 +322,12 @@ def test_unsupported_expression_falls_back(monkeypatch, no_c, cache_dir):
         pytest.skip(f"no working C compiler: {no_c}")
 
     def unsupported(*args, **kwargs):
-        raise _cgen.UnsupportedExpression("rk4: no C translation: (simulated)")
+        raise codegen.UnsupportedExpression("rk4: no C translation: (simulated)")
 
-    monkeypatch.setattr(_cgen, "c_assignments", unsupported)
+    monkeypatch.setattr(codegen.c, "c_assignments", unsupported)
     x = sympy.Symbol("x")
     assert compile_rk4([-x], [x], [], [], np.zeros((0, 1)), codegen="auto").backend == "numpy"
-    with pytest.raises(_cgen.UnsupportedExpression):
+    with pytest.raises(codegen.UnsupportedExpression):
         compile_rk4([-x], [x], [], [], np.zeros((0, 1)), codegen="c")
 
 

@@ -1,6 +1,6 @@
 """Compiled C back end for the pointwise routines of :class:`ntgpy.flat.PointwiseMap`.
 
-:func:`generate_c` has the contract of :func:`ntgpy.flat._generate` (the numpy generator): given
+:func:`generate_c` has the contract of :func:`ntgpy.codegen.numpy_gen.generate_numpy`: given
 SymPy expressions for the rows of one or more output arrays, it returns a callable
 ``fn(F, P, *outs)`` that fills the non-constant rows of ``outs`` (``fn.new_buffer(T)`` makes
 output arrays with the constant rows filled in). Instead of one numpy operation per node of the
@@ -17,17 +17,9 @@ Generated C
     other exponents, ...).
 
 Compilation
-    ``$CC`` (split like a shell command line, so ``"ccache gcc"`` works), else the compiler
-    Python was built with (``sysconfig``), ``cc``, ``gcc`` or ``clang``, whichever is found
-    first; flags ``-O2 -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
-    -ffp-contract=off`` (no reassociation and no fused multiply-adds, so results match numpy to
-    a few ulp; ``-fno-math-errno`` only stops libm from setting ``errno``, which lets ``sqrt``
-    compile to one instruction) plus ``$NTGPY_CFLAGS``. Libraries are cached in
-    ``$NTGPY_CACHE_DIR/cgen`` (default ``~/.cache/ntgpy/cgen``) under a name keyed by a hash of
-    the source, the compiler command, the flags and the platform, so rebuilding an identical map
-    (unpickling in a worker process, a second run) only loads the library. Each build writes to
-    unique temporary names and publishes with :func:`os.replace`, so processes compiling the same
-    source at once do not collide. The directory may be deleted at any time.
+    By :mod:`ntgpy.codegen.cache` (compiler discovery, flags, the disk cache keyed by the source,
+    compiler, flags and platform, atomic publication), so rebuilding an identical routine
+    (unpickling in a worker process, a second run) only loads the library.
 
 Calling
     The returned callable passes the arrays themselves to a small C entry point that reads
@@ -51,206 +43,20 @@ Errors
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import keyword
-import os
-import platform
 import re
-import secrets
-import shlex
-import shutil
-import subprocess
 import sys
-import sysconfig
 
 import numpy as np
 import sympy
 from sympy.printing.c import C99CodePrinter
 
-__all__ = ["C_HEADER", "CodegenError", "CompilerUnavailable", "UnsupportedExpression",
-           "array_access_c", "c_assignments", "c_available", "compile_library",
-           "compiler_command", "generate_c", "new_buffer_factory"]
+from .cache import CodegenError, CompilerUnavailable, UnsupportedExpression, compile_library
+from .numpy_gen import constant_rows, new_buffer_factory
 
-# Bump when the generated code, its interface or the build changes: it is part of the cache key.
-_GENERATOR_VERSION = "1"
-_BASE_CFLAGS = ("-O2", "-std=c99", "-fPIC", "-shared",
-                # -fno-fast-math re-enables errno handling, so -fno-math-errno must follow it.
-                "-fno-fast-math", "-fno-math-errno", "-ffp-contract=off")
+__all__ = ["C_HEADER", "MATH_MACROS", "array_access_c", "c_assignments", "generate_c"]
+
 _MAX_INLINE_POWER = 64
-
-
-class CompilerUnavailable(RuntimeError):
-    """The C back end cannot build here: no working C compiler, or no writable cache directory."""
-
-
-class UnsupportedExpression(ValueError):
-    """An expression has no C translation (SymPy's C99 printer does not support it)."""
-
-
-class CodegenError(RuntimeError):
-    """A working C compiler rejected the generated source (a bug in this module)."""
-
-
-# -- compiler and cache -------------------------------------------------------------------------
-def compiler_command():
-    """The C compiler command line, as a list of strings.
-
-    ``$CC`` if set (split like a shell command), else the first of the compiler Python was built
-    with, ``cc``, ``gcc`` and ``clang`` that is on ``PATH``.
-
-    Raises
-    ------
-    CompilerUnavailable
-        If ``$CC`` names a program that is not found, or no candidate is found.
-    """
-    env = os.environ.get("CC", "").strip()
-    if env:
-        cmd = shlex.split(env)
-        if shutil.which(cmd[0]) is None:
-            raise CompilerUnavailable(f"CC={env!r}: {cmd[0]!r} not found")
-        return cmd
-    candidates = []
-    sys_cc = sysconfig.get_config_var("CC")
-    if sys_cc:
-        candidates.append(shlex.split(sys_cc)[0])
-    candidates += ["cc", "gcc", "clang"]
-    for c in candidates:
-        if shutil.which(c) is not None:
-            return [c]
-    raise CompilerUnavailable(f"no C compiler found (tried $CC, {', '.join(candidates)})")
-
-
-def _cflags():
-    return list(_BASE_CFLAGS) + shlex.split(os.environ.get("NTGPY_CFLAGS", ""))
-
-
-def _cache_dir():
-    root = os.environ.get("NTGPY_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache",
-                                                             "ntgpy")
-    path = os.path.join(root, "cgen")
-    try:
-        os.makedirs(path, exist_ok=True)
-    except OSError as exc:
-        raise CompilerUnavailable(
-            f"cannot create the C cache directory {path!r} ({exc}); set NTGPY_CACHE_DIR to a "
-            f"writable directory") from exc
-    if not os.access(path, os.W_OK | os.X_OK):
-        raise CompilerUnavailable(
-            f"the C cache directory {path!r} is not writable; set NTGPY_CACHE_DIR")
-    return path
-
-
-def c_available():
-    """Whether a C compiler is on ``PATH`` and the cache directory is writable (cheap check).
-
-    A compiler that is found but does not work (say, no C library headers) is only detected
-    when :func:`generate_c` runs it, which then raises :class:`CompilerUnavailable`.
-    """
-    try:
-        compiler_command()
-        _cache_dir()
-    except CompilerUnavailable:
-        return False
-    return True
-
-
-def _run(cmd):
-    try:
-        return subprocess.run(cmd, capture_output=True, text=True, check=False)
-    except OSError as exc:  # not found, not executable
-        raise CompilerUnavailable(f"cannot run the C compiler {cmd[0]!r}: {exc}") from exc
-
-
-def _remove(*paths):
-    for p in paths:
-        try:
-            os.remove(p)
-        except FileNotFoundError:
-            pass
-
-
-def _compile_library(source, stem):
-    """Path of the shared library built from ``source``, and whether it was compiled now.
-
-    The library lives in the cache directory under ``<stem>-<hash>.so``; the hash covers the
-    source, the compiler command, the flags and the platform. Compiled to unique temporary
-    names and published with ``os.replace``, so concurrent builds of one source are safe.
-    """
-    cmd, flags = compiler_command(), _cflags()
-    key = "\0".join([_GENERATOR_VERSION, sys.platform, platform.machine(), shlex.join(cmd),
-                     shlex.join(flags), source])
-    digest = hashlib.sha256(key.encode()).hexdigest()[:32]
-    directory = _cache_dir()
-    base = os.path.join(directory, f"{stem}-{digest}")
-    lib = base + ".so"
-    if os.path.isfile(lib):
-        return lib, False
-    token = f"{os.getpid()}-{secrets.token_hex(6)}"
-    tmp_c, tmp_lib = f"{base}.{token}.tmp.c", f"{base}.{token}.tmp.so"
-    try:
-        with open(tmp_c, "w") as fh:
-            fh.write(source)
-        res = _run(cmd + flags + ["-o", tmp_lib, tmp_c, "-lm"])
-        if res.returncode != 0:
-            _check_compiler_works(cmd, flags, directory)
-            failed = base + ".failed.c"
-            os.replace(tmp_c, failed)
-            raise CodegenError(
-                f"the C compiler rejected the generated source (kept in {failed}):\n"
-                f"{shlex.join(res.args)}\n{res.stderr[-4000:]}")
-        os.replace(tmp_c, base + ".c")  # kept for reading; the library is what counts
-        os.replace(tmp_lib, lib)
-    except OSError as exc:
-        raise CompilerUnavailable(f"cannot write to the C cache directory {directory!r}: "
-                                  f"{exc}") from exc
-    finally:
-        _remove(tmp_c, tmp_lib)
-    return lib, True
-
-
-def compile_library(source, stem):
-    """Build (or find in the cache) the shared library of a C ``source``; for other generators.
-
-    The build of :func:`generate_c`: compiler, flags, cache directory and atomic publication
-    as described in the module docstring, the library named ``<stem>-<hash>.so``.
-
-    Parameters
-    ----------
-    source : str
-        Complete C source (include :data:`C_HEADER` for ``<math.h>`` and the ``M_*`` constants).
-    stem : str
-        File-name prefix in the cache (C identifier characters).
-
-    Returns
-    -------
-    path : str
-        The shared library, to load with :class:`ctypes.CDLL`.
-    compiled : bool
-        Whether this call ran the compiler (False: found in the cache).
-
-    Raises
-    ------
-    CompilerUnavailable, CodegenError
-        As :func:`generate_c`.
-    """
-    return _compile_library(source, stem)
-
-
-def _check_compiler_works(cmd, flags, directory):
-    """Raise CompilerUnavailable if the compiler cannot build a trivial libm-using library."""
-    token = f"{os.getpid()}-{secrets.token_hex(6)}"
-    src = os.path.join(directory, f"probe.{token}.tmp.c")
-    out = os.path.join(directory, f"probe.{token}.tmp.so")
-    try:
-        with open(src, "w") as fh:
-            fh.write("#include <math.h>\ndouble ntgpy_probe(double x) { return sin(x); }\n")
-        res = _run(cmd + flags + ["-o", out, src, "-lm"])
-    finally:
-        _remove(src, out)
-    if res.returncode != 0:
-        raise CompilerUnavailable(f"the C compiler {shlex.join(cmd)!r} does not work:\n"
-                                  f"{res.stderr[-2000:]}")
-
 
 # -- numpy array struct --------------------------------------------------------------------------
 def _array_layout():
@@ -311,7 +117,7 @@ def _struct_access_c(layout):
     """C macros reading numpy arrays passed as ``PyObject *`` (see ``_array_layout``)."""
     h, w = layout["head"], layout["word"]
     return f"""
-/* numpy array struct, layout verified at generation time (ntgpy._cgen._array_layout) */
+/* numpy array struct, layout verified at generation time (ntgpy.codegen.c) */
 #define NTG_TYPE(o) (*(const void *const *)((o) + {h - w}))
 #define NTG_DATA(o) (*(char *const *)((o) + {h}))
 #define NTG_ND(o) (*(const int *)((o) + {h + w}))
@@ -440,7 +246,7 @@ class _Printer(C99CodePrinter):
 
 # The constants SymPy's C printer writes by name (``get_math_macros``), with glibc's values:
 # C99 (``-std=c99``) does not define them.
-_MATH_MACROS = {
+MATH_MACROS = {
     "M_E": "2.7182818284590452354", "M_LOG2E": "1.4426950408889634074",
     "M_LOG10E": "0.43429448190325182765", "M_LN2": "0.69314718055994530942",
     "M_LN10": "2.30258509299404568402", "M_PI": "3.14159265358979323846",
@@ -449,7 +255,7 @@ _MATH_MACROS = {
     "M_2_SQRTPI": "1.12837916709551257390", "M_SQRT2": "1.41421356237309504880",
     "M_SQRT1_2": "0.70710678118654752440",
 }
-_MACROS_C = "\n".join(f"#ifndef {k}\n#define {k} {v}\n#endif" for k, v in _MATH_MACROS.items())
+_MACROS_C = "\n".join(f"#ifndef {k}\n#define {k} {v}\n#endif" for k, v in MATH_MACROS.items())
 #: Includes and math constants every generated source starts with (after its comment line).
 C_HEADER = "\n".join(["#include <math.h>", "#include <stdint.h>", _MACROS_C])
 
@@ -509,7 +315,7 @@ def c_assignments(exprs, targets, rename, name, indent="    "):
 def generate_c(outputs, variables, params, name):
     """Compile a C function ``fn(F, P, *outs)`` storing expressions into the rows of ``outs``.
 
-    Same contract as :func:`ntgpy.flat._generate` (the numpy generator).
+    Same contract as :func:`ntgpy.codegen.numpy_gen.generate_numpy`.
 
     Parameters
     ----------
@@ -567,13 +373,12 @@ def generate_c(outputs, variables, params, name):
     if cname[0].isdigit():
         cname = "_" + cname
     sizes = [len(outputs[k]) for k in argnames]
-    const = [[(i, float(e)) for i, e in enumerate(outputs[k]) if not e.free_symbols]
-             for k in argnames]
+    const = constant_rows(outputs)
     written = [np.array([i for i, e in enumerate(outputs[k]) if e.free_symbols], dtype=np.intp)
                for k in argnames]
     layout = _array_layout()
     source = _source(outputs, variables, params, cname, layout)
-    path, compiled = _compile_library(source, cname)
+    path, compiled = compile_library(source, cname)
     lib = ctypes.CDLL(path)
     cfun = lib[f"ntgpy_{cname}"]
     cfun.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * (2 + len(argnames))
@@ -594,7 +399,7 @@ def generate_c(outputs, variables, params, name):
     else:
         wrapper = (f"def {cname}(F, P, {args}, _slow=_slow):\n"
                    f"    return _slow(F, P, {args})\n")
-    exec(compile(wrapper, f"<ntgpy._cgen wrapper {name}>", "exec"), namespace)  # noqa: S102
+    exec(compile(wrapper, f"<ntgpy.codegen wrapper {name}>", "exec"), namespace)  # noqa: S102
     fn = namespace[cname]
     fn._lib = lib  # keep the library loaded as long as the function lives
     fn.__source__ = source
@@ -602,35 +407,6 @@ def generate_c(outputs, variables, params, name):
     fn.__compiled__ = compiled
     fn.new_buffer = new_buffer_factory(sizes, const)
     return fn
-
-
-def new_buffer_factory(sizes, const):
-    """The ``new_buffer(T)`` of a generated routine (both back ends).
-
-    Parameters
-    ----------
-    sizes : sequence of int
-        Rows of each output array.
-    const : sequence of sequence of (int, float)
-        For each output, its constant rows and their values.
-
-    Returns
-    -------
-    callable
-        ``new_buffer(T)``: the output arrays (one array, or a tuple for several outputs) of
-        shape ``(n, T)`` with the constant rows filled in.
-    """
-
-    def new_buffer(T, sizes=tuple(sizes), const=tuple(const)):
-        bufs = []
-        for n, cs in zip(sizes, const):
-            b = np.empty((n, T))
-            for i, c in cs:
-                b[i] = c
-            bufs.append(b)
-        return bufs[0] if len(bufs) == 1 else tuple(bufs)
-
-    return new_buffer
 
 
 def _source(outputs, variables, params, cname, layout):
@@ -649,14 +425,14 @@ def _source(outputs, variables, params, cname, layout):
         rename[p] = sympy.Symbol(f"p{i}")
         if p in used:
             loads.append(f"        const double p{i} = P[{_row(i)}t];")
-    # Same common-subexpression pass as the numpy generator (ntgpy.flat._generate), so both
+    # Same common-subexpression pass as the numpy generator (numpy_gen.generate_numpy), so both
     # evaluate the same expression trees.
     body, helpers = c_assignments([e for _, _, e in varying],
                                   [f"out{j}[{_row(i)}t]" for j, i, _ in varying], rename, cname,
                                   indent="        ")
     outs = ", ".join(f"double *out{j}" for j in range(len(argnames)))
     sig = f"void ntgpy_{cname}(long T, const double *F, const double *P, {outs})"
-    parts = [f"/* ntgpy._cgen v{_GENERATOR_VERSION}: {cname} */",
+    parts = [f"/* ntgpy.codegen: {cname} */",
              C_HEADER, *helpers, "",
              f"{sig};", f"{sig}", "{", "    long t;", "    for (t = 0; t < T; ++t) {",
              *loads, *body, "    }", "}"]

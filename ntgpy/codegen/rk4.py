@@ -26,16 +26,17 @@ Algorithm (the numpy loop of ``feasible_trajectory``, operation for operation)
     a few ulp per evaluation; the numpy matrix product may use FMA inside BLAS.
 
 Back ends
-    ``codegen`` as in :class:`ntgpy.flat.PointwiseMap`: ``"c"`` (C via :mod:`ntgpy._cgen`:
+    ``codegen`` as in :mod:`ntgpy.codegen.backend`: ``"c"`` (C via :mod:`ntgpy.codegen.c`:
     its printer, compiler discovery, flags, disk cache and atomic builds), ``"numpy"`` (the
     same loop in Python, calling a numpy function generated from the expressions by
-    :func:`ntgpy.flat._generate`), ``"auto"`` (C when a compiler works and every expression
-    has a C translation, else numpy, silently), None (default: ``$NTGPY_CODEGEN``, default
-    ``"auto"``, read at construction and again on unpickling).
+    :func:`ntgpy.codegen.numpy_gen.generate_numpy`), ``"auto"`` (C when a compiler works and
+    every expression has a C translation, else numpy with a warning on ``ntgpy.codegen``), None
+    (default: ``$NTGPY_CODEGEN``, default ``"auto"``, read at construction and again on
+    unpickling).
 
 Calling
     C-contiguous float64 arrays (``head_m`` bool) of the right shapes go straight to a C entry
-    point that checks them (a few ns, see :func:`ntgpy._cgen.array_access_c`) and integrates
+    point that checks them (a few ns, see :func:`ntgpy.codegen.c.array_access_c`) and integrates
     with the GIL released; anything else is converted first (lists, other dtypes, strided
     views) or rejected with ``ValueError`` naming the argument.
 
@@ -46,19 +47,19 @@ cache hit for C), so an integrator can be sent to worker processes.
 from __future__ import annotations
 
 import ctypes
-import os
 
 import numpy as np
 import sympy
 
-from ntgpy import _cgen
-from ntgpy.flat import _generate
+from . import c as _cc
+from .backend import resolve_codegen, warn_fallback
+from .cache import CompilerUnavailable, UnsupportedExpression, c_available, compile_library
+from .numpy_gen import generate_numpy
 
 __all__ = ["RK4", "compile_rk4"]
 
 # Bump when the generated C or its interface changes (it is in the source, hence the cache key).
 _RK4_VERSION = "1"
-_CODEGENS = ("auto", "c", "numpy")
 
 
 def compile_rk4(dyn_exprs, z_syms, zo_syms, u_syms, K, codegen=None):
@@ -88,9 +89,9 @@ def compile_rk4(dyn_exprs, z_syms, zo_syms, u_syms, K, codegen=None):
     ------
     ValueError, TypeError
         Bad symbols, expressions reading other symbols, or ``K`` of the wrong shape.
-    ntgpy._cgen.CompilerUnavailable
+    ntgpy.codegen.CompilerUnavailable
         ``codegen="c"`` without a working C compiler.
-    ntgpy._cgen.UnsupportedExpression
+    ntgpy.codegen.UnsupportedExpression
         ``codegen="c"`` and an expression with no C translation.
 
     Examples
@@ -119,14 +120,6 @@ def _symbols(seq, name):
     return syms
 
 
-def _resolve_codegen(codegen):
-    if codegen is None:
-        codegen = os.environ.get("NTGPY_CODEGEN", "").strip().lower() or "auto"
-        if codegen not in _CODEGENS:
-            raise ValueError(f"NTGPY_CODEGEN must be one of {_CODEGENS}, got {codegen!r}")
-    return codegen
-
-
 class RK4:
     """Compiled (or numpy) RK4 loop of eq. (6); built by :func:`compile_rk4`.
 
@@ -149,8 +142,7 @@ class RK4:
     """
 
     def __init__(self, dyn_exprs, z_syms, zo_syms, u_syms, K, codegen=None):
-        if codegen not in (None, *_CODEGENS):
-            raise ValueError(f"codegen must be None or one of {_CODEGENS}, got {codegen!r}")
+        resolve_codegen(codegen)  # checks the value
         self.z_syms = _symbols(z_syms, "z_syms")
         self.zo_syms = _symbols(zo_syms, "zo_syms")
         self.u_syms = _symbols(u_syms, "u_syms")
@@ -208,30 +200,32 @@ class RK4:
         self._fast = None
         self.__library__ = None
         self.__compiled__ = False
-        mode = _resolve_codegen(self.codegen)
+        mode = resolve_codegen(self.codegen)
         if mode != "numpy":
-            use_c = mode == "c" or _cgen.c_available()
-            if use_c:
+            if mode == "c" or c_available():
                 try:
                     self._build_c()
                     self.backend = "c"
                     return
-                except (_cgen.CompilerUnavailable, _cgen.UnsupportedExpression):
+                except (CompilerUnavailable, UnsupportedExpression) as exc:
                     if mode == "c":
                         raise
+                    warn_fallback(str(exc))
+            else:
+                warn_fallback("no C compiler found")
         self._build_numpy()
         self.backend = "numpy"
 
     def _build_numpy(self):
-        fn = _generate({"out": self.exprs}, self.z_syms, self.zo_syms + self.u_syms, "rk4_rhs")
+        fn = generate_numpy({"out": self.exprs}, self.z_syms, self.zo_syms + self.u_syms, "rk4_rhs")
         self._rhs = fn
         self._rhs_base = np.ascontiguousarray(fn.new_buffer(1)[:, 0])
         self.__source__ = fn.__source__
 
     def _build_c(self):
-        access = _cgen.array_access_c()
+        access = _cc.array_access_c()
         source = _c_source(self.exprs, self.z_syms, self.zo_syms, self.u_syms, access)
-        path, compiled = _cgen.compile_library(source, "rk4")
+        path, compiled = compile_library(source, "rk4")
         lib = ctypes.CDLL(path)
         cfun = lib["ntgpy_rk4"]
         cfun.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 9
@@ -372,7 +366,7 @@ def _c_source(exprs, z_syms, zo_syms, u_syms, access):
             rename[s] = sympy.Symbol(f"{prefix}{i}")
             if s in used:
                 loads.append(f"    const double {prefix}{i} = {arr}[{i}];")
-    body, helpers = _cgen.c_assignments(exprs, [f"out[{i}]" for i in range(n)], rename, "rk4")
+    body, helpers = _cc.c_assignments(exprs, [f"out[{i}]" for i in range(n)], rename, "rk4")
 
     def forcing(src, rows, col):
         return [f"        for (r = 0; r < {no}; ++r) zo[r] = {src}[r*{rows} + {col}];"] if no \
@@ -386,8 +380,8 @@ def _c_source(exprs, z_syms, zo_syms, u_syms, access):
 
     stage = "        for (i = 0; i < NS; ++i) y[i] = z[i] + {c} * {k}[i];"
     parts = [
-        f"/* ntgpy._rk4 v{_RK4_VERSION}: RK4 loop of eq. (6), n={n}, n_o={no}, m={m} */",
-        _cgen.C_HEADER, *helpers, "",
+        f"/* ntgpy.codegen.rk4 v{_RK4_VERSION}: RK4 loop of eq. (6), n={n}, n_o={no}, m={m} */",
+        _cc.C_HEADER, *helpers, "",
         f"#define NS {n}", f"#define NO {no}", f"#define NU {m}", "",
         "/* the dynamics: out = f(z, zo, u) */",
         "static inline void ntg_f(const double *z, const double *zo, const double *u, "
