@@ -28,7 +28,7 @@ numbers at evaluation time, so changing them never rebuilds anything.
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import sympy
@@ -36,11 +36,23 @@ import sympy
 from .codegen import routine_generator
 from .codegen.backend import resolve_codegen
 
-__all__ = ["FlatSystem", "PointwiseMap", "flag_symbols"]
+__all__ = ["FlatSystem", "PointwiseMap", "as_expressions", "flag_symbols", "parameter_symbols"]
 
 
-def _as_expr_list(name, value):
-    """Normalise a user function's return value to a list of SymPy expressions."""
+def as_expressions(name, value):
+    """A list of SymPy expressions from a map's value (an expression, a sequence, a matrix).
+
+    Parameters
+    ----------
+    name : str
+        What ``value`` is, for the error message (``"states"``, ``"constraint 'u'"``).
+    value : sympy.Expr, number, sequence, sympy.Matrix or numpy array
+
+    Raises
+    ------
+    TypeError
+        An entry that SymPy cannot convert to an expression.
+    """
     if isinstance(value, (sympy.Basic, numbers.Number)):
         value = [value]
     elif isinstance(value, sympy.MatrixBase):
@@ -88,6 +100,17 @@ def flag_symbols(nderivs, prefix="y"):
     """
     return [tuple(sympy.Symbol(f"{prefix}{j}_{d}", real=True) for d in range(r + 1))
             for j, r in enumerate(nderivs)]
+
+
+def parameter_symbols(nparams, prefix="p"):
+    """SymPy symbols ``p0, p1, ...`` of the parameters of a :class:`FlatSystem` (real).
+
+    Examples
+    --------
+    >>> parameter_symbols(2)
+    (p0, p1)
+    """
+    return tuple(sympy.Symbol(f"{prefix}{k}", real=True) for k in range(nparams))
 
 
 class PointwiseMap:
@@ -174,6 +197,12 @@ class PointwiseMap:
         self._compile()
 
     @property
+    def backend(self):
+        """The back end in use: ``"c"`` or ``"numpy"``."""
+        fns = (self._value, self._jac, self._hess, self._derivs)
+        return "c" if all(fn.backend == "c" for fn in fns) else "numpy"
+
+    @property
     def nfun(self):
         return len(self.exprs)
 
@@ -242,11 +271,14 @@ class FlatSystem:
 
     Parameters
     ----------
-    states, inputs : callable
-        ``states(flag, params)`` and ``inputs(flag, params)``, each returning a sequence of
-        expressions. ``flag[j][d]`` is the ``d``-th derivative of flat output ``j`` (a SymPy
-        symbol) and ``params`` a tuple of parameter symbols. They are called once, at
-        construction.
+    states, inputs : callable or sequence of sympy.Expr
+        Either ``states(flag, params)`` and ``inputs(flag, params)``, each returning a sequence
+        of expressions, where ``flag[j][d]`` is the ``d``-th derivative of flat output ``j`` (a
+        SymPy symbol, :func:`flag_symbols`) and ``params`` the tuple of parameter symbols
+        (:func:`parameter_symbols`); they are called once, at construction. Or the expressions
+        themselves, in those symbols. After construction both hold tuples of expressions, so
+        ``dataclasses.replace(system, nparams=system.nparams + 2)`` gives the same maps with
+        two more (unread) parameters.
     nderivs : int or sequence of int
         Highest derivative of each flat output that the maps read (2 for a second-order
         mechanical system). One int applies to every output.
@@ -256,14 +288,21 @@ class FlatSystem:
         Number of external parameter trajectories the maps read (default 0).
     name : str
     state_names, input_names, output_names, param_names : sequence of str, optional
+        Default ``x[k]``, ``u[k]``, ``y[k]``, ``p[k]``; default names follow a changed count
+        under :func:`dataclasses.replace`, given names must then be given again.
+    codegen : {None, "auto", "c", "numpy"}
+        Back end of the maps' routines (:func:`ntgpy.codegen.routine_generator`).
 
     Attributes
     ----------
-    flag : list of tuple of sympy.Symbol
-    param_symbols : tuple of sympy.Symbol
-    state_exprs, input_exprs : tuple of sympy.Expr
-    nstates, ninputs, noutputs, nparams : int
+    flag : tuple of tuple of sympy.Symbol
+    param_symbols, flag_variables : tuple of sympy.Symbol
+    maps : PointwiseMap
+        The states followed by the inputs, with exact derivatives in the flag.
+    nstates, ninputs, noutputs, nparams, nflag : int
     nderivs : tuple of int
+    backend : {"c", "numpy"}
+        The back end of ``maps`` in use.
 
     Examples
     --------
@@ -278,6 +317,9 @@ class FlatSystem:
     >>> F = np.array([[1.0], [0.0], [2.0]])     # θ = 1, θ̇ = 0, θ̈ = 2
     >>> vdp.inputs_from_flag(F)
     array([[3.]])
+    >>> import dataclasses
+    >>> dataclasses.replace(vdp, nparams=2).nparams
+    2
     """
 
     states: object
@@ -290,89 +332,113 @@ class FlatSystem:
     input_names: tuple | None = None
     output_names: tuple | None = None
     param_names: tuple | None = None
+    codegen: str | None = None
+    flag: tuple = field(init=False, repr=False)
+    param_symbols: tuple = field(init=False, repr=False)
+    flag_variables: tuple = field(init=False, repr=False)
+    maps: PointwiseMap = field(init=False, repr=False)
 
     def __post_init__(self):
         set_ = object.__setattr__
-        if isinstance(self.nderivs, numbers.Integral) and not isinstance(self.nderivs, bool):
-            nout = 1 if self.noutputs is None else self.noutputs
-            if isinstance(nout, bool) or not isinstance(nout, numbers.Integral) or nout < 1:
-                raise ValueError(f"noutputs must be a positive integer, got {self.noutputs!r}")
-            nderivs = (int(self.nderivs),) * int(nout)
-        else:
-            try:
-                nderivs = tuple(self.nderivs)
-            except TypeError:
-                raise TypeError(
-                    f"nderivs must be an int or a sequence of ints, got {self.nderivs!r}") from None
-            if not nderivs or not all(isinstance(r, numbers.Integral) and not isinstance(r, bool)
-                                      for r in nderivs):
-                raise TypeError(f"nderivs must be an int or a sequence of ints, got {self.nderivs!r}")
-            nderivs = tuple(int(r) for r in nderivs)
-            if self.noutputs is not None and self.noutputs != len(nderivs):
-                raise ValueError(
-                    f"noutputs={self.noutputs} does not match len(nderivs)={len(nderivs)}")
-        if any(r < 0 for r in nderivs):
-            raise ValueError(f"nderivs must be >= 0, got {nderivs}")
+        nderivs = _check_nderivs(self.nderivs, self.noutputs)
         if (isinstance(self.nparams, bool) or not isinstance(self.nparams, numbers.Integral)
                 or self.nparams < 0):
             raise ValueError(f"nparams must be a non-negative integer, got {self.nparams!r}")
-        if not callable(self.states) or not callable(self.inputs):
-            raise TypeError("states and inputs must be callables (flag, params) -> expressions")
         set_(self, "nderivs", nderivs)
         set_(self, "noutputs", len(nderivs))
-        flag = flag_symbols(nderivs)
-        params = tuple(sympy.Symbol(f"p{k}", real=True) for k in range(self.nparams))
+        set_(self, "nparams", int(self.nparams))
+        flag = tuple(flag_symbols(nderivs))
+        params = parameter_symbols(self.nparams)
         set_(self, "flag", flag)
         set_(self, "param_symbols", params)
         set_(self, "flag_variables", tuple(s for out in flag for s in out))
-        sx = tuple(_as_expr_list("states", _call_map("states", self.states, flag, params,
-                                                     nderivs, self.nparams)))
-        su = tuple(_as_expr_list("inputs", _call_map("inputs", self.inputs, flag, params,
-                                                     nderivs, self.nparams)))
-        set_(self, "state_exprs", sx)
-        set_(self, "input_exprs", su)
-        # Keep expressions only: user callables (often lambdas) do not pickle.
-        set_(self, "states", None)
-        set_(self, "inputs", None)
         known = set(self.flag_variables) | set(params)
-        for label, exprs in (("states", sx), ("inputs", su)):
+        for label in ("states", "inputs"):
+            value = getattr(self, label)
+            if callable(value):
+                value = _call_map(label, value, flag, params, nderivs, self.nparams)
+            elif isinstance(value, (str, bytes)) or not _is_expression_sequence(value):
+                raise TypeError(f"{label} must be a callable (flag, params) -> expressions or a "
+                                f"sequence of SymPy expressions, got {value!r}")
+            exprs = tuple(as_expressions(label, value))
             for e in exprs:
                 extra = e.free_symbols - known
                 if extra:
                     raise ValueError(
                         f"{label} reads symbols {sorted(map(str, extra))} that are neither flag "
                         f"entries nor parameters (nderivs={nderivs}, nparams={self.nparams})")
-        for attr, n, prefix in (("state_names", len(sx), "x"), ("input_names", len(su), "u"),
+            set_(self, label, exprs)
+        for attr, n, prefix in (("state_names", len(self.states), "x"),
+                                ("input_names", len(self.inputs), "u"),
                                 ("output_names", len(nderivs), "y"),
                                 ("param_names", self.nparams, "p")):
             names = getattr(self, attr)
-            names = tuple(f"{prefix}[{k}]" for k in range(n)) if names is None else tuple(names)
+            if names is None or _default_names(prefix, names):
+                names = _default_names(prefix, n)
+            names = tuple(names)
             if len(names) != n:
                 raise ValueError(f"{attr} must have {n} entries, got {len(names)}")
             set_(self, attr, names)
-        set_(self, "_maps", PointwiseMap(sx + su, self.flag_variables, params))
+        set_(self, "maps", PointwiseMap(self.states + self.inputs, self.flag_variables, params,
+                                        codegen=self.codegen))
 
-    nstates = property(lambda self: len(self.state_exprs))
-    ninputs = property(lambda self: len(self.input_exprs))
+    state_exprs = property(lambda self: self.states, doc="The states' expressions (``states``).")
+    input_exprs = property(lambda self: self.inputs, doc="The inputs' expressions (``inputs``).")
+    nstates = property(lambda self: len(self.states))
+    ninputs = property(lambda self: len(self.inputs))
     nflag = property(lambda self: len(self.flag_variables))
+    backend = property(lambda self: self.maps.backend)
 
     @property
     def flag_index(self):
         """Pairs ``(output, derivative)`` of each flag variable, in row order of ``F``."""
         return [(j, d) for j, r in enumerate(self.nderivs) for d in range(r + 1)]
 
-    def _eval(self, F, P):
-        return self._maps.value(F, P)
-
     def states_from_flag(self, F, P=None):
         """States at each point from the flag ``F`` (``(nflag, T)``): shape ``(nstates, T)``."""
-        return self._eval(F, P)[: self.nstates]
+        return self.maps.value(F, P)[: self.nstates]
 
     def inputs_from_flag(self, F, P=None):
         """Inputs at each point from the flag ``F`` (``(nflag, T)``): shape ``(ninputs, T)``."""
-        return self._eval(F, P)[self.nstates:]
+        return self.maps.value(F, P)[self.nstates:]
 
     def __repr__(self):
         return (f"FlatSystem(name={self.name!r}, noutputs={self.noutputs}, "
                 f"nderivs={self.nderivs}, nstates={self.nstates}, ninputs={self.ninputs}, "
                 f"nparams={self.nparams})")
+
+
+def _check_nderivs(nderivs, noutputs):
+    """``nderivs`` as a tuple of non-negative ints, one per output (``noutputs`` checked)."""
+    if isinstance(nderivs, numbers.Integral) and not isinstance(nderivs, bool):
+        nout = 1 if noutputs is None else noutputs
+        if isinstance(nout, bool) or not isinstance(nout, numbers.Integral) or nout < 1:
+            raise ValueError(f"noutputs must be a positive integer, got {noutputs!r}")
+        out = (int(nderivs),) * int(nout)
+    else:
+        try:
+            out = tuple(nderivs)
+        except TypeError:
+            raise TypeError(
+                f"nderivs must be an int or a sequence of ints, got {nderivs!r}") from None
+        if not out or not all(isinstance(r, numbers.Integral) and not isinstance(r, bool)
+                              for r in out):
+            raise TypeError(f"nderivs must be an int or a sequence of ints, got {nderivs!r}")
+        out = tuple(int(r) for r in out)
+        if noutputs is not None and noutputs != len(out):
+            raise ValueError(f"noutputs={noutputs} does not match len(nderivs)={len(out)}")
+    if any(r < 0 for r in out):
+        raise ValueError(f"nderivs must be >= 0, got {out}")
+    return out
+
+
+def _default_names(prefix, n_or_names):
+    """The default names ``prefix[k]`` for ``n`` entries; given names: whether they are those."""
+    if isinstance(n_or_names, int):
+        return tuple(f"{prefix}[{k}]" for k in range(n_or_names))
+    names = tuple(n_or_names)
+    return names == _default_names(prefix, len(names))
+
+
+def _is_expression_sequence(value):
+    return isinstance(value, (sympy.Basic, sympy.MatrixBase, np.ndarray, list, tuple))

@@ -32,7 +32,7 @@ import scipy.sparse as sp
 import sympy
 
 from .bspline import BSplineBasis
-from .flat import FlatSystem, PointwiseMap, _as_expr_list
+from .flat import FlatSystem, PointwiseMap, as_expressions
 
 __all__ = ["Constraint", "OptimalControlProblem", "NLP", "Trajectory", "trapezoid_weights",
            "quadrature_weights"]
@@ -253,7 +253,7 @@ class OptimalControlProblem:
             if has_cost:
                 if not callable(costs[L]):
                     raise TypeError(f"the {L} cost must be a callable (x, u, p) -> expression")
-                ce = _as_expr_list(f"{L} cost", costs[L](x, u, p))
+                ce = as_expressions(f"{L} cost", costs[L](x, u, p))
                 if len(ce) != 1:
                     raise ValueError(f"the {L} cost must return one expression, got {len(ce)}")
                 exprs.append(ce[0])
@@ -269,7 +269,7 @@ class OptimalControlProblem:
                 if name in names:
                     raise ValueError(f"duplicate constraint name {name!r}")
                 names.add(name)
-                ge = _as_expr_list(f"constraint {name!r}", c.fun(x, u, p))
+                ge = as_expressions(f"constraint {name!r}", c.fun(x, u, p))
                 lb = _broadcast_bounds(name, c.lb, len(ge), loc.T)
                 ub = _broadcast_bounds(name, c.ub, len(ge), loc.T)
                 _check_bounds(name, lb, ub)
@@ -484,7 +484,7 @@ class OptimalControlProblem:
         times = self.timepts if times is None else np.asarray(times, dtype=float)
         F = self.flag(coefs, times)
         P = self.params_at(params, times)
-        vals = self.system._maps.value(F, P)
+        vals = self.system.maps.value(F, P)
         ns = self.system.nstates
         rows0 = [k for k, (j, d) in enumerate(self.system.flag_index) if d == 0]
         return Trajectory(time=times, states=vals[:ns], inputs=vals[ns:], outputs=F[rows0], flag=F)

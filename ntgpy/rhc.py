@@ -117,7 +117,7 @@ class PredictedTrajectory:
         F = self.flag(t)
         tau = np.clip(t - self.t_start + self.t0, self.t0, self.t1)
         P = self.problem.params_at(self.params, tau) if self.problem.system.nparams else None
-        return self.problem.system._maps.value(F, P)
+        return self.problem.system.maps.value(F, P)
 
     def states(self, t):
         """States ``(nstates, len(t))`` at global times ``t``."""

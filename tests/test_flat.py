@@ -1,5 +1,6 @@
 """Tests of ntgpy.flat: flat systems and exact pointwise derivatives."""
 
+import dataclasses
 import pickle
 
 import numpy as np
@@ -7,6 +8,7 @@ import pytest
 import sympy
 
 from ntgpy import FlatSystem, PointwiseMap
+from ntgpy.flat import flag_symbols, parameter_symbols
 
 from conftest import vdp_system
 
@@ -61,6 +63,35 @@ def test_flat_system_maps_and_pickling():
     np.testing.assert_array_equal(sys2.inputs_from_flag(F), u)
 
 
+def test_flat_system_is_an_honest_frozen_dataclass():
+    """Expressions instead of callables, dataclasses.replace, pickling of the result."""
+    sys = vdp_system()
+    assert isinstance(sys.states, tuple) and isinstance(sys.inputs, tuple)
+    assert sys.maps.exprs == sys.states + sys.inputs
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sys.name = "other"
+    # The same maps with two more parameters (as the distributed Problem 1 needs them).
+    ext = dataclasses.replace(sys, nparams=sys.nparams + 2, name="vdp (extended)")
+    assert (ext.nparams, ext.name, ext.param_names) == (2, "vdp (extended)", ("p[0]", "p[1]"))
+    assert ext.states == sys.states and ext.inputs == sys.inputs
+    assert ext.maps.params == parameter_symbols(2)
+    F = np.array([[0.5, -1.0], [2.0, 0.0], [1.0, 3.0]])
+    np.testing.assert_array_equal(ext.inputs_from_flag(F, np.zeros((2, 2))),
+                                  sys.inputs_from_flag(F))
+    # Expressions written directly in the system's symbols give the same system.
+    (th, dth, ddth), = flag_symbols([2])
+    direct = FlatSystem(states=[th, dth], inputs=[ddth - (0.5 * (1 - th**2) * dth - th)])
+    assert direct.states == sys.states and direct.inputs == sys.inputs
+    back = pickle.loads(pickle.dumps(ext))
+    assert back.states == ext.states and back.nparams == 2 and back.maps.params == ext.maps.params
+    np.testing.assert_array_equal(back.states_from_flag(F, np.zeros((2, 2))), F[:2])
+    # A replaced field is validated again.
+    with pytest.raises(ValueError, match="nparams"):
+        dataclasses.replace(sys, nparams=-1)
+    with pytest.raises(ValueError, match="neither flag"):
+        dataclasses.replace(ext, nparams=0, inputs=[ddth + parameter_symbols(1)[0]])
+
+
 def test_parameters_enter_at_evaluation():
     sys = vdp_system(nparams=1)
     F = np.array([[1.0], [0.0], [0.0]])
@@ -71,8 +102,10 @@ def test_parameters_enter_at_evaluation():
 def test_bad_flat_systems():
     with pytest.raises(ValueError, match="neither flag"):
         FlatSystem(states=lambda y, p: [y[0][0]], inputs=lambda y, p: [sympy.Symbol("q")])
-    with pytest.raises(TypeError, match="callables"):
-        FlatSystem(states=[1], inputs=lambda y, p: [y[0][0]])
+    with pytest.raises(TypeError, match="states must be a callable"):
+        FlatSystem(states=1, inputs=lambda y, p: [y[0][0]])
+    with pytest.raises(TypeError, match="inputs must be a callable"):
+        FlatSystem(states=lambda y, p: [y[0][0]], inputs="y0_0")
     with pytest.raises(ValueError, match="nderivs"):
         FlatSystem(states=lambda y, p: [y[0][0]], inputs=lambda y, p: [y[0][0]], nderivs=-1)
     with pytest.raises(ValueError, match="noutputs"):
