@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy
 
-from .codegen import routine_generator
 from .codegen.backend import resolve_codegen
+from .codegen.pointwise import pointwise_routines
 
 __all__ = ["FlatSystem", "PointwiseMap", "as_expressions", "flag_symbols", "parameter_symbols"]
 
@@ -165,69 +165,38 @@ class PointwiseMap:
                     f"expression {k} ({e}) reads unknown symbols {sorted(map(str, extra))}; "
                     f"expected only flag variables {[str(v) for v in self.variables]} "
                     f"and parameters {[str(p) for p in self.params]}")
-        jac, hess = [], []
-        for f, e in enumerate(self.exprs):
-            deps = [v for v, s in enumerate(self.variables) if s in e.free_symbols]
-            for v in deps:
-                d = sympy.diff(e, self.variables[v])
-                if d != 0:
-                    jac.append((f, v, d))
-                    for w in deps:
-                        if w <= v:
-                            d2 = sympy.diff(d, self.variables[w])
-                            if d2 != 0:
-                                hess.append((f, v, w, d2))
-        self.jac_fun = np.array([j[0] for j in jac], dtype=np.intp)
-        self.jac_var = np.array([j[1] for j in jac], dtype=np.intp)
-        self.hess_fun = np.array([h[0] for h in hess], dtype=np.intp)
-        self.hess_var = np.array([h[1] for h in hess], dtype=np.intp)
-        self.hess_var2 = np.array([h[2] for h in hess], dtype=np.intp)
-        self._jac_exprs = tuple(j[2] for j in jac)
-        self._hess_exprs = tuple(h[3] for h in hess)
-        flagset = set(self.variables)
-        self.reads_params = np.array([bool(e.free_symbols & set(self.params)) for e in self.exprs],
-                                     dtype=bool)
-        # A function is linear in the flag when it has no second derivative; its Jacobian is
-        # then constant unless it depends on parameters.
-        hf = set(self.hess_fun.tolist())
-        self.linear = np.array([f not in hf for f in range(len(self.exprs))], dtype=bool)
-        self.constant_jacobian = np.array(
-            [not any(f == j[0] and (j[2].free_symbols & (flagset | set(self.params)))
-                     for j in jac) for f in range(len(self.exprs))], dtype=bool)
-        self._compile()
+        self._build()
+
+    def _build(self):
+        # Cached on the expressions before any symbolic work (ntgpy.codegen.pointwise): a
+        # rebuild of the same map (a second run, unpickling in a worker) only loads the entry.
+        r = pointwise_routines(self.exprs, self.variables, self.params, self.codegen)
+        self._routines = r
+        for k in ("jac_fun", "jac_var", "hess_fun", "hess_var", "hess_var2", "linear",
+                  "constant_jacobian", "reads_params", "backend"):
+            setattr(self, k, getattr(r, k))
+        self._value, self._jac, self._hess = r.value, r.jacobian, r.hessian
+        # First and second derivatives together, sharing common subexpressions: IPOPT asks
+        # for the Jacobian and the Hessian at the same point in each iteration.
+        self._derivs = r.derivatives
 
     @property
-    def backend(self):
-        """The back end in use: ``"c"`` or ``"numpy"``."""
-        fns = (self._value, self._jac, self._hess, self._derivs)
-        return "c" if all(fn.backend == "c" for fn in fns) else "numpy"
+    def cached(self):
+        """Whether the routines were loaded from the cache (no symbolic work at this build)."""
+        return self._routines.cached
 
     @property
     def nfun(self):
         return len(self.exprs)
 
-    def _compile(self):
-        je, he = self._jac_exprs, self._hess_exprs
-        gen = routine_generator(self.codegen)
-        self._value = gen({"out": self.exprs}, self.variables, self.params, "value")
-        self._jac = gen({"out": je}, self.variables, self.params, "jacobian")
-        self._hess = gen({"out": he}, self.variables, self.params, "hessian")
-        # First and second derivatives together, sharing common subexpressions: IPOPT asks
-        # for the Jacobian and the Hessian at the same point in each iteration.
-        self._derivs = gen({"jout": je, "hout": he}, self.variables, self.params,
-                           "derivatives")
-
     def __getstate__(self):
-        # Generated functions do not pickle; the expressions do. Rebuild on unpickling so that
-        # maps can be sent to worker processes (ProcessPoolExecutor, dask).
-        state = self.__dict__.copy()
-        for k in ("_value", "_jac", "_hess", "_derivs"):
-            state.pop(k)
-        return state
+        # Generated functions do not pickle; the expressions do. Rebuild on unpickling (a cache
+        # hit) so that maps can be sent to worker processes (ProcessPoolExecutor, dask).
+        return {k: self.__dict__[k] for k in ("codegen", "exprs", "variables", "params")}
 
     def __setstate__(self, state):
         self.__dict__.update(state)
-        self._compile()
+        self._build()
 
     def _check(self, F, P):
         F = np.asarray(F, dtype=float)

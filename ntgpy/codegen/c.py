@@ -260,10 +260,11 @@ _MACROS_C = "\n".join(f"#ifndef {k}\n#define {k} {v}\n#endif" for k, v in MATH_M
 C_HEADER = "\n".join(["#include <math.h>", "#include <stdint.h>", _MACROS_C])
 
 
-def c_assignments(exprs, targets, rename, name, indent="    "):
+def c_assignments(exprs, targets, rename, name, indent="    ", cse=None):
     """C statements storing SymPy expressions into C lvalues, sharing common subexpressions.
 
-    One ``sympy.cse`` pass (``optimizations="basic"``, as the numpy generator) over ``exprs``;
+    One common-subexpression pass over ``exprs`` (``cse``, default ``sympy.cse`` with
+    ``optimizations="basic"``);
     the subexpressions become ``const double c0, c1, ...`` locals, then ``target = expr;``
     for each pair, printed by the C99 printer of :func:`generate_c` (integer powers as
     multiplications).
@@ -279,6 +280,9 @@ def c_assignments(exprs, targets, rename, name, indent="    "):
     name : str
         For error messages.
     indent : str
+    cse : callable, optional
+        ``cse(exprs) -> (replacements, reduced)`` as :func:`sympy.cse`, the subexpressions
+        named ``c<digits>``.
 
     Returns
     -------
@@ -298,8 +302,11 @@ def c_assignments(exprs, targets, rename, name, indent="    "):
     printer = _Printer()
     lines = []
     if exprs:
-        reps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("c"),
-                                  optimizations="basic")
+        if cse is None:
+            reps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("c"),
+                                      optimizations="basic")
+        else:
+            reps, reduced = cse(exprs)
         try:
             for sym, e in reps:
                 lines.append(f"{indent}const double {sym} = "
@@ -369,29 +376,77 @@ def generate_c(outputs, variables, params, name):
                 raise ValueError(f"{name}: {k}[{i}] = {e} reads symbols "
                                  f"{sorted(map(str, extra))} that are neither variables nor "
                                  f"params")
-    cname = re.sub(r"\W", "_", name)
-    if cname[0].isdigit():
-        cname = "_" + cname
-    sizes = [len(outputs[k]) for k in argnames]
-    const = constant_rows(outputs)
-    written = [np.array([i for i, e in enumerate(outputs[k]) if e.free_symbols], dtype=np.intp)
-               for k in argnames]
+    cname = c_name(name)
     layout = _array_layout()
-    source = _source(outputs, variables, params, cname, layout)
+    source = library_source({cname: outputs}, variables, params, layout)
     path, compiled = compile_library(source, cname)
-    lib = ctypes.CDLL(path)
+    lib = load_library(path)
+    return load_routine(lib, path, cname, len(variables), len(params), argnames,
+                        [len(outputs[k]) for k in argnames], constant_rows(outputs),
+                        fast=layout is not None, source=source, compiled=compiled)
+
+
+def c_name(name):
+    """``name`` with every non-identifier character replaced, not starting with a digit."""
+    cname = re.sub(r"\W", "_", name)
+    return "_" + cname if cname[0].isdigit() else cname
+
+
+def load_library(path):
+    """The shared library at ``path`` (:class:`ctypes.CDLL`); a failing load is corrupt.
+
+    Raises
+    ------
+    CodegenError
+        The library does not load (for instance a truncated file).
+    """
+    try:
+        return ctypes.CDLL(path)
+    except OSError as exc:
+        raise CodegenError(f"cannot load the compiled library {path!r}: {exc}") from exc
+
+
+def load_routine(lib, path, cname, nvar, npar, argnames, sizes, const, fast, source=None,
+                 compiled=False):
+    """The callable ``fn(F, P, *outs)`` of routine ``cname`` in a loaded library.
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+        From :func:`load_library`; it holds ``ntgpy_<cname>`` (and ``ntgpy_<cname>_py`` when
+        ``fast``), written by :func:`library_source`.
+    path : str
+        The library's file.
+    nvar, npar : int
+        Rows of ``F`` and ``P``.
+    argnames, sizes, const : sequence
+        Output names, their row counts and constant rows (:func:`constant_rows`).
+    fast : bool
+        Whether the library has the array-struct entry point.
+    source : str, optional
+    compiled : bool
+        Whether the library was compiled by this build.
+
+    Returns
+    -------
+    callable
+        As :func:`generate_c`.
+    """
+    argnames = list(argnames)
+    written = [np.array(sorted(set(range(n)) - {i for i, _ in cs}), dtype=np.intp)
+               for n, cs in zip(sizes, const)]
     cfun = lib[f"ntgpy_{cname}"]
     cfun.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * (2 + len(argnames))
     cfun.restype = None
-    slow = _slow_path(cfun, len(variables), len(params), argnames, sizes, written, name)
+    slow = _slow_path(cfun, nvar, npar, argnames, sizes, written, cname)
     args = ", ".join(argnames)
     ret = args if len(argnames) == 1 else f"({args})"
     namespace = {"_slow": slow, "_nd": np.ndarray}
-    if layout is not None:
-        fast = lib[f"ntgpy_{cname}_py"]
-        fast.argtypes = [ctypes.py_object] * (3 + len(argnames))
-        fast.restype = ctypes.c_int
-        namespace["_fast"] = fast
+    if fast:
+        entry = lib[f"ntgpy_{cname}_py"]
+        entry.argtypes = [ctypes.py_object] * (3 + len(argnames))
+        entry.restype = ctypes.c_int
+        namespace["_fast"] = entry
         wrapper = (f"def {cname}(F, P, {args}, _fast=_fast, _nd=_nd, _slow=_slow):\n"
                    f"    if _fast(_nd, F, P, {args}):\n"
                    f"        return _slow(F, P, {args})\n"
@@ -399,18 +454,57 @@ def generate_c(outputs, variables, params, name):
     else:
         wrapper = (f"def {cname}(F, P, {args}, _slow=_slow):\n"
                    f"    return _slow(F, P, {args})\n")
-    exec(compile(wrapper, f"<ntgpy.codegen wrapper {name}>", "exec"), namespace)  # noqa: S102
+    exec(compile(wrapper, f"<ntgpy.codegen wrapper {cname}>", "exec"), namespace)  # noqa: S102
     fn = namespace[cname]
     fn._lib = lib  # keep the library loaded as long as the function lives
     fn.__source__ = source
     fn.__library__ = path
     fn.__compiled__ = compiled
+    fn.backend = "c"
     fn.new_buffer = new_buffer_factory(sizes, const)
     return fn
 
 
-def _source(outputs, variables, params, cname, layout):
-    """C source of ``ntgpy_<cname>`` (and its Python entry ``ntgpy_<cname>_py``)."""
+def array_layout_known():
+    """Whether numpy's array struct layout was verified here (the fast entry points exist)."""
+    return _array_layout() is not None
+
+
+def library_source(routines, variables, params, layout=None, cse=None):
+    """C source of one library holding several routines over the same ``F`` and ``P``.
+
+    Parameters
+    ----------
+    routines : dict of str to dict of str to sequence of sympy.Expr
+        C name of each routine (:func:`c_name`) and its outputs, as ``outputs`` of
+        :func:`generate_c`.
+    variables, params : sequence of sympy.Symbol
+    layout : dict, optional
+        Numpy's array struct layout (``_array_layout``); with it each routine also gets its
+        Python entry ``ntgpy_<name>_py``. Default: the layout verified here.
+    cse : callable, optional
+        As :func:`c_assignments`.
+
+    Raises
+    ------
+    UnsupportedExpression
+        An expression has no C translation.
+    """
+    if layout is None:
+        layout = _array_layout()
+    helpers, bodies = set(), []
+    for cname, outputs in routines.items():
+        h, body = _source(outputs, variables, params, cname, layout, cse)
+        helpers.update(h)
+        bodies += body
+    parts = [f"/* ntgpy.codegen: {', '.join(routines)} */", C_HEADER, *sorted(helpers), ""]
+    if layout is not None:
+        parts.append(_struct_access_c(layout))
+    return "\n".join(parts + bodies) + "\n"
+
+
+def _source(outputs, variables, params, cname, layout, cse=None):
+    """Power helpers and C text of ``ntgpy_<cname>`` (and its Python entry ``ntgpy_<cname>_py``)."""
     argnames = list(outputs)
     allexprs = [e for k in argnames for e in outputs[k]]
     varying = [(j, i, e) for j, k in enumerate(argnames) for i, e in enumerate(outputs[k])
@@ -429,12 +523,10 @@ def _source(outputs, variables, params, cname, layout):
     # evaluate the same expression trees.
     body, helpers = c_assignments([e for _, _, e in varying],
                                   [f"out{j}[{_row(i)}t]" for j, i, _ in varying], rename, cname,
-                                  indent="        ")
+                                  indent="        ", cse=cse)
     outs = ", ".join(f"double *out{j}" for j in range(len(argnames)))
     sig = f"void ntgpy_{cname}(long T, const double *F, const double *P, {outs})"
-    parts = [f"/* ntgpy.codegen: {cname} */",
-             C_HEADER, *helpers, "",
-             f"{sig};", f"{sig}", "{", "    long t;", "    for (t = 0; t < T; ++t) {",
+    parts = ["", f"{sig};", f"{sig}", "{", "    long t;", "    for (t = 0; t < T; ++t) {",
              *loads, *body, "    }", "}"]
     if layout is not None:
         nvar, npar = len(variables), len(params)
@@ -445,15 +537,14 @@ def _source(outputs, variables, params, cname, layout):
         call = ", ".join(["T", "(const double *)NTG_DATA(F)", "(const double *)NTG_DATA(P)"]
                          + [f"(double *)NTG_DATA(o{j})" for j in range(len(argnames))])
         pysig = f"int ntgpy_{cname}_py(const void *nd, const char *F, const char *P, {pyouts})"
-        parts += [_struct_access_c(layout),
-                  "/* Entry for Python: the arguments are PyObject pointers (ctypes.py_object).",
+        parts += ["/* Entry for Python: the arguments are PyObject pointers (ctypes.py_object).",
                   "   Returns 0 after computing, or the 1-based index of the first argument that",
                   "   is not a suitable array (the caller then takes its slow path). */",
                   f"{pysig};", pysig, "{", "    long T;",
                   f"    if (!ntg_ok(F, nd, {nvar}, -1, NTG_IN_FLAGS)) return 1;",
                   "    T = (long)NTG_DIMS(F)[1];", *checks,
                   f"    ntgpy_{cname}({call});", "    return 0;", "}"]
-    return "\n".join(parts) + "\n"
+    return helpers, parts
 
 
 def _row(i):

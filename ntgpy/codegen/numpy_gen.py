@@ -20,16 +20,27 @@ _NAMESPACE = {"numpy": np, "np": np,
                                              "cosh", "tanh", "abs", "sign", "pi", "e")}}
 
 
-def numpy_source(outputs, variables, params, name):
+def _printer():
+    """SymPy's numpy printer, with floats printed exactly (``repr``; SymPy's prints 15 digits)."""
+    from sympy.printing.numpy import NumPyPrinter
+
+    class Printer(NumPyPrinter):
+        def _print_Float(self, expr):
+            v = float(expr)
+            return repr(v) if expr._prec <= 53 and np.isfinite(v) else super()._print_Float(expr)
+
+    return Printer({"fully_qualified_modules": False, "allow_unknown_functions": False})
+
+
+def numpy_source(outputs, variables, params, name, cse=None):
     """Source of ``def <name>(F, P, *outs)`` storing expressions into rows of ``outs``.
 
     ``outputs`` maps each output argument name to its expressions. Common subexpressions are
-    evaluated once across all outputs (``sympy.cse``); rows whose expression is a number are not
-    written (see :func:`new_buffer_factory`).
+    evaluated once across all outputs (``cse(exprs) -> (replacements, reduced)``, default
+    ``sympy.cse`` with ``optimizations="basic"``, subexpressions named ``c<digits>``); rows
+    whose expression is a number are not written (see :func:`new_buffer_factory`).
     """
-    from sympy.printing.numpy import NumPyPrinter
-
-    printer = NumPyPrinter({"fully_qualified_modules": False, "allow_unknown_functions": False})
+    printer = _printer()
     argnames = list(outputs)
     allexprs = [e for k in argnames for e in outputs[k]]
     varying = [(k, i, e) for k in argnames for i, e in enumerate(outputs[k]) if e.free_symbols]
@@ -45,8 +56,11 @@ def numpy_source(outputs, variables, params, name):
         if p in used:
             lines.append(f"    p{i} = P[{i}]")
     if varying:
-        reps, reduced = sympy.cse([e for _, _, e in varying],
-                                  symbols=sympy.numbered_symbols("c"), optimizations="basic")
+        if cse is None:
+            reps, reduced = sympy.cse([e for _, _, e in varying],
+                                      symbols=sympy.numbered_symbols("c"), optimizations="basic")
+        else:
+            reps, reduced = cse([e for _, _, e in varying])
         for sym, e in reps:
             lines.append(f"    {sym} = {printer.doprint(e.xreplace(rename))}")
         for (k, i, _), e in zip(varying, reduced):

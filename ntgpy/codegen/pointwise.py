@@ -1,0 +1,186 @@
+"""Routines of a pointwise map and its exact derivatives, cached before any symbolic work (layer 2).
+
+:func:`pointwise_routines` is the build behind :class:`ntgpy.flat.PointwiseMap`: from SymPy
+expressions ``g_f(v, p)`` it makes four routines over ``(n, T)`` arrays (values; structurally
+nonzero first derivatives; lower-triangle second derivatives; both derivatives sharing
+subexpressions) and their sparsity structure.
+
+Cache key
+    A canonical form of the user's expressions, the variables and the parameters (SymPy's
+    ``srepr``: exact numbers, symbol names and assumptions, arguments in SymPy's canonical
+    order) and the symbolic engine -- computed *before* differentiation and ``cse``. An entry
+    (:mod:`ntgpy.codegen.cache`) holds the structure arrays, the constant rows, the linearity
+    flags and, for C, one library with the four routines, or, for numpy, their sources. So a
+    second build of the same map, in this or a new process (unpickling in a worker, the next
+    run), loads the entry and does no symbolic work: no ``diff``, no ``cse``.
+
+On a miss
+    Derivatives and common subexpressions in symengine (:mod:`ntgpy.codegen.symbolic`), printed
+    by the C or numpy printer, one compiler run for the four routines.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import sympy
+
+from . import c as _c
+from . import numpy_gen
+from .backend import resolve_codegen, warn_fallback
+from .cache import (CodegenError, CompilerUnavailable, UnsupportedExpression, build_entry,
+                    entry_name, load_entry)
+from .symbolic import ENGINE, common_subexpressions, derivatives
+
+__all__ = ["ROUTINES", "PointwiseRoutines", "canonical_key", "pointwise_routines"]
+
+log = logging.getLogger("ntgpy.codegen")
+
+#: The routines of a map: name and output argument names.
+ROUTINES = {"value": ("out",), "jacobian": ("out",), "hessian": ("out",),
+            "derivatives": ("jout", "hout")}
+_STRUCTURE = ("jac_fun", "jac_var", "hess_fun", "hess_var", "hess_var2")
+_FLAGS = ("linear", "constant_jacobian", "reads_params")
+
+
+class PointwiseRoutines:
+    """The built routines and structure of a map (see :func:`pointwise_routines`).
+
+    Attributes
+    ----------
+    value, jacobian, hessian, derivatives : callable
+        ``fn(F, P, *outs)``, each with ``new_buffer(T)``.
+    jac_fun, jac_var, hess_fun, hess_var, hess_var2 : ndarray of intp
+    linear, constant_jacobian, reads_params : ndarray of bool
+    backend : {"c", "numpy"}
+    cached : bool
+        Whether the build was a cache hit (no symbolic work).
+    engine : str or None
+        The symbolic engine of a miss (``"symengine"`` or ``"sympy"``); None on a hit.
+    """
+
+    def __init__(self, routines, structure, backend, cached, engine):
+        for k, fn in routines.items():
+            setattr(self, k, fn)
+        for k in _STRUCTURE:
+            setattr(self, k, np.asarray(structure[k], dtype=np.intp))
+        for k in _FLAGS:
+            setattr(self, k, np.asarray(structure[k], dtype=bool))
+        self.backend, self.cached, self.engine = backend, cached, engine
+
+
+def canonical_key(exprs, variables, params):
+    """Text identifying a map before any symbolic work: ``srepr`` of its parts and the engine."""
+    return "\n".join(["pointwise", ENGINE, sympy.srepr(tuple(variables)),
+                      sympy.srepr(tuple(params)), *(sympy.srepr(e) for e in exprs)])
+
+
+def _symbolic(exprs, variables, params):
+    """Structure (JSON-ready) and the routines' outputs: the symbolic work of a miss."""
+    jac, hess, engine = derivatives(exprs, variables, tuple(variables) + tuple(params))
+    flagset, pset = set(variables), set(params)
+    hf = {h[0] for h in hess}
+    structure = {
+        "jac_fun": [j[0] for j in jac], "jac_var": [j[1] for j in jac],
+        "hess_fun": [h[0] for h in hess], "hess_var": [h[1] for h in hess],
+        "hess_var2": [h[2] for h in hess],
+        # A function is linear in the flag when it has no second derivative; its Jacobian is
+        # then constant unless it depends on parameters.
+        "linear": [f not in hf for f in range(len(exprs))],
+        "constant_jacobian": [not any(f == j[0] and (j[2].free_symbols & (flagset | pset))
+                                      for j in jac) for f in range(len(exprs))],
+        "reads_params": [bool(e.free_symbols & pset) for e in exprs]}
+    je, he = [j[2] for j in jac], [h[3] for h in hess]
+    outputs = {"value": {"out": list(exprs)}, "jacobian": {"out": je},
+               "hessian": {"out": he}, "derivatives": {"jout": je, "hout": he}}
+    return structure, outputs, engine
+
+
+def _routine_meta(outputs):
+    return {r: {"sizes": [len(outputs[r][k]) for k in ROUTINES[r]],
+                "const": numpy_gen.constant_rows(outputs[r])} for r in ROUTINES}
+
+
+def _load_c(path, meta, nvar, npar, cached, engine):
+    lib = _c.load_library(path)
+    fast = meta["fast"]
+    routines = {r: _c.load_routine(lib, path, r, nvar, npar, ROUTINES[r], m["sizes"],
+                                   m["const"], fast, compiled=not cached)
+                for r, m in meta["routines"].items()}
+    return PointwiseRoutines(routines, meta["structure"], "c", cached, engine)
+
+
+def _c_routines(key, exprs, variables, params):
+    nvar, npar = len(variables), len(params)
+    fast = _c.array_layout_known()
+    name = entry_name("map", f"{key}\nfast={fast}", compiled=True)
+    hit = load_entry(name)
+    if hit is not None and hit[0] is not None:
+        try:
+            return _load_c(hit[0], hit[1], nvar, npar, True, None)
+        except (CodegenError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            log.warning("ntgpy.codegen cache: corrupt entry %s (%s); rebuilding it", name, exc)
+    structure, outputs, engine = _symbolic(exprs, variables, params)
+    syms = tuple(variables) + tuple(params)
+    source = _c.library_source(outputs, variables, params,
+                               cse=lambda e: common_subexpressions(e, syms))
+    meta = {"structure": structure, "routines": _routine_meta(outputs), "fast": fast}
+    path = build_entry(name, meta, source)
+    return _load_c(path, meta, nvar, npar, False, engine)
+
+
+def _numpy_routines(key, exprs, variables, params):
+    name = entry_name("map", key, compiled=False)
+    hit = load_entry(name)
+    meta, engine = (hit[1], None) if hit is not None else (None, None)
+    if meta is None or "sources" not in meta:
+        structure, outputs, engine = _symbolic(exprs, variables, params)
+        syms = tuple(variables) + tuple(params)
+        sources = {r: numpy_gen.numpy_source(outputs[r], variables, params, r,
+                                             cse=lambda e: common_subexpressions(e, syms))
+                   for r in ROUTINES}
+        meta = {"structure": structure, "routines": _routine_meta(outputs), "sources": sources}
+        build_entry(name, meta)
+    routines = {}
+    for r, m in meta["routines"].items():
+        fn = numpy_gen.load_numpy(meta["sources"][r], r, m["sizes"], m["const"])
+        fn.backend = "numpy"
+        routines[r] = fn
+    return PointwiseRoutines(routines, meta["structure"], "numpy", engine is None, engine)
+
+
+def pointwise_routines(exprs, variables, params=(), codegen=None):
+    """Build (or load from the cache) the routines of a map and its exact derivatives.
+
+    Parameters
+    ----------
+    exprs : sequence of sympy.Expr
+        ``g_f(v, p)``, reading only ``variables`` and ``params`` (checked by the caller).
+    variables, params : sequence of sympy.Symbol
+        Rows of ``F`` and of ``P``.
+    codegen : {None, "auto", "c", "numpy"}
+        The back end (:mod:`ntgpy.codegen.backend`).
+
+    Returns
+    -------
+    PointwiseRoutines
+
+    Raises
+    ------
+    CompilerUnavailable, UnsupportedExpression
+        ``codegen="c"`` when C cannot be built; ``"auto"`` falls back to numpy with a warning.
+    CodegenError
+        The compiler rejected the generated source (a bug).
+    """
+    mode = resolve_codegen(codegen)
+    exprs, variables, params = tuple(exprs), tuple(variables), tuple(params)
+    key = canonical_key(exprs, variables, params)
+    if mode != "numpy":
+        try:
+            return _c_routines(key, exprs, variables, params)
+        except (CompilerUnavailable, UnsupportedExpression) as exc:
+            if mode == "c":
+                raise
+            warn_fallback(str(exc))
+    return _numpy_routines(key, exprs, variables, params)
