@@ -52,7 +52,7 @@ import sympy
 from sympy.printing.c import C99CodePrinter
 
 from .cache import CodegenError, CompilerUnavailable, UnsupportedExpression, compile_library
-from .numpy_gen import constant_rows, new_buffer_factory
+from .numpy_gen import common_subexpressions, constant_rows, new_buffer_factory, used_symbols
 
 __all__ = ["C_HEADER", "MATH_MACROS", "array_access_c", "c_assignments", "generate_c"]
 
@@ -302,11 +302,7 @@ def c_assignments(exprs, targets, rename, name, indent="    ", cse=None):
     printer = _Printer()
     lines = []
     if exprs:
-        if cse is None:
-            reps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("c"),
-                                      optimizations="basic")
-        else:
-            reps, reduced = cse(exprs)
+        reps, reduced = common_subexpressions(exprs, cse)
         try:
             for sym, e in reps:
                 lines.append(f"{indent}const double {sym} = "
@@ -506,11 +502,13 @@ def library_source(routines, variables, params, layout=None, cse=None):
 def _source(outputs, variables, params, cname, layout, cse=None):
     """Power helpers and C text of ``ntgpy_<cname>`` (and its Python entry ``ntgpy_<cname>_py``)."""
     argnames = list(outputs)
-    allexprs = [e for k in argnames for e in outputs[k]]
     varying = [(j, i, e) for j, k in enumerate(argnames) for i, e in enumerate(outputs[k])
                if e.free_symbols]
-    used = set().union(*(e.free_symbols for e in allexprs)) if allexprs else set()
+    # Same common-subexpression pass as the numpy generator (numpy_gen.numpy_source), so both
+    # evaluate the same expression trees; the locals loaded are those the code reads.
+    reduced = common_subexpressions([e for _, _, e in varying], cse)
     rename, loads = {}, []
+    used = used_symbols(reduced)
     for i, v in enumerate(variables):
         rename[v] = sympy.Symbol(f"v{i}")
         if v in used:
@@ -519,11 +517,9 @@ def _source(outputs, variables, params, cname, layout, cse=None):
         rename[p] = sympy.Symbol(f"p{i}")
         if p in used:
             loads.append(f"        const double p{i} = P[{_row(i)}t];")
-    # Same common-subexpression pass as the numpy generator (numpy_gen.generate_numpy), so both
-    # evaluate the same expression trees.
     body, helpers = c_assignments([e for _, _, e in varying],
                                   [f"out{j}[{_row(i)}t]" for j, i, _ in varying], rename, cname,
-                                  indent="        ", cse=cse)
+                                  indent="        ", cse=lambda _: reduced)
     outs = ", ".join(f"double *out{j}" for j in range(len(argnames)))
     sig = f"void ntgpy_{cname}(long T, const double *F, const double *P, {outs})"
     parts = ["", f"{sig};", f"{sig}", "{", "    long t;", "    for (t = 0; t < T; ++t) {",

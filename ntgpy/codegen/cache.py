@@ -30,7 +30,7 @@ Size cap
 Compiler
     ``$CC`` (split like a shell command line, so ``"ccache gcc"`` works), else the compiler
     Python was built with (``sysconfig``), ``cc``, ``gcc`` or ``clang``, whichever is found
-    first; flags ``-O2 -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
+    first; flags ``-O1 -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
     -ffp-contract=off`` (no reassociation and no fused multiply-adds, so results match numpy to
     a few ulp; ``-fno-math-errno`` only stops libm from setting ``errno``, which lets ``sqrt``
     compile to one instruction) plus ``$NTGPY_CFLAGS``.
@@ -59,8 +59,10 @@ __all__ = ["CodegenError", "CompilerUnavailable", "UnsupportedExpression", "buil
 log = logging.getLogger("ntgpy.codegen")
 
 # Bump when the generated code, its interface or the build changes: it is part of every key.
-GENERATOR_VERSION = "2"
-_BASE_CFLAGS = ("-O2", "-std=c99", "-fPIC", "-shared",
+GENERATOR_VERSION = "3"
+# -O1: generated loops run as fast as at -O2 (bench: 19.9 vs 20.0 µs per derivatives call on the
+# paper's map) and compile ~40 % faster (0.19 vs 0.33 s for that map).
+_BASE_CFLAGS = ("-O1", "-std=c99", "-fPIC", "-shared",
                 # -fno-fast-math re-enables errno handling, so -fno-math-errno must follow it.
                 "-fno-fast-math", "-fno-math-errno", "-ffp-contract=off")
 _DEFAULT_MAX_MB = 1024

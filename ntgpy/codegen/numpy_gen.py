@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 import sympy
 
-__all__ = ["constant_rows", "generate_numpy", "load_numpy", "new_buffer_factory", "numpy_source"]
+__all__ = ["common_subexpressions", "constant_rows", "generate_numpy", "load_numpy",
+           "new_buffer_factory", "numpy_source", "used_symbols"]
 
 #: The names generated numpy code may call, and what they are bound to.
 _NAMESPACE = {"numpy": np, "np": np,
@@ -42,10 +43,10 @@ def numpy_source(outputs, variables, params, name, cse=None):
     """
     printer = _printer()
     argnames = list(outputs)
-    allexprs = [e for k in argnames for e in outputs[k]]
     varying = [(k, i, e) for k in argnames for i, e in enumerate(outputs[k]) if e.free_symbols]
+    reps, reduced = reduction = common_subexpressions([e for _, _, e in varying], cse)
+    used = used_symbols(reduction)
     lines = [f"def {name}(F, P, {', '.join(argnames)}):"]
-    used = set().union(*(e.free_symbols for e in allexprs)) if allexprs else set()
     rename = {}
     for i, v in enumerate(variables):
         rename[v] = sympy.Symbol(f"v{i}")
@@ -55,18 +56,28 @@ def numpy_source(outputs, variables, params, name, cse=None):
         rename[p] = sympy.Symbol(f"p{i}")
         if p in used:
             lines.append(f"    p{i} = P[{i}]")
-    if varying:
-        if cse is None:
-            reps, reduced = sympy.cse([e for _, _, e in varying],
-                                      symbols=sympy.numbered_symbols("c"), optimizations="basic")
-        else:
-            reps, reduced = cse([e for _, _, e in varying])
-        for sym, e in reps:
-            lines.append(f"    {sym} = {printer.doprint(e.xreplace(rename))}")
-        for (k, i, _), e in zip(varying, reduced):
-            lines.append(f"    {k}[{i}] = {printer.doprint(e.xreplace(rename))}")
+    for sym, e in reps:
+        lines.append(f"    {sym} = {printer.doprint(e.xreplace(rename))}")
+    for (k, i, _), e in zip(varying, reduced):
+        lines.append(f"    {k}[{i}] = {printer.doprint(e.xreplace(rename))}")
     lines.append(f"    return {', '.join(argnames)}")
     return "\n".join(lines)
+
+
+def common_subexpressions(exprs, cse=None):
+    """``(replacements, reduced)`` of ``exprs`` by ``cse`` (default: ``sympy.cse``, basic)."""
+    exprs = list(exprs)
+    if not exprs:
+        return [], []
+    if cse is None:
+        return sympy.cse(exprs, symbols=sympy.numbered_symbols("c"), optimizations="basic")
+    return cse(exprs)
+
+
+def used_symbols(reduction):
+    """The free symbols of a ``(replacements, reduced)`` pair (the locals code must load)."""
+    reps, exprs = reduction
+    return set().union(*(e.free_symbols for _, e in reps), *(e.free_symbols for e in exprs))
 
 
 def constant_rows(outputs):

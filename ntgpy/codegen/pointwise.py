@@ -3,7 +3,8 @@
 :func:`pointwise_routines` is the build behind :class:`ntgpy.flat.PointwiseMap`: from SymPy
 expressions ``g_f(v, p)`` it makes four routines over ``(n, T)`` arrays (values; structurally
 nonzero first derivatives; lower-triangle second derivatives; both derivatives sharing
-subexpressions) and their sparsity structure.
+subexpressions -- two generated routines, values and derivatives) and their sparsity
+structure.
 
 Cache key
     A canonical form of the user's expressions, the variables and the parameters (SymPy's
@@ -31,15 +32,16 @@ from . import numpy_gen
 from .backend import resolve_codegen, warn_fallback
 from .cache import (CodegenError, CompilerUnavailable, UnsupportedExpression, build_entry,
                     entry_name, load_entry)
-from .symbolic import ENGINE, common_subexpressions, derivatives
+from .symbolic import ENGINE, SymbolicMap
 
 __all__ = ["ROUTINES", "PointwiseRoutines", "canonical_key", "pointwise_routines"]
 
 log = logging.getLogger("ntgpy.codegen")
 
-#: The routines of a map: name and output argument names.
-ROUTINES = {"value": ("out",), "jacobian": ("out",), "hessian": ("out",),
-            "derivatives": ("jout", "hout")}
+#: The generated routines of a map: name and output argument names. The Jacobian and Hessian
+#: alone are the derivatives routine with the other output discarded (IPOPT asks for both at
+#: one point; generating them separately too would double the code to compile).
+ROUTINES = {"value": ("out",), "derivatives": ("jout", "hout")}
 _STRUCTURE = ("jac_fun", "jac_var", "hess_fun", "hess_var", "hess_var2")
 _FLAGS = ("linear", "constant_jacobian", "reads_params")
 
@@ -50,7 +52,8 @@ class PointwiseRoutines:
     Attributes
     ----------
     value, jacobian, hessian, derivatives : callable
-        ``fn(F, P, *outs)``, each with ``new_buffer(T)``.
+        ``fn(F, P, *outs)``, each with ``new_buffer(T)``; ``jacobian`` and ``hessian`` run
+        ``derivatives``.
     jac_fun, jac_var, hess_fun, hess_var, hess_var2 : ndarray of intp
     linear, constant_jacobian, reads_params : ndarray of bool
     backend : {"c", "numpy"}
@@ -63,11 +66,28 @@ class PointwiseRoutines:
     def __init__(self, routines, structure, backend, cached, engine):
         for k, fn in routines.items():
             setattr(self, k, fn)
+        self.jacobian = _part(self.derivatives, 0)
+        self.hessian = _part(self.derivatives, 1)
         for k in _STRUCTURE:
             setattr(self, k, np.asarray(structure[k], dtype=np.intp))
         for k in _FLAGS:
             setattr(self, k, np.asarray(structure[k], dtype=bool))
         self.backend, self.cached, self.engine = backend, cached, engine
+
+
+def _part(derivatives, k):
+    """Routine ``fn(F, P, out)`` returning output ``k`` of the derivatives routine."""
+
+    def part(F, P, out):
+        bufs = list(derivatives.new_buffer(np.shape(F)[1]))
+        bufs[k] = out
+        return derivatives(F, P, *bufs)[k]
+
+    part.new_buffer = lambda T: derivatives.new_buffer(T)[k]
+    for attr in ("backend", "__source__", "__library__", "__compiled__"):
+        if hasattr(derivatives, attr):
+            setattr(part, attr, getattr(derivatives, attr))
+    return part
 
 
 def canonical_key(exprs, variables, params):
@@ -77,9 +97,10 @@ def canonical_key(exprs, variables, params):
 
 
 def _symbolic(exprs, variables, params):
-    """Structure (JSON-ready) and the routines' outputs: the symbolic work of a miss."""
-    jac, hess, engine = derivatives(exprs, variables, tuple(variables) + tuple(params))
-    flagset, pset = set(variables), set(params)
+    """Structure (JSON-ready), the routines' outputs and their cse: the symbolic work of a miss."""
+    sm = SymbolicMap(exprs, variables, params)
+    nvar = len(variables)
+    jac, hess = sm.jac, sm.hess
     hf = {h[0] for h in hess}
     structure = {
         "jac_fun": [j[0] for j in jac], "jac_var": [j[1] for j in jac],
@@ -88,13 +109,12 @@ def _symbolic(exprs, variables, params):
         # A function is linear in the flag when it has no second derivative; its Jacobian is
         # then constant unless it depends on parameters.
         "linear": [f not in hf for f in range(len(exprs))],
-        "constant_jacobian": [not any(f == j[0] and (j[2].free_symbols & (flagset | pset))
-                                      for j in jac) for f in range(len(exprs))],
-        "reads_params": [bool(e.free_symbols & pset) for e in exprs]}
+        "constant_jacobian": [not any(f == j[0] and sm.reads(j[2]) for j in jac)
+                              for f in range(len(exprs))],
+        "reads_params": [any(k >= nvar for k in sm.reads(e)) for e in sm.exprs]}
     je, he = [j[2] for j in jac], [h[3] for h in hess]
-    outputs = {"value": {"out": list(exprs)}, "jacobian": {"out": je},
-               "hessian": {"out": he}, "derivatives": {"jout": je, "hout": he}}
-    return structure, outputs, engine
+    outputs = {"value": {"out": list(sm.exprs)}, "derivatives": {"jout": je, "hout": he}}
+    return structure, outputs, sm
 
 
 def _routine_meta(outputs):
@@ -121,13 +141,11 @@ def _c_routines(key, exprs, variables, params):
             return _load_c(hit[0], hit[1], nvar, npar, True, None)
         except (CodegenError, KeyError, TypeError, ValueError, AttributeError) as exc:
             log.warning("ntgpy.codegen cache: corrupt entry %s (%s); rebuilding it", name, exc)
-    structure, outputs, engine = _symbolic(exprs, variables, params)
-    syms = tuple(variables) + tuple(params)
-    source = _c.library_source(outputs, variables, params,
-                               cse=lambda e: common_subexpressions(e, syms))
+    structure, outputs, sm = _symbolic(exprs, variables, params)
+    source = _c.library_source(outputs, variables, params, cse=sm.cse)
     meta = {"structure": structure, "routines": _routine_meta(outputs), "fast": fast}
     path = build_entry(name, meta, source)
-    return _load_c(path, meta, nvar, npar, False, engine)
+    return _load_c(path, meta, nvar, npar, False, sm.engine)
 
 
 def _numpy_routines(key, exprs, variables, params):
@@ -135,10 +153,9 @@ def _numpy_routines(key, exprs, variables, params):
     hit = load_entry(name)
     meta, engine = (hit[1], None) if hit is not None else (None, None)
     if meta is None or "sources" not in meta:
-        structure, outputs, engine = _symbolic(exprs, variables, params)
-        syms = tuple(variables) + tuple(params)
-        sources = {r: numpy_gen.numpy_source(outputs[r], variables, params, r,
-                                             cse=lambda e: common_subexpressions(e, syms))
+        structure, outputs, sm = _symbolic(exprs, variables, params)
+        engine = sm.engine
+        sources = {r: numpy_gen.numpy_source(outputs[r], variables, params, r, cse=sm.cse)
                    for r in ROUTINES}
         meta = {"structure": structure, "routines": _routine_meta(outputs), "sources": sources}
         build_entry(name, meta)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import sympy
 
-__all__ = ["ENGINE", "common_subexpressions", "derivatives"]
+__all__ = ["ENGINE", "SymbolicMap", "common_subexpressions", "derivatives"]
 
 try:
     import symengine as _se
@@ -61,70 +61,185 @@ class _Translation:
     def forward(self, exprs):
         return [_se.sympify(sympy.sympify(e).xreplace(self.to_plain)) for e in exprs]
 
-    def backward(self, exprs, extra=None):
-        back = self.back if extra is None else {**self.back, **extra}
-        out = [sympy.sympify(e).xreplace(back) for e in exprs]
-        if any(e.has(sympy.Derivative, sympy.Subs) for e in out):
-            raise ValueError("symengine left an unevaluated derivative")
-        return out
+    def backward(self, exprs):
+        """SymPy expressions of symengine ones, in the caller's symbols, built unevaluated.
+
+        Unevaluated (``evaluate=False``) because the trees are already in canonical form and
+        SymPy's evaluation (flattening, assumptions) is most of the cost of a conversion.
+        """
+        back = dict(zip(self.se, self.symbols))
+        memo = {}
+        return [_to_sympy(e, back, memo) for e in exprs]
 
 
-def derivatives(exprs, variables, symbols=None):
-    """Structurally nonzero first and lower-triangle second derivatives of ``exprs``.
+_SE_CONSTANTS = {"Pi": sympy.pi, "Exp1": sympy.E}
+
+
+def _to_sympy(e, back, memo):
+    """One symengine expression as an unevaluated SymPy tree (``memo``: shared subtrees)."""
+    r = memo.get(e)
+    if r is not None:
+        return r
+    if e.is_Symbol:
+        r = back[e]
+    elif e.is_Integer:
+        r = sympy.Integer(int(e))
+    elif e.is_Rational:
+        num, den = e.get_num_den()
+        r = sympy.Rational(int(num), int(den))
+    elif isinstance(e, _se.RealDouble):
+        r = sympy.Float(float(e))
+    elif type(e).__name__ in _SE_CONSTANTS:
+        r = _SE_CONSTANTS[type(e).__name__]
+    else:
+        args = [_to_sympy(a, back, memo) for a in e.args]
+        if e.is_Add:
+            r = sympy.Add(*args, evaluate=False)
+        elif e.is_Mul:
+            r = sympy.Mul(*args, evaluate=False)
+        elif e.is_Pow:  # symengine writes exp(x) as E**x
+            r = (sympy.exp(args[1], evaluate=False) if args[0] is sympy.E
+                 else sympy.Pow(*args, evaluate=False))
+        elif e.is_Function and type(e).__name__ in _SE_FUNCTIONS:
+            r = _SE_FUNCTIONS[type(e).__name__](*args, evaluate=False)
+        else:  # Derivative, Subs, or a function without a counterpart here
+            raise ValueError(f"cannot convert {type(e).__name__} from symengine")
+    memo[e] = r
+    return r
+
+
+_SE_FUNCTIONS = {name: getattr(sympy, name) for name in (
+    "sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "asinh",
+    "acosh", "atanh", "exp", "log", "sign", "Abs", "sec", "csc", "cot")}
+
+
+class SymbolicMap:
+    """The symbolic work of a build miss on one map: derivatives and common subexpressions.
+
+    Expressions stay in the engine's own form (symengine's when it can express the map) until
+    :meth:`cse` returns SymPy trees of the reduced, shared code for printing.
 
     Parameters
     ----------
     exprs : sequence of sympy.Expr
     variables : sequence of sympy.Symbol
         Differentiate with respect to these.
-    symbols : sequence of sympy.Symbol, optional
-        Every free symbol of ``exprs`` (default: ``variables``), e.g. variables and parameters.
+    params : sequence of sympy.Symbol
+        The other free symbols.
 
-    Returns
-    -------
-    jac : list of (f, v, sympy.Expr)
+    Attributes
+    ----------
+    engine : {"symengine", "sympy"}
+    exprs : list
+        The expressions (engine form).
+    jac : list of (f, v, expr)
         ``∂g_f/∂x_v`` for each pair where it is not identically zero, f-major, v ascending.
-    hess : list of (f, v, w, sympy.Expr)
+    hess : list of (f, v, w, expr)
         ``∂²g_f/∂x_v∂x_w``, ``w <= v``, where not identically zero, in the same order.
-    engine : str
-        ``"symengine"`` or ``"sympy"``.
     """
-    exprs, variables = list(exprs), list(variables)
-    symbols = list(variables) if symbols is None else list(symbols)
-    if _se is not None:
-        try:
-            tr = _Translation(symbols)
-            sx = tr.forward(exprs)
-            sv = [tr.se[symbols.index(v)] for v in variables]
-            jac, hess = [], []
-            for f, e in enumerate(sx):
-                free = e.free_symbols
-                deps = [v for v, s in enumerate(sv) if s in free]
-                for v in deps:
-                    d = e.diff(sv[v])
-                    if d != 0:
-                        jac.append((f, v, d))
-                        for w in deps:
-                            if w <= v:
-                                d2 = d.diff(sv[w])
-                                if d2 != 0:
-                                    hess.append((f, v, w, d2))
-            je = tr.backward([j[2] for j in jac])
-            he = tr.backward([h[3] for h in hess])
-            return ([(f, v, e) for (f, v, _), e in zip(jac, je)],
-                    [(f, v, w, e) for (f, v, w, _), e in zip(hess, he)], "symengine")
-        except (TypeError, ValueError, RuntimeError, NotImplementedError, AttributeError):
-            pass
-    jac, hess = _sympy_derivatives(exprs, variables)
-    return jac, hess, "sympy"
+
+    def __init__(self, exprs, variables, params=()):
+        self.variables, self.params = tuple(variables), tuple(params)
+        exprs = [sympy.sympify(e) for e in exprs]
+        if _se is not None:
+            try:
+                self._init_symengine(exprs)
+                return
+            except (TypeError, ValueError, RuntimeError, NotImplementedError, AttributeError):
+                pass
+        self.engine, self._tr = "sympy", None
+        self.exprs = exprs
+        self.jac, self.hess = _sympy_derivatives(exprs, self.variables)
+        self._index = {s: k for k, s in enumerate(self.variables + self.params)}
+
+    def _init_symengine(self, exprs):
+        tr = _Translation(self.variables + self.params)
+        sx = tr.forward(exprs)
+        sv = tr.se[:len(self.variables)]
+        jac, hess = [], []
+        for f, e in enumerate(sx):
+            free = e.free_symbols
+            deps = [v for v, s in enumerate(sv) if s in free]
+            for v in deps:
+                d = e.diff(sv[v])
+                if d != 0:
+                    jac.append((f, v, d))
+                    for w in deps:
+                        if w <= v:
+                            d2 = d.diff(sv[w])
+                            if d2 != 0:
+                                hess.append((f, v, w, d2))
+        seen = set()
+        if any(_unevaluated(e, seen) for e in [j[2] for j in jac] + [h[3] for h in hess]):
+            raise ValueError("symengine left an unevaluated derivative")
+        self.engine, self._tr = "symengine", tr
+        self.exprs, self.jac, self.hess = sx, jac, hess
+        self._index = {s: k for k, s in enumerate(tr.se)}
+
+    def reads(self, e):
+        """Indices (variables first, then parameters) of the symbols ``e`` reads."""
+        return {self._index[s] for s in e.free_symbols}
+
+    def cse(self, exprs):
+        """``(replacements, reduced)`` of expressions of this map, as SymPy trees.
+
+        As :func:`sympy.cse`, the subexpressions named ``c0, c1, ...``, in the caller's
+        symbols (which must not be called ``c<digits>``).
+        """
+        exprs = list(exprs)
+        if not exprs:
+            return [], []
+        if self._tr is None:
+            return sympy.cse(exprs, symbols=sympy.numbered_symbols("c"), optimizations="basic")
+        return _symengine_cse(self._tr, exprs)
+
+    def to_sympy(self, exprs):
+        """SymPy trees of expressions of this map (unevaluated for symengine's)."""
+        return list(exprs) if self._tr is None else self._tr.backward(exprs)
+
+
+def _unevaluated(e, seen):
+    """Whether a symengine tree holds a Derivative or Subs (``seen``: visited subtrees)."""
+    if e in seen:
+        return False
+    seen.add(e)
+    if type(e).__name__ in ("Derivative", "Subs"):
+        return True
+    return any(_unevaluated(a, seen) for a in e.args)
+
+
+def _symengine_cse(tr, sx):
+    reps, reduced = _se.cse(sx)
+    names = {_se.Symbol(str(s)): sympy.Symbol(f"c{k}") for k, (s, _) in enumerate(reps)}
+    if {str(k) for k in names} & {s.name for s in tr.plain}:
+        raise ValueError("symengine's subexpression names clash with the symbols")
+    memo = {}
+    back = {**{s: v for s, v in zip(tr.se, tr.symbols)}, **names}
+    rhs = [_to_sympy(e, back, memo) for _, e in reps]
+    return ([(names[_se.Symbol(str(s))], e) for (s, _), e in zip(reps, rhs)],
+            [_to_sympy(e, back, memo) for e in reduced])
+
+
+def derivatives(exprs, variables, symbols=None):
+    """Structurally nonzero first and lower-triangle second derivatives, as SymPy expressions.
+
+    ``symbols``: every free symbol of ``exprs`` (default ``variables``), variables first.
+    Returns ``(jac, hess, engine)`` as the attributes of :class:`SymbolicMap`.
+    """
+    variables = tuple(variables)
+    params = tuple(s for s in (symbols or ()) if s not in variables)
+    m = SymbolicMap(exprs, variables, params)
+    je = m.to_sympy([j[2] for j in m.jac])
+    he = m.to_sympy([h[3] for h in m.hess])
+    return ([(f, v, e) for (f, v, _), e in zip(m.jac, je)],
+            [(f, v, w, e) for (f, v, w, _), e in zip(m.hess, he)], m.engine)
 
 
 def common_subexpressions(exprs, symbols):
-    """Common subexpressions of ``exprs``: ``(replacements, reduced)`` as :func:`sympy.cse`.
+    """Common subexpressions of SymPy ``exprs`` in ``symbols``: as :func:`sympy.cse`.
 
-    The subexpressions are named ``c0, c1, ...`` (SymPy symbols); ``symbols`` are the free
-    symbols of ``exprs``, which must not be called ``c<digits>``. symengine's ``cse`` when it
-    can express every expression, else SymPy's (``optimizations="basic"``).
+    symengine's ``cse`` when it can express every expression, else SymPy's
+    (``optimizations="basic"``); the subexpressions are named ``c0, c1, ...``.
     """
     exprs = [sympy.sympify(e) for e in exprs]
     if not exprs:
@@ -132,13 +247,7 @@ def common_subexpressions(exprs, symbols):
     if _se is not None:
         try:
             tr = _Translation(symbols)
-            reps, reduced = _se.cse(tr.forward(exprs))
-            names = {sympy.Symbol(str(s)): sympy.Symbol(f"c{k}") for k, (s, _) in enumerate(reps)}
-            if set(names) & set(tr.back):
-                raise ValueError("symengine's subexpression names clash with the symbols")
-            rhs = tr.backward([e for _, e in reps], names)
-            return ([(names[sympy.Symbol(str(s))], e) for (s, _), e in zip(reps, rhs)],
-                    tr.backward(reduced, names))
+            return _symengine_cse(tr, tr.forward(exprs))
         except (TypeError, ValueError, RuntimeError, NotImplementedError, AttributeError):
             pass
     return sympy.cse(exprs, symbols=sympy.numbered_symbols("c"), optimizations="basic")
