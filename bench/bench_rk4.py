@@ -1,4 +1,4 @@
-"""Benchmark of the RK4 loop of eq. (6): compiled C against the numpy fallback (ntgpy._rk4).
+"""Benchmark of the RK4 loop of eq. (6): compiled C against the numpy fallback (ntgpy.codegen.rk4).
 
 Workload: the feasible-trajectory integration of ``ntgpy.distributed.feasible_trajectory`` for
 the walking robot's agent 1 (0-based; Dunbar, CDC 2006, Section V), whose dynamics read both
@@ -11,11 +11,11 @@ on N = 616 grid points (step 0.01 s), neighbour states given at the grid points 
 midpoints, the previous plan's input on the first 600 steps and the terminal law
 u = −K_2 z (K_2 = (2, 5)) on the last 15. Measured: time per call of
 
-* ``c``: :func:`ntgpy._rk4.compile_rk4`, C back end, arrays as the driver has them (fast entry);
+* ``c``: :func:`ntgpy.codegen.compile_rk4`, C back end, arrays as the driver has them (fast entry);
 * ``c_converted``: the same with a list ``z0`` and an int ``head_m`` (the converting path);
 * ``numpy``: the numpy back end (the fallback without a compiler);
 * ``model_loop``: the loop of ``feasible_trajectory`` today, calling the model's numpy
-  dynamics (``walking_robot_ocp._AgentDynamics``) 2,460 times;
+  dynamics (the paper model's numpy dynamics (``walking_robot.drift``)) 2,460 times;
 
 the per-call overhead (N = 2), and the one-off cost of building (SymPy cse, C generation and
 the compiler with an empty cache, then from the cache). All results are checked to agree
@@ -44,15 +44,30 @@ sys.path.insert(0, os.path.join(HERE, ".."))
 
 from bench_cgen import compiler_version, cpu_model  # noqa: E402
 
-from ntgpy import _cgen  # noqa: E402
-from ntgpy._rk4 import compile_rk4  # noqa: E402
+from ntgpy.codegen import compile_rk4  # noqa: E402
+from ntgpy.codegen.cache import cflags  # noqa: E402
 from ntgpy.models import walking_robot as wr  # noqa: E402
-from ntgpy.models.walking_robot_ocp import _AgentDynamics  # noqa: E402
 
 N = 616
 H = 0.01
 SWITCH = 600        # steps j < SWITCH use the previous plan's input
 K2 = np.array([[2.0, 5.0]])
+
+
+def _AgentDynamics(i, others, params, coupling):
+    """ż_i of the paper's oscillator i (eq. (1)) in numpy, from ``walking_robot.drift``: an
+    independent reference for the compiled loop (written from the model, not the agent's
+    SymPy expressions)."""
+    xe = wr.equilibrium(params)
+
+    def f(z, zo, u):
+        th, w = [0.0] * 3, [0.0] * 3
+        th[i], w[i] = z[0] + xe[2 * i], z[1]
+        for k, j in enumerate(others):
+            th[j], w[j] = zo[2 * k] + xe[2 * j], zo[2 * k + 1]
+        return np.array([z[1], wr.drift(th, w, params, coupling)[i] + u[0]])
+
+    return f
 
 
 def agent1():
@@ -105,7 +120,7 @@ def main():
               "feedback_steps": int((~args[-1]).sum()), "rhs_calls": 4 * (N - 1),
               "python": sys.version.split()[0], "numpy": np.__version__,
               "sympy": sympy.__version__, "machine": platform.machine(), "cpu": cpu_model(),
-              "compiler": compiler_version(), "cflags": _cgen._cflags(),
+              "compiler": compiler_version(), "cflags": cflags(),
               "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
               "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
     with tempfile.TemporaryDirectory() as cache:

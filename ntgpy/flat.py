@@ -14,7 +14,7 @@ small closed-form expressions evaluated at ~100 timepts at once; symbolic deriva
 exact sparsity pattern (which flag entries each function reads, which second derivatives
 vanish) once, at build time. :class:`PointwiseMap` then writes one routine per derivative
 order that fills preallocated ``(n, T)`` arrays with common subexpressions shared
-(``sympy.cse``): in C, compiled and cached by :mod:`ntgpy._cgen` when a C compiler works
+(``sympy.cse``): in C, compiled and cached by :mod:`ntgpy.codegen` when a C compiler works
 (15-27x faster than numpy on the paper's maps, where numpy's per-operation overhead
 dominates), else in numpy. ``NTGPY_CODEGEN=numpy|c|auto`` chooses. SymPy's ``lambdify`` is
 not used because it returns lists mixing arrays and unbroadcast scalars, which would need a
@@ -28,19 +28,31 @@ numbers at evaluation time, so changing them never rebuilds anything.
 from __future__ import annotations
 
 import numbers
-import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import sympy
 
-from ntgpy import _cgen
+from .codegen.backend import resolve_codegen
+from .codegen.pointwise import pointwise_routines
 
-__all__ = ["FlatSystem", "PointwiseMap", "flag_symbols"]
+__all__ = ["FlatSystem", "PointwiseMap", "as_expressions", "flag_symbols", "parameter_symbols"]
 
 
-def _as_expr_list(name, value):
-    """Normalise a user function's return value to a list of SymPy expressions."""
+def as_expressions(name, value):
+    """A list of SymPy expressions from a map's value (an expression, a sequence, a matrix).
+
+    Parameters
+    ----------
+    name : str
+        What ``value`` is, for the error message (``"states"``, ``"constraint 'u'"``).
+    value : sympy.Expr, number, sequence, sympy.Matrix or numpy array
+
+    Raises
+    ------
+    TypeError
+        An entry that SymPy cannot convert to an expression.
+    """
     if isinstance(value, (sympy.Basic, numbers.Number)):
         value = [value]
     elif isinstance(value, sympy.MatrixBase):
@@ -90,6 +102,17 @@ def flag_symbols(nderivs, prefix="y"):
             for j, r in enumerate(nderivs)]
 
 
+def parameter_symbols(nparams, prefix="p"):
+    """SymPy symbols ``p0, p1, ...`` of the parameters of a :class:`FlatSystem` (real).
+
+    Examples
+    --------
+    >>> parameter_symbols(2)
+    (p0, p1)
+    """
+    return tuple(sympy.Symbol(f"{prefix}{k}", real=True) for k in range(nparams))
+
+
 class PointwiseMap:
     """Vector function of the flag (and parameters) with exact derivatives, vectorised over time.
 
@@ -112,7 +135,7 @@ class PointwiseMap:
     params : sequence of sympy.Symbol
         The parameters, in the order of the rows of ``P``.
     codegen : {None, "auto", "c", "numpy"}
-        Back end of the routines (see ``_code_generator``): compiled C (:mod:`ntgpy._cgen`) or
+        Back end of the routines (see :func:`ntgpy.codegen.routine_generator`): compiled C or
         generated numpy. None (default) reads ``$NTGPY_CODEGEN`` (default ``"auto"``: C when a
         compiler works, else numpy) each time the routines are built, including on unpickling.
 
@@ -129,8 +152,7 @@ class PointwiseMap:
     """
 
     def __init__(self, exprs, variables, params=(), codegen=None):
-        if codegen not in (None, *_CODEGENS):
-            raise ValueError(f"codegen must be None or one of {_CODEGENS}, got {codegen!r}")
+        resolve_codegen(codegen)  # checks the value
         self.codegen = codegen
         self.exprs = tuple(sympy.sympify(e) for e in exprs)
         self.variables = tuple(variables)
@@ -143,63 +165,38 @@ class PointwiseMap:
                     f"expression {k} ({e}) reads unknown symbols {sorted(map(str, extra))}; "
                     f"expected only flag variables {[str(v) for v in self.variables]} "
                     f"and parameters {[str(p) for p in self.params]}")
-        jac, hess = [], []
-        for f, e in enumerate(self.exprs):
-            deps = [v for v, s in enumerate(self.variables) if s in e.free_symbols]
-            for v in deps:
-                d = sympy.diff(e, self.variables[v])
-                if d != 0:
-                    jac.append((f, v, d))
-                    for w in deps:
-                        if w <= v:
-                            d2 = sympy.diff(d, self.variables[w])
-                            if d2 != 0:
-                                hess.append((f, v, w, d2))
-        self.jac_fun = np.array([j[0] for j in jac], dtype=np.intp)
-        self.jac_var = np.array([j[1] for j in jac], dtype=np.intp)
-        self.hess_fun = np.array([h[0] for h in hess], dtype=np.intp)
-        self.hess_var = np.array([h[1] for h in hess], dtype=np.intp)
-        self.hess_var2 = np.array([h[2] for h in hess], dtype=np.intp)
-        self._jac_exprs = tuple(j[2] for j in jac)
-        self._hess_exprs = tuple(h[3] for h in hess)
-        flagset = set(self.variables)
-        self.reads_params = np.array([bool(e.free_symbols & set(self.params)) for e in self.exprs],
-                                     dtype=bool)
-        # A function is linear in the flag when it has no second derivative; its Jacobian is
-        # then constant unless it depends on parameters.
-        hf = set(self.hess_fun.tolist())
-        self.linear = np.array([f not in hf for f in range(len(self.exprs))], dtype=bool)
-        self.constant_jacobian = np.array(
-            [not any(f == j[0] and (j[2].free_symbols & (flagset | set(self.params)))
-                     for j in jac) for f in range(len(self.exprs))], dtype=bool)
-        self._compile()
+        self._build()
+
+    def _build(self):
+        # Cached on the expressions before any symbolic work (ntgpy.codegen.pointwise): a
+        # rebuild of the same map (a second run, unpickling in a worker) only loads the entry.
+        r = pointwise_routines(self.exprs, self.variables, self.params, self.codegen)
+        self._routines = r
+        for k in ("jac_fun", "jac_var", "hess_fun", "hess_var", "hess_var2", "linear",
+                  "constant_jacobian", "reads_params", "backend"):
+            setattr(self, k, getattr(r, k))
+        self._value, self._jac, self._hess = r.value, r.jacobian, r.hessian
+        # First and second derivatives together, sharing common subexpressions: IPOPT asks
+        # for the Jacobian and the Hessian at the same point in each iteration.
+        self._derivs = r.derivatives
+
+    @property
+    def cached(self):
+        """Whether the routines were loaded from the cache (no symbolic work at this build)."""
+        return self._routines.cached
 
     @property
     def nfun(self):
         return len(self.exprs)
 
-    def _compile(self):
-        je, he = self._jac_exprs, self._hess_exprs
-        gen = _code_generator(getattr(self, "codegen", None))
-        self._value = gen({"out": self.exprs}, self.variables, self.params, "value")
-        self._jac = gen({"out": je}, self.variables, self.params, "jacobian")
-        self._hess = gen({"out": he}, self.variables, self.params, "hessian")
-        # First and second derivatives together, sharing common subexpressions: IPOPT asks
-        # for the Jacobian and the Hessian at the same point in each iteration.
-        self._derivs = gen({"jout": je, "hout": he}, self.variables, self.params,
-                           "derivatives")
-
     def __getstate__(self):
-        # Generated functions do not pickle; the expressions do. Rebuild on unpickling so that
-        # maps can be sent to worker processes (ProcessPoolExecutor, dask).
-        state = self.__dict__.copy()
-        for k in ("_value", "_jac", "_hess", "_derivs"):
-            state.pop(k)
-        return state
+        # Generated functions do not pickle; the expressions do. Rebuild on unpickling (a cache
+        # hit) so that maps can be sent to worker processes (ProcessPoolExecutor, dask).
+        return {k: self.__dict__[k] for k in ("codegen", "exprs", "variables", "params")}
 
     def __setstate__(self, state):
         self.__dict__.update(state)
-        self._compile()
+        self._build()
 
     def _check(self, F, P):
         F = np.asarray(F, dtype=float)
@@ -221,6 +218,16 @@ class PointwiseMap:
         """
         return tuple(fn.new_buffer(T) for fn in (self._value, self._jac, self._hess))
 
+    def values_into(self, F, P, out):
+        """The values into ``out`` (from :meth:`buffers`), in place and unchecked: the NLP
+        callbacks' hot path (arrays of the right shapes and dtype are the caller's duty)."""
+        return self._value(F, P, out)
+
+    def derivatives_into(self, F, P, jac_out, hess_out):
+        """First and second derivatives together (sharing common subexpressions) into the
+        buffers, in place and unchecked: IPOPT asks for both at the same point."""
+        return self._derivs(F, P, jac_out, hess_out)
+
     def value(self, F, P=None):
         """Values ``g_f`` at each point, shape ``(nfun, T)``."""
         F, P = self._check(F, P)
@@ -237,102 +244,20 @@ class PointwiseMap:
         return self._hess(F, P, self._hess.new_buffer(F.shape[1]))
 
 
-_CODEGENS = ("auto", "c", "numpy")
-
-
-def _code_generator(codegen):
-    """The routine generator for ``codegen`` (None: ``$NTGPY_CODEGEN``, default ``"auto"``).
-
-    ``"numpy"``: :func:`_generate`. ``"c"``: :func:`ntgpy._cgen.generate_c`, which raises
-    ``CompilerUnavailable`` without a working C compiler. ``"auto"``: C when a compiler works,
-    else numpy, silently; a routine with an expression that C cannot express falls back to
-    numpy alone, silently too. A compiler error on the generated source (``CodegenError``, a
-    bug) is raised in every mode.
-    """
-    if codegen is None:
-        codegen = os.environ.get("NTGPY_CODEGEN", "").strip().lower() or "auto"
-        if codegen not in _CODEGENS:
-            raise ValueError(f"NTGPY_CODEGEN must be one of {_CODEGENS}, got {codegen!r}")
-    if codegen == "numpy":
-        return _generate
-    if codegen == "c":
-        return _cgen.generate_c
-    use_c = [_cgen.c_available()]
-
-    def generate(outputs, variables, params, name):
-        if use_c[0]:
-            try:
-                return _cgen.generate_c(outputs, variables, params, name)
-            except _cgen.CompilerUnavailable:
-                use_c[0] = False  # the compiler does not work: numpy for the remaining routines
-            except _cgen.UnsupportedExpression:
-                pass
-        return _generate(outputs, variables, params, name)
-
-    return generate
-
-
-def _generate(outputs, variables, params, name):
-    """Write a numpy function ``f(F, P, *outs)`` storing expressions into rows of ``outs``.
-
-    ``outputs`` maps each output argument name to its expressions. Common subexpressions are
-    evaluated once across all outputs (``sympy.cse``); rows whose expression is a number are
-    not written (see ``new_buffer``, which returns output arrays with them filled in). Written
-    here because ``sympy.lambdify`` returns lists mixing arrays and unbroadcast scalars, which
-    would need a second, slower assembly step in every NLP callback.
-    """
-    from sympy.printing.numpy import NumPyPrinter
-
-    printer = NumPyPrinter({"fully_qualified_modules": False, "allow_unknown_functions": False})
-    argnames = list(outputs)
-    allexprs = [e for k in argnames for e in outputs[k]]
-    const = [[(i, float(e)) for i, e in enumerate(outputs[k]) if not e.free_symbols]
-             for k in argnames]
-    varying = [(k, i, e) for k in argnames for i, e in enumerate(outputs[k]) if e.free_symbols]
-    lines = [f"def {name}(F, P, {', '.join(argnames)}):"]
-    used = set().union(*(e.free_symbols for e in allexprs)) if allexprs else set()
-    rename = {}
-    for i, v in enumerate(variables):
-        rename[v] = sympy.Symbol(f"v{i}")
-        if v in used:
-            lines.append(f"    v{i} = F[{i}]")
-    for i, p in enumerate(params):
-        rename[p] = sympy.Symbol(f"p{i}")
-        if p in used:
-            lines.append(f"    p{i} = P[{i}]")
-    if varying:
-        reps, reduced = sympy.cse([e for _, _, e in varying],
-                                  symbols=sympy.numbered_symbols("c"), optimizations="basic")
-        for sym, e in reps:
-            lines.append(f"    {sym} = {printer.doprint(e.xreplace(rename))}")
-        for (k, i, _), e in zip(varying, reduced):
-            lines.append(f"    {k}[{i}] = {printer.doprint(e.xreplace(rename))}")
-    lines.append(f"    return {', '.join(argnames)}")
-    src = "\n".join(lines)
-    namespace = {"numpy": np, "np": np}
-    namespace.update({k: getattr(np, k) for k in ("sin", "cos", "tan", "exp", "log", "sqrt",
-                                                   "arctan2", "arcsin", "arccos", "arctan",
-                                                   "sinh", "cosh", "tanh", "abs", "sign",
-                                                   "pi", "e")})
-    code = compile(src, f"<ntgpy.flat generated {name}>", "exec")
-    exec(code, namespace)  # noqa: S102 -- the source is generated above from SymPy expressions
-    fn = namespace[name]
-    fn.__source__ = src
-    fn.new_buffer = _cgen.new_buffer_factory([len(outputs[k]) for k in argnames], const)
-    return fn
-
-
 @dataclass(frozen=True, eq=False)
 class FlatSystem:
     """A differentially flat system: states and inputs as functions of the flag.
 
     Parameters
     ----------
-    states, inputs : callable
-        ``states(flag, params)`` and ``inputs(flag, params)``, each returning a sequence of
-        expressions. ``flag[j][d]`` is the ``d``-th derivative of flat output ``j`` (a SymPy
-        symbol) and ``params`` a tuple of parameter symbols. They are called once, at
-        construction.
+    states, inputs : callable or sequence of sympy.Expr
+        Either ``states(flag, params)`` and ``inputs(flag, params)``, each returning a sequence
+        of expressions, where ``flag[j][d]`` is the ``d``-th derivative of flat output ``j`` (a
+        SymPy symbol, :func:`flag_symbols`) and ``params`` the tuple of parameter symbols
+        (:func:`parameter_symbols`); they are called once, at construction. Or the expressions
+        themselves, in those symbols. After construction both hold tuples of expressions, so
+        ``dataclasses.replace(system, nparams=system.nparams + 2)`` gives the same maps with
+        two more (unread) parameters.
     nderivs : int or sequence of int
         Highest derivative of each flat output that the maps read (2 for a second-order
         mechanical system). One int applies to every output.
@@ -342,14 +267,21 @@ class FlatSystem:
         Number of external parameter trajectories the maps read (default 0).
     name : str
     state_names, input_names, output_names, param_names : sequence of str, optional
+        Default ``x[k]``, ``u[k]``, ``y[k]``, ``p[k]``; default names follow a changed count
+        under :func:`dataclasses.replace`, given names must then be given again.
+    codegen : {None, "auto", "c", "numpy"}
+        Back end of the maps' routines (:func:`ntgpy.codegen.routine_generator`).
 
     Attributes
     ----------
-    flag : list of tuple of sympy.Symbol
-    param_symbols : tuple of sympy.Symbol
-    state_exprs, input_exprs : tuple of sympy.Expr
-    nstates, ninputs, noutputs, nparams : int
+    flag : tuple of tuple of sympy.Symbol
+    param_symbols, flag_variables : tuple of sympy.Symbol
+    maps : PointwiseMap
+        The states followed by the inputs, with exact derivatives in the flag.
+    nstates, ninputs, noutputs, nparams, nflag : int
     nderivs : tuple of int
+    backend : {"c", "numpy"}
+        The back end of ``maps`` in use.
 
     Examples
     --------
@@ -364,6 +296,9 @@ class FlatSystem:
     >>> F = np.array([[1.0], [0.0], [2.0]])     # θ = 1, θ̇ = 0, θ̈ = 2
     >>> vdp.inputs_from_flag(F)
     array([[3.]])
+    >>> import dataclasses
+    >>> dataclasses.replace(vdp, nparams=2).nparams
+    2
     """
 
     states: object
@@ -376,90 +311,113 @@ class FlatSystem:
     input_names: tuple | None = None
     output_names: tuple | None = None
     param_names: tuple | None = None
+    codegen: str | None = None
+    flag: tuple = field(init=False, repr=False)
+    param_symbols: tuple = field(init=False, repr=False)
+    flag_variables: tuple = field(init=False, repr=False)
+    maps: PointwiseMap = field(init=False, repr=False)
 
     def __post_init__(self):
         set_ = object.__setattr__
-        if isinstance(self.nderivs, numbers.Integral) and not isinstance(self.nderivs, bool):
-            nout = 1 if self.noutputs is None else self.noutputs
-            if isinstance(nout, bool) or not isinstance(nout, numbers.Integral) or nout < 1:
-                raise ValueError(f"noutputs must be a positive integer, got {self.noutputs!r}")
-            nderivs = (int(self.nderivs),) * int(nout)
-        else:
-            try:
-                nderivs = tuple(self.nderivs)
-            except TypeError:
-                raise TypeError(
-                    f"nderivs must be an int or a sequence of ints, got {self.nderivs!r}") from None
-            if not nderivs or not all(isinstance(r, numbers.Integral) and not isinstance(r, bool)
-                                      for r in nderivs):
-                raise TypeError(f"nderivs must be an int or a sequence of ints, got {self.nderivs!r}")
-            nderivs = tuple(int(r) for r in nderivs)
-            if self.noutputs is not None and self.noutputs != len(nderivs):
-                raise ValueError(
-                    f"noutputs={self.noutputs} does not match len(nderivs)={len(nderivs)}")
-        if any(r < 0 for r in nderivs):
-            raise ValueError(f"nderivs must be >= 0, got {nderivs}")
+        nderivs = _check_nderivs(self.nderivs, self.noutputs)
         if (isinstance(self.nparams, bool) or not isinstance(self.nparams, numbers.Integral)
                 or self.nparams < 0):
             raise ValueError(f"nparams must be a non-negative integer, got {self.nparams!r}")
-        if not callable(self.states) or not callable(self.inputs):
-            raise TypeError("states and inputs must be callables (flag, params) -> expressions")
         set_(self, "nderivs", nderivs)
         set_(self, "noutputs", len(nderivs))
-        flag = flag_symbols(nderivs)
-        params = tuple(sympy.Symbol(f"p{k}", real=True) for k in range(self.nparams))
+        set_(self, "nparams", int(self.nparams))
+        flag = tuple(flag_symbols(nderivs))
+        params = parameter_symbols(self.nparams)
         set_(self, "flag", flag)
         set_(self, "param_symbols", params)
         set_(self, "flag_variables", tuple(s for out in flag for s in out))
-        sx = tuple(_as_expr_list("states", _call_map("states", self.states, flag, params,
-                                                     nderivs, self.nparams)))
-        su = tuple(_as_expr_list("inputs", _call_map("inputs", self.inputs, flag, params,
-                                                     nderivs, self.nparams)))
-        set_(self, "state_exprs", sx)
-        set_(self, "input_exprs", su)
-        # Keep expressions only: user callables (often lambdas) do not pickle.
-        set_(self, "states", None)
-        set_(self, "inputs", None)
         known = set(self.flag_variables) | set(params)
-        for label, exprs in (("states", sx), ("inputs", su)):
+        for label in ("states", "inputs"):
+            value = getattr(self, label)
+            if callable(value):
+                value = _call_map(label, value, flag, params, nderivs, self.nparams)
+            elif isinstance(value, (str, bytes)) or not _is_expression_sequence(value):
+                raise TypeError(f"{label} must be a callable (flag, params) -> expressions or a "
+                                f"sequence of SymPy expressions, got {value!r}")
+            exprs = tuple(as_expressions(label, value))
             for e in exprs:
                 extra = e.free_symbols - known
                 if extra:
                     raise ValueError(
                         f"{label} reads symbols {sorted(map(str, extra))} that are neither flag "
                         f"entries nor parameters (nderivs={nderivs}, nparams={self.nparams})")
-        for attr, n, prefix in (("state_names", len(sx), "x"), ("input_names", len(su), "u"),
+            set_(self, label, exprs)
+        for attr, n, prefix in (("state_names", len(self.states), "x"),
+                                ("input_names", len(self.inputs), "u"),
                                 ("output_names", len(nderivs), "y"),
                                 ("param_names", self.nparams, "p")):
             names = getattr(self, attr)
-            names = tuple(f"{prefix}[{k}]" for k in range(n)) if names is None else tuple(names)
+            if names is None or _default_names(prefix, names):
+                names = _default_names(prefix, n)
+            names = tuple(names)
             if len(names) != n:
                 raise ValueError(f"{attr} must have {n} entries, got {len(names)}")
             set_(self, attr, names)
-        set_(self, "_maps", PointwiseMap(sx + su, self.flag_variables, params))
+        set_(self, "maps", PointwiseMap(self.states + self.inputs, self.flag_variables, params,
+                                        codegen=self.codegen))
 
-    maps = property(lambda self: self._maps)  # provisional public name (codegen branch)
-    nstates = property(lambda self: len(self.state_exprs))
-    ninputs = property(lambda self: len(self.input_exprs))
+    state_exprs = property(lambda self: self.states, doc="The states' expressions (``states``).")
+    input_exprs = property(lambda self: self.inputs, doc="The inputs' expressions (``inputs``).")
+    nstates = property(lambda self: len(self.states))
+    ninputs = property(lambda self: len(self.inputs))
     nflag = property(lambda self: len(self.flag_variables))
+    backend = property(lambda self: self.maps.backend)
 
     @property
     def flag_index(self):
         """Pairs ``(output, derivative)`` of each flag variable, in row order of ``F``."""
         return [(j, d) for j, r in enumerate(self.nderivs) for d in range(r + 1)]
 
-    def _eval(self, F, P):
-        return self._maps.value(F, P)
-
     def states_from_flag(self, F, P=None):
         """States at each point from the flag ``F`` (``(nflag, T)``): shape ``(nstates, T)``."""
-        return self._eval(F, P)[: self.nstates]
+        return self.maps.value(F, P)[: self.nstates]
 
     def inputs_from_flag(self, F, P=None):
         """Inputs at each point from the flag ``F`` (``(nflag, T)``): shape ``(ninputs, T)``."""
-        return self._eval(F, P)[self.nstates:]
+        return self.maps.value(F, P)[self.nstates:]
 
     def __repr__(self):
         return (f"FlatSystem(name={self.name!r}, noutputs={self.noutputs}, "
                 f"nderivs={self.nderivs}, nstates={self.nstates}, ninputs={self.ninputs}, "
                 f"nparams={self.nparams})")
+
+
+def _check_nderivs(nderivs, noutputs):
+    """``nderivs`` as a tuple of non-negative ints, one per output (``noutputs`` checked)."""
+    if isinstance(nderivs, numbers.Integral) and not isinstance(nderivs, bool):
+        nout = 1 if noutputs is None else noutputs
+        if isinstance(nout, bool) or not isinstance(nout, numbers.Integral) or nout < 1:
+            raise ValueError(f"noutputs must be a positive integer, got {noutputs!r}")
+        out = (int(nderivs),) * int(nout)
+    else:
+        try:
+            out = tuple(nderivs)
+        except TypeError:
+            raise TypeError(
+                f"nderivs must be an int or a sequence of ints, got {nderivs!r}") from None
+        if not out or not all(isinstance(r, numbers.Integral) and not isinstance(r, bool)
+                              for r in out):
+            raise TypeError(f"nderivs must be an int or a sequence of ints, got {nderivs!r}")
+        out = tuple(int(r) for r in out)
+        if noutputs is not None and noutputs != len(out):
+            raise ValueError(f"noutputs={noutputs} does not match len(nderivs)={len(out)}")
+    if any(r < 0 for r in out):
+        raise ValueError(f"nderivs must be >= 0, got {out}")
+    return out
+
+
+def _default_names(prefix, n_or_names):
+    """The default names ``prefix[k]`` for ``n`` entries; given names: whether they are those."""
+    if isinstance(n_or_names, int):
+        return tuple(f"{prefix}[{k}]" for k in range(n_or_names))
+    names = tuple(n_or_names)
+    return names == _default_names(prefix, len(names))
+
+
+def _is_expression_sequence(value):
+    return isinstance(value, (sympy.Basic, sympy.MatrixBase, np.ndarray, list, tuple))

@@ -352,18 +352,6 @@ def _same_time_pairs(t1, t2):
     return o1[st1[tt] + a], o2[st2[tt] + b]
 
 
-# The generated routines of a PointwiseMap, called in place on preallocated buffers. PointwiseMap
-# offers only allocating, validating public evaluators (value, jacobian, hessian); the callbacks
-# need the in-place routines (and the combined first and second derivatives that share common
-# subexpressions). These two lines are the only place that reaches into ntgpy.flat.
-def _values_into(functions, F, P, out):
-    functions._value(F, P, out)
-
-
-def _derivatives_into(functions, F, P, jac_out, hess_out):
-    functions._derivs(F, P, jac_out, hess_out)
-
-
 class NLP:
     """Callbacks of a transcribed problem for one solve (cyipopt's ``problem_obj`` protocol).
 
@@ -449,7 +437,7 @@ class NLP:
     def _values(self, x):
         if self._x_val is None or not np.array_equal(x, self._x_val):
             for F, (_, _, fun, P, vb, _, _) in zip(self._flags(x), self._work):
-                _values_into(fun, F, P, vb)
+                fun.values_into(F, P, vb)
             self._x_val = self._x_flag
             self.nfev += 1
 
@@ -457,7 +445,7 @@ class NLP:
         """Pointwise first and second derivatives at ``x`` (computed together, cached)."""
         if self._x_der is None or not np.array_equal(x, self._x_der):
             for F, (_, _, fun, P, _, jv, hv) in zip(self._flags(x), self._work):
-                _derivatives_into(fun, F, P, jv, hv)
+                fun.derivatives_into(F, P, jv, hv)
             self._x_der = self._x_flag
             self.ndev += 1
 

@@ -28,7 +28,7 @@ import numpy as np
 import sympy
 
 from .bspline import BSplineBasis
-from .flat import FlatSystem, PointwiseMap, _as_expr_list
+from .flat import FlatSystem, PointwiseMap, as_expressions
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
 
 __all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
@@ -342,8 +342,8 @@ class OptimalControlProblem:
     def _expressions(self, label, fun):
         """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u."""
         s = self.system
-        on_flag = _as_expr_list(label, fun(s.state_exprs, s.input_exprs, s.param_symbols))
-        plain = _as_expr_list(label, fun(self.state_symbols, self.input_symbols,
+        on_flag = as_expressions(label, fun(s.state_exprs, s.input_exprs, s.param_symbols))
+        plain = as_expressions(label, fun(self.state_symbols, self.input_symbols,
                                          s.param_symbols))
         if len(plain) != len(on_flag):  # a function that inspects its arguments
             raise ValueError(f"{label} returned {len(on_flag)} expressions on the flat maps but "

@@ -1,4 +1,4 @@
-"""Tests of the compiled RK4 loop of eq. (6) (ntgpy._rk4) against an RK4 written here.
+"""Tests of the compiled RK4 loop of eq. (6) (ntgpy.codegen.rk4) against an RK4 written here.
 
 Tolerance: 1e-13 relative to max |Z| (``RTOL``). The C back end, the numpy back end and the
 reference loop below perform the RK4 combination in the same order; they differ only in how
@@ -17,10 +17,9 @@ import pytest
 import scipy.linalg
 import sympy
 
-from ntgpy import _cgen
-from ntgpy._rk4 import RK4, compile_rk4
+from ntgpy import codegen
+from ntgpy.codegen import RK4, compile_rk4
 from ntgpy.models import walking_robot as wr
-from ntgpy.models.walking_robot_ocp import _AgentDynamics
 
 RTOL = 1e-13
 BACKENDS = ["c", "numpy"]
@@ -43,7 +42,7 @@ def no_c(cache_dir):
     x = sympy.Symbol("x")
     try:
         compile_rk4([-x], [x], [], [], np.zeros((0, 1)), codegen="c")
-    except _cgen.CompilerUnavailable as exc:
+    except codegen.CompilerUnavailable as exc:
         return str(exc)
     return ""
 
@@ -81,6 +80,22 @@ def reference_rk4(f, K, z0, tg, Og, Om, Ug, Um, head_m):
         z = z + (h[j] / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         Z[:, j + 1] = z
     return Z
+
+
+def _AgentDynamics(i, others, params, coupling):
+    """ż_i of the paper's oscillator i (eq. (1)) in numpy, from ``walking_robot.drift``: an
+    independent reference for the compiled loop (written from the model, not the agent's
+    SymPy expressions)."""
+    xe = wr.equilibrium(params)
+
+    def f(z, zo, u):
+        th, w = [0.0] * 3, [0.0] * 3
+        th[i], w[i] = z[0] + xe[2 * i], z[1]
+        for k, j in enumerate(others):
+            th[j], w[j] = zo[2 * k] + xe[2 * j], zo[2 * k + 1]
+        return np.array([z[1], wr.drift(th, w, params, coupling)[i] + u[0]])
+
+    return f
 
 
 def grid(N=616, h=0.01, t0=2.25, uneven=False, seed=0):
@@ -306,7 +321,7 @@ def test_auto_falls_back_without_compiler(monkeypatch, tmp_path):
     x, u = sympy.symbols("x u")
     rk = compile_rk4([-x + u], [x], [], [u], [[0.5]], codegen="auto")
     assert rk.backend == "numpy"
-    with pytest.raises(_cgen.CompilerUnavailable):
+    with pytest.raises(codegen.CompilerUnavailable):
         compile_rk4([-x + u], [x], [], [u], [[0.5]], codegen="c")
     tg = np.linspace(0, 1, 11)
     Z = rk([1.0], tg, np.zeros((0, 11)), np.zeros((0, 10)), np.zeros((1, 11)),
@@ -322,12 +337,12 @@ def test_unsupported_expression_falls_back(monkeypatch, no_c, cache_dir):
         pytest.skip(f"no working C compiler: {no_c}")
 
     def unsupported(*args, **kwargs):
-        raise _cgen.UnsupportedExpression("rk4: no C translation: (simulated)")
+        raise codegen.UnsupportedExpression("rk4: no C translation: (simulated)")
 
-    monkeypatch.setattr(_cgen, "c_assignments", unsupported)
+    monkeypatch.setattr(codegen.c, "c_assignments", unsupported)
     x = sympy.Symbol("x")
     assert compile_rk4([-x], [x], [], [], np.zeros((0, 1)), codegen="auto").backend == "numpy"
-    with pytest.raises(_cgen.UnsupportedExpression):
+    with pytest.raises(codegen.UnsupportedExpression):
         compile_rk4([-x], [x], [], [], np.zeros((0, 1)), codegen="c")
 
 

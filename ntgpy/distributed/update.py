@@ -18,6 +18,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
+from ..codegen import compile_rk4
 from ..solvers import solve
 from ..trajectory import SampledTrajectory, SplineTrajectory
 from .exchange import feasible_trajectory, neighbour_states
@@ -158,8 +159,6 @@ class AgentTask:
 
 def _build(agent):
     """Problem 1 and the compiled RK4 of eq. (6) for one agent (once per process)."""
-    from .._rk4 import compile_rk4
-
     prob = local_problem(agent)
     z, zo, u = agent.symbols
     rk4 = compile_rk4(agent.dynamics, z, zo, u, agent.terminal.K)

@@ -1,6 +1,6 @@
 """Compiled C back end for the pointwise routines of :class:`ntgpy.flat.PointwiseMap`.
 
-:func:`generate_c` has the contract of :func:`ntgpy.flat._generate` (the numpy generator): given
+:func:`generate_c` has the contract of :func:`ntgpy.codegen.numpy_gen.generate_numpy`: given
 SymPy expressions for the rows of one or more output arrays, it returns a callable
 ``fn(F, P, *outs)`` that fills the non-constant rows of ``outs`` (``fn.new_buffer(T)`` makes
 output arrays with the constant rows filled in). Instead of one numpy operation per node of the
@@ -17,17 +17,9 @@ Generated C
     other exponents, ...).
 
 Compilation
-    ``$CC`` (split like a shell command line, so ``"ccache gcc"`` works), else the compiler
-    Python was built with (``sysconfig``), ``cc``, ``gcc`` or ``clang``, whichever is found
-    first; flags ``-O2 -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
-    -ffp-contract=off`` (no reassociation and no fused multiply-adds, so results match numpy to
-    a few ulp; ``-fno-math-errno`` only stops libm from setting ``errno``, which lets ``sqrt``
-    compile to one instruction) plus ``$NTGPY_CFLAGS``. Libraries are cached in
-    ``$NTGPY_CACHE_DIR/cgen`` (default ``~/.cache/ntgpy/cgen``) under a name keyed by a hash of
-    the source, the compiler command, the flags and the platform, so rebuilding an identical map
-    (unpickling in a worker process, a second run) only loads the library. Each build writes to
-    unique temporary names and publishes with :func:`os.replace`, so processes compiling the same
-    source at once do not collide. The directory may be deleted at any time.
+    By :mod:`ntgpy.codegen.cache` (compiler discovery, flags, the disk cache keyed by the source,
+    compiler, flags and platform, atomic publication), so rebuilding an identical routine
+    (unpickling in a worker process, a second run) only loads the library.
 
 Calling
     The returned callable passes the arrays themselves to a small C entry point that reads
@@ -51,206 +43,20 @@ Errors
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import keyword
-import os
-import platform
 import re
-import secrets
-import shlex
-import shutil
-import subprocess
 import sys
-import sysconfig
 
 import numpy as np
 import sympy
 from sympy.printing.c import C99CodePrinter
 
-__all__ = ["C_HEADER", "CodegenError", "CompilerUnavailable", "UnsupportedExpression",
-           "array_access_c", "c_assignments", "c_available", "compile_library",
-           "compiler_command", "generate_c", "new_buffer_factory"]
+from .cache import CodegenError, CompilerUnavailable, UnsupportedExpression, compile_library
+from .numpy_gen import common_subexpressions, constant_rows, new_buffer_factory, used_symbols
 
-# Bump when the generated code, its interface or the build changes: it is part of the cache key.
-_GENERATOR_VERSION = "1"
-_BASE_CFLAGS = ("-O2", "-std=c99", "-fPIC", "-shared",
-                # -fno-fast-math re-enables errno handling, so -fno-math-errno must follow it.
-                "-fno-fast-math", "-fno-math-errno", "-ffp-contract=off")
+__all__ = ["C_HEADER", "MATH_MACROS", "array_access_c", "c_assignments", "generate_c"]
+
 _MAX_INLINE_POWER = 64
-
-
-class CompilerUnavailable(RuntimeError):
-    """The C back end cannot build here: no working C compiler, or no writable cache directory."""
-
-
-class UnsupportedExpression(ValueError):
-    """An expression has no C translation (SymPy's C99 printer does not support it)."""
-
-
-class CodegenError(RuntimeError):
-    """A working C compiler rejected the generated source (a bug in this module)."""
-
-
-# -- compiler and cache -------------------------------------------------------------------------
-def compiler_command():
-    """The C compiler command line, as a list of strings.
-
-    ``$CC`` if set (split like a shell command), else the first of the compiler Python was built
-    with, ``cc``, ``gcc`` and ``clang`` that is on ``PATH``.
-
-    Raises
-    ------
-    CompilerUnavailable
-        If ``$CC`` names a program that is not found, or no candidate is found.
-    """
-    env = os.environ.get("CC", "").strip()
-    if env:
-        cmd = shlex.split(env)
-        if shutil.which(cmd[0]) is None:
-            raise CompilerUnavailable(f"CC={env!r}: {cmd[0]!r} not found")
-        return cmd
-    candidates = []
-    sys_cc = sysconfig.get_config_var("CC")
-    if sys_cc:
-        candidates.append(shlex.split(sys_cc)[0])
-    candidates += ["cc", "gcc", "clang"]
-    for c in candidates:
-        if shutil.which(c) is not None:
-            return [c]
-    raise CompilerUnavailable(f"no C compiler found (tried $CC, {', '.join(candidates)})")
-
-
-def _cflags():
-    return list(_BASE_CFLAGS) + shlex.split(os.environ.get("NTGPY_CFLAGS", ""))
-
-
-def _cache_dir():
-    root = os.environ.get("NTGPY_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache",
-                                                             "ntgpy")
-    path = os.path.join(root, "cgen")
-    try:
-        os.makedirs(path, exist_ok=True)
-    except OSError as exc:
-        raise CompilerUnavailable(
-            f"cannot create the C cache directory {path!r} ({exc}); set NTGPY_CACHE_DIR to a "
-            f"writable directory") from exc
-    if not os.access(path, os.W_OK | os.X_OK):
-        raise CompilerUnavailable(
-            f"the C cache directory {path!r} is not writable; set NTGPY_CACHE_DIR")
-    return path
-
-
-def c_available():
-    """Whether a C compiler is on ``PATH`` and the cache directory is writable (cheap check).
-
-    A compiler that is found but does not work (say, no C library headers) is only detected
-    when :func:`generate_c` runs it, which then raises :class:`CompilerUnavailable`.
-    """
-    try:
-        compiler_command()
-        _cache_dir()
-    except CompilerUnavailable:
-        return False
-    return True
-
-
-def _run(cmd):
-    try:
-        return subprocess.run(cmd, capture_output=True, text=True, check=False)
-    except OSError as exc:  # not found, not executable
-        raise CompilerUnavailable(f"cannot run the C compiler {cmd[0]!r}: {exc}") from exc
-
-
-def _remove(*paths):
-    for p in paths:
-        try:
-            os.remove(p)
-        except FileNotFoundError:
-            pass
-
-
-def _compile_library(source, stem):
-    """Path of the shared library built from ``source``, and whether it was compiled now.
-
-    The library lives in the cache directory under ``<stem>-<hash>.so``; the hash covers the
-    source, the compiler command, the flags and the platform. Compiled to unique temporary
-    names and published with ``os.replace``, so concurrent builds of one source are safe.
-    """
-    cmd, flags = compiler_command(), _cflags()
-    key = "\0".join([_GENERATOR_VERSION, sys.platform, platform.machine(), shlex.join(cmd),
-                     shlex.join(flags), source])
-    digest = hashlib.sha256(key.encode()).hexdigest()[:32]
-    directory = _cache_dir()
-    base = os.path.join(directory, f"{stem}-{digest}")
-    lib = base + ".so"
-    if os.path.isfile(lib):
-        return lib, False
-    token = f"{os.getpid()}-{secrets.token_hex(6)}"
-    tmp_c, tmp_lib = f"{base}.{token}.tmp.c", f"{base}.{token}.tmp.so"
-    try:
-        with open(tmp_c, "w") as fh:
-            fh.write(source)
-        res = _run(cmd + flags + ["-o", tmp_lib, tmp_c, "-lm"])
-        if res.returncode != 0:
-            _check_compiler_works(cmd, flags, directory)
-            failed = base + ".failed.c"
-            os.replace(tmp_c, failed)
-            raise CodegenError(
-                f"the C compiler rejected the generated source (kept in {failed}):\n"
-                f"{shlex.join(res.args)}\n{res.stderr[-4000:]}")
-        os.replace(tmp_c, base + ".c")  # kept for reading; the library is what counts
-        os.replace(tmp_lib, lib)
-    except OSError as exc:
-        raise CompilerUnavailable(f"cannot write to the C cache directory {directory!r}: "
-                                  f"{exc}") from exc
-    finally:
-        _remove(tmp_c, tmp_lib)
-    return lib, True
-
-
-def compile_library(source, stem):
-    """Build (or find in the cache) the shared library of a C ``source``; for other generators.
-
-    The build of :func:`generate_c`: compiler, flags, cache directory and atomic publication
-    as described in the module docstring, the library named ``<stem>-<hash>.so``.
-
-    Parameters
-    ----------
-    source : str
-        Complete C source (include :data:`C_HEADER` for ``<math.h>`` and the ``M_*`` constants).
-    stem : str
-        File-name prefix in the cache (C identifier characters).
-
-    Returns
-    -------
-    path : str
-        The shared library, to load with :class:`ctypes.CDLL`.
-    compiled : bool
-        Whether this call ran the compiler (False: found in the cache).
-
-    Raises
-    ------
-    CompilerUnavailable, CodegenError
-        As :func:`generate_c`.
-    """
-    return _compile_library(source, stem)
-
-
-def _check_compiler_works(cmd, flags, directory):
-    """Raise CompilerUnavailable if the compiler cannot build a trivial libm-using library."""
-    token = f"{os.getpid()}-{secrets.token_hex(6)}"
-    src = os.path.join(directory, f"probe.{token}.tmp.c")
-    out = os.path.join(directory, f"probe.{token}.tmp.so")
-    try:
-        with open(src, "w") as fh:
-            fh.write("#include <math.h>\ndouble ntgpy_probe(double x) { return sin(x); }\n")
-        res = _run(cmd + flags + ["-o", out, src, "-lm"])
-    finally:
-        _remove(src, out)
-    if res.returncode != 0:
-        raise CompilerUnavailable(f"the C compiler {shlex.join(cmd)!r} does not work:\n"
-                                  f"{res.stderr[-2000:]}")
-
 
 # -- numpy array struct --------------------------------------------------------------------------
 def _array_layout():
@@ -311,7 +117,7 @@ def _struct_access_c(layout):
     """C macros reading numpy arrays passed as ``PyObject *`` (see ``_array_layout``)."""
     h, w = layout["head"], layout["word"]
     return f"""
-/* numpy array struct, layout verified at generation time (ntgpy._cgen._array_layout) */
+/* numpy array struct, layout verified at generation time (ntgpy.codegen.c) */
 #define NTG_TYPE(o) (*(const void *const *)((o) + {h - w}))
 #define NTG_DATA(o) (*(char *const *)((o) + {h}))
 #define NTG_ND(o) (*(const int *)((o) + {h + w}))
@@ -440,7 +246,7 @@ class _Printer(C99CodePrinter):
 
 # The constants SymPy's C printer writes by name (``get_math_macros``), with glibc's values:
 # C99 (``-std=c99``) does not define them.
-_MATH_MACROS = {
+MATH_MACROS = {
     "M_E": "2.7182818284590452354", "M_LOG2E": "1.4426950408889634074",
     "M_LOG10E": "0.43429448190325182765", "M_LN2": "0.69314718055994530942",
     "M_LN10": "2.30258509299404568402", "M_PI": "3.14159265358979323846",
@@ -449,15 +255,16 @@ _MATH_MACROS = {
     "M_2_SQRTPI": "1.12837916709551257390", "M_SQRT2": "1.41421356237309504880",
     "M_SQRT1_2": "0.70710678118654752440",
 }
-_MACROS_C = "\n".join(f"#ifndef {k}\n#define {k} {v}\n#endif" for k, v in _MATH_MACROS.items())
+_MACROS_C = "\n".join(f"#ifndef {k}\n#define {k} {v}\n#endif" for k, v in MATH_MACROS.items())
 #: Includes and math constants every generated source starts with (after its comment line).
 C_HEADER = "\n".join(["#include <math.h>", "#include <stdint.h>", _MACROS_C])
 
 
-def c_assignments(exprs, targets, rename, name, indent="    "):
+def c_assignments(exprs, targets, rename, name, indent="    ", cse=None):
     """C statements storing SymPy expressions into C lvalues, sharing common subexpressions.
 
-    One ``sympy.cse`` pass (``optimizations="basic"``, as the numpy generator) over ``exprs``;
+    One common-subexpression pass over ``exprs`` (``cse``, default ``sympy.cse`` with
+    ``optimizations="basic"``);
     the subexpressions become ``const double c0, c1, ...`` locals, then ``target = expr;``
     for each pair, printed by the C99 printer of :func:`generate_c` (integer powers as
     multiplications).
@@ -473,6 +280,9 @@ def c_assignments(exprs, targets, rename, name, indent="    "):
     name : str
         For error messages.
     indent : str
+    cse : callable, optional
+        ``cse(exprs) -> (replacements, reduced)`` as :func:`sympy.cse`, the subexpressions
+        named ``c<digits>``.
 
     Returns
     -------
@@ -492,8 +302,7 @@ def c_assignments(exprs, targets, rename, name, indent="    "):
     printer = _Printer()
     lines = []
     if exprs:
-        reps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("c"),
-                                  optimizations="basic")
+        reps, reduced = common_subexpressions(exprs, cse)
         try:
             for sym, e in reps:
                 lines.append(f"{indent}const double {sym} = "
@@ -509,7 +318,7 @@ def c_assignments(exprs, targets, rename, name, indent="    "):
 def generate_c(outputs, variables, params, name):
     """Compile a C function ``fn(F, P, *outs)`` storing expressions into the rows of ``outs``.
 
-    Same contract as :func:`ntgpy.flat._generate` (the numpy generator).
+    Same contract as :func:`ntgpy.codegen.numpy_gen.generate_numpy`.
 
     Parameters
     ----------
@@ -563,30 +372,77 @@ def generate_c(outputs, variables, params, name):
                 raise ValueError(f"{name}: {k}[{i}] = {e} reads symbols "
                                  f"{sorted(map(str, extra))} that are neither variables nor "
                                  f"params")
-    cname = re.sub(r"\W", "_", name)
-    if cname[0].isdigit():
-        cname = "_" + cname
-    sizes = [len(outputs[k]) for k in argnames]
-    const = [[(i, float(e)) for i, e in enumerate(outputs[k]) if not e.free_symbols]
-             for k in argnames]
-    written = [np.array([i for i, e in enumerate(outputs[k]) if e.free_symbols], dtype=np.intp)
-               for k in argnames]
+    cname = c_name(name)
     layout = _array_layout()
-    source = _source(outputs, variables, params, cname, layout)
-    path, compiled = _compile_library(source, cname)
-    lib = ctypes.CDLL(path)
+    source = library_source({cname: outputs}, variables, params, layout)
+    path, compiled = compile_library(source, cname)
+    lib = load_library(path)
+    return load_routine(lib, path, cname, len(variables), len(params), argnames,
+                        [len(outputs[k]) for k in argnames], constant_rows(outputs),
+                        fast=layout is not None, source=source, compiled=compiled)
+
+
+def c_name(name):
+    """``name`` with every non-identifier character replaced, not starting with a digit."""
+    cname = re.sub(r"\W", "_", name)
+    return "_" + cname if cname[0].isdigit() else cname
+
+
+def load_library(path):
+    """The shared library at ``path`` (:class:`ctypes.CDLL`); a failing load is corrupt.
+
+    Raises
+    ------
+    CodegenError
+        The library does not load (for instance a truncated file).
+    """
+    try:
+        return ctypes.CDLL(path)
+    except OSError as exc:
+        raise CodegenError(f"cannot load the compiled library {path!r}: {exc}") from exc
+
+
+def load_routine(lib, path, cname, nvar, npar, argnames, sizes, const, fast, source=None,
+                 compiled=False):
+    """The callable ``fn(F, P, *outs)`` of routine ``cname`` in a loaded library.
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+        From :func:`load_library`; it holds ``ntgpy_<cname>`` (and ``ntgpy_<cname>_py`` when
+        ``fast``), written by :func:`library_source`.
+    path : str
+        The library's file.
+    nvar, npar : int
+        Rows of ``F`` and ``P``.
+    argnames, sizes, const : sequence
+        Output names, their row counts and constant rows (:func:`constant_rows`).
+    fast : bool
+        Whether the library has the array-struct entry point.
+    source : str, optional
+    compiled : bool
+        Whether the library was compiled by this build.
+
+    Returns
+    -------
+    callable
+        As :func:`generate_c`.
+    """
+    argnames = list(argnames)
+    written = [np.array(sorted(set(range(n)) - {i for i, _ in cs}), dtype=np.intp)
+               for n, cs in zip(sizes, const)]
     cfun = lib[f"ntgpy_{cname}"]
     cfun.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * (2 + len(argnames))
     cfun.restype = None
-    slow = _slow_path(cfun, len(variables), len(params), argnames, sizes, written, name)
+    slow = _slow_path(cfun, nvar, npar, argnames, sizes, written, cname)
     args = ", ".join(argnames)
     ret = args if len(argnames) == 1 else f"({args})"
     namespace = {"_slow": slow, "_nd": np.ndarray}
-    if layout is not None:
-        fast = lib[f"ntgpy_{cname}_py"]
-        fast.argtypes = [ctypes.py_object] * (3 + len(argnames))
-        fast.restype = ctypes.c_int
-        namespace["_fast"] = fast
+    if fast:
+        entry = lib[f"ntgpy_{cname}_py"]
+        entry.argtypes = [ctypes.py_object] * (3 + len(argnames))
+        entry.restype = ctypes.c_int
+        namespace["_fast"] = entry
         wrapper = (f"def {cname}(F, P, {args}, _fast=_fast, _nd=_nd, _slow=_slow):\n"
                    f"    if _fast(_nd, F, P, {args}):\n"
                    f"        return _slow(F, P, {args})\n"
@@ -594,53 +450,65 @@ def generate_c(outputs, variables, params, name):
     else:
         wrapper = (f"def {cname}(F, P, {args}, _slow=_slow):\n"
                    f"    return _slow(F, P, {args})\n")
-    exec(compile(wrapper, f"<ntgpy._cgen wrapper {name}>", "exec"), namespace)  # noqa: S102
+    exec(compile(wrapper, f"<ntgpy.codegen wrapper {cname}>", "exec"), namespace)  # noqa: S102
     fn = namespace[cname]
     fn._lib = lib  # keep the library loaded as long as the function lives
     fn.__source__ = source
     fn.__library__ = path
     fn.__compiled__ = compiled
+    fn.backend = "c"
     fn.new_buffer = new_buffer_factory(sizes, const)
     return fn
 
 
-def new_buffer_factory(sizes, const):
-    """The ``new_buffer(T)`` of a generated routine (both back ends).
+def array_layout_known():
+    """Whether numpy's array struct layout was verified here (the fast entry points exist)."""
+    return _array_layout() is not None
+
+
+def library_source(routines, variables, params, layout=None, cse=None):
+    """C source of one library holding several routines over the same ``F`` and ``P``.
 
     Parameters
     ----------
-    sizes : sequence of int
-        Rows of each output array.
-    const : sequence of sequence of (int, float)
-        For each output, its constant rows and their values.
+    routines : dict of str to dict of str to sequence of sympy.Expr
+        C name of each routine (:func:`c_name`) and its outputs, as ``outputs`` of
+        :func:`generate_c`.
+    variables, params : sequence of sympy.Symbol
+    layout : dict, optional
+        Numpy's array struct layout (``_array_layout``); with it each routine also gets its
+        Python entry ``ntgpy_<name>_py``. Default: the layout verified here.
+    cse : callable, optional
+        As :func:`c_assignments`.
 
-    Returns
-    -------
-    callable
-        ``new_buffer(T)``: the output arrays (one array, or a tuple for several outputs) of
-        shape ``(n, T)`` with the constant rows filled in.
+    Raises
+    ------
+    UnsupportedExpression
+        An expression has no C translation.
     """
+    if layout is None:
+        layout = _array_layout()
+    helpers, bodies = set(), []
+    for cname, outputs in routines.items():
+        h, body = _source(outputs, variables, params, cname, layout, cse)
+        helpers.update(h)
+        bodies += body
+    parts = [f"/* ntgpy.codegen: {', '.join(routines)} */", C_HEADER, *sorted(helpers), ""]
+    if layout is not None:
+        parts.append(_struct_access_c(layout))
+    return "\n".join(parts + bodies) + "\n"
 
-    def new_buffer(T, sizes=tuple(sizes), const=tuple(const)):
-        bufs = []
-        for n, cs in zip(sizes, const):
-            b = np.empty((n, T))
-            for i, c in cs:
-                b[i] = c
-            bufs.append(b)
-        return bufs[0] if len(bufs) == 1 else tuple(bufs)
 
-    return new_buffer
-
-
-def _source(outputs, variables, params, cname, layout):
-    """C source of ``ntgpy_<cname>`` (and its Python entry ``ntgpy_<cname>_py``)."""
+def _source(outputs, variables, params, cname, layout, cse=None):
+    """Power helpers and C text of ``ntgpy_<cname>`` (and its Python entry ``ntgpy_<cname>_py``)."""
     argnames = list(outputs)
-    allexprs = [e for k in argnames for e in outputs[k]]
     varying = [(j, i, e) for j, k in enumerate(argnames) for i, e in enumerate(outputs[k])
                if e.free_symbols]
-    used = set().union(*(e.free_symbols for e in allexprs)) if allexprs else set()
+    # Same common-subexpression pass as the numpy generator (numpy_gen.numpy_source), so both
+    # evaluate the same expression trees; the locals loaded are those the code reads.
+    reduced = common_subexpressions([e for _, _, e in varying], cse)
     rename, loads = {}, []
+    used = used_symbols(reduced)
     for i, v in enumerate(variables):
         rename[v] = sympy.Symbol(f"v{i}")
         if v in used:
@@ -649,16 +517,12 @@ def _source(outputs, variables, params, cname, layout):
         rename[p] = sympy.Symbol(f"p{i}")
         if p in used:
             loads.append(f"        const double p{i} = P[{_row(i)}t];")
-    # Same common-subexpression pass as the numpy generator (ntgpy.flat._generate), so both
-    # evaluate the same expression trees.
     body, helpers = c_assignments([e for _, _, e in varying],
                                   [f"out{j}[{_row(i)}t]" for j, i, _ in varying], rename, cname,
-                                  indent="        ")
+                                  indent="        ", cse=lambda _: reduced)
     outs = ", ".join(f"double *out{j}" for j in range(len(argnames)))
     sig = f"void ntgpy_{cname}(long T, const double *F, const double *P, {outs})"
-    parts = [f"/* ntgpy._cgen v{_GENERATOR_VERSION}: {cname} */",
-             C_HEADER, *helpers, "",
-             f"{sig};", f"{sig}", "{", "    long t;", "    for (t = 0; t < T; ++t) {",
+    parts = ["", f"{sig};", f"{sig}", "{", "    long t;", "    for (t = 0; t < T; ++t) {",
              *loads, *body, "    }", "}"]
     if layout is not None:
         nvar, npar = len(variables), len(params)
@@ -669,15 +533,14 @@ def _source(outputs, variables, params, cname, layout):
         call = ", ".join(["T", "(const double *)NTG_DATA(F)", "(const double *)NTG_DATA(P)"]
                          + [f"(double *)NTG_DATA(o{j})" for j in range(len(argnames))])
         pysig = f"int ntgpy_{cname}_py(const void *nd, const char *F, const char *P, {pyouts})"
-        parts += [_struct_access_c(layout),
-                  "/* Entry for Python: the arguments are PyObject pointers (ctypes.py_object).",
+        parts += ["/* Entry for Python: the arguments are PyObject pointers (ctypes.py_object).",
                   "   Returns 0 after computing, or the 1-based index of the first argument that",
                   "   is not a suitable array (the caller then takes its slow path). */",
                   f"{pysig};", pysig, "{", "    long T;",
                   f"    if (!ntg_ok(F, nd, {nvar}, -1, NTG_IN_FLAGS)) return 1;",
                   "    T = (long)NTG_DIMS(F)[1];", *checks,
                   f"    ntgpy_{cname}({call});", "    return 0;", "}"]
-    return "\n".join(parts) + "\n"
+    return helpers, parts
 
 
 def _row(i):
