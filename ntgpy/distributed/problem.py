@@ -23,9 +23,10 @@ V = ‖z‖²_P).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-from ..flat import FlatSystem
 from ..ocp import Constraint, OptimalControlProblem
 from .agents import Agent, quadratic_form
 
@@ -41,9 +42,8 @@ def local_problem(agent: Agent) -> OptimalControlProblem:
         raise TypeError(f"agent must be an Agent, got {type(agent).__name__}")
     s = agent.system
     n = agent.n
-    ext = FlatSystem(states=lambda y, p: list(s.state_exprs),
-                     inputs=lambda y, p: list(s.input_exprs), nderivs=s.nderivs,
-                     nparams=s.nparams + n, name=f"{s.name} (Problem 1)")
+    # the same maps, with the agent's own assumed state as n more parameters
+    ext = dataclasses.replace(s, nparams=s.nparams + n, name=f"{s.name} (Problem 1)")
     own = ext.param_symbols[s.nparams:]
     P = agent.terminal.P
     r2 = agent.terminal.radius ** 2
