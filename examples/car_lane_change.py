@@ -2,10 +2,10 @@
 
 Shows :class:`ntgpy.rhc.CentralizedRHC` on a system with two flat outputs and no terminal
 controller: the car (states x, y, θ; inputs speed v and steering δ; wheelbase L) has the flat
-outputs (x, y), so θ = atan2(ẏ, ẋ), v = √(ẋ² + ẏ²) and tan δ = L (ẋÿ − ẏẍ) / v³. Each window's
-first solve starts from ``initial_guess``, straight motion at the nominal speed (an all-zero
-guess would mean v = 0, where the flat map is singular); later solves are warm-started from
-the previous prediction, continued at its final rate. Collocation enforces |δ| ≤ 0.1 rad at
+outputs (x, y), so θ = atan2(ẏ, ẋ), v = √(ẋ² + ẏ²) and tan δ = L (ẋÿ − ẏẍ) / v³. The first
+solve starts from ``initial_guess``, straight motion at the nominal speed (an all-zero guess
+would mean v = 0, where the flat map is singular); later solves are warm-started from the
+previous prediction, continued at its final rate. Collocation enforces |δ| ≤ 0.1 rad at
 the timepts; the closed loop reports each input's largest value and bound violation *between*
 them (``max_abs_input``, ``max_input_violation``).
 """
@@ -50,8 +50,8 @@ controller = CentralizedRHC(problem, PERIOD, initial_guess=straight_ahead,
                             input_bounds=(LB, UB))
 result = run(controller, plant, np.zeros(3), n_updates=12)
 
-at_timepts = max(np.abs(plan.inputs(plan.t_start + problem.timepts)[1]).max()
-                 for plan in result.plans if plan is not None)
+at_timepts = max((np.abs(plan.inputs(plan.t_start + problem.timepts)[1]).max()
+                  for plan in result.plans if plan is not None), default=np.nan)
 print(f"fallbacks: {result.n_fallbacks} of {len(result.updates)} updates")
 print(f"final y = {result.states[1, -1]:.3f} m, theta = {result.states[2, -1]:.4f} rad")
 print(f"max |delta| at the collocation timepts of every plan: {at_timepts:.6f} rad")
