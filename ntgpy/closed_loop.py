@@ -456,11 +456,14 @@ def _decide(controller, tk, tn, x, bounds, options, strict, m):
             raise
         reason, msg, err = "exception", _where(exc), _where(exc)
         logger.warning("update at t=%.6g raised %s; falling back", tk, err)
+    solved = {}  # a rejected plan's solve statistics stay in the record
     if dec is not None:
         bad = _check(dec.control, tk, tn, bounds, options.input_tolerance, options.check_points,
                      m)
         if bad is None:
             return dec
+        solved = {k: getattr(dec.record, k) for k in ("status", "iterations", "solve_wall_s",
+                                                      "solve_cpu_s", "max_violation")}
         if strict:
             raise RuntimeError(f"update at t={tk:.6g}: {bad[1]}")
         reason, msg = bad
@@ -470,14 +473,14 @@ def _decide(controller, tk, tn, x, bounds, options, strict, m):
         bad = _check(fb.control, tk, tn, bounds, options.input_tolerance, options.check_points,
                      m)
         if bad is None:
-            return replace(fb, record=replace(fb.record, error=err))
+            return replace(fb, record=replace(fb.record, error=err, **solved))
         msg = f"{msg}; the fallback was rejected too: {bad[1]}"
     except KeyboardInterrupt:
         raise
     except Exception as exc:  # noqa: BLE001
         msg = f"{msg}; the fallback raised {_where(exc)}"
     last = _last_resort(controller, tk, x, reason, msg, bounds)
-    return replace(last, record=replace(last.record, error=err))
+    return replace(last, record=replace(last.record, error=err, **solved))
 
 
 def _result(T_out, X_out, U_out, records, plans, bounds, w0, status, message, n, m):

@@ -33,7 +33,8 @@ from .ocp import OptimalControlProblem
 from .solvers import solve
 from .trajectory import SplineTrajectory
 
-__all__ = ["RHCOptions", "CentralizedRHC", "WarmStart", "WARM_START_IPOPT_OPTIONS"]
+__all__ = ["RHCOptions", "CentralizedRHC", "WarmStart", "WARM_START_IPOPT_OPTIONS",
+           "input_bounds_of"]
 
 #: IPOPT options added to warm-started solves unless the caller sets them: a small initial
 #: barrier parameter keeps IPOPT near the (good) warm start instead of re-centring it; on the
@@ -158,6 +159,8 @@ class CentralizedRHC:
     input_bounds : (array_like, array_like), optional
         Bounds of the inputs, checked by the runner on a fine grid before a plan is applied
         (collocation enforces them at the timepts only) and used to saturate fallbacks.
+        Default: those of the problem's trajectory constraint on exactly the inputs
+        (``Constraint(lambda x, u, p: u, lb, ub)``) when it has one (:func:`input_bounds_of`).
     params : callable, optional
         ``params(t) -> (nparams, len(t))`` in global time, for flat systems with parameters.
     """
@@ -192,7 +195,8 @@ class CentralizedRHC:
         self.params = params
         self.nstates = problem.system.nstates
         self.ninputs = problem.system.ninputs
-        self.input_bounds = _bounds(input_bounds, self.ninputs)
+        self.input_bounds = (input_bounds_of(problem) if input_bounds is None
+                             else _bounds(input_bounds, self.ninputs))
         self.output_map = output_map
         self._first_guess = self._initial_guess(initial_guess)
         self._shift = WarmStart(problem, model, terminal_controller, output_map)
@@ -305,6 +309,22 @@ class CentralizedRHC:
             return ControlSegment(open_loop=pred.inputs)
         return ControlSegment(open_loop=pred.inputs, feedback=self.terminal_controller,
                               switch_time=pred.t_end)
+
+
+def input_bounds_of(problem: OptimalControlProblem):
+    """``(lb, ub)`` of the problem's trajectory constraint that is exactly its inputs
+    ``(u_0, ..., u_{m-1})`` with the same bounds at every timept, or None."""
+    f = next(f for f in problem.functions if f.location == "trajectory")
+    offset = int(f.cost is not None)  # a location's functions: its cost, then its constraints
+    u = tuple(problem.input_symbols)
+    for c in problem.constraints:
+        if c.location != "trajectory":
+            continue
+        exprs = tuple(f.constraints[c.functions.start - offset:c.functions.stop - offset])
+        if (exprs == u and np.all(c.lb == c.lb[:, :1]) and np.all(c.ub == c.ub[:, :1])
+                and (np.any(np.isfinite(c.lb)) or np.any(np.isfinite(c.ub)))):
+            return c.lb[:, 0].copy(), c.ub[:, 0].copy()
+    return None
 
 
 def _bounds(b, m):

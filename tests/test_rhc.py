@@ -130,3 +130,11 @@ def test_bad_input(problem):
         run(ctrl, plant, z0, t0=float("inf"), n_updates=1)
     with pytest.raises(ValueError, match="dt must be"):
         RunOptions(dt=0)
+
+
+def test_input_bounds_default_to_the_problems_input_constraint(problem):
+    lb, ub = CentralizedRHC(problem, 0.15).input_bounds
+    np.testing.assert_array_equal(lb, -np.ones(3))
+    np.testing.assert_array_equal(ub, np.ones(3))
+    lb, ub = CentralizedRHC(problem, 0.15, input_bounds=(-2, 2)).input_bounds
+    np.testing.assert_array_equal(ub, 2 * np.ones(3))
