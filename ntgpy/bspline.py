@@ -250,5 +250,13 @@ class BSplineBasis:
             rhs.append(np.asarray(v, dtype=float))
         A = sp.vstack(mats).toarray()
         b = np.concatenate(rhs, axis=0)
-        coef, *_ = np.linalg.lstsq(A, b, rcond=None)
+        if b.shape[0] != A.shape[0]:
+            raise ValueError(f"values must have {A.shape[0]} rows (one per timept and "
+                             f"derivative condition), got shape {b.shape}")
+        coef, _, rank, _ = np.linalg.lstsq(A, b, rcond=None)
+        if rank < self.ncoef:
+            raise ValueError(f"fit needs the values at enough timepts to determine the "
+                             f"{self.ncoef} coefficients (rank {rank} from "
+                             f"{np.size(timepts)} timepts); give more timepts, spread over "
+                             "every interval")
         return coef

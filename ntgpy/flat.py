@@ -28,6 +28,8 @@ numbers at evaluation time, so changing them never rebuilds anything.
 from __future__ import annotations
 
 import numbers
+import re
+import traceback
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,8 +69,36 @@ def as_expressions(name, value):
     return exprs
 
 
+def symbolic_call_error(name, exc):
+    """A clear ``TypeError`` for a user function that failed on SymPy symbols.
+
+    Maps are called once on SymPy symbols, so they must be written with ``+ - * / **`` and
+    ``sympy`` functions; ``math.sin``, ``numpy.sin`` or ``if y > 0`` fail there with errors
+    that never mention SymPy. The message names the offending call from the user's source line.
+    """
+    frames = [f for f in traceback.extract_tb(exc.__traceback__)
+              if "/sympy/" not in f.filename and "/numpy/" not in f.filename]
+    line = (frames[-1].line or "").strip() if frames else ""
+    m = re.search(r"\b(math|np|numpy)\.(\w+)", line)
+    if m:
+        what = (f"it calls {m.group(0)}, which cannot take a SymPy symbol: use "
+                f"sympy.{m.group(2).replace('arctan', 'atan').replace('arc', 'a')}")
+    elif "convert expression to float" in str(exc):
+        what = "it calls a math function on a symbol: use the sympy function of that name"
+    elif "ufunc" in str(exc):
+        what = "it calls a numpy function on a symbol: use the sympy function of that name"
+    elif "truth value" in str(exc):
+        what = ("it branches on a symbol (if/and/or/min/max on an expression): use "
+                "sympy.Piecewise, sympy.Min/Max or a smooth formula")
+    else:
+        what = f"{type(exc).__name__}: {exc}"
+    where = f" (at: {line})" if line else ""
+    return TypeError(f"{name} must be written with SymPy (it is called once on SymPy symbols, "
+                     f"then differentiated exactly); {what}{where}")
+
+
 def _call_map(name, fn, flag, params, nderivs, nparams):
-    """Call a user map on symbols, turning indexing mistakes into a clear error."""
+    """Call a user map on symbols, turning indexing and non-SymPy mistakes into clear errors."""
     try:
         return fn(flag, params)
     except IndexError as exc:
@@ -77,6 +107,8 @@ def _call_map(name, fn, flag, params, nderivs, nparams):
             f"{len(nderivs)} output(s) with derivatives 0..{list(nderivs)} (nderivs) and there "
             f"are {nparams} parameter(s) (nparams); raise nderivs/nparams or fix the map "
             f"({exc})") from None
+    except (TypeError, AttributeError) as exc:
+        raise symbolic_call_error(f"{name}(flag, params)", exc) from None
 
 
 def flag_symbols(nderivs, prefix="y"):

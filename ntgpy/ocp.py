@@ -28,7 +28,7 @@ import numpy as np
 import sympy
 
 from .bspline import BSplineBasis
-from .flat import FlatSystem, PointwiseMap, as_expressions
+from .flat import FlatSystem, PointwiseMap, as_expressions, symbolic_call_error
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
 
 __all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
@@ -287,9 +287,11 @@ class OptimalControlProblem:
                 f"use a basis of degree >= {max(system.nderivs)}")
         tp = np.asarray(timepts, dtype=float)
         if tp.ndim != 1 or tp.size < 2:
-            raise ValueError(f"timepts must be a 1-D array of at least 2 points, got shape {tp.shape}")
+            raise ValueError(f"timepts must be a 1-D array of at least 2 points, got shape "
+                             f"{tp.shape}")
         if not np.all(np.isfinite(tp)) or not np.all(np.diff(tp) > 0):
-            raise ValueError("timepts must be finite and strictly increasing")
+            raise ValueError(f"timepts must be finite and strictly increasing, got "
+                             f"{np.array2string(tp, threshold=8)}")
         t0, t1 = basis.interval
         if tp[0] < t0 - 1e-12 or tp[-1] > t1 + 1e-12:
             raise ValueError(f"timepts must lie in the basis interval [{t0:g}, {t1:g}], got "
@@ -342,9 +344,12 @@ class OptimalControlProblem:
     def _expressions(self, label, fun):
         """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u."""
         s = self.system
-        on_flag = as_expressions(label, fun(s.state_exprs, s.input_exprs, s.param_symbols))
-        plain = as_expressions(label, fun(self.state_symbols, self.input_symbols,
-                                         s.param_symbols))
+        try:
+            on_flag = fun(s.state_exprs, s.input_exprs, s.param_symbols)
+            plain = fun(self.state_symbols, self.input_symbols, s.param_symbols)
+        except (TypeError, AttributeError) as exc:
+            raise symbolic_call_error(f"{label} (x, u, p)", exc) from None
+        on_flag, plain = as_expressions(label, on_flag), as_expressions(label, plain)
         if len(plain) != len(on_flag):  # a function that inspects its arguments
             raise ValueError(f"{label} returned {len(on_flag)} expressions on the flat maps but "
                              f"{len(plain)} on plain symbols")
@@ -458,7 +463,8 @@ class OptimalControlProblem:
         if callable(params):
             P = np.asarray(params(times), dtype=float)
             if P.shape != (npar, times.size):
-                raise ValueError(f"params(t) must return shape ({npar}, {times.size}), got {P.shape}")
+                raise ValueError(f"params(t) must return shape ({npar}, {times.size}), got "
+                                 f"{P.shape}")
         else:
             P0 = np.asarray(params, dtype=float)
             if P0.shape != (npar, self.timepts.size):

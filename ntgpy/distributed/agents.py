@@ -31,7 +31,7 @@ import scipy.linalg
 import sympy
 
 from ..bspline import BSplineBasis
-from ..flat import FlatSystem
+from ..flat import FlatSystem, symbolic_call_error
 from ..ocp import Constraint
 
 __all__ = ["TerminalSet", "terminal_set_from_linearization", "Agent", "CoupledAgents",
@@ -233,7 +233,11 @@ class Agent:
             if not callable(self.dynamics):
                 raise TypeError("dynamics must be a callable (z, z_others, u) -> dz/dt")
             z, zo, u = self.symbols
-            set_(self, "dynamics", _exprs("dynamics", self.dynamics(z, zo, u)))
+            try:
+                f = self.dynamics(z, zo, u)
+            except (TypeError, AttributeError) as exc:
+                raise symbolic_call_error("dynamics(z, z_others, u)", exc) from None
+            set_(self, "dynamics", _exprs("dynamics", f))
         if len(self.dynamics) != n:
             raise ValueError(f"dynamics must return {n} expressions (one per state), got "
                              f"{len(self.dynamics)}")
@@ -266,7 +270,11 @@ class Agent:
             if fn is not None:
                 if not callable(fn):
                     raise TypeError(f"{attr[:-5]} must be a callable (x, u, p) -> expression")
-                e = _exprs(attr[:-5], fn(x, uu, p))
+                try:
+                    v = fn(x, uu, p)
+                except (TypeError, AttributeError) as exc:
+                    raise symbolic_call_error(f"{attr[:-5]}(x, u, p)", exc) from None
+                e = _exprs(attr[:-5], v)
                 if len(e) != 1:
                     raise ValueError(f"{attr[:-5]} must return one expression, got {len(e)}")
                 set_(self, attr, e[0])
