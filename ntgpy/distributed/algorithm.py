@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import math
 import pickle
-from concurrent.futures import BrokenExecutor, Executor, wait
+from concurrent.futures import BrokenExecutor, Executor, ThreadPoolExecutor, wait
 from concurrent.futures import TimeoutError as FuturesTimeout
 
 import numpy as np
@@ -155,8 +155,8 @@ class DistributedRHC:
     def _payload(self, i, agent):
         """What a task carries of its agent: the object in-process, else its pickle (sent with
         every task, unpickled once per worker process)."""
-        if isinstance(self.executor, InProcessExecutor):
-            return agent
+        if isinstance(self.executor, (InProcessExecutor, ThreadPoolExecutor)):
+            return agent  # same process: nothing to pickle
         try:
             return pickle.dumps(agent)
         except Exception as exc:  # noqa: BLE001 - say which agent and why
