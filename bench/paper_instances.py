@@ -1,0 +1,64 @@
+"""Captured NLP instances of the paper's problems (Figs. 2 and 3), for SQP tests and benchmarks.
+
+The only module of the SQP benchmark and tests that touches the walking-robot model (the
+models layer is being rewritten: its call sites live here alone). A recording solver wraps
+:func:`ntgpy.solve` in a Fig. 2 run (centralized RHC) and a Fig. 3 run (Algorithm 1) and keeps,
+per update, the problem, the parameters, the bounds, the initial guess and the previous
+multipliers (of the same agent; not time-shifted) with IPOPT's result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import ntgpy
+from ntgpy.models import walking_robot_ocp as wo
+from ntgpy.rhc import WARM_START_IPOPT_OPTIONS
+
+
+@dataclass(frozen=True)
+class Instance:
+    """One captured update: ``solve(problem, guess, params=params, bounds=bounds)``."""
+
+    kind: str               # "centralized" or "agent"
+    update: int
+    agent: int | None
+    problem: ntgpy.OptimalControlProblem
+    params: object
+    bounds: dict
+    guess: np.ndarray
+    multipliers: np.ndarray | None  # the previous solve's (same problem), or None
+    ipopt: ntgpy.SolveResult       # the run's own solve
+
+
+class _Recorder:
+    def __init__(self, kind):
+        self.kind = kind
+        self.instances = []
+        self.last_mult = {}
+
+    def __call__(self, problem, guess, *, agent=None, t=None, **kw):
+        if kw.get("solver", "ipopt") == "ipopt" and guess is not None:
+            kw["options"] = {**WARM_START_IPOPT_OPTIONS, **(kw.get("options") or {})}
+        res = ntgpy.solve(problem, guess, **kw)
+        if guess is not None:
+            self.instances.append(Instance(
+                self.kind, len(self.instances), agent, problem, kw.get("params"),
+                dict(kw.get("bounds") or {}), np.array(guess, dtype=float),
+                self.last_mult.get(agent), res))
+        if res.success:
+            self.last_mult[agent] = res.multipliers
+        return res
+
+
+def capture(n_centralized=67, n_distributed=67):
+    """Instances of the first updates of a Fig. 2 and a Fig. 3 run: (centralized, agent)."""
+    rc = _Recorder("centralized")
+    if n_centralized:
+        wo.run_centralized(n_updates=n_centralized, solver=rc)
+    ra = _Recorder("agent")
+    if n_distributed:
+        wo.run_distributed(n_updates=n_distributed, solve_fn=ra)
+    return rc.instances, ra.instances

@@ -1,0 +1,206 @@
+"""What every back end returns: :class:`SolveResult` and its KKT residuals (layer 4).
+
+The residuals are those of the NLP of :class:`ntgpy.ocp.NLP`,
+
+.. math::  \\min_c f(c) \\quad \\text{s.t.} \\quad c_l \\le g(c) \\le c_u,
+
+with the Lagrangian :math:`L = f + \\lambda^\\top g` (IPOPT's sign convention: :math:`\\lambda_i > 0`
+where the upper bound is active, :math:`< 0` where the lower one is): stationarity
+:math:`\\|\\nabla f + J^\\top \\lambda\\|_\\infty`, primal feasibility
+:math:`\\max_i \\operatorname{dist}(g_i, [c_{l,i}, c_{u,i}])`, and complementarity
+:math:`\\max_i \\max(\\lambda_i^+ |c_{u,i} - g_i|, \\lambda_i^- |g_i - c_{l,i}|)` where a multiplier on
+an infinite bound counts as its own magnitude (dual infeasibility). Nocedal & Wright,
+*Numerical Optimization* (2006), eq. (12.34).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..ocp import OptimalControlProblem
+
+__all__ = ["SolveResult", "KKTResiduals", "BackendOutput", "kkt_residuals",
+           "constraint_violation", "time_budget_message"]
+
+
+@dataclass(frozen=True)
+class KKTResiduals:
+    """First-order optimality residuals at a returned point (all ∞-norms, unscaled).
+
+    Attributes
+    ----------
+    stationarity : float
+        ‖∇f + Jᵀλ‖∞.
+    primal_feasibility : float
+        Largest bound violation of g.
+    complementarity : float
+        Largest λ_i times the distance to the bound it acts on (see the module docstring).
+    """
+
+    stationarity: float
+    primal_feasibility: float
+    complementarity: float
+
+    def max(self) -> float:
+        """The largest of the three residuals."""
+        return max(self.stationarity, self.primal_feasibility, self.complementarity)
+
+
+def constraint_violation(cl, cu, g) -> float:
+    """Largest violation of ``cl <= g <= cu`` (0 if none, or if there are no constraints)."""
+    if g.size == 0:
+        return 0.0
+    return float(max(np.max(cl - g, initial=0.0), np.max(g - cu, initial=0.0)))
+
+
+def kkt_residuals(gradient, jacobian, g, lam, cl, cu) -> KKTResiduals:
+    """KKT residuals of ``min f s.t. cl <= g <= cu`` at a point (see the module docstring).
+
+    Parameters
+    ----------
+    gradient : ndarray (n,)
+        ∇f.
+    jacobian : ndarray or sparse (m, n)
+        J = ∂g/∂c.
+    g, lam, cl, cu : ndarray (m,)
+        Constraint values, multipliers and bounds.
+    """
+    stat = gradient + (jacobian.T @ lam if g.size else 0.0)
+    up, lo = np.maximum(lam, 0.0), np.maximum(-lam, 0.0)
+    with np.errstate(invalid="ignore"):
+        su = np.where(np.isfinite(cu), np.abs(cu - g), 1.0)
+        sl = np.where(np.isfinite(cl), np.abs(g - cl), 1.0)
+    eq = cl == cu
+    comp = np.where(eq, 0.0, np.maximum(up * su, lo * sl))
+    return KKTResiduals(stationarity=float(np.max(np.abs(stat), initial=0.0)),
+                        primal_feasibility=constraint_violation(cl, cu, g),
+                        complementarity=float(np.max(comp, initial=0.0)))
+
+
+def time_budget_message(wall_s: float, time_budget: float, detail: str = "") -> str:
+    """The one message every back end gives for a solve stopped by ``time_budget``."""
+    tail = f" ({detail})" if detail else ""
+    return f"time budget exceeded after {wall_s:.3g} s (time_budget={time_budget:g} s){tail}"
+
+
+@dataclass(frozen=True)
+class BackendOutput:
+    """A back end's raw answer, before :func:`ntgpy.solvers.solve` checks and packs it."""
+
+    x: np.ndarray
+    status: int
+    ok: bool
+    message: str
+    iterations: int
+    wall: float
+    cpu: float
+    multipliers: np.ndarray | None
+    info: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class SolveResult:
+    """Outcome of one solve (python-control ``flatsys`` style).
+
+    Attributes
+    ----------
+    success : bool
+        The back end reported convergence (IPOPT status 0 "solved" or 1 "solved to
+        acceptable level"; scipy's ``success``; SQP status 0, or 1 after a fixed number of
+        iterations) *and* the constraints hold within ``feasibility_tol`` at the collocation
+        points.
+    status : int
+        The back end's status code.
+    message : str
+    cost : float
+        Objective value at ``coefs``.
+    iterations : int
+    solve_wall_s, solve_cpu_s : float
+        Wall and process CPU time of the back end's call alone.
+    coefs : ndarray (nvars,)
+        Stacked spline coefficients.
+    max_violation : float
+        Largest constraint violation at the collocation points.
+    multipliers : ndarray (ncons,)
+        Constraint multipliers (for warm starts), zeros where the back end gives none.
+    kkt : KKTResiduals or None
+        First-order residuals at ``coefs`` with ``multipliers``; ``None`` where the back end
+        returns no multipliers (SLSQP with finite differences is still covered: scipy
+        returns them).
+    info : dict
+        Back-end details (SQP: QP iterations, convexified Hessians, elastic QPs, penalty).
+    solver, method : str
+    problem : OptimalControlProblem
+    params : array_like or callable
+        The external parameters the problem was solved with.
+    time, states, inputs, outputs : ndarray
+        The trajectory at the collocation timepts (computed once, on first access);
+        :meth:`trajectory` evaluates elsewhere.
+    """
+
+    success: bool
+    status: int
+    message: str
+    cost: float
+    iterations: int
+    solve_wall_s: float
+    solve_cpu_s: float
+    coefs: np.ndarray
+    max_violation: float
+    multipliers: np.ndarray
+    solver: str
+    method: str | None
+    problem: OptimalControlProblem = field(repr=False)
+    params: object = field(default=None, repr=False)
+    kkt: KKTResiduals | None = None
+    info: dict = field(default_factory=dict, repr=False)
+
+    def trajectory(self, times=None):
+        """States, inputs and flat outputs on ``times`` (default: the collocation timepts)."""
+        if times is None:
+            return self.collocated
+        return self.problem.trajectory(self.coefs, times, self.params)
+
+    @functools.cached_property
+    def collocated(self):
+        """The :class:`ntgpy.ocp.Trajectory` at the collocation timepts (cached)."""
+        return self.problem.trajectory(self.coefs, None, self.params)
+
+    @property
+    def time(self) -> np.ndarray:
+        return self.problem.timepts
+
+    @property
+    def states(self) -> np.ndarray:
+        return self.collocated.states
+
+    @property
+    def inputs(self) -> np.ndarray:
+        return self.collocated.inputs
+
+    @property
+    def outputs(self) -> np.ndarray:
+        return self.collocated.outputs
+
+    def as_dict(self) -> dict:
+        """Everything but the problem and its parameters, as lists, floats and strings
+        (``json.dumps`` accepts it; non-finite floats become ``NaN``/``Infinity``)."""
+        return {
+            "success": bool(self.success), "status": int(self.status),
+            "message": str(self.message), "cost": float(self.cost),
+            "iterations": int(self.iterations), "solve_wall_s": float(self.solve_wall_s),
+            "solve_cpu_s": float(self.solve_cpu_s), "coefs": np.asarray(self.coefs).tolist(),
+            "max_violation": float(self.max_violation),
+            "multipliers": np.asarray(self.multipliers).tolist(),
+            "solver": self.solver, "method": self.method,
+            "kkt": None if self.kkt is None else {
+                "stationarity": self.kkt.stationarity,
+                "primal_feasibility": self.kkt.primal_feasibility,
+                "complementarity": self.kkt.complementarity},
+            "info": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                     for k, v in self.info.items()},
+            "time": np.asarray(self.time).tolist(), "states": self.states.tolist(),
+            "inputs": self.inputs.tolist(), "outputs": self.outputs.tolist()}

@@ -1,0 +1,395 @@
+r"""Exact-Hessian SQP on dense QPs solved by DAQP, with real-time iterations (layer 4).
+
+For ``min f(c) s.t. c_l <= g(c) <= c_u`` (the NLP of :class:`ntgpy.ocp.NLP`), iteration k
+solves the QP (Nocedal & Wright, *Numerical Optimization*, 2006, eq. (18.11))
+
+.. math::  \min_d \tfrac12 d^\top H_k d + \nabla f_k^\top d \quad\text{s.t.}\quad
+           c_l - g_k \le J_k d \le c_u - g_k,
+
+with :math:`H_k = \nabla^2_{cc} L(c_k, \lambda_k)` the exact Hessian of the Lagrangian
+:math:`L = f + \lambda^\top g`. DAQP (Arnström, Bemporad & Axehill, IEEE TAC 2022), a dual
+active-set method, needs :math:`H_k \succ 0`; when its Cholesky factorisation fails, ``H_k`` is
+convexified, in this order:
+
+1. :math:`H_k + \rho J_E^\top J_E` (:math:`J_E` the equality rows) for the smallest
+   :math:`\rho \in \{1, 10^2, \ldots, 10^8\}\cdot\max(1, \|H_k\|_{\max})` that factors. This
+   leaves the QP's minimiser unchanged (:math:`J_E d` is fixed on its feasible set) and
+   succeeds exactly when :math:`H_k` is positive definite on the null space of :math:`J_E`
+   (Finsler's lemma); the equality multipliers are corrected by :math:`\rho J_E d`.
+2. Otherwise, eigenvalue modification :math:`H_k = V\,\max(|\Lambda|, \delta)\,V^\top`
+   (Nocedal & Wright, Section 3.4), :math:`\delta` = ``min_eigenvalue`` × max(1, ‖H_k‖).
+
+Both are counted in the result's ``info``. The first QP is warm-started with the given
+multipliers (DAQP's ``dual_start`` sets its initial active set from their signs), later ones
+with the previous QP's. A QP DAQP finds infeasible is replaced by its elastic (ℓ1-penalty)
+version, slacks :math:`t \ge 0` on every row (Gill, Murray & Saunders, SNOPT, SIAM Rev. 2005).
+Steps are globalised by the ℓ1 merit function :math:`\phi = f + \nu\,\|{\rm viol}(g)\|_1`,
+:math:`\nu \ge 1.1\|\lambda_{QP}\|_\infty`, with Armijo backtracking and one second-order
+correction of a rejected full step against the Maratos effect (N & W Section 15.6, 18.3).
+
+``SQPOptions(fixed_iterations=k)`` takes exactly k full QP steps with no line search and no
+convergence test: k = 1 is the real-time iteration of Diehl, Bock & Schlöder (SIAM J. Control
+Optim. 2005). This file is written by hand because no maintained Python SQP offers an exact
+Hessian, a dense active-set QP with warm-started active sets and a fixed-step mode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from numbers import Integral, Real
+
+import numpy as np
+
+from .result import BackendOutput, constraint_violation, time_budget_message
+
+__all__ = ["SQPOptions", "SQP_STATUS", "solve_sqp"]
+
+#: SQP status codes and their meaning.
+SQP_STATUS = {
+    0: "converged: KKT residuals below tolerance",
+    1: "fixed number of SQP iterations taken (real-time iteration)",
+    -1: "maximum number of iterations reached",
+    -2: "infeasible: the linearised constraints are infeasible and the elastic QP makes no "
+        "progress (locally infeasible point)",
+    -3: "line search failure: no step decreases the l1 merit function",
+    -4: "time budget exceeded",
+    -5: "QP solver failure",
+    -6: "non-finite value in the objective, constraints or derivatives",
+}
+_DAQP_EXIT = {1: "optimal", 2: "soft optimal", 4: "optimal (inexact)", -1: "infeasible",
+              -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "non-convex",
+              -6: "overdetermined initial active set", -7: "time limit"}
+
+
+@dataclass(frozen=True)
+class SQPOptions:
+    """Options of ``solve(..., solver="sqp")`` (also given as a dict of these fields).
+
+    Attributes
+    ----------
+    max_iterations : int
+        Most QPs in a converging solve.
+    fixed_iterations : int or None
+        Take exactly this many full SQP steps (no line search, no convergence test) and
+        report status 1; ``1`` is one real-time iteration. ``None``: iterate to convergence.
+    tol : float
+        Stationarity ‖∇f + Jᵀλ‖∞ and complementarity tolerance.
+    constraint_tol : float
+        Primal feasibility tolerance (largest bound violation of g).
+    armijo : float
+        Sufficient-decrease constant of the merit line search, in (0, 1/2).
+    backtrack : float
+        Step reduction factor of the line search, in (0, 1).
+    min_step : float
+        Smallest step length tried before a line search failure.
+    second_order_correction : bool
+        Try one second-order correction when the full step is rejected.
+    min_eigenvalue : float
+        Relative floor δ of the eigenvalue modification.
+    elastic_weight : float
+        Least ℓ1 penalty on the slacks of an elastic QP.
+    qp_iter_limit : int
+        DAQP's iteration limit per QP.
+    """
+
+    max_iterations: int = 100
+    fixed_iterations: int | None = None
+    tol: float = 1e-8
+    constraint_tol: float = 1e-8
+    armijo: float = 1e-4
+    backtrack: float = 0.5
+    min_step: float = 1e-10
+    second_order_correction: bool = True
+    min_eigenvalue: float = 1e-8
+    elastic_weight: float = 1e4
+    qp_iter_limit: int = 2000
+
+    def __post_init__(self):
+        for name in ("max_iterations", "qp_iter_limit"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, Integral) or v < 1:
+                raise ValueError(f"SQPOptions.{name} must be a positive integer, got {v!r}")
+        v = self.fixed_iterations
+        if v is not None and (isinstance(v, bool) or not isinstance(v, Integral) or v < 1):
+            raise ValueError(f"SQPOptions.fixed_iterations must be None or a positive integer,"
+                             f" got {v!r}")
+        ranges = {"tol": (0, math.inf), "constraint_tol": (0, math.inf), "armijo": (0, 0.5),
+                  "backtrack": (0, 1), "min_step": (0, 1), "min_eigenvalue": (0, 1),
+                  "elastic_weight": (0, math.inf)}
+        for name, (lo, hi) in ranges.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, Real) or not (lo < v < hi):
+                raise ValueError(f"SQPOptions.{name} must be a number in ({lo}, {hi}), got {v!r}")
+        if not isinstance(self.second_order_correction, bool):
+            raise ValueError("SQPOptions.second_order_correction must be a bool, got "
+                             f"{self.second_order_correction!r}")
+
+    @classmethod
+    def from_value(cls, value) -> SQPOptions:
+        """``None`` (defaults), an :class:`SQPOptions`, or a dict of its fields."""
+        if value is None:
+            return cls()
+        if isinstance(value, cls):
+            return value
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(value) - set(names))
+        if unknown:
+            raise ValueError(f"unknown SQP option(s) {unknown}; valid options: {names}")
+        return cls(**value)
+
+
+class _Dense:
+    """Dense Jacobian and Hessian of the Lagrangian from the NLP's sparse callbacks, through
+    index arrays fixed once per solve (duplicates in a structure are summed)."""
+
+    def __init__(self, nlp):
+        n, m = nlp.n, nlp.m
+        self.nlp, self.n, self.m = nlp, n, m
+        jr, jc = nlp.jacobianstructure()
+        self.jidx = np.asarray(jr) * n + np.asarray(jc)
+        hr, hc = (np.asarray(a) for a in nlp.hessianstructure())
+        off = hr != hc
+        self.hoff = off
+        self.hidx = np.concatenate([hr * n + hc, hc[off] * n + hr[off]])
+
+    def jacobian(self, x):
+        return np.bincount(self.jidx, weights=self.nlp.jacobian(x),
+                           minlength=self.m * self.n).reshape(self.m, self.n)
+
+    def hessian(self, x, lam):
+        v = self.nlp.hessian(x, lam, 1.0)
+        return np.bincount(self.hidx, weights=np.concatenate([v, v[self.hoff]]),
+                           minlength=self.n * self.n).reshape(self.n, self.n)
+
+
+def _convexify(H, Je, min_eigenvalue, allow_augmented=True):
+    """``(H', rho, min_eig)``: H' = H if it factors, else the modification of the module
+    docstring; ``rho`` > 0 for the augmented form, ``min_eig`` when eigenvalues were computed."""
+    try:
+        np.linalg.cholesky(H)
+        return H, 0.0, None
+    except np.linalg.LinAlgError:
+        pass
+    scale = max(1.0, float(np.max(np.abs(H))))
+    if allow_augmented and Je.shape[0]:
+        JtJ = Je.T @ Je
+        for rho in scale * 10.0 ** np.arange(0, 9, 2):
+            Ha = H + rho * JtJ
+            try:
+                np.linalg.cholesky(Ha)
+                return Ha, float(rho), None
+            except np.linalg.LinAlgError:
+                continue
+    w, V = np.linalg.eigh(H)
+    wm = np.maximum(np.abs(w), min_eigenvalue * scale)
+    return (V * wm) @ V.T, 0.0, float(w[0])
+
+
+def _l1_violation(lo, up, r):
+    """Σ dist(r_i, [lo_i, up_i]): the ℓ1 constraint violation of the merit function."""
+    return float(np.sum(np.maximum(lo - r, 0.0)) + np.sum(np.maximum(r - up, 0.0)))
+
+
+class _QP:
+    """The QPs of one solve on DAQP: the rows with a finite bound, warm-started duals."""
+
+    def __init__(self, cl, cu, qp_iter_limit):
+        import daqp  # noqa: F401  (fail early with a clear message, see solve_sqp)
+        self.daqp = daqp
+        self.keep = np.isfinite(cl) | np.isfinite(cu)
+        self.cl, self.cu = cl[self.keep], cu[self.keep]
+        self.eq = self.cl == self.cu
+        self.sense = np.where(self.eq, 5, 0).astype(np.int32)
+        self.iter_limit = int(qp_iter_limit)
+        self.iterations = 0
+        self.solves = 0
+        self.seconds = 0.0
+
+    def solve(self, H, grad, J, g, dual_start):
+        """The QP at (grad, J, g): ``(d, λ on the kept rows, DAQP exit flag)``."""
+        A = np.ascontiguousarray(J[self.keep])
+        gk = g[self.keep]
+        t0 = time.perf_counter()
+        d, _, flag, info = self.daqp.solve(H, grad, A, self.cu - gk, self.cl - gk, self.sense,
+                                           dual_start=dual_start, iter_limit=self.iter_limit)
+        self.seconds += time.perf_counter() - t0
+        self.iterations += int(info["iterations"])
+        self.solves += 1
+        return np.asarray(d), np.asarray(info["lam"]), int(flag)
+
+    def solve_elastic(self, H, grad, J, g, weight):
+        """Elastic QP: min ½dᵀHd + ∇fᵀd + w Σt + ½εtᵀt s.t. lo − t ≤ Jd ≤ up + t, t ≥ 0.
+
+        Variables are ordered (t, d) so that t ≥ 0 are DAQP's simple bounds; ε = 1e-8 w keeps
+        the Hessian positive definite. Returns ``(d, λ, t, flag)``.
+        """
+        A = J[self.keep]
+        gk = g[self.keep]
+        lo, up = self.cl - gk, self.cu - gk
+        mk, n = A.shape
+        eps = 1e-8 * weight
+        Hel = np.zeros((mk + n, mk + n))
+        Hel[:mk, :mk] = eps * np.eye(mk)
+        Hel[mk:, mk:] = H
+        f = np.concatenate([np.full(mk, weight), grad])
+        eye = np.eye(mk)
+        Ael = np.ascontiguousarray(np.block([[eye, A], [-eye, A]]))
+        inf = np.full(mk, np.inf)
+        bl = np.concatenate([np.zeros(mk), np.where(np.isfinite(lo), lo, -np.inf), -inf])
+        bu = np.concatenate([inf, inf, np.where(np.isfinite(up), up, np.inf)])
+        t0 = time.perf_counter()
+        z, _, flag, info = self.daqp.solve(Hel, f, Ael, bu, bl, iter_limit=10 * self.iter_limit)
+        self.seconds += time.perf_counter() - t0
+        self.iterations += int(info["iterations"])
+        self.solves += 1
+        lam = np.asarray(info["lam"])
+        return np.asarray(z[mk:]), lam[mk:2 * mk] + lam[2 * mk:], np.asarray(z[:mk]), int(flag)
+
+
+def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) -> BackendOutput:
+    """Run the SQP method of the module docstring on ``nlp`` from ``x0`` (and multipliers)."""
+    try:
+        qp = _QP(nlp.cl, nlp.cu, options.qp_iter_limit)
+    except ImportError as exc:  # pragma: no cover - installation problem
+        raise ImportError("solver='sqp' needs DAQP: `pip install daqp`") from exc
+    w0, c0 = time.perf_counter(), time.process_time()
+    deadline = math.inf if time_budget is None else w0 + time_budget
+    o = options
+    dense = _Dense(nlp)
+    cl, cu, keep = nlp.cl, nlp.cu, qp.keep
+    eq_rows = np.flatnonzero(keep)[qp.eq]
+    x = np.array(x0, dtype=float)
+    lam = np.zeros(nlp.m) if multipliers is None else np.array(multipliers, dtype=float)
+    dual = lam[keep]
+    nu = 0.0
+    fixed = o.fixed_iterations
+    n_steps = fixed if fixed is not None else o.max_iterations
+    info = dict(qp_solves=0, qp_iterations=0, convexified_iterations=0, augmentation=0.0,
+                min_hessian_eigenvalue=None, elastic_qps=0, backtracks=0,
+                second_order_corrections=0, penalty=0.0, callbacks_s=0.0, qp_s=0.0)
+    status, k, detail = -1, 0, ""
+    cb = 0.0
+    while True:
+        t = time.perf_counter()
+        f, g, grad = nlp.objective(x), nlp.constraints(x), nlp.gradient(x)
+        J = dense.jacobian(x)
+        cb += time.perf_counter() - t
+        if not (math.isfinite(f) and np.all(np.isfinite(g)) and np.all(np.isfinite(grad))
+                and np.all(np.isfinite(J))):
+            status = -6
+            break
+        if fixed is None:
+            stat = float(np.max(np.abs(grad + J.T @ lam), initial=0.0))
+            feas = constraint_violation(cl, cu, g)
+            up, lo = np.maximum(lam, 0.0), np.maximum(-lam, 0.0)
+            with np.errstate(invalid="ignore"):
+                comp = np.where(cl == cu, 0.0, np.maximum(
+                    up * np.where(np.isfinite(cu), np.abs(cu - g), 1.0),
+                    lo * np.where(np.isfinite(cl), np.abs(g - cl), 1.0)))
+            compl = float(np.max(comp, initial=0.0))
+            if stat <= o.tol and feas <= o.constraint_tol and compl <= o.tol:
+                status = 0
+                detail = f" after {k} iterations"
+                break
+        if k >= n_steps:
+            status = 1 if fixed is not None else -1
+            break
+        if time.perf_counter() > deadline:
+            status = -4
+            break
+        t = time.perf_counter()
+        H = dense.hessian(x, lam)
+        cb += time.perf_counter() - t
+        if not np.all(np.isfinite(H)):
+            status = -6
+            break
+        Hc, rho, emin = _convexify(H, J[eq_rows], o.min_eigenvalue)
+        if rho or emin is not None:
+            info["convexified_iterations"] += 1
+            info["augmentation"] = max(info["augmentation"], rho)
+            if emin is not None:
+                prev = info["min_hessian_eigenvalue"]
+                info["min_hessian_eigenvalue"] = emin if prev is None else min(prev, emin)
+        d, lq, flag = qp.solve(Hc, grad, J, g, dual)
+        lin_viol = 0.0
+        if flag == -1:
+            info["elastic_qps"] += 1
+            if rho:
+                Hc, _, _ = _convexify(H, J[eq_rows], o.min_eigenvalue, allow_augmented=False)
+                rho = 0.0
+            weight = max(o.elastic_weight, 10.0 * nu, 10.0 * float(np.max(np.abs(lam), initial=0)))
+            d, lq, tsl, flag = qp.solve_elastic(Hc, grad, J, g, weight)
+            lin_viol = float(np.sum(tsl))
+            if flag > 0 and lin_viol > o.constraint_tol and \
+                    np.max(np.abs(d), initial=0.0) <= 1e-12 * (1 + np.max(np.abs(x))):
+                status = -2
+                break
+        if flag <= 0:
+            status = -5
+            detail = f" (DAQP: {_DAQP_EXIT.get(flag, flag)})"
+            break
+        if rho:
+            lq[qp.eq] += rho * (J[eq_rows] @ d)
+        lam_qp = np.zeros(nlp.m)
+        lam_qp[keep] = lq
+        dual = lq
+        k += 1
+        if fixed is not None:
+            x, lam = x + d, lam_qp
+            continue
+        # l1 merit line search (Armijo), with one second-order correction
+        nu = max(nu, 1.1 * float(np.max(np.abs(lq), initial=0.0)) + 1e-10)
+        h0 = _l1_violation(cl, cu, g)
+        phi0 = f + nu * h0
+        slope = float(grad @ d) - nu * (h0 - lin_viol)
+        alpha, accepted = 1.0, False
+        while alpha >= o.min_step:
+            if time.perf_counter() > deadline:
+                break
+            t = time.perf_counter()
+            xt = x + alpha * d
+            ft, gt = nlp.objective(xt), nlp.constraints(xt)
+            cb += time.perf_counter() - t
+            phit = ft + nu * _l1_violation(cl, cu, gt) if math.isfinite(ft) else math.inf
+            if phit <= phi0 + o.armijo * alpha * slope:
+                accepted = True
+                break
+            if alpha == 1.0 and o.second_order_correction and lin_viol == 0.0 \
+                    and math.isfinite(phit):
+                # N & W (18.34): the QP with the constraints re-linearised at x + d
+                d2, lq2, flag2 = qp.solve(Hc, grad, J, gt - J @ d, lq)
+                info["second_order_corrections"] += 1
+                if flag2 > 0:
+                    t = time.perf_counter()
+                    xs = x + d2
+                    fs, gs = nlp.objective(xs), nlp.constraints(xs)
+                    cb += time.perf_counter() - t
+                    if math.isfinite(fs) and \
+                            fs + nu * _l1_violation(cl, cu, gs) <= phi0 + o.armijo * slope:
+                        d = d2
+                        if rho:
+                            lq2[qp.eq] += rho * (J[eq_rows] @ d2)
+                        lam_qp[keep] = dual = lq2
+                        accepted = True
+                        break
+            alpha *= o.backtrack
+            info["backtracks"] += 1
+        if not accepted:
+            status = -4 if time.perf_counter() > deadline else -3
+            break
+        x = x + alpha * d
+        lam = lam + alpha * (lam_qp - lam)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    info.update(qp_solves=qp.solves, qp_iterations=qp.iterations, penalty=nu,
+                callbacks_s=cb, qp_s=qp.seconds)
+    if status == -4:
+        message = time_budget_message(wall, time_budget, f"SQP, {k} iterations")
+    elif status == 1:
+        message = f"{SQP_STATUS[1]}: {k} step(s)"
+    else:
+        message = SQP_STATUS[status] + detail
+    return BackendOutput(x=x, status=status, ok=status in (0, 1), message=message,
+                         iterations=k, wall=wall, cpu=cpu, multipliers=lam, info=info)
