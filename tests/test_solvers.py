@@ -1,4 +1,6 @@
-"""Tests of ntgpy.solvers: IPOPT and scipy back ends behind one solve()."""
+"""Tests of ntgpy.solvers: IPOPT, scipy and SQP back ends behind one solve()."""
+
+import json
 
 import numpy as np
 import pytest
@@ -10,7 +12,8 @@ from ntgpy import BSplineBasis, Constraint, OptimalControlProblem, solve
 from conftest import double_integrator, vdp_problem
 
 BACKENDS = [("ipopt", None, "exact"), ("scipy", "SLSQP", "exact"),
-            ("scipy", "SLSQP", "finite-difference"), ("scipy", "trust-constr", "exact")]
+            ("scipy", "SLSQP", "finite-difference"), ("scipy", "trust-constr", "exact"),
+            ("sqp", None, "exact")]
 
 
 def rest_to_rest(umax=None, degree=3, quadrature="simpson", ntimepts=41):
@@ -58,7 +61,7 @@ def _saturated_optimum(umax):
     return k, quad(lambda s: u(s, k)**2, 0, 1, limit=200)[0]
 
 
-@pytest.mark.parametrize("solver, method", [("ipopt", None), ("scipy", "SLSQP")])
+@pytest.mark.parametrize("solver, method", [("ipopt", None), ("scipy", "SLSQP"), ("sqp", None)])
 def test_input_bound_active_on_part_of_horizon(solver, method):
     umax = 4.5
     k, cost = _saturated_optimum(umax)
@@ -91,6 +94,38 @@ def test_backends_agree_on_nonlinear_problem():
     assert a.success and b.success
     # Both converge to tolerance 1e-8 (IPOPT) / 1e-10 (SLSQP ftol) on an O(1) cost.
     assert a.cost == pytest.approx(b.cost, rel=1e-6)
+
+
+def test_sqp_matches_ipopt_on_nonlinear_problem():
+    # both converge to KKT tolerance 1e-8 from the same point: 1e-8 relative in cost; the
+    # KKT residuals of both are computed the same way at their returned points
+    ocp = vdp_problem(nparams=0)
+    a = solve(ocp, solver="ipopt")
+    b = solve(ocp, solver="sqp", initial_guess=a.coefs * 0.99)
+    assert b.success, b.message
+    assert b.cost == pytest.approx(a.cost, rel=1e-8)
+    assert b.kkt.max() <= 1e-8 and a.kkt.max() <= 1e-6
+    warm = solve(ocp, solver="sqp", initial_guess=a.coefs, multipliers=a.multipliers)
+    assert warm.success and warm.iterations <= 2
+
+
+def test_result_fields():
+    res = solve(rest_to_rest())
+    assert res.states is res.states  # computed once
+    assert not hasattr(res, "bound_multipliers")
+    d = json.loads(json.dumps(res.as_dict()))
+    assert d["cost"] == pytest.approx(res.cost) and len(d["states"]) == 2
+    assert d["kkt"]["stationarity"] == res.kkt.stationarity
+
+
+@pytest.mark.parametrize("solver, method", [("ipopt", None), ("scipy", "SLSQP"),
+                                            ("scipy", "trust-constr"), ("sqp", None)])
+def test_time_budget_stops_every_backend(solver, method):
+    # a 1 µs budget stops any back end after its first check; the message says so
+    res = solve(vdp_problem(nparams=0), solver=solver, method=method, time_budget=1e-6)
+    assert not res.success
+    assert res.message.startswith("time budget exceeded after"), res.message
+    assert "Unknown status" not in res.message
 
 
 def test_warm_start_reduces_iterations():
@@ -128,3 +163,15 @@ def test_bad_solver_input():
         solve(ocp, bounds={"x0": ([np.nan, 0], [0, 0])})
     with pytest.raises(ValueError, match="multipliers"):
         solve(ocp, multipliers=np.zeros(2))
+    with pytest.raises(ValueError, match="no method"):
+        solve(ocp, solver="sqp", method="SLSQP")
+    for bad in (np.nan, -1.0, 0.0, np.inf, "1e-6"):
+        with pytest.raises(ValueError, match="feasibility_tol"):
+            solve(ocp, feasibility_tol=bad)
+        with pytest.raises(ValueError, match="time_budget"):
+            solve(ocp, time_budget=bad)
+    with pytest.raises(ValueError, match=r"Unknown solver options: max_iterations.*valid "
+                                         r"options: \[.*'maxiter'"):
+        solve(ocp, solver="scipy", options={"max_iterations": 5})
+    with pytest.raises(ValueError, match="valid options: .*'gtol'"):
+        solve(ocp, solver="scipy", method="trust-constr", options={"max_iterations": 5})

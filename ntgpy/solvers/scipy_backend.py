@@ -11,6 +11,7 @@ most one iteration.
 
 from __future__ import annotations
 
+import inspect
 import re
 import time
 import warnings
@@ -28,11 +29,10 @@ SCIPY_METHODS = ("SLSQP", "trust-constr")
 def scipy_option_names(method: str) -> list[str]:
     """The options :func:`scipy.optimize.minimize` documents for ``method`` (from
     :func:`scipy.optimize.show_options`, scipy's public list)."""
-    text = so.show_options("minimize", method, disp=False)
-    block = text.split("Options\n-------", 1)[-1] if "Options\n-------" in text else \
-        text.split("Parameters\n----------", 1)[-1]
-    block = block.split("Returns\n-------", 1)[0]
-    return sorted({m.group(1) for m in re.finditer(r"^(\w+) :", block, flags=re.M)})
+    text = inspect.cleandoc(so.show_options("minimize", method, disp=False))
+    head = "Options\n-------" if "Options\n-------" in text else "Parameters\n----------"
+    block = text.split(head, 1)[-1].split("Returns\n-------", 1)[0]
+    return sorted({m.group(1) for m in re.finditer(r"^(\w+)\s*:", block, flags=re.M)})
 
 
 def _linear_rows(ocp, m):
@@ -168,7 +168,8 @@ def solve_scipy(nlp, ocp, x0, method, options, derivatives, time_budget=None) ->
             raise ValueError(f"{exc} for scipy method {method!r}; valid options: "
                              f"{scipy_option_names(method)}") from None
         except TypeError as exc:
-            raise ValueError(f"scipy method {method!r} rejected options {options}: {exc}") from None
+            raise ValueError(f"scipy method {method!r} rejected options {options}: {exc}; "
+                             f"valid options: {scipy_option_names(method)}") from None
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     if method == "SLSQP":
         mult = _slsqp_multipliers(res, nlp.m, rowsets)

@@ -11,11 +11,13 @@ with :math:`H_k = \nabla^2_{cc} L(c_k, \lambda_k)` the exact Hessian of the Lagr
 active-set method, needs :math:`H_k \succ 0`; when its Cholesky factorisation fails, ``H_k`` is
 convexified, in this order:
 
-1. :math:`H_k + \rho J_E^\top J_E` (:math:`J_E` the equality rows) for the smallest
-   :math:`\rho \in \{1, 10^2, \ldots, 10^8\}\cdot\max(1, \|H_k\|_{\max})` that factors. This
-   leaves the QP's minimiser unchanged (:math:`J_E d` is fixed on its feasible set) and
-   succeeds exactly when :math:`H_k` is positive definite on the null space of :math:`J_E`
-   (Finsler's lemma); the equality multipliers are corrected by :math:`\rho J_E d`.
+1. if the reduced Hessian :math:`Z^\top H_k Z` on the null space of the working set
+   :math:`J_E = U S Y^\top` (the equality rows and the rows active in the previous QP, or
+   in the warm-start multipliers) is positive definite, the range-space shift
+   :math:`H_k + \sigma Y Y^\top` with :math:`\sigma` above the least eigenvalue of the Schur
+   complement of :math:`Z^\top H_k Z` (so it factors). The QP's minimiser is unchanged
+   while the working set stays active (:math:`Y^\top d` is then fixed); the multipliers are
+   corrected by :math:`\sigma (J_E J_E^\top)^{-1} J_E d`, which keeps stationarity exact.
 2. Otherwise, eigenvalue modification :math:`H_k = V\,\max(|\Lambda|, \delta)\,V^\top`
    (Nocedal & Wright, Section 3.4), :math:`\delta` = ``min_eigenvalue`` × max(1, ‖H_k‖).
 
@@ -23,8 +25,8 @@ Both are counted in the result's ``info``. The first QP is warm-started with the
 multipliers (DAQP's ``dual_start`` sets its initial active set from their signs), later ones
 with the previous QP's. A QP DAQP finds infeasible is replaced by its elastic (ℓ1-penalty)
 version, slacks :math:`t \ge 0` on every row (Gill, Murray & Saunders, SNOPT, SIAM Rev. 2005).
-Steps are globalised by the ℓ1 merit function :math:`\phi = f + \nu\,\|{\rm viol}(g)\|_1`,
-:math:`\nu \ge 1.1\|\lambda_{QP}\|_\infty`, with Armijo backtracking and one second-order
+Steps are globalised by the weighted ℓ1 merit function :math:`\phi = f + \sum_i \nu_i\,{\rm viol}_i(g)`,
+weights :math:`\nu_i \ge 1.1|\lambda_{QP,i}|` (Powell's update), with Armijo backtracking and one second-order
 correction of a rejected full step against the Maratos effect (N & W Section 15.6, 18.3).
 
 ``SQPOptions(fixed_iterations=k)`` takes exactly k full QP steps with no line search and no
@@ -165,32 +167,41 @@ class _Dense:
                            minlength=self.n * self.n).reshape(self.n, self.n)
 
 
-def _convexify(H, Je, min_eigenvalue, allow_augmented=True):
-    """``(H', rho, min_eig)``: H' = H if it factors, else the modification of the module
-    docstring; ``rho`` > 0 for the augmented form, ``min_eig`` when eigenvalues were computed."""
+def _convexify(H, Je, min_eigenvalue, allow_range_shift=True):
+    """``(H', sigma, C, min_eig)``: H' = H if it factors, else the modification of the
+    module docstring. ``sigma`` > 0 for the range-space shift H + σ Y Yᵀ, whose QP has the
+    same minimiser while the rows of ``Je`` stay active, and multipliers λ_E = λ'_E + σ C J_E d
+    on them (C = (J_E J_Eᵀ)⁺); ``min_eig`` when eigenvalues were modified."""
     try:
         np.linalg.cholesky(H)
-        return H, 0.0, None
+        return H, 0.0, None, None
     except np.linalg.LinAlgError:
         pass
     scale = max(1.0, float(np.max(np.abs(H))))
-    if allow_augmented and Je.shape[0]:
-        JtJ = Je.T @ Je
-        for rho in scale * 10.0 ** np.arange(0, 9, 2):
-            Ha = H + rho * JtJ
-            try:
-                np.linalg.cholesky(Ha)
-                return Ha, float(rho), None
-            except np.linalg.LinAlgError:
-                continue
+    if allow_range_shift and Je.shape[0]:
+        U, sv, Vt = np.linalg.svd(Je)
+        r = int(np.sum(sv > 1e-12 * sv[0])) if sv.size else 0
+        Y, Z = Vt[:r].T, Vt[r:].T
+        HZ = H @ Z
+        try:
+            L = np.linalg.cholesky(Z.T @ HZ)          # reduced Hessian positive definite
+            B = np.linalg.solve(L, HZ.T @ Y)          # L⁻¹ Zᵀ H Y
+            S = Y.T @ H @ Y - B.T @ B                 # Schur complement of ZᵀHZ
+            sigma = 1.5 * max(0.0, -float(np.linalg.eigvalsh(S)[0])) + 1e-4 * scale
+            Hs = H + sigma * (Y @ Y.T)
+            np.linalg.cholesky(Hs)
+            Ur = U[:, :r]
+            return Hs, sigma, (Ur / sv[:r] ** 2) @ Ur.T, None
+        except np.linalg.LinAlgError:
+            pass
     w, V = np.linalg.eigh(H)
     wm = np.maximum(np.abs(w), min_eigenvalue * scale)
-    return (V * wm) @ V.T, 0.0, float(w[0])
+    return (V * wm) @ V.T, 0.0, None, float(w[0])
 
 
-def _l1_violation(lo, up, r):
-    """Σ dist(r_i, [lo_i, up_i]): the ℓ1 constraint violation of the merit function."""
-    return float(np.sum(np.maximum(lo - r, 0.0)) + np.sum(np.maximum(r - up, 0.0)))
+def _violations(lo, up, r):
+    """dist(r_i, [lo_i, up_i]) per row: the terms of the ℓ1 merit function."""
+    return np.maximum(lo - r, 0.0) + np.maximum(r - up, 0.0)
 
 
 class _QP:
@@ -214,7 +225,8 @@ class _QP:
         gk = g[self.keep]
         t0 = time.perf_counter()
         d, _, flag, info = self.daqp.solve(H, grad, A, self.cu - gk, self.cl - gk, self.sense,
-                                           dual_start=dual_start, iter_limit=self.iter_limit)
+                                           dual_start=dual_start, iter_limit=self.iter_limit,
+                                           primal_tol=1e-10)
         self.seconds += time.perf_counter() - t0
         self.iterations += int(info["iterations"])
         self.solves += 1
@@ -260,14 +272,13 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
     o = options
     dense = _Dense(nlp)
     cl, cu, keep = nlp.cl, nlp.cu, qp.keep
-    eq_rows = np.flatnonzero(keep)[qp.eq]
     x = np.array(x0, dtype=float)
     lam = np.zeros(nlp.m) if multipliers is None else np.array(multipliers, dtype=float)
     dual = lam[keep]
-    nu = 0.0
+    nu = np.zeros(keep.sum())
     fixed = o.fixed_iterations
     n_steps = fixed if fixed is not None else o.max_iterations
-    info = dict(qp_solves=0, qp_iterations=0, convexified_iterations=0, augmentation=0.0,
+    info = dict(qp_solves=0, qp_iterations=0, convexified_iterations=0, range_shift=0.0,
                 min_hessian_eigenvalue=None, elastic_qps=0, backtracks=0,
                 second_order_corrections=0, penalty=0.0, callbacks_s=0.0, qp_s=0.0)
     status, k, detail = -1, 0, ""
@@ -306,24 +317,25 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         if not np.all(np.isfinite(H)):
             status = -6
             break
-        Hc, rho, emin = _convexify(H, J[eq_rows], o.min_eigenvalue)
-        if rho or emin is not None:
+        # the working set: equality rows and those the warm start / last QP made active
+        work = np.flatnonzero(keep)[qp.eq | (dual != 0)]
+        Hc, sigma, C, emin = _convexify(H, J[work], o.min_eigenvalue)
+        if sigma or emin is not None:
             info["convexified_iterations"] += 1
-            info["augmentation"] = max(info["augmentation"], rho)
+            info["range_shift"] = max(info["range_shift"], sigma)
             if emin is not None:
                 prev = info["min_hessian_eigenvalue"]
                 info["min_hessian_eigenvalue"] = emin if prev is None else min(prev, emin)
         d, lq, flag = qp.solve(Hc, grad, J, g, dual)
-        lin_viol = 0.0
+        lin_viol = np.zeros(keep.sum())
         if flag == -1:
             info["elastic_qps"] += 1
-            if rho:
-                Hc, _, _ = _convexify(H, J[eq_rows], o.min_eigenvalue, allow_augmented=False)
-                rho = 0.0
-            weight = max(o.elastic_weight, 10.0 * nu, 10.0 * float(np.max(np.abs(lam), initial=0)))
-            d, lq, tsl, flag = qp.solve_elastic(Hc, grad, J, g, weight)
-            lin_viol = float(np.sum(tsl))
-            if flag > 0 and lin_viol > o.constraint_tol and \
+            if sigma:
+                Hc, sigma, C, _ = _convexify(H, J[work], o.min_eigenvalue, False)
+            weight = max(o.elastic_weight, 10.0 * float(np.max(nu, initial=0.0)),
+                         10.0 * float(np.max(np.abs(lam), initial=0.0)))
+            d, lq, lin_viol, flag = qp.solve_elastic(Hc, grad, J, g, weight)
+            if flag > 0 and np.sum(lin_viol) > o.constraint_tol and \
                     np.max(np.abs(d), initial=0.0) <= 1e-12 * (1 + np.max(np.abs(x))):
                 status = -2
                 break
@@ -331,8 +343,10 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
             status = -5
             detail = f" (DAQP: {_DAQP_EXIT.get(flag, flag)})"
             break
-        if rho:
-            lq[qp.eq] += rho * (J[eq_rows] @ d)
+        if sigma:
+            lam_shift = np.zeros(nlp.m)
+            lam_shift[work] = sigma * (C @ (J[work] @ d))
+            lq += lam_shift[keep]
         lam_qp = np.zeros(nlp.m)
         lam_qp[keep] = lq
         dual = lq
@@ -340,24 +354,31 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         if fixed is not None:
             x, lam = x + d, lam_qp
             continue
-        # l1 merit line search (Armijo), with one second-order correction
-        nu = max(nu, 1.1 * float(np.max(np.abs(lq), initial=0.0)) + 1e-10)
-        h0 = _l1_violation(cl, cu, g)
-        phi0 = f + nu * h0
-        slope = float(grad @ d) - nu * (h0 - lin_viol)
-        alpha, accepted = 1.0, False
-        while alpha >= o.min_step:
+        # l1 merit line search (Armijo), with one second-order correction; Powell's weights
+        # ν_i = max(1.1|λ_i|, (ν_i + 1.1|λ_i|)/2) may decrease (Powell 1978, as in SLSQP)
+        nu = np.maximum(1.1 * np.abs(lq), 0.5 * (nu + 1.1 * np.abs(lq)))
+        gk = g[keep]
+        viol0 = _violations(qp.cl, qp.cu, gk)
+        phi0 = f + float(nu @ viol0)
+        slope = float(grad @ d) - float(nu @ (viol0 - lin_viol))
+        # rounding allowance of φ (as IPOPT's 10 ε |φ| relaxation)
+        fuzz = 1e-14 * (1.0 + abs(phi0))
+        alpha = 1.0
+        # a decrease below rounding of φ cannot be measured: take the (tiny) full step
+        accepted = -slope <= fuzz
+        while not accepted and alpha >= o.min_step:
             if time.perf_counter() > deadline:
                 break
             t = time.perf_counter()
             xt = x + alpha * d
             ft, gt = nlp.objective(xt), nlp.constraints(xt)
             cb += time.perf_counter() - t
-            phit = ft + nu * _l1_violation(cl, cu, gt) if math.isfinite(ft) else math.inf
-            if phit <= phi0 + o.armijo * alpha * slope:
+            phit = ft + float(nu @ _violations(qp.cl, qp.cu, gt[keep])) if math.isfinite(ft) \
+                else math.inf
+            if phit <= phi0 + o.armijo * alpha * slope + fuzz:
                 accepted = True
                 break
-            if alpha == 1.0 and o.second_order_correction and lin_viol == 0.0 \
+            if alpha == 1.0 and o.second_order_correction and not np.any(lin_viol) \
                     and math.isfinite(phit):
                 # N & W (18.34): the QP with the constraints re-linearised at x + d
                 d2, lq2, flag2 = qp.solve(Hc, grad, J, gt - J @ d, lq)
@@ -367,11 +388,13 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                     xs = x + d2
                     fs, gs = nlp.objective(xs), nlp.constraints(xs)
                     cb += time.perf_counter() - t
-                    if math.isfinite(fs) and \
-                            fs + nu * _l1_violation(cl, cu, gs) <= phi0 + o.armijo * slope:
+                    if math.isfinite(fs) and fs + float(nu @ _violations(qp.cl, qp.cu, gs[keep])) \
+                            <= phi0 + o.armijo * slope + fuzz:
                         d = d2
-                        if rho:
-                            lq2[qp.eq] += rho * (J[eq_rows] @ d2)
+                        if sigma:
+                            lam_shift = np.zeros(nlp.m)
+                            lam_shift[work] = sigma * (C @ (J[work] @ d2))
+                            lq2 += lam_shift[keep]
                         lam_qp[keep] = dual = lq2
                         accepted = True
                         break
@@ -383,7 +406,8 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         x = x + alpha * d
         lam = lam + alpha * (lam_qp - lam)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    info.update(qp_solves=qp.solves, qp_iterations=qp.iterations, penalty=nu,
+    info.update(qp_solves=qp.solves, qp_iterations=qp.iterations,
+                penalty=float(np.max(nu, initial=0.0)),
                 callbacks_s=cb, qp_s=qp.seconds)
     if status == -4:
         message = time_budget_message(wall, time_budget, f"SQP, {k} iterations")

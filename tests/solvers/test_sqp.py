@@ -1,0 +1,137 @@
+"""Tests of the SQP back end (ntgpy.solvers.sqp): IPOPT is the reference."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ntgpy import BSplineBasis, Constraint, OptimalControlProblem, solve
+from ntgpy.solvers import SQPOptions
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+from conftest import double_integrator  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def paper_instances():
+    from paper_instances import capture  # the only call sites of the walking-robot model
+    cen, agents = capture(n_centralized=3, n_distributed=2)
+    return cen + agents
+
+
+def test_paper_problems_match_ipopt(paper_instances):
+    # Both converge to KKT tolerance 1e-8 on O(1..10) costs with the same active set:
+    # the objectives agree far inside the 1e-6 relative target of issue 14 (measured <= 2e-8).
+    kinds = {i.kind for i in paper_instances}
+    assert kinds == {"centralized", "agent"}
+    for inst in paper_instances:
+        ref = inst.ipopt
+        assert ref.success
+        res = solve(inst.problem, inst.guess, solver="sqp", params=inst.params,
+                    bounds=inst.bounds, multipliers=inst.multipliers)
+        assert res.success and res.status == 0, res.message
+        assert res.cost == pytest.approx(ref.cost, rel=1e-6)
+        assert res.kkt.max() <= 1e-8
+        assert res.iterations <= 10 and res.info["qp_solves"] >= res.iterations
+
+
+def test_real_time_iteration_is_one_qp(paper_instances):
+    inst = next(i for i in paper_instances if i.kind == "agent")
+    rti = solve(inst.problem, inst.guess, solver="sqp", params=inst.params, bounds=inst.bounds,
+                multipliers=inst.multipliers, options=SQPOptions(fixed_iterations=1),
+                feasibility_tol=1e-4)
+    assert rti.status == 1 and rti.iterations == 1 and rti.info["qp_solves"] == 1
+    assert rti.success, rti.message
+    # one Newton step from the shifted plan: close to, not at, the optimum (measured 1e-8)
+    assert rti.cost == pytest.approx(inst.ipopt.cost, rel=1e-4)
+    assert rti.kkt.stationarity > 1e-10
+
+
+def _final_y(lb, ub, name):
+    return Constraint(lambda x, u, p: [x[0]], lb, ub, name=name)
+
+
+def reach(final, terminal_cost=None, initial_cost=None):
+    return OptimalControlProblem(
+        double_integrator(), BSplineBasis.uniform(0, 1, 4, 3, 2), np.linspace(0, 1, 41),
+        integral_cost=lambda x, u, p: u[0]**2, quadrature="simpson",
+        terminal_cost=terminal_cost, initial_cost=initial_cost,
+        initial=[Constraint.equality(lambda x, u, p: x, [0, 0], name="x0")], final=final)
+
+
+def test_infeasible_linearisation_uses_elastic_qp():
+    # y(1)² >= 1 and y(1) <= 3 linearised at y(1) = 0.1 ask for d >= 4.95 and d <= 2.9: no
+    # QP step exists, the NLP is feasible. min ∫u² with y(0) = ẏ(0) = 0, y(1) = 1 (ẏ(1) free)
+    # is u = 3(1 − t), cost 3, exact on cubic splines with Simpson's rule: solver tolerance.
+    ocp = reach([Constraint(lambda x, u, p: [x[0]**2], lb=1, name="far"), _final_y(-np.inf, 3, "cap")])
+    t = np.linspace(0, 1, 41)
+    guess = ocp.coefs_from_flat_outputs(t, (0.1 * t**2)[None])
+    res = solve(ocp, guess, solver="sqp")
+    assert res.success, res.message
+    assert res.info["elastic_qps"] >= 1
+    assert res.cost == pytest.approx(3.0, abs=1e-8)
+    ref = solve(ocp, guess)
+    assert res.cost == pytest.approx(ref.cost, rel=1e-6)
+
+
+def test_locally_infeasible_point_is_reported():
+    # y(1)² >= 1 at y ≡ 0: the constraint's gradient vanishes, the elastic QP cannot move
+    ocp = reach([Constraint(lambda x, u, p: [x[0]**2], lb=1, name="far")])
+    res = solve(ocp, np.zeros(ocp.nvars), solver="sqp")
+    assert not res.success and res.status == -2 and "infeasible" in res.message
+
+
+def test_nonconvex_hessian_is_convexified():
+    # ∫u² − 10 y(1)² with |y(1)| <= 1: the Hessian of the Lagrangian is indefinite even on the
+    # null space of the initial conditions (y = s t² gives 4s² − 10s²), so eigenvalues are
+    # modified. Optimum y(1) = ±1, cost 3 − 10 = −7 (solver tolerance).
+    ocp = reach([_final_y(-1, 1, "box")], terminal_cost=lambda x, u, p: -10 * x[0]**2)
+    t = np.linspace(0, 1, 41)
+    guess = ocp.coefs_from_flat_outputs(t, (0.5 * t**2)[None])
+    res = solve(ocp, guess, solver="sqp")
+    assert res.success, res.message
+    assert res.info["convexified_iterations"] >= 1
+    assert res.info["min_hessian_eigenvalue"] < 0
+    assert res.cost == pytest.approx(-7.0, abs=1e-7)
+    assert res.trajectory(np.array([1.0])).outputs[0, 0] == pytest.approx(1.0, abs=1e-7)
+
+
+def test_hessian_indefinite_off_the_equality_null_space_keeps_newton_steps():
+    # −10 y(0)² is concave, but y(0) = 0 is fixed: the Hessian is positive definite on the
+    # null space of the equality rows, so H + σ Y Yᵀ (Y the range of J_Eᵀ) factors and the QP (hence the
+    # Newton step) is unchanged: the unconstrained-quadratic optimum (rest-to-rest, 12) is
+    # reached in one step plus the confirming iterate.
+    ocp = reach([Constraint.equality(lambda x, u, p: x, [1, 0], name="xf")],
+                initial_cost=lambda x, u, p: -10 * x[0]**2)
+    res = solve(ocp, solver="sqp")
+    assert res.success, res.message
+    assert res.info["range_shift"] > 0 and res.info["min_hessian_eigenvalue"] is None
+    assert res.cost == pytest.approx(12.0, abs=1e-8)
+    assert res.iterations <= 2
+
+
+def test_sqp_options_validated():
+    ocp = reach([_final_y(-1, 1, "box")])
+    with pytest.raises(ValueError, match="unknown SQP option.*valid options"):
+        solve(ocp, solver="sqp", options={"max_iter": 3})
+    with pytest.raises(ValueError, match="fixed_iterations"):
+        SQPOptions(fixed_iterations=0)
+    with pytest.raises(ValueError, match="SQPOptions.tol"):
+        SQPOptions(tol=float("nan"))
+    with pytest.raises(TypeError, match="SQPOptions or a dict"):
+        solve(ocp, solver="sqp", options=[1])
+    far = reach([Constraint(lambda x, u, p: [x[0]**2], lb=1, name="far")])
+    t = np.linspace(0, 1, 41)
+    guess = far.coefs_from_flat_outputs(t, (0.1 * t**2)[None])
+    res = solve(far, guess, solver="sqp", options={"max_iterations": 1})
+    assert res.status == -1 and "maximum number of iterations" in res.message
+
+
+def test_result_as_dict_is_json():
+    ocp = reach([_final_y(-1, 1, "box")])
+    d = json.loads(json.dumps(solve(ocp, solver="sqp").as_dict()))
+    assert d["solver"] == "sqp" and len(d["coefs"]) == ocp.nvars
+    assert set(d["kkt"]) == {"stationarity", "primal_feasibility", "complementarity"}
