@@ -148,8 +148,10 @@ def solve(problem, initial_guess=None, solver="ipopt", method=None, *, params=No
         g = nlp.constraints(x)
         viol = constraint_violation(nlp.cl, nlp.cu, g)
         if out.multipliers is not None and np.isfinite(cost):
-            kkt = kkt_residuals(nlp.gradient(x), nlp.jacobian_sparse(x), g, out.multipliers,
-                                nlp.cl, nlp.cu)
+            jr, jc = nlp.jacobianstructure()
+            jt_lam = np.bincount(jc, weights=nlp.jacobian(x) * out.multipliers[jr],
+                                 minlength=nlp.n)
+            kkt = kkt_residuals(nlp.gradient(x), jt_lam, g, out.multipliers, nlp.cl, nlp.cu)
     else:
         cost, viol = np.inf, np.inf
     ok = bool(out.ok and np.isfinite(cost) and viol <= feasibility_tol)

@@ -56,26 +56,24 @@ def constraint_violation(cl, cu, g) -> float:
     return float(max(np.max(cl - g, initial=0.0), np.max(g - cu, initial=0.0)))
 
 
-def kkt_residuals(gradient, jacobian, g, lam, cl, cu) -> KKTResiduals:
+def kkt_residuals(gradient, jt_lam, g, lam, cl, cu) -> KKTResiduals:
     """KKT residuals of ``min f s.t. cl <= g <= cu`` at a point (see the module docstring).
 
     Parameters
     ----------
     gradient : ndarray (n,)
         ∇f.
-    jacobian : ndarray or sparse (m, n)
-        J = ∂g/∂c.
+    jt_lam : ndarray (n,)
+        Jᵀλ, J = ∂g/∂c.
     g, lam, cl, cu : ndarray (m,)
         Constraint values, multipliers and bounds.
     """
-    stat = gradient + (jacobian.T @ lam if g.size else 0.0)
     up, lo = np.maximum(lam, 0.0), np.maximum(-lam, 0.0)
     with np.errstate(invalid="ignore"):
         su = np.where(np.isfinite(cu), np.abs(cu - g), 1.0)
         sl = np.where(np.isfinite(cl), np.abs(g - cl), 1.0)
-    eq = cl == cu
-    comp = np.where(eq, 0.0, np.maximum(up * su, lo * sl))
-    return KKTResiduals(stationarity=float(np.max(np.abs(stat), initial=0.0)),
+    comp = np.where(cl == cu, 0.0, np.maximum(up * su, lo * sl))
+    return KKTResiduals(stationarity=float(np.max(np.abs(gradient + jt_lam), initial=0.0)),
                         primal_feasibility=constraint_violation(cl, cu, g),
                         complementarity=float(np.max(comp, initial=0.0)))
 

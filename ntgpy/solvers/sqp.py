@@ -8,8 +8,8 @@ solves the QP (Nocedal & Wright, *Numerical Optimization*, 2006, eq. (18.11))
 
 with :math:`H_k = \nabla^2_{cc} L(c_k, \lambda_k)` the exact Hessian of the Lagrangian
 :math:`L = f + \lambda^\top g`. DAQP (Arnström, Bemporad & Axehill, IEEE TAC 2022), a dual
-active-set method, needs :math:`H_k \succ 0`; when its Cholesky factorisation fails, ``H_k`` is
-convexified, in this order:
+active-set method, needs :math:`H_k \succ 0`; when its factorisation fails (DAQP exit -5),
+``H_k`` is convexified, in this order:
 
 1. if the reduced Hessian :math:`Z^\top H_k Z` on the null space of the working set
    :math:`J_E = U S Y^\top` (the equality rows and the rows active in the previous QP, or
@@ -45,7 +45,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from .result import BackendOutput, constraint_violation, time_budget_message
+from .result import BackendOutput, kkt_residuals, time_budget_message
 
 __all__ = ["SQPOptions", "SQP_STATUS", "solve_sqp"]
 
@@ -211,6 +211,7 @@ class _QP:
         import daqp  # noqa: F401  (fail early with a clear message, see solve_sqp)
         self.daqp = daqp
         self.keep = np.isfinite(cl) | np.isfinite(cu)
+        self.all_kept = bool(self.keep.all())
         self.cl, self.cu = cl[self.keep], cu[self.keep]
         self.eq = self.cl == self.cu
         self.sense = np.where(self.eq, 5, 0).astype(np.int32)
@@ -221,12 +222,11 @@ class _QP:
 
     def solve(self, H, grad, J, g, dual_start):
         """The QP at (grad, J, g): ``(d, λ on the kept rows, DAQP exit flag)``."""
-        A = np.ascontiguousarray(J[self.keep])
-        gk = g[self.keep]
+        A, gk = (J, g) if self.all_kept else (np.ascontiguousarray(J[self.keep]), g[self.keep])
         t0 = time.perf_counter()
         d, _, flag, info = self.daqp.solve(H, grad, A, self.cu - gk, self.cl - gk, self.sense,
                                            dual_start=dual_start, iter_limit=self.iter_limit,
-                                           primal_tol=1e-10)
+                                           primal_tol=1e-10, eps_prox=0.0)
         self.seconds += time.perf_counter() - t0
         self.iterations += int(info["iterations"])
         self.solves += 1
@@ -288,20 +288,14 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         f, g, grad = nlp.objective(x), nlp.constraints(x), nlp.gradient(x)
         J = dense.jacobian(x)
         cb += time.perf_counter() - t
-        if not (math.isfinite(f) and np.all(np.isfinite(g)) and np.all(np.isfinite(grad))
-                and np.all(np.isfinite(J))):
+        # one sum is finite iff every term is (or overflows: then also reported)
+        if not math.isfinite(f + float(g.sum()) + float(grad.sum()) + float(J.sum())):
             status = -6
             break
         if fixed is None:
-            stat = float(np.max(np.abs(grad + J.T @ lam), initial=0.0))
-            feas = constraint_violation(cl, cu, g)
-            up, lo = np.maximum(lam, 0.0), np.maximum(-lam, 0.0)
-            with np.errstate(invalid="ignore"):
-                comp = np.where(cl == cu, 0.0, np.maximum(
-                    up * np.where(np.isfinite(cu), np.abs(cu - g), 1.0),
-                    lo * np.where(np.isfinite(cl), np.abs(g - cl), 1.0)))
-            compl = float(np.max(comp, initial=0.0))
-            if stat <= o.tol and feas <= o.constraint_tol and compl <= o.tol:
+            r = kkt_residuals(grad, J.T @ lam, g, lam, cl, cu)
+            if r.stationarity <= o.tol and r.primal_feasibility <= o.constraint_tol \
+                    and r.complementarity <= o.tol:
                 status = 0
                 detail = f" after {k} iterations"
                 break
@@ -314,19 +308,22 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         t = time.perf_counter()
         H = dense.hessian(x, lam)
         cb += time.perf_counter() - t
-        if not np.all(np.isfinite(H)):
+        if not math.isfinite(float(H.sum())):
             status = -6
             break
-        # the working set: equality rows and those the warm start / last QP made active
-        work = np.flatnonzero(keep)[qp.eq | (dual != 0)]
-        Hc, sigma, C, emin = _convexify(H, J[work], o.min_eigenvalue)
-        if sigma or emin is not None:
+        # DAQP factors H itself and reports -5 if it is not positive definite: only then
+        # convexify, on the working set (equality rows and those the last QP made active)
+        Hc, sigma, C, emin = H, 0.0, None, None
+        d, lq, flag = qp.solve(H, grad, J, g, dual)
+        if flag == -5:
+            work = np.flatnonzero(keep)[qp.eq | (dual != 0)]
+            Hc, sigma, C, emin = _convexify(H, J[work], o.min_eigenvalue)
             info["convexified_iterations"] += 1
             info["range_shift"] = max(info["range_shift"], sigma)
             if emin is not None:
                 prev = info["min_hessian_eigenvalue"]
                 info["min_hessian_eigenvalue"] = emin if prev is None else min(prev, emin)
-        d, lq, flag = qp.solve(Hc, grad, J, g, dual)
+            d, lq, flag = qp.solve(Hc, grad, J, g, dual)
         lin_viol = np.zeros(keep.sum())
         if flag == -1:
             info["elastic_qps"] += 1

@@ -1,0 +1,121 @@
+"""SQP and real-time iteration against ntgpy+IPOPT on the paper's captured NLPs (issue 14).
+
+Captures the updates of a Fig. 2 run (centralized RHC, 67 updates) and a Fig. 3 run
+(Algorithm 1, 3 agents x 67 updates) with IPOPT, then solves every captured instance, in one
+run and interleaved, with ntgpy+IPOPT (warm start as in the runs), converged SQP and one
+SQP step (RTI), each from the same guess and multipliers; min of ``--repeat`` per instance,
+medians over instances. Writes ``bench/sqp.json``.
+
+    python bench/sqp.py [--repeat 3] [--updates 67]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import ntgpy  # noqa: E402
+from ntgpy.rhc import WARM_START_IPOPT_OPTIONS  # noqa: E402
+from ntgpy.solvers import SQPOptions  # noqa: E402
+from paper_instances import capture  # noqa: E402
+
+TARGETS = {"agent": {"sqp_ms": 1.0, "speedup": 15.0, "rti_ms": 0.5},
+           "centralized": {"sqp_ms": 5.0, "speedup": 6.0}}
+RTI = SQPOptions(fixed_iterations=1)
+
+
+def _time(fn, repeat):
+    best, res = np.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        r = fn()
+        dt = time.perf_counter() - t0
+        if dt < best:
+            best, res = dt, r
+    return best, res
+
+
+def run_instance(inst, repeat):
+    kw = dict(params=inst.params, bounds=inst.bounds, multipliers=inst.multipliers)
+    out = {}
+    for name, extra in (("ipopt", dict(options=dict(WARM_START_IPOPT_OPTIONS))),
+                        ("sqp", dict(solver="sqp")),
+                        ("rti", dict(solver="sqp", options=RTI, feasibility_tol=1e-4))):
+        call, res = _time(lambda: ntgpy.solve(inst.problem, inst.guess, **kw, **extra), repeat)
+        out[name] = dict(call_s=call, backend_s=res.solve_wall_s, success=bool(res.success),
+                         iterations=res.iterations, cost=res.cost,
+                         max_violation=res.max_violation,
+                         kkt=None if res.kkt is None else res.kkt.max(),
+                         callbacks_s=res.info.get("callbacks_s"), qp_s=res.info.get("qp_s"))
+    return out
+
+
+def summarise(rows, kind):
+    def med(b, key):
+        vals = [r[b][key] for r in rows if r[b]["success"] or b == "rti"]
+        return float(np.median(vals)) if vals else None
+
+    ip, sq = med("ipopt", "backend_s"), med("sqp", "backend_s")
+    rel = [abs(r["sqp"]["cost"] - r["ipopt"]["cost"]) / abs(r["ipopt"]["cost"]) for r in rows
+           if r["sqp"]["success"] and r["ipopt"]["success"]]
+    rti_rel = [(r["rti"]["cost"] - r["sqp"]["cost"]) / abs(r["sqp"]["cost"]) for r in rows
+               if r["sqp"]["success"]]
+    s = {"instances": len(rows),
+         "ipopt": {"median_ms": 1e3 * ip, "median_call_ms": 1e3 * med("ipopt", "call_s"),
+                   "median_iterations": med("ipopt", "iterations"),
+                   "n_success": sum(r["ipopt"]["success"] for r in rows)},
+         "sqp": {"median_ms": 1e3 * sq, "median_call_ms": 1e3 * med("sqp", "call_s"),
+                 "median_iterations": med("sqp", "iterations"),
+                 "median_callbacks_ms": 1e3 * med("sqp", "callbacks_s"),
+                 "median_qp_ms": 1e3 * med("sqp", "qp_s"),
+                 "n_success": sum(r["sqp"]["success"] for r in rows)},
+         "rti": {"median_ms": 1e3 * med("rti", "backend_s"),
+                 "median_call_ms": 1e3 * med("rti", "call_s"),
+                 "median_callbacks_ms": 1e3 * med("rti", "callbacks_s"),
+                 "median_qp_ms": 1e3 * med("rti", "qp_s"),
+                 "max_violation": max(r["rti"]["max_violation"] for r in rows),
+                 "median_kkt": med("rti", "kkt"),
+                 "n_success_feasibility_tol_1e-4": sum(r["rti"]["success"] for r in rows),
+                 "cost_vs_converged_max_rel": float(np.max(np.abs(rti_rel))) if rti_rel else None},
+         "speedup_sqp_vs_ipopt": ip / sq,
+         "objective_rel_diff_max": float(np.max(rel)) if rel else None}
+    t = TARGETS[kind]
+    s["targets"] = {"sqp_ms": t["sqp_ms"], "sqp_ms_met": s["sqp"]["median_ms"] <= t["sqp_ms"],
+                    "speedup": t["speedup"],
+                    "speedup_met": s["speedup_sqp_vs_ipopt"] >= t["speedup"],
+                    "objective_1e-6_met": s["objective_rel_diff_max"] is not None
+                    and s["objective_rel_diff_max"] <= 1e-6}
+    if "rti_ms" in t:
+        s["targets"].update(rti_ms=t["rti_ms"], rti_ms_met=s["rti"]["median_ms"] <= t["rti_ms"])
+    return s
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--updates", type=int, default=67)
+    ap.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
+    a = ap.parse_args(argv)
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+    cen, agents = capture(a.updates, a.updates)
+    t_capture = time.perf_counter() - t0
+    rows = {"centralized": [run_instance(i, a.repeat) for i in cen],
+            "agent": [run_instance(i, a.repeat) for i in agents]}
+    out = {"description": __doc__.splitlines()[0], "repeat": a.repeat, "updates": a.updates,
+           "capture_s": t_capture, "load_avg_start": load0, "load_avg_end": os.getloadavg(),
+           "ncpu": os.cpu_count(),
+           "results": {k: summarise(v, k) for k, v in rows.items()}}
+    Path(a.out).write_text(json.dumps(out, indent=1))
+    print(json.dumps(out["results"], indent=1))
+
+
+if __name__ == "__main__":
+    main()
