@@ -62,3 +62,46 @@ def capture(n_centralized=67, n_distributed=67):
     if n_distributed:
         wo.run_distributed(n_updates=n_distributed, solve_fn=ra)
     return rc.instances, ra.instances
+
+
+class SQPSolver:
+    """A solver callable for the RHC loops: SQP warm-started from the previous solve's
+    multipliers (per agent); ``options=SQPOptions(fixed_iterations=1)`` is RTI once a
+    previous solve exists (the first update of a loop converges)."""
+
+    def __init__(self, options=None, feasibility_tol=1e-6):
+        self.options = options
+        self.feasibility_tol = feasibility_tol
+        self.last_mult = {}
+        self.results = []
+
+    def __call__(self, problem, guess, *, agent=None, t=None, solver=None, method=None,
+                 options=None, **kw):
+        mult = self.last_mult.get(agent)
+        opts = self.options if (guess is not None and mult is not None) else None
+        res = ntgpy.solve(problem, guess, solver="sqp", options=opts, multipliers=mult,
+                          feasibility_tol=self.feasibility_tol, **kw)
+        if res.success:
+            self.last_mult[agent] = res.multipliers
+        self.results.append(res)
+        return res
+
+
+def closed_loop(kind, solver=None, initial=None):
+    """A Fig. 2 (``kind="centralized"``) or Fig. 3 (``"distributed"``) closed loop with the
+    default IPOPT (``solver=None``) or a solver callable: ``(time, theta - theta_e, closed-loop
+    cost, fallbacks, wall s)``."""
+    if kind == "centralized":
+        kw = {} if solver is None else {"solver": solver}
+        res = wo.run_centralized(n_updates=67, **kw)
+    else:
+        kw = {} if solver is None else {"solve_fn": solver}
+        res = wo.run_distributed(n_updates=67, initial=initial, **kw)
+    z, u = np.asarray(res.states), np.asarray(res.inputs)
+    cost = float(np.sum(ntgpy.rhc.closed_loop_cost(res.time, wo.stage_costs(z, u))))
+    return np.asarray(res.time), z[0::2], cost, int(res.n_fallbacks), float(res.wall_s)
+
+
+def initial_plan():
+    """The t_0 centralized solve of Algorithm 1 (IPOPT), shared by the Fig. 3 loops."""
+    return wo.initial_solve()

@@ -4,7 +4,9 @@ Captures the updates of a Fig. 2 run (centralized RHC, 67 updates) and a Fig. 3 
 (Algorithm 1, 3 agents x 67 updates) with IPOPT, then solves every captured instance, in one
 run and interleaved, with ntgpy+IPOPT (warm start as in the runs), converged SQP and one
 SQP step (RTI), each from the same guess and multipliers; min of ``--repeat`` per instance,
-medians over instances. Writes ``bench/sqp.json``.
+medians over instances. Then the Fig. 2 and Fig. 3 closed loops with IPOPT (the figures'),
+converged SQP and RTI: largest |θ| difference to IPOPT's, closed-loop costs, run wall time.
+Writes ``bench/sqp.json``.
 
     python bench/sqp.py [--repeat 3] [--updates 67]
 """
@@ -24,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ntgpy  # noqa: E402
 from ntgpy.rhc import WARM_START_IPOPT_OPTIONS  # noqa: E402
 from ntgpy.solvers import SQPOptions  # noqa: E402
-from paper_instances import capture  # noqa: E402
+from paper_instances import SQPSolver, capture, closed_loop, initial_plan  # noqa: E402
 
 TARGETS = {"agent": {"sqp_ms": 1.0, "speedup": 15.0, "rti_ms": 0.5},
            "centralized": {"sqp_ms": 5.0, "speedup": 6.0}}
@@ -97,6 +99,30 @@ def summarise(rows, kind):
     return s
 
 
+def closed_loops():
+    """The Figs. 2-3 closed loops with IPOPT, converged SQP and RTI (feasibility_tol 1e-4:
+    one step leaves nonlinear constraints violated by up to ~1e-5)."""
+    out = {}
+    init = initial_plan()
+    for kind in ("centralized", "distributed"):
+        t, th, cost, nfb, wall = closed_loop(kind, None, init)
+        row = {"ipopt": {"closed_loop_cost": cost, "n_fallbacks": nfb, "wall_s": wall}}
+        for name, solver in (("sqp", SQPSolver()),
+                             ("rti", SQPSolver(RTI, feasibility_tol=1e-4))):
+            t2, th2, c2, nfb2, w2 = closed_loop(kind, solver, init)
+            row[name] = {"closed_loop_cost": c2, "n_fallbacks": nfb2, "wall_s": w2,
+                         "max_abs_theta_diff_vs_ipopt_rad": float(np.max(np.abs(th2 - th))),
+                         "cost_rel_diff_vs_ipopt": (c2 - cost) / cost,
+                         "n_solves": len(solver.results),
+                         "median_solve_ms": 1e3 * float(np.median(
+                             [r.solve_wall_s for r in solver.results]))}
+        row["rti"]["cost_rel_diff_vs_converged_sqp"] = \
+            (row["rti"]["closed_loop_cost"] - row["sqp"]["closed_loop_cost"]) / \
+            row["sqp"]["closed_loop_cost"]
+        out[kind] = row
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -110,11 +136,13 @@ def main(argv=None):
     rows = {"centralized": [run_instance(i, a.repeat) for i in cen],
             "agent": [run_instance(i, a.repeat) for i in agents]}
     out = {"description": __doc__.splitlines()[0], "repeat": a.repeat, "updates": a.updates,
-           "capture_s": t_capture, "load_avg_start": load0, "load_avg_end": os.getloadavg(),
+           "capture_s": t_capture, "load_avg_start": load0,
            "ncpu": os.cpu_count(),
            "results": {k: summarise(v, k) for k, v in rows.items()}}
+    out["closed_loops"] = closed_loops()
+    out["load_avg_end"] = os.getloadavg()
     Path(a.out).write_text(json.dumps(out, indent=1))
-    print(json.dumps(out["results"], indent=1))
+    print(json.dumps({k: out[k] for k in ("results", "closed_loops")}, indent=1))
 
 
 if __name__ == "__main__":

@@ -277,7 +277,6 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
     dual = lam[keep]
     nu = np.zeros(keep.sum())
     fixed = o.fixed_iterations
-    n_steps = fixed if fixed is not None else o.max_iterations
     info = dict(qp_solves=0, qp_iterations=0, convexified_iterations=0, range_shift=0.0,
                 min_hessian_eigenvalue=None, elastic_qps=0, backtracks=0,
                 second_order_corrections=0, penalty=0.0, callbacks_s=0.0, qp_s=0.0)
@@ -299,8 +298,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                 status = 0
                 detail = f" after {k} iterations"
                 break
-        if k >= n_steps:
-            status = 1 if fixed is not None else -1
+        if fixed is None and k >= o.max_iterations:
             break
         if time.perf_counter() > deadline:
             status = -4
@@ -350,6 +348,9 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         k += 1
         if fixed is not None:
             x, lam = x + d, lam_qp
+            if k == fixed:  # the caller evaluates the result: no linearisation at x + d
+                status = 1
+                break
             continue
         # l1 merit line search (Armijo), with one second-order correction; Powell's weights
         # ν_i = max(1.1|λ_i|, (ν_i + 1.1|λ_i|)/2) may decrease (Powell 1978, as in SLSQP)
