@@ -109,6 +109,18 @@ def test_sqp_matches_ipopt_on_nonlinear_problem():
     assert warm.success and warm.iterations <= 2
 
 
+@pytest.mark.parametrize("solver, method, tol", [
+    ("ipopt", None, 1e-8), ("sqp", None, 1e-8), ("scipy", "trust-constr", 1e-6),
+    ("scipy", "SLSQP", 1e-4)])
+def test_kkt_residuals_use_the_backends_multipliers(solver, method, tol):
+    # Stationarity with the returned multipliers (in IPOPT's sign convention) is at the back
+    # end's own tolerance: IPOPT/SQP 1e-8, trust-constr gtol 1e-8 (measured 2e-9), SLSQP
+    # stops on ftol=1e-10 in the objective, hence ~sqrt in the gradient (measured 3e-6).
+    res = solve(vdp_problem(nparams=0), solver=solver, method=method)
+    assert res.success
+    assert res.kkt.stationarity <= tol and res.kkt.primal_feasibility <= 1e-6
+
+
 def test_result_fields():
     res = solve(rest_to_rest())
     assert res.states is res.states  # computed once

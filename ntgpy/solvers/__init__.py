@@ -82,7 +82,8 @@ def solve(problem, initial_guess=None, solver="ipopt", method=None, *, params=No
 
     Examples
     --------
-    Rest-to-rest double integrator on [0, 1]: the optimum is u(t) = 6 − 12t with cost 12.
+    Rest-to-rest double integrator on [0, 1]: the optimum is u(t) = 6 − 12t with cost 12
+    (the trapezoid rule on 41 timepts biases the discrete optimum by ~1e-2).
 
     >>> from ntgpy import FlatSystem, BSplineBasis, OptimalControlProblem, Constraint
     >>> di = FlatSystem(states=lambda y, p: [y[0][0], y[0][1]], inputs=lambda y, p: [y[0][2]])
@@ -92,10 +93,11 @@ def solve(problem, initial_guess=None, solver="ipopt", method=None, *, params=No
     ...     initial=[Constraint.equality(lambda x, u, p: x, [0, 0])],
     ...     final=[Constraint.equality(lambda x, u, p: x, [1, 0])])
     >>> res = solve(ocp)
-    >>> bool(res.success), round(res.cost, 2)
+    >>> bool(res.success), round(res.cost, 1)
     (True, 12.0)
-    >>> round(solve(ocp, solver="sqp").cost, 2)
-    12.0
+    >>> sqp = solve(ocp, solver="sqp")
+    >>> bool(sqp.success), abs(sqp.cost - res.cost) < 1e-8
+    (True, True)
     """
     if not isinstance(problem, OptimalControlProblem):
         raise TypeError(f"problem must be an OptimalControlProblem, got {type(problem).__name__}")

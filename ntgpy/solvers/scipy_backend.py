@@ -178,7 +178,7 @@ def solve_scipy(nlp, ocp, x0, method, options, derivatives, time_budget=None) ->
         for k, rows in enumerate(blocks):
             v = np.asarray(res.v[k]) if k < len(res.v) else None
             if v is not None and v.size == rows.sum():
-                mult[rows] = -v
+                mult[rows] = v
     status = int(res.status) if np.isscalar(res.status) else -1
     message = str(res.message)
     if stopped:
