@@ -158,13 +158,14 @@ class _Dense:
         self.hidx = np.concatenate([hr * n + hc, hc[off] * n + hr[off]])
 
     def jacobian(self, x):
-        return np.bincount(self.jidx, weights=self.nlp.jacobian(x),
-                           minlength=self.m * self.n).reshape(self.m, self.n)
+        return np.bincount(self.jidx, weights=self.nlp.jacobian(x), minlength=self.m * self.n
+                           ).astype(float, copy=False).reshape(self.m, self.n)
 
     def hessian(self, x, lam):
         v = self.nlp.hessian(x, lam, 1.0)
         return np.bincount(self.hidx, weights=np.concatenate([v, v[self.hoff]]),
-                           minlength=self.n * self.n).reshape(self.n, self.n)
+                           minlength=self.n * self.n).astype(float, copy=False
+                                                             ).reshape(self.n, self.n)
 
 
 def _convexify(H, Je, min_eigenvalue, allow_range_shift=True):

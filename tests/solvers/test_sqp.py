@@ -135,3 +135,51 @@ def test_result_as_dict_is_json():
     d = json.loads(json.dumps(solve(ocp, solver="sqp").as_dict()))
     assert d["solver"] == "sqp" and len(d["coefs"]) == ocp.nvars
     assert set(d["kkt"]) == {"stationarity", "primal_feasibility", "complementarity"}
+
+
+def rosenbrock_path():
+    """Unconstrained ∫(1 − y)² + 100(ẏ − y²)² + 0.01u²: a curved valley far from the guess."""
+    return OptimalControlProblem(
+        double_integrator(), BSplineBasis.uniform(0, 1, 4, 3, 2), np.linspace(0, 1, 21),
+        integral_cost=lambda x, u, p: (1 - x[0])**2 + 100 * (x[1] - x[0]**2)**2 + 0.01 * u[0]**2)
+
+
+def test_line_search_backtracks_and_its_failure_is_reported():
+    ocp = rosenbrock_path()
+    guess = np.full(ocp.nvars, -1.2)
+    res = solve(ocp, guess, solver="sqp")
+    assert res.success and res.info["backtracks"] >= 1, res.message
+    ref = solve(ocp, guess)
+    assert res.cost == pytest.approx(ref.cost, rel=1e-8)  # both to KKT tolerance 1e-8
+    # steps may not shrink below 0.9: the first rejected step ends the solve
+    bad = solve(ocp, guess, solver="sqp",
+                options={"min_step": 0.9, "second_order_correction": False})
+    assert not bad.success and bad.status == -3 and "line search failure" in bad.message
+
+
+def test_multipliers_seed_the_qp_active_set():
+    # the first QP starts from the active set of the given multipliers (DAQP's dual_start)
+    from conftest import vdp_problem
+    ocp = vdp_problem(nparams=0)
+    ref = solve(ocp, solver="sqp")
+    guess = ref.coefs + 1e-3 * np.sin(np.arange(ocp.nvars))
+    cold = solve(ocp, guess, solver="sqp")
+    warm = solve(ocp, guess, solver="sqp", multipliers=ref.multipliers)
+    assert cold.success and warm.success
+    assert warm.info["qp_iterations"] < cold.info["qp_iterations"]  # measured 2 vs 10
+    assert solve(ocp, ref.coefs, solver="sqp", multipliers=ref.multipliers).iterations == 0
+
+
+def test_time_budget_status():
+    ocp = rosenbrock_path()
+    res = solve(ocp, np.full(ocp.nvars, -1.2), solver="sqp", time_budget=1e-6)
+    assert res.status == -4 and not res.success
+    assert res.message.startswith("time budget exceeded after") and "SQP" in res.message
+
+
+def test_non_finite_evaluation_is_reported():
+    import sympy
+    ocp = reach([_final_y(-1, 1, "box")], terminal_cost=lambda x, u, p: sympy.sqrt(x[0]))
+    t = np.linspace(0, 1, 41)
+    res = solve(ocp, ocp.coefs_from_flat_outputs(t, (-0.5 * t**2)[None]), solver="sqp")
+    assert res.status == -6 and not res.success and "non-finite" in res.message
