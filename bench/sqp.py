@@ -4,7 +4,7 @@ Captures the updates of a Fig. 2 run (centralized RHC, 67 updates) and a Fig. 3 
 (Algorithm 1, 3 agents x 67 updates) with IPOPT, then solves every captured instance, in one
 run and interleaved, with ntgpy+IPOPT (warm start as in the runs), converged SQP and one
 SQP step (RTI), each from the same guess and multipliers; min of ``--repeat`` per instance,
-medians over instances. Then the Fig. 2 and Fig. 3 closed loops with IPOPT (the figures'),
+medians over instances; BLAS pinned to one thread. Then the Fig. 2 and Fig. 3 closed loops with IPOPT (the figures'),
 converged SQP and RTI: largest |θ| difference to IPOPT's, closed-loop costs, run wall time.
 Writes ``bench/sqp.json``.
 
@@ -13,14 +13,19 @@ Writes ``bench/sqp.json``.
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import sys
-import time
-from pathlib import Path
 
-import numpy as np
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # before numpy loads BLAS (threadpoolctl pins it again)
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ntgpy  # noqa: E402
@@ -60,9 +65,13 @@ def run_instance(inst, repeat):
 
 
 def summarise(rows, kind):
-    def med(b, key):
+    def med(b, key, q=50):
         vals = [r[b][key] for r in rows if r[b]["success"] or b == "rti"]
-        return float(np.median(vals)) if vals else None
+        return float(np.percentile(vals, q)) if vals else None
+
+    def spread(b):  # the transient's first updates are the hard instances: p90 and max too
+        return {"p90_ms": 1e3 * med(b, "backend_s", 90), "max_ms": 1e3 * med(b, "backend_s", 100),
+                "max_iterations": med(b, "iterations", 100)}
 
     ip, sq = med("ipopt", "backend_s"), med("sqp", "backend_s")
     rel = [abs(r["sqp"]["cost"] - r["ipopt"]["cost"]) / abs(r["ipopt"]["cost"]) for r in rows
@@ -89,6 +98,8 @@ def summarise(rows, kind):
          "speedup_sqp_vs_ipopt": ip / sq,
          "objective_rel_diff_max": float(np.max(rel)) if rel else None}
     t = TARGETS[kind]
+    for b in ("ipopt", "sqp", "rti"):
+        s[b].update(spread(b))
     s["targets"] = {"sqp_ms": t["sqp_ms"], "sqp_ms_met": s["sqp"]["median_ms"] <= t["sqp_ms"],
                     "speedup": t["speedup"],
                     "speedup_met": s["speedup_sqp_vs_ipopt"] >= t["speedup"],
@@ -130,16 +141,18 @@ def main(argv=None):
     ap.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
     a = ap.parse_args(argv)
     load0 = os.getloadavg()
-    t0 = time.perf_counter()
-    cen, agents = capture(a.updates, a.updates)
-    t_capture = time.perf_counter() - t0
-    rows = {"centralized": [run_instance(i, a.repeat) for i in cen],
-            "agent": [run_instance(i, a.repeat) for i in agents]}
+    with threadpool_limits(limits=1):  # one BLAS thread (IPOPT's MUMPS, numpy): 2 shared cores
+        t0 = time.perf_counter()
+        cen, agents = capture(a.updates, a.updates)
+        t_capture = time.perf_counter() - t0
+        rows = {"centralized": [run_instance(i, a.repeat) for i in cen],
+                "agent": [run_instance(i, a.repeat) for i in agents]}
+        loops = closed_loops()
     out = {"description": __doc__.splitlines()[0], "repeat": a.repeat, "updates": a.updates,
            "capture_s": t_capture, "load_avg_start": load0,
            "ncpu": os.cpu_count(),
            "results": {k: summarise(v, k) for k, v in rows.items()}}
-    out["closed_loops"] = closed_loops()
+    out["closed_loops"] = loops
     out["load_avg_end"] = os.getloadavg()
     Path(a.out).write_text(json.dumps(out, indent=1))
     print(json.dumps({k: out[k] for k in ("results", "closed_loops")}, indent=1))

@@ -1,14 +1,14 @@
-"""What every back end returns: :class:`SolveResult` and its KKT residuals (layer 4).
+r"""What every back end returns: :class:`SolveResult` and its KKT residuals (layer 4).
 
 The residuals are those of the NLP of :class:`ntgpy.ocp.NLP`,
 
-.. math::  \\min_c f(c) \\quad \\text{s.t.} \\quad c_l \\le g(c) \\le c_u,
+.. math::  \min_c f(c) \quad \text{s.t.} \quad c_l \le g(c) \le c_u,
 
-with the Lagrangian :math:`L = f + \\lambda^\\top g` (IPOPT's sign convention: :math:`\\lambda_i > 0`
+with the Lagrangian :math:`L = f + \lambda^\top g` (IPOPT's sign convention: :math:`\lambda_i > 0`
 where the upper bound is active, :math:`< 0` where the lower one is): stationarity
-:math:`\\|\\nabla f + J^\\top \\lambda\\|_\\infty`, primal feasibility
-:math:`\\max_i \\operatorname{dist}(g_i, [c_{l,i}, c_{u,i}])`, and complementarity
-:math:`\\max_i \\max(\\lambda_i^+ |c_{u,i} - g_i|, \\lambda_i^- |g_i - c_{l,i}|)` where a multiplier on
+:math:`\|\nabla f + J^\top \lambda\|_\infty`, primal feasibility
+:math:`\max_i \operatorname{dist}(g_i, [c_{l,i}, c_{u,i}])`, and complementarity
+:math:`\max_i \max(\lambda_i^+ |c_{u,i} - g_i|, \lambda_i^- |g_i - c_{l,i}|)` where a multiplier on
 an infinite bound counts as its own magnitude (dual infeasibility). Nocedal & Wright,
 *Numerical Optimization* (2006), eq. (12.34).
 """

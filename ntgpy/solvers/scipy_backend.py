@@ -102,8 +102,10 @@ def _slsqp_constraints(nlp, exact):
         if exact:
             cons[-1]["jac"] = lambda x: dense_jac(x)[eq]
     if lo.any() or hi.any():
-        cons.append({"type": "ineq",
-                     "fun": lambda x: np.concatenate([g(x)[lo] - nlp.cl[lo], nlp.cu[hi] - g(x)[hi]])})
+        def ineq(x):
+            gx = g(x)
+            return np.concatenate([gx[lo] - nlp.cl[lo], nlp.cu[hi] - gx[hi]])
+        cons.append({"type": "ineq", "fun": ineq})
         if exact:
             cons[-1]["jac"] = lambda x: np.vstack([dense_jac(x)[lo], -dense_jac(x)[hi]])
     return cons, (eq, lo, hi)

@@ -25,9 +25,12 @@ Both are counted in the result's ``info``. The first QP is warm-started with the
 multipliers (DAQP's ``dual_start`` sets its initial active set from their signs), later ones
 with the previous QP's. A QP DAQP finds infeasible is replaced by its elastic (ℓ1-penalty)
 version, slacks :math:`t \ge 0` on every row (Gill, Murray & Saunders, SNOPT, SIAM Rev. 2005).
-Steps are globalised by the weighted ℓ1 merit function :math:`\phi = f + \sum_i \nu_i\,{\rm viol}_i(g)`,
-weights :math:`\nu_i \ge 1.1|\lambda_{QP,i}|` (Powell's update), with Armijo backtracking and one second-order
-correction of a rejected full step against the Maratos effect (N & W Section 15.6, 18.3).
+Steps are globalised by the weighted ℓ1 merit function
+:math:`\phi = f + \sum_i \nu_i\,{\rm viol}_i(g)`, weights :math:`\nu_i \ge 1.1|\lambda_{QP,i}|`
+(Powell's update), with Armijo backtracking and one second-order correction of a rejected
+full step against the Maratos effect (N & W Sections 15.4-15.6, 18.3). DAQP runs with
+``primal_tol=1e-10`` (its default 1e-6 is coarser than the KKT tolerance) and without
+proximal regularisation (``eps_prox=0``), so that a non-convex QP is reported, not regularised.
 
 ``SQPOptions(fixed_iterations=k)`` takes exactly k full QP steps with no line search and no
 convergence test: k = 1 is the real-time iteration of Diehl, Bock & Schlöder (SIAM J. Control
@@ -209,7 +212,7 @@ class _QP:
     """The QPs of one solve on DAQP: the rows with a finite bound, warm-started duals."""
 
     def __init__(self, cl, cu, qp_iter_limit):
-        import daqp  # noqa: F401  (fail early with a clear message, see solve_sqp)
+        import daqp  # imported here: solve_sqp turns its absence into a clear message
         self.daqp = daqp
         self.keep = np.isfinite(cl) | np.isfinite(cu)
         self.all_kept = bool(self.keep.all())
@@ -251,10 +254,11 @@ class _QP:
         eye = np.eye(mk)
         Ael = np.ascontiguousarray(np.block([[eye, A], [-eye, A]]))
         inf = np.full(mk, np.inf)
-        bl = np.concatenate([np.zeros(mk), np.where(np.isfinite(lo), lo, -np.inf), -inf])
-        bu = np.concatenate([inf, inf, np.where(np.isfinite(up), up, np.inf)])
+        bl = np.concatenate([np.zeros(mk), lo, -inf])
+        bu = np.concatenate([inf, inf, up])
         t0 = time.perf_counter()
-        z, _, flag, info = self.daqp.solve(Hel, f, Ael, bu, bl, iter_limit=10 * self.iter_limit)
+        z, _, flag, info = self.daqp.solve(Hel, f, Ael, bu, bl, iter_limit=10 * self.iter_limit,
+                                           primal_tol=1e-10, eps_prox=0.0)
         self.seconds += time.perf_counter() - t0
         self.iterations += int(info["iterations"])
         self.solves += 1
@@ -379,7 +383,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                 break
             if alpha == 1.0 and o.second_order_correction and not np.any(lin_viol) \
                     and math.isfinite(phit):
-                # N & W (18.34): the QP with the constraints re-linearised at x + d
+                # second-order correction (N & W Section 15.6): constraints re-linearised at x + d
                 d2, lq2, flag2 = qp.solve(Hc, grad, J, gt - J @ d, lq)
                 info["second_order_corrections"] += 1
                 if flag2 > 0:
