@@ -48,6 +48,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
+from .qp import DAQP_EXIT, DaqpQP, DenseDerivatives, convexify, violations
 from .result import BackendOutput, kkt_residuals, time_budget_message
 
 __all__ = ["SQPOptions", "SQP_STATUS", "solve_sqp"]
@@ -64,11 +65,6 @@ SQP_STATUS = {
     -5: "QP solver failure",
     -6: "non-finite value in the objective, constraints or derivatives",
 }
-_DAQP_EXIT = {1: "optimal", 2: "soft optimal", 4: "optimal (inexact)", -1: "infeasible",
-              -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "non-convex",
-              -6: "overdetermined initial active set", -7: "time limit"}
-
-
 @dataclass(frozen=True)
 class SQPOptions:
     """Options of ``solve(..., solver="sqp")`` (also given as a dict of these fields).
@@ -146,136 +142,16 @@ class SQPOptions:
         return cls(**value)
 
 
-class _Dense:
-    """Dense Jacobian and Hessian of the Lagrangian from the NLP's sparse callbacks, through
-    index arrays fixed once per solve (duplicates in a structure are summed)."""
-
-    def __init__(self, nlp):
-        n, m = nlp.n, nlp.m
-        self.nlp, self.n, self.m = nlp, n, m
-        jr, jc = nlp.jacobianstructure()
-        self.jidx = np.asarray(jr) * n + np.asarray(jc)
-        hr, hc = (np.asarray(a) for a in nlp.hessianstructure())
-        off = hr != hc
-        self.hoff = off
-        self.hidx = np.concatenate([hr * n + hc, hc[off] * n + hr[off]])
-
-    def jacobian(self, x):
-        return np.bincount(self.jidx, weights=self.nlp.jacobian(x), minlength=self.m * self.n
-                           ).astype(float, copy=False).reshape(self.m, self.n)
-
-    def hessian(self, x, lam):
-        v = self.nlp.hessian(x, lam, 1.0)
-        return np.bincount(self.hidx, weights=np.concatenate([v, v[self.hoff]]),
-                           minlength=self.n * self.n).astype(float, copy=False
-                                                             ).reshape(self.n, self.n)
-
-
-def _convexify(H, Je, min_eigenvalue, allow_range_shift=True):
-    """``(H', sigma, C, min_eig)``: H' = H if it factors, else the modification of the
-    module docstring. ``sigma`` > 0 for the range-space shift H + σ Y Yᵀ, whose QP has the
-    same minimiser while the rows of ``Je`` stay active, and multipliers λ_E = λ'_E + σ C J_E d
-    on them (C = (J_E J_Eᵀ)⁺); ``min_eig`` when eigenvalues were modified."""
-    try:
-        np.linalg.cholesky(H)
-        return H, 0.0, None, None
-    except np.linalg.LinAlgError:
-        pass
-    scale = max(1.0, float(np.max(np.abs(H))))
-    if allow_range_shift and Je.shape[0]:
-        U, sv, Vt = np.linalg.svd(Je)
-        r = int(np.sum(sv > 1e-12 * sv[0])) if sv.size else 0
-        Y, Z = Vt[:r].T, Vt[r:].T
-        HZ = H @ Z
-        try:
-            L = np.linalg.cholesky(Z.T @ HZ)          # reduced Hessian positive definite
-            B = np.linalg.solve(L, HZ.T @ Y)          # L⁻¹ Zᵀ H Y
-            S = Y.T @ H @ Y - B.T @ B                 # Schur complement of ZᵀHZ
-            sigma = 1.5 * max(0.0, -float(np.linalg.eigvalsh(S)[0])) + 1e-4 * scale
-            Hs = H + sigma * (Y @ Y.T)
-            np.linalg.cholesky(Hs)
-            Ur = U[:, :r]
-            return Hs, sigma, (Ur / sv[:r] ** 2) @ Ur.T, None
-        except np.linalg.LinAlgError:
-            pass
-    w, V = np.linalg.eigh(H)
-    wm = np.maximum(np.abs(w), min_eigenvalue * scale)
-    return (V * wm) @ V.T, 0.0, None, float(w[0])
-
-
-def _violations(lo, up, r):
-    """dist(r_i, [lo_i, up_i]) per row: the terms of the ℓ1 merit function."""
-    return np.maximum(lo - r, 0.0) + np.maximum(r - up, 0.0)
-
-
-class _QP:
-    """The QPs of one solve on DAQP: the rows with a finite bound, warm-started duals."""
-
-    def __init__(self, cl, cu, qp_iter_limit):
-        import daqp  # imported here: solve_sqp turns its absence into a clear message
-        self.daqp = daqp
-        self.keep = np.isfinite(cl) | np.isfinite(cu)
-        self.all_kept = bool(self.keep.all())
-        self.cl, self.cu = cl[self.keep], cu[self.keep]
-        self.eq = self.cl == self.cu
-        self.sense = np.where(self.eq, 5, 0).astype(np.int32)
-        self.iter_limit = int(qp_iter_limit)
-        self.iterations = 0
-        self.solves = 0
-        self.seconds = 0.0
-
-    def solve(self, H, grad, J, g, dual_start):
-        """The QP at (grad, J, g): ``(d, λ on the kept rows, DAQP exit flag)``."""
-        A, gk = (J, g) if self.all_kept else (np.ascontiguousarray(J[self.keep]), g[self.keep])
-        t0 = time.perf_counter()
-        d, _, flag, info = self.daqp.solve(H, grad, A, self.cu - gk, self.cl - gk, self.sense,
-                                           dual_start=dual_start, iter_limit=self.iter_limit,
-                                           primal_tol=1e-10, eps_prox=0.0)
-        self.seconds += time.perf_counter() - t0
-        self.iterations += int(info["iterations"])
-        self.solves += 1
-        return np.asarray(d), np.asarray(info["lam"]), int(flag)
-
-    def solve_elastic(self, H, grad, J, g, weight):
-        """Elastic QP: min ½dᵀHd + ∇fᵀd + w Σt + ½εtᵀt s.t. lo − t ≤ Jd ≤ up + t, t ≥ 0.
-
-        Variables are ordered (t, d) so that t ≥ 0 are DAQP's simple bounds; ε = 1e-8 w keeps
-        the Hessian positive definite. Returns ``(d, λ, t, flag)``.
-        """
-        A = J[self.keep]
-        gk = g[self.keep]
-        lo, up = self.cl - gk, self.cu - gk
-        mk, n = A.shape
-        eps = 1e-8 * weight
-        Hel = np.zeros((mk + n, mk + n))
-        Hel[:mk, :mk] = eps * np.eye(mk)
-        Hel[mk:, mk:] = H
-        f = np.concatenate([np.full(mk, weight), grad])
-        eye = np.eye(mk)
-        Ael = np.ascontiguousarray(np.block([[eye, A], [-eye, A]]))
-        inf = np.full(mk, np.inf)
-        bl = np.concatenate([np.zeros(mk), lo, -inf])
-        bu = np.concatenate([inf, inf, up])
-        t0 = time.perf_counter()
-        z, _, flag, info = self.daqp.solve(Hel, f, Ael, bu, bl, iter_limit=10 * self.iter_limit,
-                                           primal_tol=1e-10, eps_prox=0.0)
-        self.seconds += time.perf_counter() - t0
-        self.iterations += int(info["iterations"])
-        self.solves += 1
-        lam = np.asarray(info["lam"])
-        return np.asarray(z[mk:]), lam[mk:2 * mk] + lam[2 * mk:], np.asarray(z[:mk]), int(flag)
-
-
 def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) -> BackendOutput:
     """Run the SQP method of the module docstring on ``nlp`` from ``x0`` (and multipliers)."""
     try:
-        qp = _QP(nlp.cl, nlp.cu, options.qp_iter_limit)
+        qp = DaqpQP(nlp.cl, nlp.cu, options.qp_iter_limit)
     except ImportError as exc:  # pragma: no cover - installation problem
         raise ImportError("solver='sqp' needs DAQP: `pip install daqp`") from exc
     w0, c0 = time.perf_counter(), time.process_time()
     deadline = math.inf if time_budget is None else w0 + time_budget
     o = options
-    dense = _Dense(nlp)
+    dense = DenseDerivatives(nlp)
     cl, cu, keep = nlp.cl, nlp.cu, qp.keep
     x = np.array(x0, dtype=float)
     lam = np.zeros(nlp.m) if multipliers is None else np.array(multipliers, dtype=float)
@@ -320,7 +196,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         d, lq, flag = qp.solve(H, grad, J, g, dual)
         if flag == -5:
             work = np.flatnonzero(keep)[qp.eq | (dual != 0)]
-            Hc, sigma, C, emin = _convexify(H, J[work], o.min_eigenvalue)
+            Hc, sigma, C, emin = convexify(H, J[work], o.min_eigenvalue)
             info["convexified_iterations"] += 1
             info["range_shift"] = max(info["range_shift"], sigma)
             if emin is not None:
@@ -331,7 +207,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         if flag == -1:
             info["elastic_qps"] += 1
             if sigma:
-                Hc, sigma, C, _ = _convexify(H, J[work], o.min_eigenvalue, False)
+                Hc, sigma, C, _ = convexify(H, J[work], o.min_eigenvalue, False)
             weight = max(o.elastic_weight, 10.0 * float(np.max(nu, initial=0.0)),
                          10.0 * float(np.max(np.abs(lam), initial=0.0)))
             d, lq, lin_viol, flag = qp.solve_elastic(Hc, grad, J, g, weight)
@@ -341,7 +217,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                 break
         if flag <= 0:
             status = -5
-            detail = f" (DAQP: {_DAQP_EXIT.get(flag, flag)})"
+            detail = f" (DAQP: {DAQP_EXIT.get(flag, flag)})"
             break
         if sigma:
             lam_shift = np.zeros(nlp.m)
@@ -361,7 +237,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         # ν_i = max(1.1|λ_i|, (ν_i + 1.1|λ_i|)/2) may decrease (Powell 1978, as in SLSQP)
         nu = np.maximum(1.1 * np.abs(lq), 0.5 * (nu + 1.1 * np.abs(lq)))
         gk = g[keep]
-        viol0 = _violations(qp.cl, qp.cu, gk)
+        viol0 = violations(qp.cl, qp.cu, gk)
         phi0 = f + float(nu @ viol0)
         slope = float(grad @ d) - float(nu @ (viol0 - lin_viol))
         # rounding allowance of φ (as IPOPT's 10 ε |φ| relaxation)
@@ -376,7 +252,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
             xt = x + alpha * d
             ft, gt = nlp.objective(xt), nlp.constraints(xt)
             cb += time.perf_counter() - t
-            phit = ft + float(nu @ _violations(qp.cl, qp.cu, gt[keep])) if math.isfinite(ft) \
+            phit = ft + float(nu @ violations(qp.cl, qp.cu, gt[keep])) if math.isfinite(ft) \
                 else math.inf
             if phit <= phi0 + o.armijo * alpha * slope + fuzz:
                 accepted = True
@@ -391,7 +267,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                     xs = x + d2
                     fs, gs = nlp.objective(xs), nlp.constraints(xs)
                     cb += time.perf_counter() - t
-                    if math.isfinite(fs) and fs + float(nu @ _violations(qp.cl, qp.cu, gs[keep])) \
+                    if math.isfinite(fs) and fs + float(nu @ violations(qp.cl, qp.cu, gs[keep])) \
                             <= phi0 + o.armijo * slope + fuzz:
                         d = d2
                         if sigma:

@@ -1,0 +1,140 @@
+"""Dense QP building blocks of the SQP back end (layer 4): dense derivatives from the NLP's
+sparse callbacks, Hessian convexification, and DAQP's QPs (plain and elastic).
+
+See :mod:`ntgpy.solvers.sqp` for the method; DAQP is Arnström, Bemporad & Axehill, "A dual
+active-set solver for embedded quadratic programming using recursive LDLᵀ updates", IEEE TAC
+67(8), 2022.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+__all__ = ["DAQP_EXIT", "DenseDerivatives", "convexify", "violations", "DaqpQP"]
+
+#: DAQP's exit flags (daqp's constants.h).
+DAQP_EXIT = {1: "optimal", 2: "soft optimal", 4: "optimal (inexact)", -1: "infeasible",
+             -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "non-convex",
+             -6: "overdetermined initial active set", -7: "time limit"}
+
+
+class DenseDerivatives:
+    """Dense Jacobian and Hessian of the Lagrangian from the NLP's sparse callbacks, through
+    index arrays fixed once per solve (duplicates in a structure are summed)."""
+
+    def __init__(self, nlp):
+        n, m = nlp.n, nlp.m
+        self.nlp, self.n, self.m = nlp, n, m
+        jr, jc = nlp.jacobianstructure()
+        self.jidx = np.asarray(jr) * n + np.asarray(jc)
+        hr, hc = (np.asarray(a) for a in nlp.hessianstructure())
+        off = hr != hc
+        self.hoff = off
+        self.hidx = np.concatenate([hr * n + hc, hc[off] * n + hr[off]])
+
+    def jacobian(self, x):
+        return np.bincount(self.jidx, weights=self.nlp.jacobian(x), minlength=self.m * self.n
+                           ).astype(float, copy=False).reshape(self.m, self.n)
+
+    def hessian(self, x, lam):
+        v = self.nlp.hessian(x, lam, 1.0)
+        return np.bincount(self.hidx, weights=np.concatenate([v, v[self.hoff]]),
+                           minlength=self.n * self.n).astype(float, copy=False
+                                                             ).reshape(self.n, self.n)
+
+
+def convexify(H, Je, min_eigenvalue, allow_range_shift=True):
+    """``(H', sigma, C, min_eig)``: H' = H if it factors, else the modification described in
+    :mod:`ntgpy.solvers.sqp`. ``sigma`` > 0 for the range-space shift H + σ Y Yᵀ, whose QP has the
+    same minimiser while the rows of ``Je`` stay active, and multipliers λ_E = λ'_E + σ C J_E d
+    on them (C = (J_E J_Eᵀ)⁺); ``min_eig`` when eigenvalues were modified."""
+    try:
+        np.linalg.cholesky(H)
+        return H, 0.0, None, None
+    except np.linalg.LinAlgError:
+        pass
+    scale = max(1.0, float(np.max(np.abs(H))))
+    if allow_range_shift and Je.shape[0]:
+        U, sv, Vt = np.linalg.svd(Je)
+        r = int(np.sum(sv > 1e-12 * sv[0])) if sv.size else 0
+        Y, Z = Vt[:r].T, Vt[r:].T
+        HZ = H @ Z
+        try:
+            L = np.linalg.cholesky(Z.T @ HZ)          # reduced Hessian positive definite
+            B = np.linalg.solve(L, HZ.T @ Y)          # L⁻¹ Zᵀ H Y
+            S = Y.T @ H @ Y - B.T @ B                 # Schur complement of ZᵀHZ
+            sigma = 1.5 * max(0.0, -float(np.linalg.eigvalsh(S)[0])) + 1e-4 * scale
+            Hs = H + sigma * (Y @ Y.T)
+            np.linalg.cholesky(Hs)
+            Ur = U[:, :r]
+            return Hs, sigma, (Ur / sv[:r] ** 2) @ Ur.T, None
+        except np.linalg.LinAlgError:
+            pass
+    w, V = np.linalg.eigh(H)
+    wm = np.maximum(np.abs(w), min_eigenvalue * scale)
+    return (V * wm) @ V.T, 0.0, None, float(w[0])
+
+
+def violations(lo, up, r):
+    """dist(r_i, [lo_i, up_i]) per row: the terms of the ℓ1 merit function."""
+    return np.maximum(lo - r, 0.0) + np.maximum(r - up, 0.0)
+
+
+class DaqpQP:
+    """The QPs of one solve on DAQP: the rows with a finite bound, warm-started duals."""
+
+    def __init__(self, cl, cu, qp_iter_limit):
+        import daqp  # imported here: solve_sqp turns its absence into a clear message
+        self.daqp = daqp
+        self.keep = np.isfinite(cl) | np.isfinite(cu)
+        self.all_kept = bool(self.keep.all())
+        self.cl, self.cu = cl[self.keep], cu[self.keep]
+        self.eq = self.cl == self.cu
+        self.sense = np.where(self.eq, 5, 0).astype(np.int32)
+        self.iter_limit = int(qp_iter_limit)
+        self.iterations = 0
+        self.solves = 0
+        self.seconds = 0.0
+
+    def solve(self, H, grad, J, g, dual_start):
+        """The QP at (grad, J, g): ``(d, λ on the kept rows, DAQP exit flag)``."""
+        A, gk = (J, g) if self.all_kept else (np.ascontiguousarray(J[self.keep]), g[self.keep])
+        t0 = time.perf_counter()
+        d, _, flag, info = self.daqp.solve(H, grad, A, self.cu - gk, self.cl - gk, self.sense,
+                                           dual_start=dual_start, iter_limit=self.iter_limit,
+                                           primal_tol=1e-10, eps_prox=0.0)
+        self.seconds += time.perf_counter() - t0
+        self.iterations += int(info["iterations"])
+        self.solves += 1
+        return np.asarray(d), np.asarray(info["lam"]), int(flag)
+
+    def solve_elastic(self, H, grad, J, g, weight):
+        """Elastic QP: min ½dᵀHd + ∇fᵀd + w Σt + ½εtᵀt s.t. lo − t ≤ Jd ≤ up + t, t ≥ 0.
+
+        Variables are ordered (t, d) so that t ≥ 0 are DAQP's simple bounds; ε = 1e-8 w keeps
+        the Hessian positive definite. Returns ``(d, λ, t, flag)``.
+        """
+        A = J[self.keep]
+        gk = g[self.keep]
+        lo, up = self.cl - gk, self.cu - gk
+        mk, n = A.shape
+        eps = 1e-8 * weight
+        Hel = np.zeros((mk + n, mk + n))
+        Hel[:mk, :mk] = eps * np.eye(mk)
+        Hel[mk:, mk:] = H
+        f = np.concatenate([np.full(mk, weight), grad])
+        eye = np.eye(mk)
+        Ael = np.ascontiguousarray(np.block([[eye, A], [-eye, A]]))
+        inf = np.full(mk, np.inf)
+        bl = np.concatenate([np.zeros(mk), lo, -inf])
+        bu = np.concatenate([inf, inf, up])
+        t0 = time.perf_counter()
+        z, _, flag, info = self.daqp.solve(Hel, f, Ael, bu, bl, iter_limit=10 * self.iter_limit,
+                                           primal_tol=1e-10, eps_prox=0.0)
+        self.seconds += time.perf_counter() - t0
+        self.iterations += int(info["iterations"])
+        self.solves += 1
+        lam = np.asarray(info["lam"])
+        return np.asarray(z[mk:]), lam[mk:2 * mk] + lam[2 * mk:], np.asarray(z[:mk]), int(flag)
