@@ -3,7 +3,8 @@
 Captures the updates of a Fig. 2 run (centralized RHC, 67 updates) and a Fig. 3 run
 (Algorithm 1, 3 agents x 67 updates) with IPOPT, then solves every captured instance, in one
 run and interleaved, with ntgpy+IPOPT (warm start as in the runs), converged SQP and one
-SQP step (RTI), each from the same guess and multipliers; min of ``--repeat`` per instance,
+SQP step (RTI, also split by :class:`ntgpy.solvers.RealTimeIteration` into preparation and
+feedback), each from the same guess and multipliers; min of ``--repeat`` per instance,
 medians over instances; BLAS pinned to one thread. Then the Fig. 2 and Fig. 3 closed loops with IPOPT (the figures'),
 converged SQP and RTI: largest |θ| difference to IPOPT's, closed-loop costs, run wall time.
 Writes ``bench/sqp.json``.
@@ -30,7 +31,7 @@ from threadpoolctl import threadpool_limits  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ntgpy  # noqa: E402
 from ntgpy.rhc import WARM_START_IPOPT_OPTIONS  # noqa: E402
-from ntgpy.solvers import SQPOptions  # noqa: E402
+from ntgpy.solvers import RealTimeIteration, SQPOptions  # noqa: E402
 from paper_instances import SQPSolver, capture, closed_loop, initial_plan  # noqa: E402
 
 TARGETS = {"agent": {"sqp_ms": 1.0, "speedup": 15.0, "rti_ms": 0.5},
@@ -56,11 +57,23 @@ def run_instance(inst, repeat):
                         ("sqp", dict(solver="sqp")),
                         ("rti", dict(solver="sqp", options=RTI, feasibility_tol=1e-4))):
         call, res = _time(lambda: ntgpy.solve(inst.problem, inst.guess, **kw, **extra), repeat)
+        if name == "rti":
+            rti_coefs = res.coefs
         out[name] = dict(call_s=call, backend_s=res.solve_wall_s, success=bool(res.success),
                          iterations=res.iterations, cost=res.cost,
                          max_violation=res.max_violation,
                          kkt=None if res.kkt is None else res.kkt.max(),
                          callbacks_s=res.info.get("callbacks_s"), qp_s=res.info.get("qp_s"))
+    def prepared():
+        rti = RealTimeIteration(inst.problem, inst.guess, measured="x0", params=inst.params,
+                                bounds=inst.bounds, multipliers=inst.multipliers,
+                                feasibility_tol=1e-4)
+        return rti.feedback(inst.bounds["x0"][0])
+
+    call, res = _time(prepared, repeat)
+    out["rti_split"] = dict(call_s=call, preparation_s=res.info["preparation_s"],
+                            feedback_s=res.info["feedback_s"], success=bool(res.success),
+                            step_diff=float(np.max(np.abs(res.coefs - rti_coefs))))
     return out
 
 
@@ -100,6 +113,14 @@ def summarise(rows, kind):
     t = TARGETS[kind]
     for b in ("ipopt", "sqp", "rti"):
         s[b].update(spread(b))
+    split = [r["rti_split"] for r in rows]
+    s["rti_prepared"] = {
+        "median_preparation_ms": 1e3 * float(np.median([r["preparation_s"] for r in split])),
+        "median_feedback_ms": 1e3 * float(np.median([r["feedback_s"] for r in split])),
+        "max_feedback_ms": 1e3 * float(np.max([r["feedback_s"] for r in split])),
+        "median_call_ms": 1e3 * float(np.median([r["call_s"] for r in split])),
+        "n_success": sum(r["success"] for r in split),
+        "max_step_diff_vs_one_step_sqp": max(r["step_diff"] for r in split)}
     s["targets"] = {"sqp_ms": t["sqp_ms"], "sqp_ms_met": s["sqp"]["median_ms"] <= t["sqp_ms"],
                     "speedup": t["speedup"],
                     "speedup_met": s["speedup_sqp_vs_ipopt"] >= t["speedup"],

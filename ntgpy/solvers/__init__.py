@@ -5,7 +5,8 @@
 * ``solver="scipy"``: :func:`scipy.optimize.minimize` with ``method="SLSQP"`` or
   ``"trust-constr"`` (:mod:`ntgpy.solvers.scipy_backend`).
 * ``solver="sqp"``: exact-Hessian SQP on dense QPs solved by DAQP, with a fixed-iteration
-  mode for real-time iterations (:mod:`ntgpy.solvers.sqp`, options :class:`SQPOptions`).
+  mode for real-time iterations (:mod:`ntgpy.solvers.sqp`, options :class:`SQPOptions`);
+  :class:`RealTimeIteration` splits one such step into preparation and feedback.
 
 Every back end returns a :class:`SolveResult` with KKT residuals, and stops at
 ``time_budget`` wall seconds with the message "time budget exceeded after ... s".
@@ -22,10 +23,11 @@ from ..ocp import OptimalControlProblem
 from .ipopt import DEFAULT_IPOPT_OPTIONS, solve_ipopt
 from .result import KKTResiduals, SolveResult, constraint_violation, kkt_residuals
 from .scipy_backend import SCIPY_METHODS, solve_scipy
+from .rti import RealTimeIteration
 from .sqp import SQP_STATUS, SQPOptions, solve_sqp
 
-__all__ = ["SolveResult", "KKTResiduals", "SQPOptions", "SQP_STATUS", "solve", "SOLVERS",
-           "DEFAULT_IPOPT_OPTIONS"]
+__all__ = ["SolveResult", "KKTResiduals", "SQPOptions", "SQP_STATUS", "RealTimeIteration",
+           "solve", "SOLVERS", "DEFAULT_IPOPT_OPTIONS"]
 
 SOLVERS = {"ipopt": (None,), "scipy": SCIPY_METHODS, "sqp": (None,)}
 

@@ -183,3 +183,37 @@ def test_non_finite_evaluation_is_reported():
     t = np.linspace(0, 1, 41)
     res = solve(ocp, ocp.coefs_from_flat_outputs(t, (-0.5 * t**2)[None]), solver="sqp")
     assert res.status == -6 and not res.success and "non-finite" in res.message
+
+
+def test_prepared_real_time_iteration_is_the_one_step_sqp(paper_instances):
+    from ntgpy.solvers import RealTimeIteration
+    for inst in (next(i for i in paper_instances if i.kind == k) for k in ("agent", "centralized")):
+        x0 = inst.bounds["x0"][0]
+        rti = RealTimeIteration(inst.problem, inst.guess, measured="x0", params=inst.params,
+                                bounds=inst.bounds, multipliers=inst.multipliers,
+                                feasibility_tol=1e-4)
+        res = rti.feedback(x0)
+        ref = solve(inst.problem, inst.guess, solver="sqp", params=inst.params,
+                    bounds=inst.bounds, multipliers=inst.multipliers,
+                    options=SQPOptions(fixed_iterations=1), feasibility_tol=1e-4)
+        assert res.success and res.status == 1, res.message
+        # the same QP, solved by DAQP from the same active set: equal to rounding (1e-9)
+        np.testing.assert_allclose(res.coefs, ref.coefs, atol=1e-9)
+        assert res.cost == pytest.approx(ref.cost, rel=1e-10)
+        assert res.max_violation == pytest.approx(ref.max_violation, abs=1e-12)
+        assert res.info["preparation_s"] > 0 and res.solve_wall_s == res.info["feedback_s"]
+        # a second measurement reuses the prepared QP
+        again = rti.feedback(np.asarray(x0) + 1e-3)
+        assert again.status == 1 and not np.allclose(again.coefs, res.coefs)
+
+
+def test_real_time_iteration_input_checked():
+    from ntgpy.solvers import RealTimeIteration
+    far = reach([Constraint(lambda x, u, p: [x[0]**2], lb=1, name="far")])
+    with pytest.raises(ValueError, match="linear"):
+        RealTimeIteration(far, np.zeros(far.nvars), measured="far")
+    with pytest.raises(ValueError, match="measured must name"):
+        RealTimeIteration(far, np.zeros(far.nvars), measured="x1")
+    rti = RealTimeIteration(far, np.ones(far.nvars), measured="x0")
+    with pytest.raises(ValueError, match="finite"):
+        rti.feedback([np.nan, 0])
