@@ -86,7 +86,10 @@ class DaqpQP:
     """The QPs of one solve on DAQP: the rows with a finite bound, warm-started duals."""
 
     def __init__(self, cl, cu, qp_iter_limit):
-        import daqp  # imported here: solve_sqp turns its absence into a clear message
+        try:
+            import daqp
+        except ImportError as exc:  # pragma: no cover - installation problem
+            raise ImportError("solver='sqp' needs DAQP: `pip install daqp`") from exc
         self.daqp = daqp
         self.keep = np.isfinite(cl) | np.isfinite(cu)
         self.all_kept = bool(self.keep.all())

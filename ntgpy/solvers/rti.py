@@ -97,8 +97,7 @@ class RealTimeIteration:
             H, self.sigma, self.C, _ = convexify(H, self.J[self.work], 1e-8)
             self.convexified = True
         self.H = H
-        import daqp
-        self.model = daqp.Model()
+        self.model = self.qp.daqp.Model()
         self.model.settings = {"primal_tol": 1e-10, "eps_prox": 0.0, "iter_limit": 2000}
         self.model.setup(H, self.grad, A, self.bu, self.bl, self.qp.sense, dual_start=dual)
         self.preparation_s = time.perf_counter() - t0

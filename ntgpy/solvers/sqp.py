@@ -144,10 +144,7 @@ class SQPOptions:
 
 def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) -> BackendOutput:
     """Run the SQP method of the module docstring on ``nlp`` from ``x0`` (and multipliers)."""
-    try:
-        qp = DaqpQP(nlp.cl, nlp.cu, options.qp_iter_limit)
-    except ImportError as exc:  # pragma: no cover - installation problem
-        raise ImportError("solver='sqp' needs DAQP: `pip install daqp`") from exc
+    qp = DaqpQP(nlp.cl, nlp.cu, options.qp_iter_limit)
     w0, c0 = time.perf_counter(), time.process_time()
     deadline = math.inf if time_budget is None else w0 + time_budget
     o = options
