@@ -32,7 +32,6 @@ from .flat import FlatSystem, PointwiseMap, as_expressions, symbolic_call_error
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
 
 __all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
-           "Trajectory",
            "trapezoid_weights", "quadrature_weights"]
 
 LOCATIONS = ("initial", "trajectory", "final")
@@ -106,28 +105,6 @@ def quadrature_weights(timepts, rule="trapezoid"):
         t = np.asarray(timepts, dtype=float)
         return simpson(np.eye(t.size), x=t, axis=1)
     raise ValueError(f"quadrature must be 'trapezoid' or 'simpson', got {rule!r}")
-
-
-@dataclass(frozen=True)
-class Trajectory:
-    """States, inputs and flat outputs on a time grid (python-control's vocabulary).
-
-    Attributes
-    ----------
-    time : ndarray (T,)
-    states : ndarray (nstates, T)
-    inputs : ndarray (ninputs, T)
-    outputs : ndarray (noutputs, T)
-        The flat outputs.
-    flag : ndarray (nflag, T)
-        Flat outputs and their derivatives, in :attr:`FlatSystem.flag_index` order.
-    """
-
-    time: np.ndarray
-    states: np.ndarray
-    inputs: np.ndarray
-    outputs: np.ndarray
-    flag: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -493,19 +470,6 @@ class OptimalControlProblem:
         if not np.all(np.isfinite(c)):
             raise ValueError("coefs must be finite")
         return c
-
-    def trajectory(self, coefs, times=None, params=None):
-        """States, inputs and flat outputs of ``coefs`` on ``times`` (default: the timepts).
-
-        With array ``params``, inputs between timepts use linearly interpolated parameters;
-        pass a callable for exact values.
-        """
-        times = self.timepts if times is None else np.asarray(times, dtype=float)
-        F = self.flag(coefs, times)
-        P = self.params_at(params, times)
-        rows0 = [k for k, (j, d) in enumerate(self.system.flag_index) if d == 0]
-        return Trajectory(time=times, states=self.system.states_from_flag(F, P),
-                          inputs=self.system.inputs_from_flag(F, P), outputs=F[rows0], flag=F)
 
     def coefs_from_flat_outputs(self, times, outputs):
         """Least-squares coefficients whose flat outputs fit ``outputs`` ``(noutputs, T)``."""

@@ -138,4 +138,4 @@ def test_bad_problem_input():
     with pytest.raises(ValueError, match="finite"):
         pocp.nlp(params=np.full((1, 31), np.inf))
     with pytest.raises(ValueError, match="coefs must have shape"):
-        ocp.trajectory(np.zeros(3))
+        ocp.flag(np.zeros(3), ocp.timepts)
