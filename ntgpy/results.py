@@ -59,6 +59,11 @@ class UpdateRecord:
         Per-agent records of a distributed update (``ntgpy.distributed.AgentUpdate``).
     kind : str
         ``"solve"``, ``"initial"`` (Algorithm 1's initial plan) or ``"dual mode"``.
+    preparation_s : float
+        A real-time iteration's preparation (linearisation, QP set-up), done before the
+        measurement; ``solve_wall_s`` is then the feedback QP after it.
+    kkt_residual : float
+        The solver's largest KKT residual (∞-norm) at the returned point, where it reports one.
     """
 
     t: float
@@ -78,6 +83,8 @@ class UpdateRecord:
     predicted_state_next: np.ndarray | None = field(default=None, repr=False)
     agents: tuple = field(default=(), repr=False)
     kind: str = "solve"
+    preparation_s: float = 0.0
+    kkt_residual: float = math.nan
 
     def __post_init__(self):
         if self.fallback_reason is not None and self.fallback_reason not in FALLBACK_REASONS:

@@ -20,6 +20,7 @@ takes over, saturated to the input bounds; the record says why.
 
 from __future__ import annotations
 
+import logging
 import math
 import numbers
 from dataclasses import dataclass, replace
@@ -30,16 +31,21 @@ import numpy as np
 
 from .closed_loop import ControlSegment, Decision, IntegratorOptions, UpdateRecord, integrate
 from .ocp import OptimalControlProblem
-from .solvers import solve
+from .solvers import RealTimeIteration, solve
 from .trajectory import SplineTrajectory
 
 __all__ = ["RHCOptions", "CentralizedRHC", "WarmStart", "WARM_START_IPOPT_OPTIONS",
-           "input_bounds_of"]
+           "BUILTIN_SOLVERS", "input_bounds_of"]
+
+logger = logging.getLogger("ntgpy.rhc")
 
 #: IPOPT options added to warm-started solves unless the caller sets them: a small initial
 #: barrier parameter keeps IPOPT near the (good) warm start instead of re-centring it; on the
 #: paper's agent problems this cut the mean iterations from 11.9 to 8.0 (same solutions).
 WARM_START_IPOPT_OPTIONS = MappingProxyType({"mu_init": 1e-5})
+
+#: The back ends of :func:`ntgpy.solve` a controller can name.
+BUILTIN_SOLVERS = ("ipopt", "scipy", "sqp")
 
 
 @dataclass(frozen=True)
@@ -49,9 +55,9 @@ class RHCOptions:
     Attributes
     ----------
     solver : str or callable
-        ``"ipopt"``, ``"scipy"``, or a callable with :func:`ntgpy.solve`'s signature
-        (``solver(problem, guess, *, options, params, bounds, multipliers)``), e.g. a wrapper
-        that times or injects failures.
+        ``"ipopt"``, ``"scipy"``, ``"sqp"``, or a callable with :func:`ntgpy.solve`'s
+        signature (``solver(problem, guess, *, options, params, bounds, multipliers)``), e.g.
+        a wrapper that times or injects failures.
     method : str, optional
         Passed to :func:`ntgpy.solve` (``"SLSQP"``, ``"trust-constr"`` with ``"scipy"``).
     solver_options : mapping, optional
@@ -64,6 +70,14 @@ class RHCOptions:
     initial_constraint : str
         Name of the problem's initial-time constraint ``x(0) = x0``; its bounds are set to the
         measured state at every update.
+    real_time_iteration : bool
+        With ``solver="sqp"``: one SQP step per update (Diehl et al.'s real-time iteration),
+        *prepared* (linearisation, QP set-up) when the previous update is accepted and *fed
+        back* with the measured state at the update, so the latency after the measurement is
+        one QP (:class:`ntgpy.solvers.RealTimeIteration`). The first update, and any whose
+        KKT residual exceeds ``rti_kkt_threshold``, converges fully instead.
+    rti_kkt_threshold : float
+        Largest KKT residual (∞-norm) accepted from a real-time iteration step.
     """
 
     solver: str | Callable = "ipopt"
@@ -73,11 +87,19 @@ class RHCOptions:
     warm_start: bool = True
     warm_start_multipliers: bool = False
     initial_constraint: str = "x0"
+    real_time_iteration: bool = False
+    rti_kkt_threshold: float = 1e-2
 
     def __post_init__(self):
-        if not (self.solver in ("ipopt", "scipy") or callable(self.solver)):
-            raise ValueError(f"solver must be 'ipopt', 'scipy' or a callable with "
+        if not (self.solver in BUILTIN_SOLVERS or callable(self.solver)):
+            raise ValueError(f"solver must be one of {BUILTIN_SOLVERS} or a callable with "
                              f"ntgpy.solve's signature, got {self.solver!r}")
+        if self.real_time_iteration and self.solver != "sqp":
+            raise ValueError(f"real_time_iteration=True needs solver='sqp', got "
+                             f"{self.solver!r}")
+        k = self.rti_kkt_threshold
+        if isinstance(k, bool) or not isinstance(k, numbers.Real) or not (0 < k < math.inf):
+            raise ValueError(f"rti_kkt_threshold must be a positive finite number, got {k!r}")
         if self.solver_options is not None:
             if not isinstance(self.solver_options, Mapping):
                 raise TypeError(f"solver_options must be a mapping, got "
@@ -203,6 +225,7 @@ class CentralizedRHC:
         self._last = None
         self._mult = None
         self._t_prev = None
+        self._rti = None
 
     def _initial_guess(self, g):
         p = self.problem
@@ -226,7 +249,7 @@ class CentralizedRHC:
 
     # -- the Controller protocol ---------------------------------------------------------------
     def start(self, t0, x0):
-        self._last, self._mult, self._t_prev = None, None, None
+        self._last, self._mult, self._t_prev, self._rti = None, None, None, None
 
     def _window_params(self, t):
         if self.params is None:
@@ -246,8 +269,21 @@ class CentralizedRHC:
             return self.problem.coefs_from_flat_outputs(tp, np.repeat(y, tp.size, axis=1)), False
         return g, False
 
-    def update(self, t, x):
+    def _solve(self, t, x):
+        """(result, preparation seconds): one real-time iteration step if one is prepared and
+        its KKT residual is small, else a full solve."""
         o = self.options
+        rti = self._rti  # prepared at the last accept (replaced at the next one)
+        if rti is not None:
+            res = rti.feedback(x)
+            # one step leaves the nonlinear constraints violated to second order: the step is
+            # accepted on its KKT residual (primal feasibility included), not on the
+            # converged solve's feasibility_tol
+            if res.status == 1 and res.kkt is not None and res.kkt.max() <= o.rti_kkt_threshold:
+                msg = f"{res.message}; KKT residual {res.kkt.max():.2g}"
+                return replace(res, success=True, message=msg), rti.preparation_s
+            logger.info("real-time iteration at t=%.6g not accepted (%s); full solve", t,
+                        res.message if res.status != 1 else f"KKT {res.kkt.max():.3g}")
         guess, warm = self._guess(x)
         wparams = self._window_params(t)
         opts = dict(o.solver_options or {})
@@ -256,10 +292,17 @@ class CentralizedRHC:
         kw = dict(options=opts, params=wparams, bounds={o.initial_constraint: (x, x)})
         if o.warm_start_multipliers and self._mult is not None:
             kw["multipliers"] = self._mult
-        builtin = o.solver in ("ipopt", "scipy")
+        if o.solver == "sqp" and self._mult is not None:
+            kw["multipliers"] = self._mult  # SQP's Hessian and DAQP's active set
+        builtin = o.solver in BUILTIN_SOLVERS
         if builtin:
             kw.update(solver=o.solver, method=o.method)
-        res = (solve if builtin else o.solver)(self.problem, guess, **kw)
+        return (solve if builtin else o.solver)(self.problem, guess, **kw), 0.0
+
+    def update(self, t, x):
+        o = self.options
+        wparams = self._window_params(t)
+        res, prep = self._solve(t, x)
         ok, reason, msg = bool(res.success), None, str(res.message)
         if not ok:
             reason = "solver status"
@@ -271,7 +314,8 @@ class CentralizedRHC:
             ok, reason, msg = False, "not finite", "the solver returned non-finite coefficients"
         info = dict(status=int(res.status), iterations=int(res.iterations),
                     solve_wall_s=float(res.solve_wall_s), solve_cpu_s=float(res.solve_cpu_s),
-                    max_violation=float(res.max_violation))
+                    max_violation=float(res.max_violation), preparation_s=float(prep),
+                    kkt_residual=_kkt(res))
         if not ok:
             dec = self.fallback(t, x, reason, msg)
             return replace(dec, record=replace(dec.record, **info))
@@ -300,6 +344,17 @@ class CentralizedRHC:
         self._t_prev = decision.record.t
         if decision.memo is not None:
             self._last, self._mult = decision.memo
+        if self.options.real_time_iteration and self._last is not None:
+            # preparation for the next update, before its state is measured
+            t_next = self._t_prev + self.period
+            try:
+                self._rti = RealTimeIteration(
+                    self.problem, self._shift(self._last, t_next),
+                    measured=self.options.initial_constraint,
+                    params=self._window_params(t_next), multipliers=self._mult)
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                logger.warning("real-time iteration not prepared (%s): a full solve next", exc)
+                self._rti = None
 
     def safe_feedback(self):
         return self.terminal_controller
@@ -309,6 +364,11 @@ class CentralizedRHC:
             return ControlSegment(open_loop=pred.inputs)
         return ControlSegment(open_loop=pred.inputs, feedback=self.terminal_controller,
                               switch_time=pred.t_end)
+
+
+def _kkt(res):
+    kkt = getattr(res, "kkt", None)
+    return float(kkt.max()) if kkt is not None else math.nan
 
 
 def input_bounds_of(problem: OptimalControlProblem):

@@ -7,6 +7,7 @@ import pytest
 
 from ntgpy import solve
 from ntgpy.closed_loop import RunOptions, run
+from ntgpy.closed_loop import closed_loop_cost as run_cost
 from ntgpy.models import chain_rhc as cr
 from ntgpy.models import oscillator_chain as oc
 from ntgpy.rhc import CentralizedRHC, RHCOptions
@@ -138,3 +139,27 @@ def test_input_bounds_default_to_the_problems_input_constraint(problem):
     np.testing.assert_array_equal(ub, np.ones(3))
     lb, ub = CentralizedRHC(problem, 0.15, input_bounds=(-2, 2)).input_bounds
     np.testing.assert_array_equal(ub, 2 * np.ones(3))
+
+
+def test_sqp_and_real_time_iteration_reproduce_ipopt(problem):
+    # Converged SQP reaches the same optima as IPOPT (both to KKT tolerance 1e-8), so the
+    # closed loops agree to ~1e-8 rad (measured 1.4e-8 over 67 updates; 1e-6 here, 12 updates).
+    # One real-time iteration per update (prepared before the measurement, one QP after it)
+    # stays within 0.1 % of the converged closed-loop cost (measured 4e-7 relative).
+    n = 12
+    ref = cr.run_centralized(n_updates=n, problem=problem)
+    sqp = cr.run_centralized(n_updates=n, problem=problem, options=RHCOptions(solver="sqp"))
+    rti = cr.run_centralized(n_updates=n, problem=problem,
+                             options=RHCOptions(solver="sqp", real_time_iteration=True))
+    assert sqp.n_fallbacks == rti.n_fallbacks == 0
+    assert np.max(np.abs(sqp.states - ref.states)) < 1e-6
+    d = oc.chain_data(oc.PAPER_CHAIN)
+    cost = lambda r: float(np.sum(run_cost(r.time, cr.stage_costs(r.states, r.inputs, d))))  # noqa: E731
+    assert abs(cost(rti) / cost(ref) - 1) < 1e-3
+    # after the first updates' transient (KKT residual of one step above the 1e-2 threshold:
+    # those converge fully), every update is one prepared step (measured: 9 of the 12)
+    steps = [u for u in rti.updates if u.preparation_s > 0]
+    assert len(steps) >= 8 and all(u.iterations == 1 for u in steps)
+    assert all(u.kkt_residual <= RHCOptions().rti_kkt_threshold for u in rti.updates)
+    with pytest.raises(ValueError, match="real_time_iteration"):
+        RHCOptions(real_time_iteration=True)

@@ -204,6 +204,7 @@ class DistributedRHC:
         self._started = False
         self._dual = False
         self._P = [a.terminal.P for a in c.agents]
+        self._mult = [None] * c.n_agents
 
     def update(self, t, z):
         if not self._started:
@@ -212,14 +213,14 @@ class DistributedRHC:
                 msg += (f"; saturated terminal laws, terminal norms "
                         f"{np.round(self.initial_terminal_norms, 4).tolist()}")
             rec = UpdateRecord(t=t, state=z, success=True, message=msg, kind="initial")
-            return Decision(self._segment(self._plans), rec, memo=("plans", self._plans))
+            return Decision(self._segment(self._plans), rec, memo=("initial", self._plans))
         o = self.options
         if self._dual or (o.dual_mode and self._pnorm(z) <= o.dual_mode_radius):
             rec = UpdateRecord(t=t, state=z, success=True, kind="dual mode",
                                message="dual mode: u_i = -K_i z_i (Algorithm 1, step 1(a))")
             return Decision(ControlSegment(feedback=self.safe_feedback(), switch_time=-math.inf),
                             rec, memo=("dual", None))
-        plans, recs = self._agents_update(t, z)
+        plans, recs, mults = self._agents_update(t, z)
         ok = [r.success for r in recs]
         costs = [r.cost for r in recs]
         rec = UpdateRecord(
@@ -232,7 +233,7 @@ class DistributedRHC:
             cost=float(np.sum(costs)) if all(ok) else math.nan,
             solve_wall_s=max(r.solve_wall_s for r in recs),
             solve_cpu_s=float(np.nansum([r.solve_cpu_s for r in recs])), agents=tuple(recs))
-        return Decision(self._segment(plans), rec, memo=("plans", plans))
+        return Decision(self._segment(plans), rec, memo=("plans", (plans, mults)))
 
     def fallback(self, t, z, reason, message):
         recs = tuple(AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
@@ -248,11 +249,14 @@ class DistributedRHC:
         self._started = True
         if decision.memo is None:
             return
-        kind, plans = decision.memo
+        kind, data = decision.memo
         if kind == "dual":
             self._dual = True
+        elif kind == "initial":
+            self._plans = data
         else:
-            self._plans = plans
+            self._plans, mults = data
+            self._mult = [m if m is not None else old for m, old in zip(mults, self._mult)]
 
     def safe_feedback(self):
         c = self.coupled
@@ -304,7 +308,7 @@ class DistributedRHC:
             ups = {j: assumed[j] for j in c.upstream[i]}
             tasks.append(AgentTask(a.key, self._blobs[a.key], i, c.neighbours(i), t,
                                    z[offs[i]:offs[i + 1]].copy(), self._plans[i], ups,
-                                   self.options))
+                                   self.options, self._mult[i]))
         return tasks
 
     def _agents_update(self, t, z):
@@ -318,12 +322,14 @@ class DistributedRHC:
             self.executor = self._factory() if self._factory else InProcessExecutor()
             for k, o in zip(redo, self._run_tasks([tasks[k] for k in redo])):
                 out[k] = o
-        plans, recs = [], []
+        plans, recs, mults = [], [], []
         for i, o in enumerate(out):
             if isinstance(o, tuple):
                 plans.append(o[0])
                 recs.append(o[1])
+                mults.append(o[2])
                 continue
+            mults.append(None)
             # the task raised or was late: the previous plan's remainder (eq. (7))
             late = isinstance(o, FuturesTimeout)
             msg = ("no result before the update's deadline" if late
@@ -333,7 +339,7 @@ class DistributedRHC:
                                     solve_cpu_s=0.0, status=-1, success=False, fallback=True,
                                     fallback_reason="time budget" if late else "exception",
                                     message=msg, error=None if late else msg))
-        return plans, recs
+        return plans, recs, mults
 
     def _run_tasks(self, tasks):
         """Each task's ``(plan, record)``, or the exception it raised (a ``TimeoutError``

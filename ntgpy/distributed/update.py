@@ -19,6 +19,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from ..codegen import compile_rk4
+from ..rhc import BUILTIN_SOLVERS
 from ..solvers import solve
 from ..trajectory import SampledTrajectory, SplineTrajectory
 from .exchange import feasible_trajectory, neighbour_states
@@ -52,7 +53,9 @@ class DistributedOptions:
     consistency_bound : float
         b in constraint (10) (the paper ran 0.1).
     solver : str or callable
-        ``"ipopt"``, ``"scipy"``, or a callable with :func:`ntgpy.solve`'s signature.
+        ``"ipopt"``, ``"scipy"``, ``"sqp"`` (warm-started from each agent's previous
+        multipliers; ``solver_options={"fixed_iterations": 1}`` is one SQP step per update),
+        or a callable with :func:`ntgpy.solve`'s signature.
     method : str, optional
     solver_options : mapping, optional
     time_budget : float, optional
@@ -87,8 +90,8 @@ class DistributedOptions:
                                                             self.deviation_bound))
         object.__setattr__(self, "consistency_bound", _nonneg("consistency_bound",
                                                               self.consistency_bound))
-        if not (self.solver in ("ipopt", "scipy") or callable(self.solver)):
-            raise ValueError(f"solver must be 'ipopt', 'scipy' or a callable with "
+        if not (self.solver in BUILTIN_SOLVERS or callable(self.solver)):
+            raise ValueError(f"solver must be one of {BUILTIN_SOLVERS} or a callable with "
                              f"ntgpy.solve's signature, got {self.solver!r}")
         if self.solver_options is not None:
             if not isinstance(self.solver_options, Mapping):
@@ -155,6 +158,7 @@ class AgentTask:
     prev_plan: SampledTrajectory
     assumed: dict
     options: DistributedOptions
+    multipliers: np.ndarray | None = None
 
 
 def _build(agent):
@@ -179,8 +183,9 @@ def _where(exc):
 def agent_step(task: AgentTask):
     """Algorithm 1, step 2 for one agent at t_k: feasible pair (2(b)), Problem 1 (2(c)).
 
-    Returns ``(plan, AgentUpdate)``: the new prediction as a :class:`SampledTrajectory` on the
-    exchange grid, or the feasible pair (ū_i, z̄_i) when the solve fails.
+    Returns ``(plan, AgentUpdate, multipliers)``: the new prediction as a
+    :class:`SampledTrajectory` on the exchange grid, or the feasible pair (ū_i, z̄_i) when the
+    solve fails; the solve's constraint multipliers (None when it failed).
     """
     agent, prob, rk4 = WORKER_CACHE.get(task.key, task.payload, _build)
     opt = task.options
@@ -224,7 +229,7 @@ def agent_step(task: AgentTask):
     elif prev.coefs is not None:
         Y = SplineTrajectory(prob.system, prob.basis, prev.coefs, prev.t_start).outputs(t_now + tp)
         guess = prob.coefs_from_flat_outputs(tp, Y)
-    builtin = opt.solver in ("ipopt", "scipy")
+    builtin = opt.solver in BUILTIN_SOLVERS
     sopts = dict(opt.solver_options or {})
     if opt.solver == "ipopt":
         sopts = {**WARM_START_IPOPT_OPTIONS, **sopts}
@@ -233,6 +238,8 @@ def agent_step(task: AgentTask):
                       CONSISTENCY: (-np.inf, ub10)})
     if builtin:
         kw.update(solver=opt.solver, method=opt.method)
+    if opt.solver == "sqp" and task.multipliers is not None:
+        kw["multipliers"] = task.multipliers  # the agent's previous solve's
     solve_fn = solve if builtin else opt.solver
     w0 = _time.perf_counter()
     try:
@@ -242,7 +249,7 @@ def agent_step(task: AgentTask):
                           solve_cpu_s=math.nan, status=-1, success=False, fallback=True,
                           fallback_reason="exception", message=_where(exc), error=_where(exc),
                           **fe)
-        return feas, rec
+        return feas, rec, None
     ok, reason, msg = bool(res.success), None, str(res.message)
     if not ok:
         reason = "solver status"
@@ -268,4 +275,4 @@ def agent_step(task: AgentTask):
                       solve_wall_s=float(res.solve_wall_s), solve_cpu_s=float(res.solve_cpu_s),
                       status=int(res.status), success=ok, fallback=not ok,
                       fallback_reason=reason, message=msg, **fe)
-    return plan, rec
+    return plan, rec, (np.asarray(res.multipliers) if ok else None)

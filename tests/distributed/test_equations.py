@@ -121,7 +121,7 @@ def _first_task(pair, a, b):
 
 
 def _constraint_gaps(pair, task):
-    plan, rec = agent_step(task)
+    plan, rec, _ = agent_step(task)
     ag, prob, rk4 = _build(pair.agents[task.index])
     fe = feasible_trajectory(ag, rk4, task.neighbours, task.z_now, task.t_now, task.prev_plan,
                              task.assumed)
