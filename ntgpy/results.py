@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-__all__ = ["UpdateRecord", "ClosedLoopResult", "FALLBACK_REASONS", "jsonable"]
+__all__ = ["UpdateRecord", "ClosedLoopResult", "FALLBACK_REASONS", "jsonable", "verdict"]
 
 #: Why a fallback happened (``UpdateRecord.fallback_reason``).
 FALLBACK_REASONS = ("exception", "solver status", "time budget", "not finite",
@@ -107,6 +107,26 @@ class UpdateRecord:
             else:
                 d[k] = jsonable(v)
         return d
+
+
+def verdict(result, time_budget=None):
+    """Whether a controller may use a solve: ``(ok, fallback_reason, message)``.
+
+    Not when the back end reports failure (``"solver status"``), took longer than
+    ``time_budget`` wall seconds (``"time budget"``, with the solver's own status text), or
+    returned non-finite coefficients (``"not finite"``).
+    """
+    msg = str(result.message)
+    if not result.success:
+        # a back end stopped by its budget says so in one message (ntgpy.solvers)
+        stopped = msg.startswith("time budget exceeded")
+        return False, "time budget" if stopped else "solver status", msg
+    if time_budget is not None and result.solve_wall_s > time_budget:
+        return False, "time budget", (f"solved in {result.solve_wall_s:.4g} s > time_budget "
+                                      f"{time_budget:g} s (solver: {msg})")
+    if not np.all(np.isfinite(result.coefs)):
+        return False, "not finite", "the solver returned non-finite coefficients"
+    return True, None, msg
 
 
 def jsonable(v):

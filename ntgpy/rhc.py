@@ -30,6 +30,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from .closed_loop import ControlSegment, Decision, IntegratorOptions, UpdateRecord, integrate
+from .results import verdict
 from .ocp import OptimalControlProblem
 from .solvers import RealTimeIteration, solve
 from .trajectory import SplineTrajectory
@@ -295,23 +296,15 @@ class CentralizedRHC:
         if o.solver == "sqp" and self._mult is not None:
             kw["multipliers"] = self._mult  # SQP's Hessian and DAQP's active set
         builtin = o.solver in BUILTIN_SOLVERS
-        if builtin:
-            kw.update(solver=o.solver, method=o.method)
+        if builtin:  # the back end is told its budget (IPOPT max_wall_time, ...)
+            kw.update(solver=o.solver, method=o.method, time_budget=o.time_budget)
         return (solve if builtin else o.solver)(self.problem, guess, **kw), 0.0
 
     def update(self, t, x):
         o = self.options
         wparams = self._window_params(t)
         res, prep = self._solve(t, x)
-        ok, reason, msg = bool(res.success), None, str(res.message)
-        if not ok:
-            reason = "solver status"
-        elif o.time_budget is not None and res.solve_wall_s > o.time_budget:
-            ok, reason = False, "time budget"
-            msg = (f"solved in {res.solve_wall_s:.4g} s > time_budget {o.time_budget:g} s "
-                   f"(solver: {res.message})")
-        elif not np.all(np.isfinite(res.coefs)):
-            ok, reason, msg = False, "not finite", "the solver returned non-finite coefficients"
+        ok, reason, msg = verdict(res, o.time_budget)
         info = dict(status=int(res.status), iterations=int(res.iterations),
                     solve_wall_s=float(res.solve_wall_s), solve_cpu_s=float(res.solve_cpu_s),
                     max_violation=float(res.max_violation), preparation_s=float(prep),

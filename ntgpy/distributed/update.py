@@ -20,6 +20,7 @@ import numpy as np
 
 from ..codegen import compile_rk4
 from ..rhc import BUILTIN_SOLVERS
+from ..results import verdict
 from ..solvers import solve
 from ..trajectory import SampledTrajectory, SplineTrajectory
 from .exchange import feasible_trajectory, neighbour_states
@@ -236,8 +237,8 @@ def agent_step(task: AgentTask):
     kw = dict(options=sopts, params=params,
               bounds={"x0": (z_now, z_now), DEVIATION: (-np.inf, ub9),
                       CONSISTENCY: (-np.inf, ub10)})
-    if builtin:
-        kw.update(solver=opt.solver, method=opt.method)
+    if builtin:  # the back end is told its budget (IPOPT max_wall_time, ...)
+        kw.update(solver=opt.solver, method=opt.method, time_budget=opt.time_budget)
     if opt.solver == "sqp" and task.multipliers is not None:
         kw["multipliers"] = task.multipliers  # the agent's previous solve's
     solve_fn = solve if builtin else opt.solver
@@ -250,27 +251,17 @@ def agent_step(task: AgentTask):
                           fallback_reason="exception", message=_where(exc), error=_where(exc),
                           **fe)
         return feas, rec, None
-    ok, reason, msg = bool(res.success), None, str(res.message)
-    if not ok:
-        reason = "solver status"
-    elif opt.time_budget is not None and res.solve_wall_s > opt.time_budget:
-        ok, reason = False, "time budget"
-        msg = (f"solved in {res.solve_wall_s:.4g} s > time_budget {opt.time_budget:g} s "
-               f"(solver: {res.message})")
+    ok, reason, msg = verdict(res, opt.time_budget)
     plan = feas
     if ok:
         coefs = np.asarray(res.coefs, dtype=float)
-        if not np.all(np.isfinite(coefs)):
-            ok, reason, msg = False, "not finite", "the solver returned non-finite coefficients"
+        cand = SplineTrajectory(prob.system, prob.basis, coefs, t_now, params).sample(prev.tau)
+        X, U = cand.x, cand.u
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+            ok, reason, msg = False, "not finite", "the predicted trajectory is not finite"
         else:
-            sp_ = SplineTrajectory(prob.system, prob.basis, coefs, t_now, params)
-            cand = sp_.sample(prev.tau)
-            X, U = cand.x, cand.u
-            if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
-                ok, reason, msg = False, "not finite", "the predicted trajectory is not finite"
-            else:
-                Zd = agent.dynamics_value(X, neighbour_states(assumed, nbrs, t_now + prev.tau), U)
-                plan = SampledTrajectory(t_now, prev.tau, X, Zd, U, coefs=coefs)
+            Zd = agent.dynamics_value(X, neighbour_states(assumed, nbrs, t_now + prev.tau), U)
+            plan = SampledTrajectory(t_now, prev.tau, X, Zd, U, coefs=coefs)
     rec = AgentUpdate(cost=float(res.cost) if ok else math.nan, iterations=int(res.iterations),
                       solve_wall_s=float(res.solve_wall_s), solve_cpu_s=float(res.solve_cpu_s),
                       status=int(res.status), success=ok, fallback=not ok,
