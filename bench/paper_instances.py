@@ -105,3 +105,15 @@ def closed_loop(kind, solver=None, initial=None):
 def initial_plan():
     """The t_0 centralized solve of Algorithm 1 (IPOPT), shared by the Fig. 3 loops."""
     return wo.initial_solve()
+
+
+def theory_ab_failures(solver=None, initial=None):
+    """Fig. 3 with the theory's tiny a, b of constraints (9)-(10): (failed agent solves,
+    agent solves, status counts), IPOPT (``solver=None``) or a solver callable."""
+    a, b = wo.theory_constraint_constants()
+    kw = {} if solver is None else {"solve_fn": solver}
+    res = wo.run_distributed(n_updates=67, initial=initial, a=a, b=b, **kw)
+    recs = [r for u in res.updates for r in u]
+    status, counts = np.unique([r.status for r in recs], return_counts=True)
+    return (sum(not r.success for r in recs), len(recs),
+            {str(s): int(c) for s, c in zip(status, counts)})

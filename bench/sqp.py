@@ -6,7 +6,8 @@ run and interleaved, with ntgpy+IPOPT (warm start as in the runs), converged SQP
 SQP step (RTI, also split by :class:`ntgpy.solvers.RealTimeIteration` into preparation and
 feedback), each from the same guess and multipliers; min of ``--repeat`` per instance,
 medians over instances; BLAS pinned to one thread. Then the Fig. 2 and Fig. 3 closed loops with IPOPT (the figures'),
-converged SQP and RTI: largest |θ| difference to IPOPT's, closed-loop costs, run wall time.
+converged SQP and RTI: largest |θ| difference to IPOPT's, closed-loop costs, run wall time;
+and the Fig. 3 run with the theory's tiny a, b (failed agent solves, IPOPT and SQP).
 Writes ``bench/sqp.json``.
 
     python bench/sqp.py [--repeat 3] [--updates 67]
@@ -32,7 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ntgpy  # noqa: E402
 from ntgpy.rhc import WARM_START_IPOPT_OPTIONS  # noqa: E402
 from ntgpy.solvers import RealTimeIteration, SQPOptions  # noqa: E402
-from paper_instances import SQPSolver, capture, closed_loop, initial_plan  # noqa: E402
+from paper_instances import (SQPSolver, capture, closed_loop, initial_plan,  # noqa: E402
+                             theory_ab_failures)
 
 TARGETS = {"agent": {"sqp_ms": 1.0, "speedup": 15.0, "rti_ms": 0.5},
            "centralized": {"sqp_ms": 5.0, "speedup": 6.0}}
@@ -152,6 +154,12 @@ def closed_loops():
             (row["rti"]["closed_loop_cost"] - row["sqp"]["closed_loop_cost"]) / \
             row["sqp"]["closed_loop_cost"]
         out[kind] = row
+    # the theory's tiny a, b of (9)-(10): IPOPT finds many agent problems infeasible
+    out["theory_ab"] = {}
+    for name, solver in (("ipopt", None), ("sqp", SQPSolver())):
+        failed, total, status = theory_ab_failures(solver, init)
+        out["theory_ab"][name] = {"failed_agent_solves": failed, "agent_solves": total,
+                                  "status_counts": status}
     return out
 
 

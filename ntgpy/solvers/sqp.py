@@ -23,8 +23,9 @@ active-set method, needs :math:`H_k \succ 0`; when its factorisation fails (DAQP
 
 Both are counted in the result's ``info``. The first QP is warm-started with the given
 multipliers (DAQP's ``dual_start`` sets its initial active set from their signs), later ones
-with the previous QP's. A QP DAQP finds infeasible is replaced by its elastic (ℓ1-penalty)
-version, slacks :math:`t \ge 0` on every row (Gill, Murray & Saunders, SNOPT, SIAM Rev. 2005).
+with the previous QP's. A QP DAQP finds infeasible (or cycles on) is replaced by its elastic
+(ℓ1-penalty) version, slacks :math:`t \ge 0` on every row (Gill, Murray & Saunders, SNOPT,
+SIAM Rev. 2005).
 Steps are globalised by the weighted ℓ1 merit function
 :math:`\phi = f + \sum_i \nu_i\,{\rm viol}_i(g)`, weights :math:`\nu_i \ge 1.1|\lambda_{QP,i}|`
 (Powell's update), with Armijo backtracking and one second-order correction of a rejected
@@ -58,8 +59,8 @@ SQP_STATUS = {
     0: "converged: KKT residuals below tolerance",
     1: "fixed number of SQP iterations taken (real-time iteration)",
     -1: "maximum number of iterations reached",
-    -2: "infeasible: the linearised constraints are infeasible and the elastic QP makes no "
-        "progress (locally infeasible point)",
+    -2: "infeasible: the linearised constraints are infeasible (or DAQP cycles on them) and "
+        "the elastic QP fails or makes no progress (locally infeasible point)",
     -3: "line search failure: no step decreases the l1 merit function",
     -4: "time budget exceeded",
     -5: "QP solver failure",
@@ -201,14 +202,20 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                 info["min_hessian_eigenvalue"] = emin if prev is None else min(prev, emin)
             d, lq, flag = qp.solve(Hc, grad, J, g, dual)
         lin_viol = np.zeros(keep.sum())
-        if flag == -1:
+        if flag in (-1, -2):  # infeasible, or cycling (degenerate, typically near-infeasible)
             info["elastic_qps"] += 1
             if sigma:
                 Hc, sigma, C, _ = convexify(H, J[work], o.min_eigenvalue, False)
             weight = max(o.elastic_weight, 10.0 * float(np.max(nu, initial=0.0)),
                          10.0 * float(np.max(np.abs(lam), initial=0.0)))
+            first = flag
             d, lq, lin_viol, flag = qp.solve_elastic(Hc, grad, J, g, weight)
-            if flag > 0 and np.sum(lin_viol) > o.constraint_tol and \
+            if flag <= 0:
+                status = -2
+                detail = (f" (QP: DAQP {DAQP_EXIT[first]}; elastic QP: DAQP "
+                          f"{DAQP_EXIT.get(flag, flag)})")
+                break
+            if np.sum(lin_viol) > o.constraint_tol and \
                     np.max(np.abs(d), initial=0.0) <= 1e-12 * (1 + np.max(np.abs(x))):
                 status = -2
                 break
