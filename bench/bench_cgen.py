@@ -43,6 +43,7 @@ from ntgpy.codegen import CompilerUnavailable  # noqa: E402
 from ntgpy.codegen.c import generate_c  # noqa: E402
 from ntgpy.codegen.cache import cflags, compiler_command  # noqa: E402
 from ntgpy.codegen.numpy_gen import generate_numpy  # noqa: E402
+from ntgpy.codegen.symbolic import derivatives  # noqa: E402
 from ntgpy.flat import PointwiseMap  # noqa: E402
 
 T = 121
@@ -136,9 +137,10 @@ def main():
         # Per-routine compile (cold) in a second empty cache: the compiler's share.
         os.environ["NTGPY_CACHE_DIR"] = os.path.join(cache, "second")
         per_routine = {}
-        for name, outputs in (("value", {"out": mn.exprs}), ("jacobian", {"out": mn._jac_exprs}),
-                              ("hessian", {"out": mn._hess_exprs}),
-                              ("derivatives", {"jout": mn._jac_exprs, "hout": mn._hess_exprs})):
+        jac, hess, _ = derivatives(mn.exprs, mn.variables, mn.variables + mn.params)
+        je, he = [j[2] for j in jac], [h[3] for h in hess]
+        for name, outputs in (("value", {"out": mn.exprs}), ("jacobian", {"out": je}),
+                              ("hessian", {"out": he}), ("derivatives", {"jout": je, "hout": he})):
             t0 = time.perf_counter()
             generate_numpy(outputs, mn.variables, mn.params, name)
             t_np = time.perf_counter() - t0

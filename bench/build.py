@@ -13,9 +13,11 @@ Records, in ``bench/build.json``:
   identical NLP (the same maps, collocation matrices and rows, as SX, through ``nlpsol``
   construction, which forms IPOPT's derivative functions), median of the same repeats.
 * ``symbolic``: on the same maps, the symbolic work of a cache miss side by side: SymPy
-  ``diff`` + ``cse`` (ntgpy before this change), symengine (:mod:`ntgpy.codegen.symbolic`) and
-  CasADi SX (Jacobian and Hessians of the maps as SX functions), with whether the sparsity
-  structures agree.
+  ``diff`` + ``cse`` of the four routines (ntgpy before this change), symengine
+  (:class:`ntgpy.codegen.symbolic.SymbolicMap`: ``diff``, ``cse`` of the two routines, the
+  reduced code converted to SymPy for printing) and CasADi SX (Jacobian and each function's
+  Hessian as SX, an SX Function and its generated C), with whether the sparsity structures
+  agree. One run each.
 * the machine load (``os.getloadavg``) before and after.
 
 Targets (issue 13): warm rebuild <= 20 ms, cold build of any of these <= 1 s.
@@ -39,7 +41,8 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
-sys.path.insert(0, ROOT)
+# The tree measured: this one, or another (``--baseline``, e.g. the main branch, side by side).
+sys.path.insert(0, os.environ.get("NTGPY_BENCH_ROOT", ROOT))
 
 CHAIN_N = (3, 10, 30, 100)
 
@@ -118,8 +121,9 @@ def child(name, casadi):
     problem = build()
     total = time.perf_counter() - t
     maps = [loc.map for loc in problem.locations.values()] + [problem.system.maps]
-    out = {"total_s": total, "engine_s": acc[0], "backend": problem.system.backend,
-           "cached": all(m.cached for m in maps), "nvars": problem.nvars,
+    out = {"total_s": total, "engine_s": acc[0],
+           "backend": getattr(problem.system, "backend", None),
+           "cached": all(getattr(m, "cached", False) for m in maps), "nvars": problem.nvars,
            "ncons": problem.ncons}
     if casadi:
         t = time.perf_counter()
@@ -189,12 +193,12 @@ def symbolic_comparison():
         for group in (exprs, je, he, je + he):
             sympy.cse(group, symbols=sympy.numbered_symbols("c"), optimizations="basic")
         t_sympy = time.perf_counter() - t
-        t = time.perf_counter()
-        jac2, hess2, engine = symbolic.derivatives(exprs, var, syms)
-        je2, he2 = [j[2] for j in jac2], [h[3] for h in hess2]
-        for group in (exprs, je2, he2, je2 + he2):
-            symbolic.common_subexpressions(group, syms)
+        t = time.perf_counter()   # ntgpy's miss path: diff, cse, cse'd code back to SymPy
+        sm = symbolic.SymbolicMap(exprs, var, s.param_symbols)
+        sm.cse(sm.exprs)
+        sm.cse([j[2] for j in sm.jac] + [h[3] for h in sm.hess])
         t_se = time.perf_counter() - t
+        jac2, hess2, engine = sm.jac, sm.hess, sm.engine
         same = ([j[:2] for j in jac] == [j[:2] for j in jac2]
                 and [h[:3] for h in hess] == [h[:3] for h in hess2])
         # CasADi SX: the maps, their Jacobian and each function's Hessian (lower triangle).
@@ -205,7 +209,11 @@ def symbolic_comparison():
         g = ca.vertcat(*f(ca.vertsplit(x), ca.vertsplit(p)))
         Jx = ca.jacobian(g, x)
         hs = [ca.tril(ca.hessian(g[k], x)[0]) for k in range(g.shape[0])]
-        ca.Function("d", [x, p], [g, Jx, *hs])
+        fd = ca.Function("d", [x, p], [g, Jx, *hs])
+        with tempfile.TemporaryDirectory() as tmp:   # its C code, as ours is printed
+            cg = ca.CodeGenerator("d.c")
+            cg.add(fd)
+            cg.generate(tmp + os.sep)
         t_ca = time.perf_counter() - t
         ca_nnz = (Jx.nnz(), sum(h.nnz() for h in hs))
         out[name] = {"njac": len(jac), "nhess": len(hess),
@@ -222,8 +230,8 @@ def symbolic_comparison():
 
 
 # -- driver ---------------------------------------------------------------------------------------
-def _spawn(name, cache, casadi, pythonpath=ROOT):
-    env = dict(os.environ, NTGPY_CACHE_DIR=cache, PYTHONPATH=pythonpath,
+def _spawn(name, cache, casadi, root=ROOT):
+    env = dict(os.environ, NTGPY_CACHE_DIR=cache, PYTHONPATH=root, NTGPY_BENCH_ROOT=root,
                OPENBLAS_NUM_THREADS="1")
     env.pop("NTGPY_CODEGEN", None)
     res = subprocess.run([sys.executable, __file__, "--child", name]
@@ -242,17 +250,32 @@ def _median(runs, key):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats-large", type=int, default=1,
+                    help="repeats for the chain at N >= 30 (a cold build there takes ~30 s)")
     ap.add_argument("--only", nargs="*", help="problem names (default: all)")
     ap.add_argument("--no-symbolic", action="store_true")
+    ap.add_argument("--symbolic-only", action="store_true",
+                    help="rerun the symbolic comparison into the existing output file")
     ap.add_argument("--child")
     ap.add_argument("--casadi", action="store_true")
     ap.add_argument("--output", default=os.path.join(HERE, "build.json"))
+    ap.add_argument("--baseline", help="another ntgpy tree to measure beside this one, one "
+                                       "cold and one warm run per problem (e.g. /work/main)")
     args = ap.parse_args()
     if args.child:
         child(args.child, args.casadi)
         return
     import importlib.util
 
+    if args.symbolic_only:
+        with open(args.output) as fh:
+            record = json.load(fh)
+        record["symbolic_load_before"] = os.getloadavg()
+        record["symbolic"] = symbolic_comparison()
+        record["symbolic_load_after"] = os.getloadavg()
+        with open(args.output, "w") as fh:
+            json.dump(record, fh, indent=1)
+        return
     have_casadi = importlib.util.find_spec("casadi") is not None
     record = {"machine": {"python": platform.python_version(), "platform": platform.platform(),
                           "cpus": os.cpu_count()},
@@ -261,12 +284,14 @@ def main():
     names = args.only or list(problem_builders())
     for name in names:
         cold, warm = [], []
-        for _ in range(args.repeats):
+        large = name.startswith("chain_N") and int(name[7:]) >= 30
+        repeats = args.repeats_large if large else args.repeats
+        for _ in range(repeats):
             with tempfile.TemporaryDirectory(prefix="ntgpy-build-") as cache:
                 cold.append(_spawn(name, cache, casadi=have_casadi))
                 warm.append(_spawn(name, cache, casadi=False))
         assert not any(r["cached"] for r in cold) and all(r["cached"] for r in warm)
-        rec = {"nvars": cold[0]["nvars"], "ncons": cold[0]["ncons"],
+        rec = {"nvars": cold[0]["nvars"], "ncons": cold[0]["ncons"], "repeats": repeats,
                "backend": warm[0]["backend"],
                "cold": {k: _median(cold, k) for k in ("total_s", "engine_s")},
                "warm": {k: _median(warm, k) for k in ("total_s", "engine_s")},
@@ -276,6 +301,16 @@ def main():
         if have_casadi:
             rec["casadi_build_s"] = _median(cold, "casadi_s")
             rec["cold_engine_over_casadi"] = rec["cold"]["engine_s"] / rec["casadi_build_s"]
+        if args.baseline:
+            with tempfile.TemporaryDirectory(prefix="ntgpy-build-") as cache:
+                b_cold = _spawn(name, cache, casadi=False, root=args.baseline)
+                b_warm = _spawn(name, cache, casadi=False, root=args.baseline)
+            rec["baseline"] = {"tree": args.baseline, "cold_engine_s": b_cold["engine_s"],
+                               "warm_engine_s": b_warm["engine_s"],
+                               "cold_speedup": b_cold["engine_s"] / rec["cold"]["engine_s"],
+                               "warm_speedup": b_warm["engine_s"] / rec["warm"]["engine_s"]}
+            print(f"  baseline {args.baseline}: cold {b_cold['engine_s']*1e3:.0f} ms, warm "
+                  f"{b_warm['engine_s']*1e3:.0f} ms", flush=True)
         record["builds"][name] = rec
         print(f"{name}: cold {rec['cold']['engine_s']*1e3:.0f} ms engine "
               f"({rec['cold']['total_s']*1e3:.0f} ms total), warm "

@@ -7,18 +7,20 @@ u_i = θ̈_i − f_i(θ, θ̇), so the optimiser only chooses the spline coeffic
 
 Users write the maps from the flag to states and inputs as ordinary math: functions that are
 called once with :mod:`sympy` symbols (so ``+ - * / **`` work as usual, and ``sympy.sin`` etc.
-for transcendental functions). ntgpy then differentiates the resulting expressions exactly.
+for transcendental functions), or the expressions themselves in the symbols of
+:func:`flag_symbols` and :func:`parameter_symbols`. ntgpy then differentiates them exactly.
 
 Why SymPy and generated code (rather than automatic differentiation or CasADi): the maps are
 small closed-form expressions evaluated at ~100 timepts at once; symbolic derivatives give the
 exact sparsity pattern (which flag entries each function reads, which second derivatives
-vanish) once, at build time. :class:`PointwiseMap` then writes one routine per derivative
-order that fills preallocated ``(n, T)`` arrays with common subexpressions shared
-(``sympy.cse``): in C, compiled and cached by :mod:`ntgpy.codegen` when a C compiler works
-(15-27x faster than numpy on the paper's maps, where numpy's per-operation overhead
-dominates), else in numpy. ``NTGPY_CODEGEN=numpy|c|auto`` chooses. SymPy's ``lambdify`` is
-not used because it returns lists mixing arrays and unbroadcast scalars, which would need a
-second, slower assembly step in every NLP callback.
+vanish) once, at build time. :class:`PointwiseMap` then has routines that fill preallocated
+``(n, T)`` arrays with common subexpressions shared, built by :mod:`ntgpy.codegen`: in C,
+compiled, when a C compiler works (15-27x faster than numpy on the paper's maps, where
+numpy's per-operation overhead dominates), else in numpy; ``NTGPY_CODEGEN=numpy|c|auto``
+chooses. The build is cached on the expressions *before* any symbolic work, so rebuilding a
+map (a second run, unpickling in a worker) loads the cache entry without differentiating;
+on a miss the derivatives and common subexpressions are computed by symengine
+(:mod:`ntgpy.codegen.symbolic`).
 
 A map may also read *parameters*: known external trajectories evaluated at the timepts, such as
 the neighbours' assumed trajectories ẑ_j of the distributed problem (eq. (3)). They enter as
@@ -135,9 +137,21 @@ class PointwiseMap:
     params : sequence of sympy.Symbol
         The parameters, in the order of the rows of ``P``.
     codegen : {None, "auto", "c", "numpy"}
-        Back end of the routines (see :func:`ntgpy.codegen.routine_generator`): compiled C or
+        Back end of the routines (see :mod:`ntgpy.codegen.backend`): compiled C or
         generated numpy. None (default) reads ``$NTGPY_CODEGEN`` (default ``"auto"``: C when a
         compiler works, else numpy) each time the routines are built, including on unpickling.
+
+    Attributes
+    ----------
+    backend : {"c", "numpy"}
+        The back end in use ("auto" falls back to numpy with a warning on ``ntgpy.codegen``).
+    cached : bool
+        Whether this build loaded the routines from the cache (no symbolic work).
+    jac_fun, jac_var, hess_fun, hess_var, hess_var2 : ndarray of intp
+        The structures.
+    linear, constant_jacobian, reads_params : ndarray of bool
+        Per function: no second derivative; a Jacobian free of flag and parameters; reads a
+        parameter.
 
     Examples
     --------

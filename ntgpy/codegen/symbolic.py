@@ -1,14 +1,17 @@
 """Exact derivatives and common subexpressions of SymPy expressions, done in symengine (layer 2).
 
-Users write maps in SymPy; the heavy symbolic work of a build (first and second derivatives,
-common-subexpression elimination) runs in symengine's C++ when it is installed and can express
-every expression, else in SymPy. Measured on the same maps (``bench/build.py``,
-``symbolic`` records): symengine's ``diff`` + ``cse`` is 3-135x faster than SymPy's
-(kinematic car 0.35 s -> 0.024 s, planar VTOL 6.8 s -> 0.42 s, car with trailer 21.6 s ->
-0.16 s), with the same sparsity structure and the same derivatives (checked in
-``tests/test_codegen_build.py``). CasADi SX was measured too (see ``bench/build.py``); it gives
-derivatives as its own expression graphs, not SymPy expressions whose structural zeros SymPy
-agrees with, so it is not used here.
+Users write maps in SymPy; the heavy symbolic work of a build miss (first and second
+derivatives, common-subexpression elimination) runs in symengine's C++ when it is installed and
+can express every expression, else in SymPy. Measured side by side on the same maps
+(``bench/build.py``, ``symbolic`` in ``bench/build.json``, one run each on a loaded 2-core
+machine): SymPy ``diff`` + ``cse`` 0.18 s / 0.89 s / 14.1 s / 46.0 s for the paper's
+centralized map / a kinematic car / a planar VTOL (4th derivatives) / a car with trailer
+(nested atan/atan2); :class:`SymbolicMap` (symengine) 0.009 / 0.022 / 0.066 / 0.073 s; CasADi
+SX (Jacobian, Hessians, an SX Function and its C code) 0.029 / 0.014 / 0.088 / 0.036 s. All
+three give the same sparsity structure; symengine's derivatives equal SymPy's
+(``tests/test_codegen_build.py``). symengine is used: as fast as CasADi SX here, and its
+results come back as SymPy trees for the printers and structure of :mod:`ntgpy.codegen`,
+where CasADi's would be a second code generator.
 
 The results are returned as SymPy expressions in the caller's symbols (assumptions kept), so
 the printers of :mod:`ntgpy.codegen.c` and :mod:`ntgpy.codegen.numpy_gen` are unchanged.
