@@ -101,8 +101,8 @@ def compiler_command():
         return cmd
     candidates = []
     sys_cc = sysconfig.get_config_var("CC")
-    if sys_cc:
-        candidates.append(shlex.split(sys_cc)[0])
+    if sys_cc and sys_cc.split():
+        candidates.append(sys_cc.split()[0])  # a program name: no quoting to undo
     candidates += ["cc", "gcc", "clang"]
     for c in candidates:
         if shutil.which(c) is not None:
@@ -112,7 +112,8 @@ def compiler_command():
 
 def cflags():
     """The compiler flags: the fixed ones of the module docstring, then ``$NTGPY_CFLAGS``."""
-    return list(_BASE_CFLAGS) + shlex.split(os.environ.get("NTGPY_CFLAGS", ""))
+    extra = os.environ.get("NTGPY_CFLAGS", "").strip()
+    return list(_BASE_CFLAGS) + (shlex.split(extra) if extra else [])
 
 
 def c_available():

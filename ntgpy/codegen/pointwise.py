@@ -110,6 +110,8 @@ def _canonical(e, memo):
     if r is None:
         if e.args:
             r = f"{type(e).__name__}({','.join([_canonical(a, memo) for a in e.args])})"
+        elif e.is_Float:  # the exact binary value (srepr formats digits: slow)
+            r = f"Float{e._mpf_}{e._prec}"
         else:
             r = sympy.srepr(e)
         memo[e] = r
