@@ -120,7 +120,7 @@ def child(name, casadi):
     t = time.perf_counter()
     problem = build()
     total = time.perf_counter() - t
-    maps = [loc.map for loc in problem.locations.values()] + [problem.system.maps]
+    maps = [loc.map for loc in problem.locations.values()]
     out = {"total_s": total, "engine_s": acc[0],
            "backend": getattr(problem.system, "backend", None),
            "cached": all(getattr(m, "cached", False) for m in maps), "nvars": problem.nvars,

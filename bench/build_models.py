@@ -34,6 +34,13 @@ def _on_flag(exprs, funcs, nderivs):
     return out
 
 
+def _system(exprs, nstates, nderivs, name):
+    # Callables (flag, params) -> expressions, the form every ntgpy version accepts, so that
+    # bench/build.py --baseline can build these on an older tree.
+    return FlatSystem(states=lambda y, p: exprs[:nstates], inputs=lambda y, p: exprs[nstates:],
+                      nderivs=nderivs, name=name)
+
+
 def kinematic_car(length=3.0):
     """Kinematic car (bicycle model) with the rear axle's position flat."""
     x, y = sympy.Function("x")(_t), sympy.Function("y")(_t)
@@ -43,7 +50,7 @@ def kinematic_car(length=3.0):
     delta = sympy.atan(length * (xd * y.diff(_t, 2) - yd * x.diff(_t, 2)) / v**3)
     nd = (2, 2)
     ex = _on_flag([x, y, theta, v, delta], [x, y], nd)
-    return FlatSystem(states=ex[:3], inputs=ex[3:], nderivs=nd, name="kinematic car")
+    return _system(ex, 3, nd, "kinematic car")
 
 
 def pvtol(m=4.0, J=0.0475, r=0.25, g=9.8, c=0.05):
@@ -61,7 +68,7 @@ def pvtol(m=4.0, J=0.0475, r=0.25, g=9.8, c=0.05):
           + (m * ydd + m * g + c * yd) * sympy.cos(theta))
     nd = (4, 4)
     ex = _on_flag([x, y, theta, xd, yd, thd, F1, F2], [z1, z2], nd)
-    return FlatSystem(states=ex[:6], inputs=ex[6:], nderivs=nd, name="pvtol")
+    return _system(ex, 6, nd, "pvtol")
 
 
 def car_trailer(length=3.0, hitch=5.0):
@@ -77,4 +84,4 @@ def car_trailer(length=3.0, hitch=5.0):
     delta = sympy.atan(length * th0.diff(_t) / v0)
     nd = (3, 3)
     ex = _on_flag([x0, y0, th0, th1, v0, delta], [x, y], nd)
-    return FlatSystem(states=ex[:4], inputs=ex[4:], nderivs=nd, name="car with trailer")
+    return _system(ex, 4, nd, "car with trailer")
