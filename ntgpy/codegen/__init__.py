@@ -8,6 +8,9 @@ the compiled code in a disk cache.
   ``"numpy"`` or None for ``$NTGPY_CODEGEN``), :mod:`ntgpy.codegen.backend`;
 * :mod:`ntgpy.codegen.c` -- the C generator (printer, ctypes entry points);
 * :mod:`ntgpy.codegen.numpy_gen` -- the numpy generator;
+* :mod:`ntgpy.codegen.arrays` -- numpy's array struct read from C (fast entry points);
+* :mod:`ntgpy.codegen.pointwise` / :mod:`ntgpy.codegen.symbolic` -- the cached build of a map
+  with exact derivatives (cache key before any symbolic work; symengine on a miss);
 * :mod:`ntgpy.codegen.cache` -- compiler discovery and the cache (:func:`cache_dir`,
   :func:`clear_cache`);
 * :func:`compile_rk4` / :class:`RK4` -- the compiled RK4 loop of eq. (6),

@@ -153,7 +153,7 @@ def _check_compiler_works(cmd, flags, directory):
 
 # -- directory ----------------------------------------------------------------------------------
 def cache_dir():
-    """The cache root: ``$NTGPY_CACHE_DIR``, else ``$XDG_CACHE_HOME/ntgpy``, else ``~/.cache/ntgpy``.
+    """The cache root: ``$NTGPY_CACHE_DIR``, ``$XDG_CACHE_HOME/ntgpy`` or ``~/.cache/ntgpy``.
 
     Entries live in its ``cgen`` subdirectory. Nothing is created here.
     """

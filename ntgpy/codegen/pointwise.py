@@ -9,11 +9,12 @@ structure.
 Cache key
     A canonical form of the user's expressions, the variables and the parameters (their trees
     with leaves in SymPy's ``srepr``: exact numbers, symbol names and assumptions, arguments
-    in SymPy's canonical order) and the symbolic engine -- computed *before* differentiation and ``cse``. An entry
-    (:mod:`ntgpy.codegen.cache`) holds the structure arrays, the constant rows, the linearity
-    flags and, for C, one library with the four routines, or, for numpy, their sources. So a
-    second build of the same map, in this or a new process (unpickling in a worker, the next
-    run), loads the entry and does no symbolic work: no ``diff``, no ``cse``.
+    in SymPy's canonical order) and the symbolic engine, computed *before* differentiation
+    and ``cse``. An entry (:mod:`ntgpy.codegen.cache`) holds the structure arrays, the
+    constant rows, the linearity flags and, for C, one library with the routines, or, for
+    numpy, their sources. So a second build of the same map, in this or a new process
+    (unpickling in a worker, the next run), loads the entry and does no symbolic work: no
+    ``diff``, no ``cse``.
 
 On a miss
     Derivatives and common subexpressions in symengine (:mod:`ntgpy.codegen.symbolic`), printed
@@ -29,6 +30,7 @@ import sympy
 
 from . import c as _c
 from . import numpy_gen
+from .arrays import array_layout_known
 from .backend import resolve_codegen, warn_fallback
 from .cache import (CodegenError, CompilerUnavailable, UnsupportedExpression, build_entry,
                     entry_name, load_entry)
@@ -155,7 +157,7 @@ def _load_c(path, meta, nvar, npar, cached, engine):
 
 def _c_routines(key, exprs, variables, params):
     nvar, npar = len(variables), len(params)
-    fast = _c.array_layout_known()
+    fast = array_layout_known()
     name = entry_name("map", f"{key}\nfast={fast}", compiled=True)
     hit = load_entry(name)
     if hit is not None and hit[0] is not None:

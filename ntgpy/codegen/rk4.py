@@ -36,7 +36,7 @@ Back ends
 
 Calling
     C-contiguous float64 arrays (``head_m`` bool) of the right shapes go straight to a C entry
-    point that checks them (a few ns, see :func:`ntgpy.codegen.c.array_access_c`) and integrates
+    point that checks them (a few ns, :func:`ntgpy.codegen.arrays.array_access_c`) and integrates
     with the GIL released; anything else is converted first (lists, other dtypes, strided
     views) or rejected with ``ValueError`` naming the argument.
 
@@ -52,6 +52,7 @@ import numpy as np
 import sympy
 
 from . import c as _cc
+from .arrays import array_access_c
 from .backend import resolve_codegen, warn_fallback
 from .cache import CompilerUnavailable, UnsupportedExpression, c_available, compile_library
 from .numpy_gen import generate_numpy
@@ -223,7 +224,7 @@ class RK4:
         self.__source__ = fn.__source__
 
     def _build_c(self):
-        access = _cc.array_access_c()
+        access = array_access_c()
         source = _c_source(self.exprs, self.z_syms, self.zo_syms, self.u_syms, access)
         path, compiled = compile_library(source, "rk4")
         lib = ctypes.CDLL(path)
