@@ -195,6 +195,21 @@ class PointwiseMap:
         self._derivs = r.derivatives
 
     @property
+    def value_routine(self):
+        """The raw values routine ``fn(F, P, out) -> out``, ``out`` from :meth:`buffers`.
+
+        No shape checks beyond the back end's own (C: a fast entry for C-contiguous float64
+        arrays of the right shapes, else a converting slow path); for the NLP's callbacks.
+        """
+        return self._value
+
+    @property
+    def derivatives_routine(self):
+        """The raw routine ``fn(F, P, jout, hout) -> (jout, hout)``: Jacobian and Hessian rows
+        at one point, sharing subexpressions (IPOPT asks for both at the same point)."""
+        return self._derivs
+
+    @property
     def cached(self):
         """Whether the routines were loaded from the cache (no symbolic work at this build)."""
         return self._routines.cached

@@ -40,6 +40,12 @@ def _files(path, pattern=""):
 def test_backend_is_recorded(cache_root):
     m = PointwiseMap([x**2 * y], [x, y])
     assert m.backend == "c" and not m.cached
+    vb, jb, hb = m.buffers(2)
+    P = np.zeros((0, 2))
+    np.testing.assert_array_equal(m.value_routine(F, P, vb), m.value(F))
+    jout, hout = m.derivatives_routine(F, P, jb, hb)
+    np.testing.assert_array_equal(jout, m.jacobian(F))
+    np.testing.assert_array_equal(hout, m.hessian(F))
     assert PointwiseMap([x**2 * y], [x, y]).cached
     s = FlatSystem(states=lambda f, p: [f[0][0]], inputs=lambda f, p: [f[0][1]], nderivs=1,
                    codegen="numpy")

@@ -4,10 +4,10 @@ Users write maps in SymPy; the heavy symbolic work of a build miss (first and se
 derivatives, common-subexpression elimination) runs in symengine's C++ when it is installed and
 can express every expression, else in SymPy. Measured side by side on the same maps
 (``bench/build.py``, ``symbolic`` in ``bench/build.json``, one run each on a loaded 2-core
-machine): SymPy ``diff`` + ``cse`` 0.18 s / 0.89 s / 14.1 s / 46.0 s for the paper's
+machine, load 3-7): SymPy ``diff`` + ``cse`` 0.13 s / 0.73 s / 9.9 s / 21.6 s for the paper's
 centralized map / a kinematic car / a planar VTOL (4th derivatives) / a car with trailer
-(nested atan/atan2); :class:`SymbolicMap` (symengine) 0.009 / 0.022 / 0.066 / 0.073 s; CasADi
-SX (Jacobian, Hessians, an SX Function and its C code) 0.029 / 0.014 / 0.088 / 0.036 s. All
+(nested atan/atan2); :class:`SymbolicMap` (symengine) 0.005 / 0.004 / 0.044 / 0.038 s; CasADi
+SX (Jacobian, Hessians, an SX Function and its C code) 0.078 / 0.013 / 0.061 / 0.038 s. All
 three give the same sparsity structure; symengine's derivatives equal SymPy's
 (``tests/test_codegen_build.py``). symengine is used: as fast as CasADi SX here, and its
 results come back as SymPy trees for the printers and structure of :mod:`ntgpy.codegen`,
