@@ -279,16 +279,6 @@ class PointwiseMap:
         """
         return tuple(fn.new_buffer(T) for fn in (self._value, self._jac, self._hess))
 
-    def values_into(self, F, P, out):
-        """The values into ``out`` (from :meth:`buffers`), in place and unchecked: the NLP
-        callbacks' hot path (arrays of the right shapes and dtype are the caller's duty)."""
-        return self._value(F, P, out)
-
-    def derivatives_into(self, F, P, jac_out, hess_out):
-        """First and second derivatives together (sharing common subexpressions) into the
-        buffers, in place and unchecked: IPOPT asks for both at the same point."""
-        return self._derivs(F, P, jac_out, hess_out)
-
     def value(self, F, P=None):
         """Values ``g_f`` at each point, shape ``(nfun, T)``."""
         F, P = self._check(F, P)

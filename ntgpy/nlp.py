@@ -437,7 +437,7 @@ class NLP:
     def _values(self, x):
         if self._x_val is None or not np.array_equal(x, self._x_val):
             for F, (_, _, fun, P, vb, _, _) in zip(self._flags(x), self._work):
-                fun.values_into(F, P, vb)
+                fun.value_routine(F, P, vb)
             self._x_val = self._x_flag
             self.nfev += 1
 
@@ -445,7 +445,7 @@ class NLP:
         """Pointwise first and second derivatives at ``x`` (computed together, cached)."""
         if self._x_der is None or not np.array_equal(x, self._x_der):
             for F, (_, _, fun, P, _, jv, hv) in zip(self._flags(x), self._work):
-                fun.derivatives_into(F, P, jv, hv)
+                fun.derivatives_routine(F, P, jv, hv)
             self._x_der = self._x_flag
             self.ndev += 1
 
