@@ -236,12 +236,14 @@ class BSplineBasis:
             raise ValueError(f"coefs must have leading dimension ncoef={self.ncoef}, got {c.shape}")
         return self.collocation(timepts, deriv) @ c
 
-    def fit(self, timepts, values, deriv_values=None):
+    def fit(self, timepts, values, deriv_values=None, minimum_norm=False):
         """Least-squares coefficients of a spline through ``values`` at ``timepts``.
 
         Used to re-project a trajectory onto another window's spline space (the warm start of
         receding horizon control). ``values`` may be (T,) or (T, p).
-        ``deriv_values`` optionally maps derivative orders to values to match as well.
+        ``deriv_values`` optionally maps derivative orders to values to match as well. Fewer
+        conditions than coefficients is an error, unless ``minimum_norm`` (then the
+        least-squares solution of least norm: fine for a starting guess, not as a fit).
         """
         mats = [self.collocation(timepts)]
         rhs = [np.asarray(values, dtype=float)]
@@ -254,7 +256,7 @@ class BSplineBasis:
             raise ValueError(f"values must have {A.shape[0]} rows (one per timept and "
                              f"derivative condition), got shape {b.shape}")
         coef, _, rank, _ = np.linalg.lstsq(A, b, rcond=None)
-        if rank < self.ncoef:
+        if rank < self.ncoef and not minimum_norm:
             raise ValueError(f"fit needs the values at enough timepts to determine the "
                              f"{self.ncoef} coefficients (rank {rank} from "
                              f"{np.size(timepts)} timepts); give more timepts, spread over "

@@ -472,12 +472,13 @@ class OptimalControlProblem:
         return c
 
     def coefs_from_flat_outputs(self, times, outputs):
-        """Least-squares coefficients whose flat outputs fit ``outputs`` ``(noutputs, T)``."""
+        """Least-squares coefficients whose flat outputs fit ``outputs`` ``(noutputs, T)``: a
+        starting guess (of least norm when ``times`` do not determine every coefficient)."""
         Y = np.asarray(outputs, dtype=float)
         if Y.shape != (self.system.noutputs, np.size(times)):
             raise ValueError(f"outputs must have shape ({self.system.noutputs}, {np.size(times)}),"
                              f" got {Y.shape}")
-        return np.asarray(self.basis.fit(times, Y.T)).T.ravel()
+        return np.asarray(self.basis.fit(times, Y.T, minimum_norm=True)).T.ravel()
 
     def __repr__(self):
         return (f"OptimalControlProblem(system={self.system.name!r}, nvars={self.nvars}, "
