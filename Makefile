@@ -24,6 +24,7 @@ FIGURE_SCRIPTS = paper/conditions.py paper/fig1_limit_cycle.py paper/fig2_centra
                  paper/fig3_distributed.py paper/fig4_timing.py
 REPORT_SCRIPT = paper/report.py
 BENCH_SCRIPT = bench/run.py
+BENCH_EXTRA = bench/build.py bench/sqp.py
 STUDY_SCRIPT = paper/coupling_study.py
 PYTEST_ARGS ?=
 
@@ -51,7 +52,15 @@ endif
 STAMP := $(STAMPS)/venv-$(IPOPT)
 BENCH_STAMP := $(STAMPS)/bench-$(IPOPT)
 
-.PHONY: setup _setup system-packages test figures bench study clean
+.PHONY: help setup _setup system-packages test figures bench study clean
+
+help:
+	@echo "make test     set up (idempotent), ruff check, the test suite"
+	@echo "make figures  set up, regenerate figures/ (Figs. 1-4, conditions (11)-(13), REPORT.md)"
+	@echo "make bench    set up (+ casadi), benchmarks: bench/run.py (README table), $(BENCH_EXTRA)"
+	@echo "make study    the coupling-strength x update-period study (paper/coupling_study.py)"
+	@echo "make clean    remove .venv, stamps and caches (keeps figures/)"
+	@echo "IPOPT=wheels|debian chooses the IPOPT route (see README, Set-up)"
 
 # ---- setup (internal) ----------------------------------------------------------------------
 # Serialised with flock: several people share this tree and its .venv.
@@ -122,6 +131,7 @@ $(BENCH_STAMP): $(STAMP)
 
 # ---- user targets --------------------------------------------------------------------------
 test: setup
+	$(PY) -m ruff check ntgpy paper bench tests examples
 	$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
 
 figures: setup
@@ -135,7 +145,8 @@ figures: setup
 bench: setup
 	@if [ -f $(BENCH_SCRIPT) ]; then \
 	  $(MAKE) --no-print-directory $(BENCH_STAMP) IPOPT=$(IPOPT) && \
-	  echo "== $(PY) $(BENCH_SCRIPT)" && $(PY) $(BENCH_SCRIPT) && $(PY) bench/splice_readme.py; \
+	  echo "== $(PY) $(BENCH_SCRIPT)" && $(PY) $(BENCH_SCRIPT) && $(PY) bench/splice_readme.py && \
+	  for s in $(BENCH_EXTRA); do echo "== $(PY) $$s"; $(PY) "$$s"; done; \
 	else echo "== no benchmarks yet ($(BENCH_SCRIPT) does not exist)"; fi
 
 study: setup

@@ -77,19 +77,19 @@ def _car_problems():
 
 def problem_builders():
     """Name -> callable building the problem (the only place naming the models)."""
-    from ntgpy.distributed import problem1
+    from ntgpy.distributed import local_problem
+    from ntgpy.models import chain_rhc as cr
     from ntgpy.models import oscillator_chain as oc
-    from ntgpy.models import walking_robot_ocp as wo
 
-    out = {"paper_agent": lambda: problem1(wo.agent_model(0)),
-           "paper_centralized": lambda: wo.centralized_problem()}
+    out = {"paper_agent": lambda: local_problem(cr.coupled_agents().agents[0]),
+           "paper_centralized": lambda: cr.centralized_problem()}
     out.update(_car_problems())
     for n in CHAIN_N:
-        out[f"chain_N{n}"] = lambda n=n: oc.centralized_problem(oc.ChainSetup(n))
+        out[f"chain_N{n}"] = lambda n=n: cr.centralized_problem(oc.ChainSetup(n))
     return out
 
 
-# -- one build, in this (child) process -------------------------------------------------------------
+# -- one build, in this (child) process ------------------------------------------------------
 def _engine_timer():
     """Wrap FlatSystem and OptimalControlProblem construction; the accumulated seconds."""
     import ntgpy.flat as flat
@@ -120,7 +120,7 @@ def child(name, casadi):
     t = time.perf_counter()
     problem = build()
     total = time.perf_counter() - t
-    maps = [loc.map for loc in problem.locations.values()]
+    maps = [b.functions for b in problem.transcription.blocks]
     out = {"total_s": total, "engine_s": acc[0],
            "backend": getattr(problem.system, "backend", None),
            "cached": all(getattr(m, "cached", False) for m in maps), "nvars": problem.nvars,
@@ -143,24 +143,23 @@ def casadi_nlp(problem):
     c = ca.SX.sym("c", problem.nvars)
     P = ca.SX.sym("p", s.nparams, problem.timepts.size)
     J, g = 0, []
-    for loc in problem.locations.values():
-        m = loc.map
+    for loc in problem.transcription.blocks:
+        m, T = loc.functions, loc.times.size
         if not m.exprs:
             continue
         v = ca.SX.sym("v", len(m.variables))
         q = ca.SX.sym("q", len(m.params))
         f = sympy.lambdify([list(m.variables), list(m.params)], list(m.exprs), [funcs])
         fn = ca.Function("g", [v, q], [ca.vertcat(*f(ca.vertsplit(v), ca.vertsplit(q)))])
-        M = loc.M.tocoo()
+        M = loc.flag_matrix.tocoo()
         Mc = ca.DM(ca.Sparsity.triplet(M.shape[0], M.shape[1], M.row.tolist(), M.col.tolist()),
                    M.data)
-        Fl = ca.reshape(ca.mtimes(Mc, c), loc.T, len(m.variables)).T
+        Fl = ca.reshape(ca.mtimes(Mc, c), T, len(m.variables)).T
         Pl = P if loc.name == "trajectory" else (P[:, 0] if loc.name == "initial" else P[:, -1])
-        G = fn.map(loc.T)(Fl, Pl)
+        G = fn.map(T)(Fl, Pl)
         row0 = 0
         if loc.has_cost:
-            w = problem.weights if loc.name == "trajectory" else np.ones(loc.T)
-            J = J + ca.dot(ca.DM(w), G[0, :].T)
+            J = J + ca.dot(ca.DM(loc.cost_weights), G[0, :].T)
             row0 = 1
         if G.shape[0] > row0:
             g.append(ca.reshape(G[row0:, :].T, -1, 1))
@@ -176,18 +175,18 @@ def symbolic_comparison():
     import sympy
 
     from ntgpy.codegen import symbolic
-    from ntgpy.models import walking_robot_ocp as wo
+    from ntgpy.models import oscillator_chain as oc
 
     os.environ["NTGPY_CODEGEN"] = "numpy"
-    systems = {"paper_centralized_map": wo.centralized_system(), "kinematic_car": bm.kinematic_car(),
-               "pvtol": bm.pvtol(), "car_trailer": bm.car_trailer()}
+    systems = {"paper_centralized_map": oc.centralized_system(oc.PAPER_CHAIN),
+               "kinematic_car": bm.kinematic_car(), "pvtol": bm.pvtol(),
+               "car_trailer": bm.car_trailer()}
     funcs = {k: getattr(ca, k) for k in ("sin", "cos", "tan", "atan", "atan2", "sqrt", "exp")}
     out = {}
     for name, s in systems.items():
         exprs, var = list(s.maps.exprs), list(s.flag_variables)
-        syms = var + list(s.param_symbols)
         t = time.perf_counter()
-        jac, hess = symbolic._sympy_derivatives(exprs, var)
+        jac, hess = symbolic.sympy_derivatives(exprs, var)
         t_diff = time.perf_counter() - t
         je, he = [j[2] for j in jac], [h[3] for h in hess]
         for group in (exprs, je, he, je + he):

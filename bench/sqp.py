@@ -5,7 +5,8 @@ Captures the updates of a Fig. 2 run (centralized RHC, 67 updates) and a Fig. 3 
 run and interleaved, with ntgpy+IPOPT (warm start as in the runs), converged SQP and one
 SQP step (RTI, also split by :class:`ntgpy.solvers.RealTimeIteration` into preparation and
 feedback), each from the same guess and multipliers; min of ``--repeat`` per instance,
-medians over instances; BLAS pinned to one thread. Then the Fig. 2 and Fig. 3 closed loops with IPOPT (the figures'),
+medians over instances; BLAS pinned to one thread. Then the Fig. 2 and Fig. 3 closed loops
+with IPOPT (the figures'),
 converged SQP and RTI: largest |θ| difference to IPOPT's, closed-loop costs, run wall time;
 and the Fig. 3 run with the theory's tiny a, b (failed agent solves, IPOPT and SQP).
 Writes ``bench/sqp.json``.

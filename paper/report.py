@@ -692,7 +692,8 @@ def section_verdicts(data):
     add("Theorem 1", "(ū_i, z̄_i) of (6)–(7) feasible for Problem 1 at every update",
         f"{R} at the collocation timepts; {N} between them",
         "largest violation at the timepts "
-        f"{fmt(_max_over_agents(f3, 'feasible_violation_timepts'))}; between them (fine grid) {fmt(get(f3, 'max_feasible_violation'))}, |ū_i| up to "
+        f"{fmt(_max_over_agents(f3, 'feasible_violation_timepts'))}; between them (fine grid) "
+        f"{fmt(get(f3, 'max_feasible_violation'))}, |ū_i| up to "
         f"{fmt(_max_over_agents(f3, 'feasible_max_abs_u'))} (fig3.json)")
     add("§V “attributed in part to the weak coupling β = 0.025”", "an explanation", X,
         "a causal attribution; the coupling study below varies κ, which also changes each "
@@ -799,7 +800,8 @@ def section_study(d, ctx):
         close = [fmt(x) for x, c in zip(f["deltas_run"], f.get("close", [])) if c]
         out.append(f"- κ = {fmt(f.get('kappa'))}: gap {seq}; fallback fraction of the agent "
                    f"solves [{fb}]; |gap| shrinks monotonically as δ shrinks: "
-                   f"{fmt(f.get('gap_decreases_as_delta_shrinks'))}; close to centralized at δ (s): "
+                   f"{fmt(f.get('gap_decreases_as_delta_shrinks'))}; close to centralized at "
+                   "δ (s): "
                    f"{', '.join(close) if close else 'none'}.")
     if get(d, "close_criterion"):
         out += ["", f"(“close”: {fmt(get(d, 'close_criterion'))}.)"]

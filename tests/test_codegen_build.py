@@ -101,7 +101,7 @@ def test_symengine_derivatives_equal_sympys():
     variables, syms = [a, b, c, d], [a, b, c, d, p]
     jac_se, hess_se, engine = symbolic.derivatives(MAPS, variables, syms)
     assert engine == "symengine"
-    jac_sp, hess_sp = symbolic._sympy_derivatives(MAPS, variables)
+    jac_sp, hess_sp = symbolic.sympy_derivatives(MAPS, variables)
     assert [j[:2] for j in jac_se] == [j[:2] for j in jac_sp]
     assert [h[:3] for h in hess_se] == [h[:3] for h in hess_sp]
     for (f, _, e1), (_, _, e2) in zip(jac_se, jac_sp):

@@ -4,7 +4,8 @@ Three scalar agents, u_i = -k_i z_i, agent 0 uncoupled, agents 1 and 2 identical
 coupled symmetrically:
 
     A = [[1, 0, 0], [0, 0, 0.2], [0, 0.2, 0]],  B_i = 1,  k = (3, 1, 1),  Q = (1, 3, 3),  R = 1
-    A_d = diag(1 - 3, -1, -1) = diag(-2, -1, -1);  Qhat = (10, 4, 4);  p = Qhat/(2|A_di|) = (2.5, 2, 2)
+    A_d = diag(1 - 3, -1, -1) = diag(-2, -1, -1);  Qhat = (10, 4, 4);
+    p = Qhat/(2|A_di|) = (2.5, 2, 2)
     A_c = diag(-2) (+) [[-1, 0.2], [0.2, -1]]: eigenvalues -2, -0.8, -1.2, so max Re = -0.8
     P^-1/2 (P A_c + A_c^T P) P^-1/2 = diag(-4) (+) [[-2, 0.4], [0.4, -2]] (agents 1, 2 share
         p = 2): largest eigenvalue -1.6, bound -0.8 (equal to max Re: P^1/2 A_c P^-1/2 is
@@ -36,7 +37,8 @@ def test_check_assumptions_by_hand():
     assert b0.A_ii.tolist() == [[1.0]] and b1.A_ii.tolist() == [[0.0]]
     assert b0.A_di.tolist() == [[-2.0]] and b1.A_di.tolist() == [[-1.0]]
     assert b0.eig_Ad.tolist() == [-2.0] and b1.max_real_eig_Ad == -1.0
-    assert b0.P[0, 0] == pytest.approx(2.5, abs=TIGHT) and b1.P[0, 0] == pytest.approx(2.0, abs=TIGHT)
+    assert b0.P[0, 0] == pytest.approx(2.5, abs=TIGHT)
+    assert b1.P[0, 0] == pytest.approx(2.0, abs=TIGHT)
     assert c.max_real_eig_Ad == -1.0
     assert c.max_real_eig_Ac == pytest.approx(-0.8, abs=TIGHT)
     assert c.Ac_lyapunov_bound == pytest.approx(-0.8, abs=TIGHT)

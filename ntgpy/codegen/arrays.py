@@ -108,8 +108,8 @@ def array_access_c():
 
     The ``NTG_*`` field macros and ``ntg_ok(o, ndarray, rows, T, flags)`` (exact ndarray,
     native float64, 2-D of shape ``(rows, T)``, ``T < 0``: any) used by the entry points of
-    :func:`ntgpy.codegen.c.generate_c`, plus ``ntg_ok1(o, ndarray, len, typenum)`` for 1-D arrays of any
-    native type number (``len < 0``: any length; flags ``NTG_IN_FLAGS``).
+    :func:`ntgpy.codegen.c.generate_c`, plus ``ntg_ok1(o, ndarray, len, typenum)`` for 1-D
+    arrays of any native type number (``len < 0``: any length; flags ``NTG_IN_FLAGS``).
 
     Returns
     -------

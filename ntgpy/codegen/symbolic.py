@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import sympy
 
-__all__ = ["ENGINE", "SymbolicMap", "common_subexpressions", "derivatives"]
+__all__ = ["ENGINE", "SymbolicMap", "common_subexpressions", "derivatives", "sympy_derivatives"]
 
 try:
     import symengine as _se
@@ -35,7 +35,9 @@ except ImportError:  # pragma: no cover - symengine is a dependency; SymPy is th
 ENGINE = "sympy" if _se is None else "symengine"
 
 
-def _sympy_derivatives(exprs, variables):
+def sympy_derivatives(exprs, variables):
+    """Structurally nonzero first and second derivatives by SymPy (the reference path):
+    ``[(f, v, ∂f/∂v)]`` and ``[(f, v, w, ∂²f/∂v∂w)]`` with ``w <= v``."""
     jac, hess = [], []
     for f, e in enumerate(exprs):
         deps = [v for v, s in enumerate(variables) if s in e.free_symbols]
@@ -152,7 +154,7 @@ class SymbolicMap:
                 pass
         self.engine, self._tr = "sympy", None
         self.exprs = exprs
-        self.jac, self.hess = _sympy_derivatives(exprs, self.variables)
+        self.jac, self.hess = sympy_derivatives(exprs, self.variables)
         self._index = {s: k for k, s in enumerate(self.variables + self.params)}
 
     def _init_symengine(self, exprs):

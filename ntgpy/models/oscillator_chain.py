@@ -73,7 +73,7 @@ class ChainSetup:
         Terminal gains, u_i = −K_i z_i (Assumption 2).
     Q_diag, R : weights of J_i (Section V: diag(30, 30), 0.1).
     u_max, epsilon, delta : |u_i| ≤ 1, ε = 0.2, δ = 0.15 s (the horizon T = 6 s, the spline
-        space and the timepts are the :class:`~ntgpy.models.walking_robot_ocp.Collocation`).
+        space and the timepts are the :class:`~ntgpy.models.chain_rhc.Collocation`).
     theta0_hip_deg : float
         Initial hip angle (40°).
     theta0_knee_deg : (float, float)

@@ -66,7 +66,8 @@ def test_infeasible_linearisation_uses_elastic_qp():
     # y(1)² >= 1 and y(1) <= 3 linearised at y(1) = 0.1 ask for d >= 4.95 and d <= 2.9: no
     # QP step exists, the NLP is feasible. min ∫u² with y(0) = ẏ(0) = 0, y(1) = 1 (ẏ(1) free)
     # is u = 3(1 − t), cost 3, exact on cubic splines with Simpson's rule: solver tolerance.
-    ocp = reach([Constraint(lambda x, u, p: [x[0]**2], lb=1, name="far"), _final_y(-np.inf, 3, "cap")])
+    ocp = reach([Constraint(lambda x, u, p: [x[0]**2], lb=1, name="far"),
+                 _final_y(-np.inf, 3, "cap")])
     t = np.linspace(0, 1, 41)
     guess = ocp.coefs_from_flat_outputs(t, (0.1 * t**2)[None])
     res = solve(ocp, guess, solver="sqp")
@@ -101,8 +102,8 @@ def test_nonconvex_hessian_is_convexified():
 
 def test_hessian_indefinite_off_the_equality_null_space_keeps_newton_steps():
     # −10 y(0)² is concave, but y(0) = 0 is fixed: the Hessian is positive definite on the
-    # null space of the equality rows, so H + σ Y Yᵀ (Y the range of J_Eᵀ) factors and the QP (hence the
-    # Newton step) is unchanged: the unconstrained-quadratic optimum (rest-to-rest, 12) is
+    # null space of the equality rows, so H + σ Y Yᵀ (Y the range of J_Eᵀ) factors and the QP
+    # (hence the Newton step) is unchanged: the unconstrained-quadratic optimum (rest-to-rest, 12) is
     # reached in one step plus the confirming iterate.
     ocp = reach([Constraint.equality(lambda x, u, p: x, [1, 0], name="xf")],
                 initial_cost=lambda x, u, p: -10 * x[0]**2)
