@@ -103,8 +103,8 @@ def test_nonconvex_hessian_is_convexified():
 def test_hessian_indefinite_off_the_equality_null_space_keeps_newton_steps():
     # −10 y(0)² is concave, but y(0) = 0 is fixed: the Hessian is positive definite on the
     # null space of the equality rows, so H + σ Y Yᵀ (Y the range of J_Eᵀ) factors and the QP
-    # (hence the Newton step) is unchanged: the unconstrained-quadratic optimum (rest-to-rest, 12) is
-    # reached in one step plus the confirming iterate.
+    # (hence the Newton step) is unchanged: the unconstrained-quadratic optimum (rest-to-rest,
+    # 12) is reached in one step plus the confirming iterate.
     ocp = reach([Constraint.equality(lambda x, u, p: x, [1, 0], name="xf")],
                 initial_cost=lambda x, u, p: -10 * x[0]**2)
     res = solve(ocp, solver="sqp")
