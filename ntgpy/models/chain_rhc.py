@@ -180,8 +180,8 @@ def agent(atype, setup=oc.PAPER_CHAIN, collocation=PAPER_COLLOCATION,
     A_d = theory.closed_loop_matrices(A_ii, [[[0.0], [1.0]]], K.reshape(1, 1, 2))[0]
     Q, R = np.diag(s.Q_diag), np.array([[s.R]])
     return Agent(
-        system=oc.agent_system(atype, s.params, s.coupling),
-        dynamics=oc.AgentDynamics(atype, s.params, s.coupling),
+        system=oc.agent_system(atype, s.params, s.coupling, s.cross_coupling_only),
+        dynamics=oc.AgentDynamics(atype, s.params, s.coupling, s.cross_coupling_only),
         terminal=TerminalSet(K=K, P=P, radius=theory.terminal_radius(s.epsilon, s.n_agents),
                              A_d=A_d),
         basis=collocation.basis(), timepts=collocation.timepts(),

@@ -15,7 +15,12 @@ knee k even (θ3e, p3) (the paper's θ3). Every knee is driven by the hip throug
         + \sum_{j \in \{k-1, k+1\} \cap [1, N-1]} \kappa 0.1 (\dot\theta_k - \dot\theta_j) + u_k
 
 With N = 3 this is exactly the paper's model (same drift, linearisation and graph; tested
-against :mod:`ntgpy.models.walking_robot`). States are z_i = (θ_i − θ_ie, θ̇_i), agent-major;
+against :mod:`ntgpy.models.walking_robot`). The term κ 0.1 (θ̇_k − θ̇_j) contains the knee's
+own velocity, so κ also scales each knee's own damping (0.01 + 0.1 κ per knee neighbour).
+``cross_coupling_only=True`` (off by default; :class:`ChainSetup`, :func:`drift`) scales only
+the cross terms, −κ 0.1 θ̇_j and κ 0.057 θ_0 θ̇_0, and keeps the own +0.1 θ̇_k at its κ = 1
+value: the knee term becomes κ 0.1 (θ̇_k − θ̇_j) + (1 − κ) 0.1 θ̇_k (written so, it is
+bit-for-bit the default at κ = 1). States are z_i = (θ_i − θ_ie, θ̇_i), agent-major;
 terminal gains K_hip = [3.6, 5.3], K_knee = [2.0, 5.0] applied as u_i = −K_i z_i (NOTES.md,
 erratum 1); P_i from :func:`ntgpy.theory.lyapunov_matrices`; the terminal set of Problem 1 is
 Ω_i(ε/2) with radius ε/(2√N_a), ε = 0.2 (eq. (8)), which **shrinks with N** (0.0577 for
@@ -59,6 +64,17 @@ __all__ = ["ChainSetup", "PAPER_CHAIN", "AgentType", "knee_parameters", "drift",
 # ---------------------------------------------------------------------------------------------
 # set-up
 # ---------------------------------------------------------------------------------------------
+def _check_mode(cross_coupling_only, coupling):
+    """``cross_coupling_only`` must be a bool, and κ ≠ 0 with it (ValueError/TypeError)."""
+    if not isinstance(cross_coupling_only, (bool, np.bool_)):
+        raise TypeError(f"cross_coupling_only must be a bool, got {cross_coupling_only!r}")
+    if cross_coupling_only and not isinstance(coupling, sp.Basic) and coupling == 0:
+        raise ValueError("cross_coupling_only=True needs coupling != 0 (with coupling = 0 the "
+                         "knee neighbours leave the graph and their own-damping terms with "
+                         "them), got coupling=0")
+    return bool(cross_coupling_only)
+
+
 @dataclass(frozen=True)
 class ChainSetup:
     """Data of an N-oscillator chain experiment (the paper's values by default).
@@ -82,7 +98,13 @@ class ChainSetup:
     params : GaitParameters
         STANCE (the parameters used for control in Section V).
     coupling : float
-        κ, scaling the hip drive and the knee velocity coupling (1 = paper).
+        κ, scaling the hip drive and the knee velocity coupling (1 = paper); it also scales
+        each knee's own damping 0.1 θ̇_k (the knee's own damping is 0.01 + 0.1 κ per knee
+        neighbour).
+    cross_coupling_only : bool
+        False (default, the paper's form): κ scales the whole 0.1 (θ̇_k − θ̇_j). True: κ scales
+        only the cross terms (−0.1 θ̇_j and 0.057 θ_0 θ̇_0); the knee's own +0.1 θ̇_k keeps
+        its κ = 1 value (needs κ ≠ 0: with κ = 0 the knee neighbours leave the graph).
 
     Examples
     --------
@@ -102,6 +124,7 @@ class ChainSetup:
     theta0_knee_deg: tuple = (3.0, -3.0)
     params: GaitParameters = STANCE
     coupling: float = 1.0
+    cross_coupling_only: bool = False
 
     def __post_init__(self):
         n = self.n_agents
@@ -127,6 +150,8 @@ class ChainSetup:
             object.__setattr__(self, name, float(v))
         object.__setattr__(self, "coupling", float(c))
         object.__setattr__(self, "theta0_hip_deg", float(self.theta0_hip_deg))
+        object.__setattr__(self, "cross_coupling_only",
+                           _check_mode(self.cross_coupling_only, self.coupling))
 
     def x0(self):
         """Initial full state x = (θ_0, θ̇_0, θ_1, θ̇_1, ...) in radians, zero velocities."""
@@ -181,12 +206,14 @@ def _hip_drift(th, w):
     return 0.1 * (1.0 - 5.25 * th**2) * w - th
 
 
-def _knee_drift(th, w, theta_e, p, th1, w1, w_nbrs, k):
+def _knee_drift(th, w, theta_e, p, th1, w1, w_nbrs, k, cross_only=False):
     """Knee drift, θ2/θ3's equation of Section V with the chain's neighbours.
 
     Same operations in the same order as :func:`ntgpy.models.walking_robot.drift`, so a knee
     with one neighbour reproduces the paper's numbers exactly. ``th1, w1`` is the hip (None if
-    the knee does not read it), ``w_nbrs`` the knee neighbours' velocities.
+    the knee does not read it), ``w_nbrs`` the knee neighbours' velocities. ``cross_only``:
+    per neighbour, (1 − κ) 0.1 θ̇_k restores the knee's own damping to its κ = 1 value (so
+    only −κ 0.1 θ̇_j and κ 0.057 θ_0 θ̇_0 scale with κ); at κ = 1 the added term is an exact 0.
     """
     e = th - theta_e
     f = 0.01 * (1.0 - p * e**2) * w - 4.0 * e
@@ -194,6 +221,8 @@ def _knee_drift(th, w, theta_e, p, th1, w1, w_nbrs, k):
         f = f + k * 0.057 * th1 * w1
     for wj in w_nbrs:
         f = f + k * 0.1 * (w - wj)
+        if cross_only:
+            f = f + (1.0 - k) * 0.1 * w
     return f
 
 
@@ -201,7 +230,7 @@ def _knee_neighbours(k, n):
     return tuple(j for j in (k - 1, k + 1) if 1 <= j <= n - 1)
 
 
-def drift(theta, dtheta, params=STANCE, coupling=1.0):
+def drift(theta, dtheta, params=STANCE, coupling=1.0, cross_coupling_only=False):
     """Drifts f_i with θ̈_i = f_i(θ, θ̇) + u_i of the N-chain (module docstring).
 
     Parameters
@@ -211,6 +240,9 @@ def drift(theta, dtheta, params=STANCE, coupling=1.0):
     coupling : float or SymPy expression
         κ (1 = paper). With N = 3 the result equals
         :func:`ntgpy.models.walking_robot.drift`.
+    cross_coupling_only : bool
+        Scale only the cross terms by κ; the knee's own 0.1 θ̇_k stays at κ = 1's value
+        (:class:`ChainSetup`).
 
     Returns
     -------
@@ -220,6 +252,9 @@ def drift(theta, dtheta, params=STANCE, coupling=1.0):
     --------
     >>> [round(f, 6) for f in drift((0.1, 0.0, 0.5), (0.0, 0.2, 0.0))]
     [-0.1, -1.511562, 0.216]
+    >>> [round(f, 6) for f in drift((0.1, 0.0, 0.5), (0.0, 0.2, 0.0), coupling=3.0,
+    ...                             cross_coupling_only=True)]
+    [-0.1, -1.511562, 0.176]
     """
     if not isinstance(params, GaitParameters):
         raise TypeError(f"params must be a GaitParameters, got {type(params).__name__}")
@@ -229,6 +264,7 @@ def drift(theta, dtheta, params=STANCE, coupling=1.0):
         raise ValueError(f"theta and dtheta must have the same length N >= 2, got {len(theta)} "
                          f"and {len(dtheta)}")
     k = wr.check_coupling(coupling)
+    cross_only = _check_mode(cross_coupling_only, k)
     # κ = 0 (a number): no coupling terms at all, so the graph has no edges
     coupled = True if isinstance(k, sp.Basic) else k != 0
     out = [_hip_drift(theta[0], dtheta[0])]
@@ -236,14 +272,14 @@ def drift(theta, dtheta, params=STANCE, coupling=1.0):
         te, p = knee_parameters(i, params)
         nb = _knee_neighbours(i, n) if coupled else ()
         out.append(_knee_drift(theta[i], dtheta[i], te, p, theta[0] if coupled else None,
-                               dtheta[0], [dtheta[j] for j in nb], k))
+                               dtheta[0], [dtheta[j] for j in nb], k, cross_only))
     return out
 
 
 class _ChainArrays:
     """Per-knee constants for the vectorised drift (built once per N)."""
 
-    def __init__(self, n, params, coupling):
+    def __init__(self, n, params, coupling, cross_only=False):
         kk = np.arange(1, n)
         odd = kk % 2 == 1
         self.n = n
@@ -252,6 +288,7 @@ class _ChainArrays:
         self.has_lo = kk - 1 >= 1
         self.has_hi = kk + 1 <= n - 1
         self.k = float(coupling)
+        self.cross_only = _check_mode(cross_only, self.k)
 
 
 def _drift_array(th, w, ca):
@@ -271,8 +308,13 @@ def _drift_array(th, w, ca):
         hi = np.concatenate([k * 0.1 * (wk[:-1] - wk[1:]), zero])   # knee j with j + 1
         m_lo = ca.has_lo.reshape(te.shape)
         m_hi = ca.has_hi.reshape(te.shape)
+        own = (1.0 - k) * 0.1 * wk if ca.cross_only else None   # _knee_drift's cross_only
         fk = np.where(m_lo, fk + lo, fk)
+        if own is not None:
+            fk = np.where(m_lo, fk + own, fk)
         fk = np.where(m_hi, fk + hi, fk)
+        if own is not None:
+            fk = np.where(m_hi, fk + own, fk)
     f[1:] = fk
     return f
 
@@ -312,9 +354,9 @@ def from_z(z, params=STANCE):
 class _Plant:
     """ẋ = (θ̇, f(θ, θ̇) + u), vectorised over the N agents (and columns); picklable."""
 
-    def __init__(self, n, params, coupling, error_coords):
+    def __init__(self, n, params, coupling, error_coords, cross_only=False):
         self.n, self.params, self.coupling = n, params, float(coupling)
-        self.ca = _ChainArrays(n, params, coupling)
+        self.ca = _ChainArrays(n, params, coupling, cross_only)
         self.xe = equilibrium(n, params) if error_coords else np.zeros(2 * n)
 
     def __call__(self, t, x, u=None):
@@ -353,7 +395,7 @@ def rhs(t, x, u=None, params=STANCE, coupling=1.0):
 def plant_z(setup):
     """True dynamics in error coordinates, ż = f(z, u) (eq. (2)), vectorised, picklable."""
     s = check_setup(setup)
-    return _Plant(s.n_agents, s.params, s.coupling, True)
+    return _Plant(s.n_agents, s.params, s.coupling, True, s.cross_coupling_only)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -448,9 +490,9 @@ class Linearization(wr.Linearization):
         return np.array([self.B[2 * i:2 * i + 2, i:i + 1] for i in range(n)])
 
 
-def _type_derivatives(atype, params, coupling):
+def _type_derivatives(atype, params, coupling, cross_only=False):
     """∂f_i/∂(own θ, own θ̇, hip θ, hip θ̇, knee-neighbour θ̇ ...) at the equilibrium."""
-    f, (th, w), at = _type_drift(atype, params, coupling)
+    f, (th, w), at = _type_drift(atype, params, coupling, cross_only)
     syms = {s.name: s for s in f.free_symbols} if isinstance(f, sp.Basic) else {}
     names = ["theta", "dtheta", "theta_hip", "dtheta_hip"] + [
         f"dtheta_nbr{m}" for m in range(atype.n_knee_neighbours)]
@@ -461,28 +503,31 @@ def _type_derivatives(atype, params, coupling):
     return out
 
 
-def linearization(n_agents, params=STANCE, coupling=1.0, graph=None):
+def linearization(n_agents, params=STANCE, coupling=1.0, graph=None,
+                  cross_coupling_only=False):
     """Analytic A and B of the chain at its equilibrium (SymPy derivatives of the drift).
 
     Differentiated once per agent type (:class:`AgentType`) and placed by the graph, so this
     stays cheap for N = 1000. N = 3 gives the paper's blocks (A11 = [[0,1],[−1,0.1]],
     A22 = A33 = [[0,1],[−4,0.11]], A23 = A32 = [[0,0],[0,−0.1]], A21 = A31 = 0: the hip term
     0.057 θ1 θ̇1 is purely quadratic); a knee with two knee neighbours has
-    A_kk = [[0,1],[−4,0.21]].
+    A_kk = [[0,1],[−4,0.21]]. With ``cross_coupling_only`` (:class:`ChainSetup`) the knees'
+    own damping entries stay at their κ = 1 values (0.11, 0.21) for every κ.
 
     Examples
     --------
     >>> np.array_equal(linearization(3).A, wr.linearization().A)
     True
     """
-    setup = ChainSetup(n_agents, params=params, coupling=coupling)
+    setup = ChainSetup(n_agents, params=params, coupling=coupling,
+                       cross_coupling_only=cross_coupling_only)
     g = coupling_graph(n_agents, params, coupling) if graph is None else graph
     types = agent_types(setup, g)
     cache = {}
     A = np.zeros((2 * n_agents, 2 * n_agents))
     for i, t in enumerate(types):
         if t not in cache:
-            cache[t] = _type_derivatives(t, params, coupling)
+            cache[t] = _type_derivatives(t, params, coupling, setup.cross_coupling_only)
         d = cache[t]
         r = 2 * i + 1
         A[2 * i, 2 * i + 1] = 1.0
@@ -511,12 +556,12 @@ def gains(setup):
 def chain_spec(setup, lyapunov="paper", graph=None):
     """:class:`ntgpy.theory.CoupledLinearSpec` of the whole chain (N agents)."""
     s = check_setup(setup)
-    lin = linearization(s.n_agents, s.params, s.coupling, graph)
+    lin = linearization(s.n_agents, s.params, s.coupling, graph, s.cross_coupling_only)
     return theory.CoupledLinearSpec(A=lin.A, B=lin.B_blocks, K=gains(s), Q=np.diag(s.Q_diag),
                                     R=[[s.R]], n_agents=s.n_agents, lyapunov=lyapunov)
 
 
-def _type_drift(atype, params, coupling):
+def _type_drift(atype, params, coupling, cross_only=False):
     """Symbolic drift of one agent type: (f, own (θ, θ̇), equilibrium substitution)."""
     th, w = sp.symbols("theta dtheta", real=True)
     if atype.kind == "hip":
@@ -525,15 +570,15 @@ def _type_drift(atype, params, coupling):
     th1, w1 = sp.symbols("theta_hip dtheta_hip", real=True)
     wn = sp.symbols(f"dtheta_nbr0:{atype.n_knee_neighbours}", real=True)
     f = _knee_drift(th, w, te, p, th1 if atype.reads_hip else None, w1, list(wn),
-                    wr.check_coupling(coupling))
+                    wr.check_coupling(coupling), cross_only)
     at = {th: te, w: 0.0, th1: 0.0, w1: 0.0}
     at.update({s: 0.0 for s in wn})
     return f, (th, w), at
 
 
-def _type_linear_block(atype, params, coupling):
+def _type_linear_block(atype, params, coupling, cross_only=False):
     """A_ii of one agent type (2x2): ∂(θ̇_i, f_i)/∂z_i at the equilibrium."""
-    d = _type_derivatives(atype, params, coupling)
+    d = _type_derivatives(atype, params, coupling, cross_only)
     return np.array([[0.0, 1.0], [d[0], d[1]]])
 
 
@@ -558,7 +603,7 @@ def type_lyapunov(atype, setup, lyapunov="paper"):
     """
     s = setup
     K = np.asarray(s.K_hip if atype.kind == "hip" else s.K_knee, dtype=float).reshape(1, 1, 2)
-    A = _type_linear_block(atype, s.params, s.coupling)
+    A = _type_linear_block(atype, s.params, s.coupling, s.cross_coupling_only)
     spec = theory.CoupledLinearSpec(A=A, B=[[0.0], [1.0]], K=K, Q=np.diag(s.Q_diag), R=[[s.R]],
                                     n_agents=1, lyapunov=lyapunov)
     return theory.lyapunov_matrices(spec)[0], A
@@ -606,7 +651,7 @@ def centralized_system(setup):
 
     def inputs(y, p):
         f = drift([y[i][0] for i in range(n)], [y[i][1] for i in range(n)], s.params,
-                  s.coupling)
+                  s.coupling, s.cross_coupling_only)
         return [y[i][2] - f[i] for i in range(n)]
 
     return FlatSystem(states=states, inputs=inputs, nderivs=2, noutputs=n,
@@ -647,11 +692,12 @@ def output_map(setup):
     return _OutputMapAll(equilibrium(s.n_agents, s.params)[0::2])
 
 
-def agent_system(atype, params=STANCE, coupling=1.0):
+def agent_system(atype, params=STANCE, coupling=1.0, cross_coupling_only=False):
     """Flat system of one agent type: output θ_i, states z_i, input u_i = θ̈_i − f_i.
 
     Parameters (the upstream neighbours' states, eq. (3)): the hip's z_0 (if read), then the
     knee neighbours' z_j in increasing index, 2 each; only the velocities θ̇_j enter.
+    ``cross_coupling_only``: as in :class:`ChainSetup`.
     """
     if not isinstance(atype, AgentType):
         raise TypeError(f"atype must be an AgentType, got {type(atype).__name__}")
@@ -660,6 +706,7 @@ def agent_system(atype, params=STANCE, coupling=1.0):
     else:
         te, p = knee_parameters(1 if atype.kind == "odd" else 2, params)
     k = wr.check_coupling(coupling)
+    cross_only = _check_mode(cross_coupling_only, k)
     n_o = atype.n_others
 
     def states(y, pr):
@@ -672,7 +719,7 @@ def agent_system(atype, params=STANCE, coupling=1.0):
         off = 2 if atype.reads_hip else 0
         th1, w1 = (pr[0], pr[1]) if atype.reads_hip else (None, None)
         wn = [pr[off + 2 * m + 1] for m in range(atype.n_knee_neighbours)]
-        return [acc - _knee_drift(th, w, te, p, th1, w1, wn, k)]
+        return [acc - _knee_drift(th, w, te, p, th1, w1, wn, k, cross_only)]
 
     name = f"chain agent {atype.kind} (hip={int(atype.reads_hip)}, " \
            f"nbrs={atype.n_knee_neighbours})"
@@ -686,9 +733,10 @@ class AgentDynamics:
 
     ``z_others`` are the upstream neighbours' states (hip first if read, then the knee
     neighbours in increasing index, 2 each), the agent's flat-system parameters.
+    ``cross_coupling_only``: as in :class:`ChainSetup`.
     """
 
-    def __init__(self, atype, params=STANCE, coupling=1.0):
+    def __init__(self, atype, params=STANCE, coupling=1.0, cross_coupling_only=False):
         self.atype = atype
         self.hip = atype.kind == "hip"
         if self.hip:
@@ -696,6 +744,7 @@ class AgentDynamics:
         else:
             self.te, self.p = knee_parameters(1 if atype.kind == "odd" else 2, params)
         self.k = wr.check_coupling(coupling)
+        self.cross_only = _check_mode(cross_coupling_only, self.k)
         self.off = 2 if atype.reads_hip else 0
 
     def drift(self, z, zo):
@@ -705,7 +754,7 @@ class AgentDynamics:
             return _hip_drift(th, z[1])
         th1, w1 = (zo[0], zo[1]) if self.atype.reads_hip else (None, None)
         wn = [zo[self.off + 2 * m + 1] for m in range(self.atype.n_knee_neighbours)]
-        return _knee_drift(th, z[1], self.te, self.p, th1, w1, wn, self.k)
+        return _knee_drift(th, z[1], self.te, self.p, th1, w1, wn, self.k, self.cross_only)
 
     def __call__(self, z, zo, u):
         return [z[1], self.drift(z, zo) + u[0]]

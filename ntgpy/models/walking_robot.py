@@ -12,6 +12,11 @@ Equations of motion (units (rad/s)^2), ``kappa = coupling`` (1 in the paper):
         - 4 (\theta_3 - \theta_{3e}) + \kappa 0.057 \theta_1 \dot\theta_1
         + \kappa 0.1 (\dot\theta_3 - \dot\theta_2) + u_3
 
+The term κ 0.1 (θ̇_2 − θ̇_3) contains the knee's own velocity, so κ also scales each knee's own
+damping (0.01 + 0.1 κ). ``cross_coupling_only=True`` in :func:`drift` (off by default) scales
+only the cross terms (−0.1 θ̇_3 in θ2's equation, −0.1 θ̇_2 in θ3's, and 0.057 θ_1 θ̇_1): the
+knee's own +0.1 θ̇_i keeps its κ = 1 value.
+
 Conventions
 -----------
 * Full state, agent-major: ``x = (theta1, dtheta1, theta2, dtheta2, theta3,
@@ -174,7 +179,7 @@ def _three(value, name):
     return items
 
 
-def drift(theta, dtheta, params=STANCE, coupling=1.0):
+def drift(theta, dtheta, params=STANCE, coupling=1.0, cross_coupling_only=False):
     """Drifts ``f_i`` with ``theta_i'' = f_i(theta, dtheta) + u_i`` (Section V equations of motion).
 
     Plain arithmetic only: works on floats, numpy arrays (elementwise) and
@@ -188,7 +193,14 @@ def drift(theta, dtheta, params=STANCE, coupling=1.0):
     params : GaitParameters, default STANCE
     coupling : float or sympy expression, default 1.0
         ``kappa``, scaling the ``0.1 (dtheta_2 - dtheta_3)`` velocity
-        coupling and the ``0.057 theta_1 dtheta_1`` term (1 = paper).
+        coupling and the ``0.057 theta_1 dtheta_1`` term (1 = paper). It also scales each
+        knee's own damping: the knee's own coefficient is ``0.01 + 0.1 kappa``.
+    cross_coupling_only : bool, default False
+        Scale only the cross terms (``-0.1 dtheta_j`` of the other knee and ``0.057 theta_1
+        dtheta_1``); the knee's own ``+0.1 dtheta_i`` stays at ``kappa = 1``'s value. Written
+        as ``kappa 0.1 (dtheta_i - dtheta_j) + (1 - kappa) 0.1 dtheta_i``, so at
+        ``kappa = 1`` it equals the default bit for bit. Needs ``kappa != 0`` (with 0 the
+        cross terms, and the other knee, leave the equations).
 
     Returns
     -------
@@ -204,6 +216,10 @@ def drift(theta, dtheta, params=STANCE, coupling=1.0):
     """
     p = _params(params)
     k = check_coupling(coupling)
+    if not isinstance(cross_coupling_only, (bool, np.bool_)):
+        raise TypeError(f"cross_coupling_only must be a bool, got {cross_coupling_only!r}")
+    if cross_coupling_only and not isinstance(k, sp.Basic) and k == 0:
+        raise ValueError("cross_coupling_only=True needs coupling != 0, got coupling=0")
     th1, th2, th3 = _three(theta, "theta")
     w1, w2, w3 = _three(dtheta, "dtheta")
     e2 = th2 - p.theta2e
@@ -213,6 +229,9 @@ def drift(theta, dtheta, params=STANCE, coupling=1.0):
           + k * 0.057 * th1 * w1 + k * 0.1 * (w2 - w3))
     f3 = (0.01 * (1.0 - p.p3 * e3**2) * w3 - 4.0 * e3
           + k * 0.057 * th1 * w1 + k * 0.1 * (w3 - w2))
+    if cross_coupling_only:
+        f2 = f2 + (1.0 - k) * 0.1 * w2
+        f3 = f3 + (1.0 - k) * 0.1 * w3
     return [f1, f2, f3]
 
 
