@@ -10,7 +10,9 @@ paper ran), IPOPT, in two modes:
 * ``"scaled"`` (the main grid, ``ChainSetup(coupling=κ)``): κ scales both coupling terms of
   the knees' equations, κ 0.1 (θ̇_2 − θ̇_3) and κ 0.057 θ_1 θ̇_1. The first contains the knee's
   **own** velocity, so κ also scales each knee's own damping: it is 0.01 + 0.1 κ (0.11 at
-  κ = 1, 1.01 at κ = 10). This mode therefore does not vary the coupling alone.
+  κ = 1, 1.01 at κ = 10), the coefficient of θ̇_i in θ̈_i at the equilibrium, which is
+  positive: like the Van der Pol term it feeds energy in (negative damping) rather than
+  dissipating it. This mode therefore does not vary the coupling alone.
 * ``"cross_only"`` (``ChainSetup(coupling=κ, cross_coupling_only=True)``): κ scales only the
   cross terms (−0.1 θ̇_j of the other knee and 0.057 θ_1 θ̇_1); the knee's own +0.1 θ̇_i keeps
   its κ = 1 value (own damping 0.11 for every κ). At κ = 1 both modes are the same model, bit
@@ -47,8 +49,13 @@ is built once per worker by :mod:`ntgpy.distributed`'s cache.
 Writes ``figures/coupling_study.json`` (the scaled grid under ``points``/``findings``, the
 cross-only grid under ``cross_coupling_only``) and ``figures/coupling_study.png`` (heat maps
 κ × δ of both modes, colour = cost gap, with marks). Not part of ``make figures``;
-``make study`` runs the default grids. TIMING_PLACEHOLDER Each run's numbers are in the JSON
-under ``"timing"``.
+``make study`` runs the default grids: 50 points, 40 of them simulated, 10 s each; measured
+1545 s wall with 2 workers on the project's shared 2-core machine (load average 3–8 from other
+jobs) and 767 CPU s in the workers, i.e. about 6.5 min on an idle machine (the largest point,
+scaled κ = 10 at δ = 0.0375 s, takes 160 CPU s). Each run's numbers are in the JSON under
+``"timing"``. The runner's inter-sample input check is off (:data:`RUN_OPTIONS`), as in the
+study's first version: the committed grid's numbers are unchanged by the port to
+:mod:`ntgpy.closed_loop` (costs to 2e-12, gaps to 5e-11 relative, the same fallbacks).
 
 Run ``python paper/coupling_study.py [--kappa 1 3 10] [--cross-kappa 1 3] [--delta 0.3 0.15]
 [--t-final 10] [--workers 2]``; ``--cross-kappa`` with no value skips the cross-only mode;
@@ -91,8 +98,9 @@ MODES = {"scaled": False, "cross_only": True}   # mode -> ChainSetup.cross_coupl
 MODE_TEXT = {
     "scaled": ("kappa scales both coupling terms, kappa 0.1 (dtheta_i - dtheta_j) and kappa "
                "0.057 theta_1 dtheta_1; the first contains the knee's own velocity, so kappa "
-               "also scales each knee's own damping: 0.01 + 0.1 kappa (the coupling is not "
-               "varied alone)"),
+               "also scales each knee's own damping: 0.01 + 0.1 kappa (the coefficient of "
+               "dtheta_i in the knee's equation at the equilibrium; positive, i.e. it feeds "
+               "energy in), so the coupling is not varied alone"),
     "cross_only": ("ChainSetup(cross_coupling_only=True): kappa scales only the cross terms "
                    "(-0.1 dtheta_j of the other knee and 0.057 theta_1 dtheta_1); the knee's "
                    "own +0.1 dtheta_i keeps its kappa = 1 value (own damping 0.11 for every "
@@ -472,6 +480,29 @@ def findings(points, kappas, deltas):
     return rows
 
 
+def mode_comparison(main, cross):
+    """Per κ run in both modes: where 'close' holds, the largest |gap| and fallback fraction
+    of each, in words (from the two grids' findings)."""
+    by = {r["kappa"]: r for r in cross["findings"]}
+    out = []
+    for r in main["findings"]:
+        c = by.get(r["kappa"])
+        if not (c and r["deltas_run"] and c["deltas_run"]):
+            continue
+
+        def part(row):
+            fb = max(row["distributed_fallback_fraction"])
+            return (f"'close' at {sum(row['close'])} of {len(row['close'])} delta, |gap| up to "
+                    f"{_pct(max(map(abs, row['cost_gap'])))}, max|theta_D - theta_C| up to "
+                    f"{max(row['max_abs_theta_D_minus_C']):#.3g} rad, " +
+                    (f"up to {100 * fb:.0f} % fallbacks" if fb else "no fallback"))
+
+        out.append(f"kappa = {r['kappa']:g}: scaled (knee damping "
+                   f"{r['knee_own_damping'][0]:.3g}) {part(r)}; cross-only (knee damping "
+                   f"{c['knee_own_damping'][0]:.3g}) {part(c)}")
+    return out
+
+
 def _grid_json(points, kappas, deltas):
     return {"kappa": list(kappas), "delta_s": list(deltas), "points": points,
             "findings": findings(points, kappas, deltas)}
@@ -525,6 +556,7 @@ def study_json(points, kappas, deltas, t_final, workers, wall_s, cross=None):
         "findings": main["findings"],
         "conclusions": [r["summary"] for r in main["findings"]],
         "cross_coupling_only": cross_json,
+        "mode_comparison": [] if cross_json is None else mode_comparison(main, cross_json),
         "timing": {"wall_s": wall_s, "workers": workers, "n_points": len(everything),
                    "n_points_run": sum(p.get("status") == "ran" for p in everything),
                    "machine": f"{platform.machine()}, {os.cpu_count()} CPUs (shared)",
@@ -546,8 +578,17 @@ def study_json(points, kappas, deltas, t_final, workers, wall_s, cross=None):
     }
 
 
-def _heat_map(fig, ax, grid, title):
-    """Heat map κ × δ of |cost gap| of one mode's grid (a dict with kappa, delta_s, points)."""
+def _gap_range(grids):
+    """(vmin, vmax) of |cost gap| over the grids' run points, for one colour scale."""
+    g = [abs(p["cost_gap"]) for grid in grids for p in grid["points"]
+         if p.get("status") == "ran"]
+    vmin = max(min(g) if g else 1e-6, 1e-7)
+    return vmin, max(max(g) if g else 1.0, vmin * 10)
+
+
+def _heat_map(fig, ax, grid, title, vrange):
+    """Heat map κ × δ of |cost gap| of one mode's grid (a dict with kappa, delta_s, points)
+    on the colour scale ``vrange``."""
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
 
@@ -559,9 +600,7 @@ def _heat_map(fig, ax, grid, title):
             p = by[(k, d)]
             if p.get("status") == "ran":
                 G[a, b] = abs(p["cost_gap"])
-    finite = G[np.isfinite(G)]
-    vmin = max(float(finite.min()) if finite.size else 1e-6, 1e-7)
-    vmax = max(float(finite.max()) if finite.size else 1.0, vmin * 10)
+    vmin, vmax = vrange
     im = ax.imshow(G, origin="lower", cmap="viridis", norm=LogNorm(vmin=vmin, vmax=vmax),
                    aspect="auto")
     fig.colorbar(im, ax=ax, label="|cost gap| = |D − C| / C")
@@ -620,14 +659,15 @@ def plot(data, path):
 
     cross = data.get("cross_coupling_only")
     grids = [("scaled", data, "-")] + ([("cross-only", cross, "--")] if cross else [])
-    fig = plt.figure(figsize=(21 if cross else 15, 7.6), constrained_layout=True)
+    fig = plt.figure(figsize=(21 if cross else 15, 8.2), constrained_layout=True)
     gs = fig.add_gridspec(2, len(grids) + 1, width_ratios=[1.4] * len(grids) + [1])
     titles = {"scaled": (f"κ scales both terms; knee's own damping 0.01 + 0.1κ\ncost gap "
                          f"(D − C)/C over {data['t_final_s']:g} s"),
               "cross-only": (f"κ scales the cross terms only; knee's own damping 0.11\ncost "
                              f"gap (D − C)/C over {data['t_final_s']:g} s")}
+    vrange = _gap_range([grid for _, grid, _ in grids])
     for c, (name, grid, _) in enumerate(grids):
-        _heat_map(fig, fig.add_subplot(gs[:, c]), grid, titles[name])
+        _heat_map(fig, fig.add_subplot(gs[:, c]), grid, titles[name], vrange)
     ax2, ax3 = fig.add_subplot(gs[0, -1]), fig.add_subplot(gs[1, -1])
     deltas = data["delta_s"]
     for key, axis, label in (("cost_gap", ax2, "|cost gap|"),
@@ -653,7 +693,7 @@ def plot(data, path):
         axis.minorticks_off()
         axis.set_xlim(max(deltas) * 1.25, min(deltas) / 1.25)   # δ shrinks to the right
         axis.grid(True, which="major", alpha=0.3)
-    ax2.set_title("against δ (solid: scaled, dashed: cross-only; hollow: fallbacks or failed "
+    ax2.set_title("against δ (solid: scaled, dashed: cross-only;\nhollow: fallbacks or failed "
                   "solves)", fontsize=9)
     ax3.set_xlabel("update period δ (s)")
     if ax2.lines:
@@ -661,10 +701,7 @@ def plot(data, path):
     fig.suptitle("Distributed (Algorithm 1, a = b = 0.1) vs centralized RHC with the coupling "
                  "scaled by κ")
     notes = [r["summary"] for r in data["findings"]
-             if r["deltas_run"] and not all(r["close"])]
-    if cross:
-        notes += ["cross-only " + r["summary"] for r in cross["findings"]
-                  if r["deltas_run"] and not all(r["close"])]
+             if r["deltas_run"] and not all(r["close"])] + list(data.get("mode_comparison", []))
     width = 118 * (len(grids) + 1)     # characters per line of the notes at fontsize 8
     fig.supxlabel("\n".join(textwrap.fill(line, width) for line in [
         "red frame: fallbacks (D) or failed solves (C); ✓: (11)–(13) hold for the paper's "

@@ -16,7 +16,8 @@ knee k even (θ3e, p3) (the paper's θ3). Every knee is driven by the hip throug
 
 With N = 3 this is exactly the paper's model (same drift, linearisation and graph; tested
 against :mod:`ntgpy.models.walking_robot`). The term κ 0.1 (θ̇_k − θ̇_j) contains the knee's
-own velocity, so κ also scales each knee's own damping (0.01 + 0.1 κ per knee neighbour).
+own velocity, so κ also scales each knee's own damping (the coefficient of θ̇_k at the
+equilibrium, 0.01 + 0.1 κ with one knee neighbour; positive, so it feeds energy in).
 ``cross_coupling_only=True`` (off by default; :class:`ChainSetup`, :func:`drift`) scales only
 the cross terms, −κ 0.1 θ̇_j and κ 0.057 θ_0 θ̇_0, and keeps the own +0.1 θ̇_k at its κ = 1
 value: the knee term becomes κ 0.1 (θ̇_k − θ̇_j) + (1 − κ) 0.1 θ̇_k (written so, it is

@@ -13,7 +13,8 @@ Equations of motion (units (rad/s)^2), ``kappa = coupling`` (1 in the paper):
         + \kappa 0.1 (\dot\theta_3 - \dot\theta_2) + u_3
 
 The term κ 0.1 (θ̇_2 − θ̇_3) contains the knee's own velocity, so κ also scales each knee's own
-damping (0.01 + 0.1 κ). ``cross_coupling_only=True`` in :func:`drift` (off by default) scales
+damping (the coefficient of θ̇_i at the equilibrium, 0.01 + 0.1 κ; positive, so it feeds
+energy in). ``cross_coupling_only=True`` in :func:`drift` (off by default) scales
 only the cross terms (−0.1 θ̇_3 in θ2's equation, −0.1 θ̇_2 in θ3's, and 0.057 θ_1 θ̇_1): the
 knee's own +0.1 θ̇_i keeps its κ = 1 value.
 
