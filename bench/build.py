@@ -175,10 +175,11 @@ def symbolic_comparison():
     import sympy
 
     from ntgpy.codegen import symbolic
+    from ntgpy.models import chain_systems as cs
     from ntgpy.models import oscillator_chain as oc
 
     os.environ["NTGPY_CODEGEN"] = "numpy"
-    systems = {"paper_centralized_map": oc.centralized_system(oc.PAPER_CHAIN),
+    systems = {"paper_centralized_map": cs.centralized_system(oc.PAPER_CHAIN),
                "kinematic_car": bm.kinematic_car(), "pvtol": bm.pvtol(),
                "car_trailer": bm.car_trailer()}
     funcs = {k: getattr(ca, k) for k in ("sin", "cos", "tan", "atan", "atan2", "sqrt", "exp")}

@@ -18,6 +18,7 @@ from ntgpy.closed_loop import closed_loop_cost
 from ntgpy.distributed import DistributedOptions
 from ntgpy.models import chain_rhc as cr
 from ntgpy.models import oscillator_chain as oc
+from ntgpy.models import chain_linear as cl
 from ntgpy.rhc import RHCOptions
 
 
@@ -108,7 +109,7 @@ def closed_loop(kind, solver=None, initial=None):
         opts = DistributedOptions() if solver is None else DistributedOptions(solver=solver)
         res = cr.run_distributed(n_updates=67, initial=initial, options=opts)
     z, u = np.asarray(res.states), np.asarray(res.inputs)
-    data = oc.chain_data(oc.PAPER_CHAIN)
+    data = cl.chain_data(oc.PAPER_CHAIN)
     cost = float(np.sum(closed_loop_cost(res.time, cr.stage_costs(z, u, data))))
     return np.asarray(res.time), z[0::2], cost, int(res.n_fallbacks), float(res.wall_s)
 

@@ -77,6 +77,7 @@ from _common import _clean  # noqa: E402  (paper/_common.py: NaN -> null, numpy 
 import ntgpy  # noqa: E402
 from ntgpy.distributed import InProcessExecutor, _agent_model, simulate_distributed  # noqa: E402
 from ntgpy.models import oscillator_chain as oc  # noqa: E402
+from ntgpy.models import chain_linear as cl  # noqa: E402
 from ntgpy.models import walking_robot_ocp as wo  # noqa: E402
 
 BENCH = ROOT / "bench"
@@ -470,7 +471,7 @@ def bench_chain_n(N, args, pool, client, state):
     rec = {"N": N, "loadavg": os.getloadavg()}
     log(f"N={N}: Assumptions 2-3")
     t = time.perf_counter()
-    ch = oc.assumption_checks(s)
+    ch = cl.assumption_checks(s)
     rec["assumptions"] = {
         "seconds": time.perf_counter() - t,
         "assumption2_holds": ch["assumption2"]["holds"],

@@ -55,6 +55,7 @@ if str(ROOT) not in sys.path:
 
 from ntgpy import theory  # noqa: E402
 from ntgpy.models import walking_robot as wr  # noqa: E402
+from ntgpy.models import walking_robot_linear as wl  # noqa: E402
 
 FIGURES = ROOT / "figures"
 APPROX_REL = 0.10
@@ -208,7 +209,7 @@ def _limit_cycle_jacobian_norm(resp):
     stance = np.array([wr.gait_parameters(t) is wr.STANCE for t in resp.t])
     best = 0.0
     for params, sel in ((wr.STANCE, late & stance), (wr.SWING, late & ~stance)):
-        J = np.moveaxis(wr.jacobian(resp.x[:, sel], params), -1, 0)
+        J = np.moveaxis(wl.jacobian(resp.x[:, sel], params), -1, 0)
         best = max(best, float(np.max(np.linalg.norm(J, 2, axis=(1, 2)))))
     return best
 
@@ -218,12 +219,12 @@ def _limit_cycle_jacobian_norm(resp):
 # --------------------------------------------------------------------------- #
 def build_rows():
     """All rows of the conditions table (list of dicts)."""
-    setup = wr.PAPER
-    design = wr.paper_design(setup)
-    lin = wr.linearization(setup.params)
+    setup = wl.PAPER
+    design = wl.paper_design(setup)
+    lin = wl.linearization(setup.params)
     K = setup.gains()
-    spec = wr.paper_spec("paper")
-    spec_t = wr.paper_spec("transposed")
+    spec = wl.paper_spec("paper")
+    spec_t = wl.paper_spec("transposed")
     P_READ, T_READ = "paper Lyapunov eq. P A_d + A_d^T P = -Qhat", \
         "transposed Lyapunov eq. A_d P + P A_d^T = -Qhat"
     PS, CS = "paper time scaling (T -> 1, delta -> delta/T; P, Qhat, K, A_o " \
@@ -422,7 +423,7 @@ def build_rows():
             "epsilon_max_u", "largest eps with K z in U on Omega_eps "
             "(closed form)", "satisfied (eps = 0.2)", li.epsilon_max, rd,
             li.epsilon_max >= eps))
-    g = wr.closed_loop_vector_field(setup)
+    g = wl.closed_loop_vector_field(setup)
     inv = theory.lemma1_invariance(spec, g, eps)
     rows.append(claim_row(
         "epsilon_invariant", "remainder test at eps = 0.2 (computed: "

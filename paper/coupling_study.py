@@ -92,7 +92,9 @@ from ntgpy.closed_loop import RunOptions, closed_loop_cost  # noqa: E402
 from ntgpy.distributed import DistributedOptions  # noqa: E402
 from ntgpy.models import chain_rhc as cr  # noqa: E402
 from ntgpy.models import oscillator_chain as oc  # noqa: E402
+from ntgpy.models import chain_linear as cl  # noqa: E402
 from ntgpy.models import walking_robot as wr  # noqa: E402
+from ntgpy.models import walking_robot_linear as wl  # noqa: E402
 
 MODES = {"scaled": False, "cross_only": True}   # mode -> ChainSetup.cross_coupling_only
 MODE_TEXT = {
@@ -156,7 +158,7 @@ def certifying_design(constants, delta_scaled, n_agents=wr.N_AGENTS, q_max=Q_MAX
     return None if found is None else {"q": found[0], "r": found[1]}
 
 
-def chain_setup(kappa, mode="scaled", delta=wr.PAPER.delta):
+def chain_setup(kappa, mode="scaled", delta=wl.PAPER.delta):
     """The paper's set-up (N = 3) with coupling κ in ``mode`` (:data:`MODES`) and period δ."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {tuple(MODES)}, got {mode!r}")
@@ -173,9 +175,9 @@ def theory_point(kappa, delta, mode="scaled"):
     Returns a JSON-ready dict.
     """
     setup = chain_setup(kappa, mode, delta)
-    lin = oc.linearization(3, setup.params, setup.coupling,
+    lin = cl.linearization(3, setup.params, setup.coupling,
                            cross_coupling_only=setup.cross_coupling_only)
-    a2 = theory.assumption2(lin.A, lin.B_blocks, oc.gains(setup), -1)
+    a2 = theory.assumption2(lin.A, lin.B_blocks, cl.gains(setup), -1)
     out = {
         "knee_own_damping": [float(lin.A[3, 3]), float(lin.A[5, 5])],
         "assumption2": {"holds": a2.holds, "max_real_eig_Ac": a2.max_real_Ac,
@@ -189,9 +191,9 @@ def theory_point(kappa, delta, mode="scaled"):
         out["note"] = ("A_d not Hurwitz: the Lyapunov matrices P_i of Section III do not exist "
                        "(the paper's problems cannot be built)")
         return out
-    spec = oc.chain_spec(setup)
+    spec = cl.chain_spec(setup)
     a3 = theory.assumption3(spec, "Qhat")
-    design = dataclasses.replace(wr.paper_design(), delta=float(delta))
+    design = dataclasses.replace(wl.paper_design(), delta=float(delta))
     ev = theory.evaluate_conditions(spec, design, "paper")
     ev_c = theory.evaluate_conditions(spec, design, "consistent")
     c11, c12, c13 = ev.condition11, ev.condition12, ev.condition13
@@ -272,7 +274,7 @@ def simulate_point(kappa, delta, t_final, mode="scaled"):
                              initial=init, run_options=quiet)
     if cen.states.shape != dis.states.shape or not np.allclose(cen.time, dis.time):
         raise RuntimeError("centralized and distributed runs are on different time grids")
-    data = oc.chain_data(setup)
+    data = cl.chain_data(setup)
     C, D = _cost(cen, t_final, data), _cost(dis, t_final, data)
     keep = cen.time <= t_final + 1e-9
     dtheta = np.abs(dis.states[0::2, keep] - cen.states[0::2, keep]).max(axis=1)
@@ -734,8 +736,8 @@ def parse_args(argv=None):
     if not a.t_final > 0:
         p.error(f"--t-final must be > 0, got {a.t_final}")
     for d in a.delta:
-        if not 0 < d <= wr.PAPER.T / 2:
-            p.error(f"--delta values must be in (0, T/2 = {wr.PAPER.T / 2:g}], got {d}")
+        if not 0 < d <= wl.PAPER.T / 2:
+            p.error(f"--delta values must be in (0, T/2 = {wl.PAPER.T / 2:g}], got {d}")
     if any(k == 0 for k in a.cross_kappa):
         p.error("--cross-kappa values must be != 0 (the cross-only mode needs coupling)")
     return a

@@ -24,6 +24,8 @@ if str(ROOT) not in sys.path:
 
 from ntgpy.models import walking_robot as wr  # noqa: E402
 
+from ntgpy.models import walking_robot_linear as wl  # noqa: E402
+
 FIGURES = ROOT / "figures"
 T_FINAL = 30.0
 N_POINTS = 1501          # 0.02 s grid
@@ -31,7 +33,7 @@ N_POINTS = 1501          # 0.02 s grid
 
 def compute(t_final=T_FINAL, n_points=N_POINTS):
     """Simulation and harmonic balance, as the dict written to fig1.json."""
-    resp = wr.simulate_open_loop(wr.PAPER.theta0_deg, t_final,
+    resp = wr.simulate_open_loop(wl.PAPER.theta0_deg, t_final,
                                  n_points=n_points)
     t, theta = resp.t, resp.theta
     theta_c = wr.harmonic_balance(t)
@@ -46,7 +48,7 @@ def compute(t_final=T_FINAL, n_points=N_POINTS):
         "theta1_half_cycle_peak_times": resp.t_extrema.tolist(),
         "theta1_limit_amplitude_averaging": 2.0 / math.sqrt(5.25),
         "units": "rad, s",
-        "initial_condition_deg": list(wr.PAPER.theta0_deg),
+        "initial_condition_deg": list(wl.PAPER.theta0_deg),
     }
 
 

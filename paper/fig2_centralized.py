@@ -17,6 +17,7 @@ from _common import figure_path, write_json  # noqa: E402
 from ntgpy.closed_loop import closed_loop_cost  # noqa: E402
 from ntgpy.models import chain_rhc as cr  # noqa: E402
 from ntgpy.models import oscillator_chain as oc  # noqa: E402
+from ntgpy.models import chain_linear as cl  # noqa: E402
 
 N_UPDATES = 67
 
@@ -26,7 +27,7 @@ def closed_loop_json(res, setup=oc.PAPER_CHAIN):
     xe = oc.equilibrium(setup.n_agents, setup.params)
     z, u = res.states, res.inputs
     theta = z[0::2] + xe[0::2, None]
-    cost = closed_loop_cost(res.time, cr.stage_costs(z, u, oc.chain_data(setup)))
+    cost = closed_loop_cost(res.time, cr.stage_costs(z, u, cl.chain_data(setup)))
     return {"t": res.time, "theta": theta, "theta_dot": z[1::2], "u": u,
             "theta_e": xe[0::2], "closed_loop_cost": cost,
             "max_abs_u_between_timepts": float(max(res.max_abs_input)),

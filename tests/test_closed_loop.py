@@ -93,8 +93,14 @@ def test_on_error_raise_keeps_the_strict_behaviour():
 
 
 def test_ctrl_c_returns_the_finished_updates():
-    with pytest.raises(KeyboardInterrupt) as info:
-        run(_ctrl(_faulty("sigint", at=3)), plant, X0, n_updates=8)
+    # a process started in the background inherits SIGINT ignored (CI may be one): install
+    # Python's own handler, which turns SIGINT into KeyboardInterrupt, for this test
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt) as info:
+            run(_ctrl(_faulty("sigint", at=3)), plant, X0, n_updates=8)
+    finally:
+        signal.signal(signal.SIGINT, old)
     part = info.value.result
     assert part.status == "interrupted" and len(part.updates) == 3
     assert part.time[-1] == pytest.approx(0.6 - 0.01)

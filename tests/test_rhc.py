@@ -10,6 +10,7 @@ from ntgpy.closed_loop import RunOptions, run
 from ntgpy.closed_loop import closed_loop_cost as run_cost
 from ntgpy.models import chain_rhc as cr
 from ntgpy.models import oscillator_chain as oc
+from ntgpy.models import chain_linear as cl
 from ntgpy.rhc import CentralizedRHC, RHCOptions
 from ntgpy.trajectory import SplineTrajectory
 
@@ -35,7 +36,7 @@ def test_positions_reach_fixed_point_within_half_period(paper_run):
 
 
 def test_terminal_constraint_met_at_every_update(paper_run, problem):
-    d = oc.chain_data(oc.PAPER_CHAIN)
+    d = cl.chain_data(oc.PAPER_CHAIN)
     for u in paper_run.updates:
         zT = SplineTrajectory(problem.system, problem.basis, u.coefs, u.t).states(u.t + 6.0)[:, 0]
         norms = [np.sqrt(zT[2 * i:2 * i + 2] @ d.P[i] @ zT[2 * i:2 * i + 2]) for i in range(3)]
@@ -153,7 +154,7 @@ def test_sqp_and_real_time_iteration_reproduce_ipopt(problem):
                              options=RHCOptions(solver="sqp", real_time_iteration=True))
     assert sqp.n_fallbacks == rti.n_fallbacks == 0
     assert np.max(np.abs(sqp.states - ref.states)) < 1e-6
-    d = oc.chain_data(oc.PAPER_CHAIN)
+    d = cl.chain_data(oc.PAPER_CHAIN)
     cost = lambda r: float(np.sum(run_cost(r.time, cr.stage_costs(r.states, r.inputs, d))))  # noqa: E731
     assert abs(cost(rti) / cost(ref) - 1) < 1e-3
     # after the first updates' transient (KKT residual of one step above the 1e-2 threshold:

@@ -23,7 +23,7 @@ from ntgpy.models import walking_robot as wr
 
 RTOL = 1e-13
 BACKENDS = ["c", "numpy"]
-K_AGENT = np.array([[2.0, 5.0]])  # the paper's K_2 = K_3 (Section V; wr.PAPER.gains())
+K_AGENT = np.array([[2.0, 5.0]])  # the paper's K_2 = K_3 (Section V; wl.PAPER.gains())
 
 
 @pytest.fixture(scope="module")

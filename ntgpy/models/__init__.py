@@ -6,9 +6,14 @@ Submodules (imported explicitly, not eagerly here):
     The three coupled Van der Pol oscillators of Dunbar (CDC 2006),
     Section V: drifts, coupling graph, linearisation, paper data, open-loop
     simulation (Fig. 1).
+``walking_robot_linear``
+    Their coupling graph, linearisation and the example data of Section V (for theory).
 ``oscillator_chain``
     A chain of N coupled oscillators generalising the paper's (N = 3 is the paper's model):
-    dynamics, coupling graph, linearisation, P_i.
+    set-up, dynamics, plant, coupling graph, agent types.
+``chain_linear``, ``chain_systems``
+    The chain's linearisation, P_i and assumption checks; its flat systems, terminal laws and
+    agent dynamics.
 ``chain_rhc``
     Its receding horizon control: the centralized problem (81 variables for N = 3), each
     agent of Algorithm 1 (27 variables), the runs of Figs. 2 and 3.

@@ -32,7 +32,12 @@ from ntgpy.rhc import CentralizedRHC, RHCOptions
 from ntgpy.solvers import solve
 
 from . import oscillator_chain as oc
+
+from . import chain_systems as cs
+
+from . import chain_linear as cl
 from . import walking_robot as wr
+from . import walking_robot_linear as wl
 
 __all__ = ["Collocation", "PAPER_COLLOCATION", "centralized_problem", "centralized_rhc",
            "run_centralized", "initial_solve", "agent", "coupled_agents", "distributed_rhc",
@@ -92,9 +97,9 @@ def centralized_problem(setup=oc.PAPER_CHAIN, collocation=PAPER_COLLOCATION, dat
     N = 3 this is the paper's 81-variable problem.
     """
     s = oc.check_setup(setup)
-    d = oc.chain_data(s) if data is None else data
+    d = cl.chain_data(s) if data is None else data
     n = s.n_agents
-    sys_ = oc.centralized_system(s)
+    sys_ = cs.centralized_system(s)
     Q, R, P = d.Q, d.R, d.P
     r2 = d.terminal_radius**2
 
@@ -119,8 +124,8 @@ def centralized_rhc(setup=oc.PAPER_CHAIN, collocation=PAPER_COLLOCATION, problem
     s = oc.check_setup(setup)
     ocp = centralized_problem(s, collocation) if problem is None else problem
     return CentralizedRHC(ocp, s.delta, options=options,
-                          terminal_controller=oc.terminal_controller(s), model=oc.plant_z(s),
-                          output_map=oc.output_map(s), input_bounds=input_bounds(s))
+                          terminal_controller=cs.terminal_controller(s), model=oc.plant_z(s),
+                          output_map=cs.output_map(s), input_bounds=input_bounds(s))
 
 
 def run_centralized(setup=oc.PAPER_CHAIN, n_updates=67, collocation=PAPER_COLLOCATION,
@@ -175,19 +180,19 @@ def agent(atype, setup=oc.PAPER_CHAIN, collocation=PAPER_COLLOCATION,
     terminal radius ε/(2√N_a) (eq. (8)); A_di = A_ii − B_i K_i.
     """
     s = oc.check_setup(setup)
-    P, A_ii = oc.type_lyapunov(atype, s, lyapunov)
+    P, A_ii = cl.type_lyapunov(atype, s, lyapunov)
     K = np.asarray(s.K_hip if atype.kind == "hip" else s.K_knee, dtype=float).reshape(1, 2)
     A_d = theory.closed_loop_matrices(A_ii, [[[0.0], [1.0]]], K.reshape(1, 1, 2))[0]
     Q, R = np.diag(s.Q_diag), np.array([[s.R]])
     return Agent(
-        system=oc.agent_system(atype, s.params, s.coupling, s.cross_coupling_only),
-        dynamics=oc.AgentDynamics(atype, s.params, s.coupling, s.cross_coupling_only),
+        system=cs.agent_system(atype, s.params, s.coupling, s.cross_coupling_only),
+        dynamics=cs.AgentDynamics(atype, s.params, s.coupling, s.cross_coupling_only),
         terminal=TerminalSet(K=K, P=P, radius=theory.terminal_radius(s.epsilon, s.n_agents),
                              A_d=A_d),
         basis=collocation.basis(), timepts=collocation.timepts(),
         integral_cost=lambda x, u, p: quadratic_form(x, Q) + quadratic_form(u, R),
         terminal_cost=lambda x, u, p: quadratic_form(x, P),
-        input_bounds=(-s.u_max, s.u_max), output_map=_OutputMap(oc.type_offset(atype, s)),
+        input_bounds=(-s.u_max, s.u_max), output_map=_OutputMap(cs.type_offset(atype, s)),
         name=f"chain {atype.kind} (hip={int(atype.reads_hip)}, nbrs={atype.n_knee_neighbours})")
 
 
@@ -229,7 +234,7 @@ def run_distributed(setup=oc.PAPER_CHAIN, n_updates=67, collocation=PAPER_COLLOC
     return run(ctrl, oc.plant_z(s), s.z0(), n_updates=n_updates, options=run_options)
 
 
-def theory_constraint_constants(setup=wr.PAPER, scaled_delta=0.025, scaled_T=1.0):
+def theory_constraint_constants(setup=wl.PAPER, scaled_delta=0.025, scaled_T=1.0):
     """The theory's a, b of constraints (9)-(10) in the paper's scaled time (δ = 0.025, T = 1),
     ≈ 1.3e−7 (Section V reports "~1e−7")."""
     return theory.constraint_constants(scaled_delta, setup.epsilon, scaled_T, setup.q,

@@ -29,14 +29,18 @@ N = 3, 0.0032 for N = 1000): every agent's terminal constraint tightens as the c
 
 Agents of the same *type* (parameter set, whether they read the hip, number of knee
 neighbours) have the same flat system, dynamics, P_i and Problem 1, so
-:func:`coupled_agents` gives them the same :class:`ntgpy.distributed.AgentSpec` arguments and
-a worker builds one Problem 1 per type (at most five, whatever N is). A knee's velocity
+:func:`ntgpy.models.chain_rhc.coupled_agents` gives them one :class:`ntgpy.distributed.Agent`
+object and a worker builds one Problem 1 per type (at most five, whatever N is). A knee's velocity
 coupling is symmetric in its neighbours, so a knee with neighbours (k − 1, k + 1) and one with
 only k + 1 or only k − 1 differ only in the number of neighbours.
 
 Functions that evaluate the dynamics take plain arithmetic (floats, numpy arrays, SymPy
 symbols) like :func:`ntgpy.models.walking_robot.drift`; :func:`rhs` is the vectorised numpy
 plant for large N (same operations in the same order, so identical numbers).
+
+The linearisation, P_i and the assumptions are :mod:`ntgpy.models.chain_linear`; the flat
+systems, terminal laws and agent dynamics :mod:`ntgpy.models.chain_systems`; the problems and
+controllers (Figs. 2-3 for N = 3) :mod:`ntgpy.models.chain_rhc`.
 """
 
 from __future__ import annotations
@@ -48,23 +52,21 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from ntgpy import theory
-from ntgpy.flat import FlatSystem
 
 from . import walking_robot as wr
-from .walking_robot import STANCE, CouplingGraph, GaitParameters
+
+from .walking_robot import STANCE, GaitParameters
+from .walking_robot_linear import CouplingGraph
 
 __all__ = ["ChainSetup", "PAPER_CHAIN", "AgentType", "knee_parameters", "drift", "rhs",
-           "equilibrium", "to_z", "from_z", "coupling_graph", "agent_types", "Linearization",
-           "linearization", "gains", "chain_spec", "ChainData", "chain_data", "check_setup",
-           "assumption_checks", "centralized_system", "plant_z", "terminal_controller",
-           "output_map", "agent_system", "AgentDynamics", "type_lyapunov", "type_offset"]
+           "equilibrium", "to_z", "from_z", "coupling_graph", "agent_types", "check_setup",
+           "plant_z", "hip_drift", "knee_drift", "check_coupling_mode"]
 
 
 # ---------------------------------------------------------------------------------------------
 # set-up
 # ---------------------------------------------------------------------------------------------
-def _check_mode(cross_coupling_only, coupling):
+def check_coupling_mode(cross_coupling_only, coupling):
     """``cross_coupling_only`` must be a bool, and κ ≠ 0 with it (ValueError/TypeError)."""
     if not isinstance(cross_coupling_only, (bool, np.bool_)):
         raise TypeError(f"cross_coupling_only must be a bool, got {cross_coupling_only!r}")
@@ -151,7 +153,7 @@ class ChainSetup:
         object.__setattr__(self, "coupling", float(c))
         object.__setattr__(self, "theta0_hip_deg", float(self.theta0_hip_deg))
         object.__setattr__(self, "cross_coupling_only",
-                           _check_mode(self.cross_coupling_only, self.coupling))
+                           check_coupling_mode(self.cross_coupling_only, self.coupling))
 
     def x0(self):
         """Initial full state x = (θ_0, θ̇_0, θ_1, θ̇_1, ...) in radians, zero velocities."""
@@ -201,12 +203,12 @@ def knee_parameters(k, params=STANCE):
 # ---------------------------------------------------------------------------------------------
 # dynamics (plain arithmetic: floats, arrays, SymPy)
 # ---------------------------------------------------------------------------------------------
-def _hip_drift(th, w):
+def hip_drift(th, w):
     """Hip oscillator, θ1's equation of Section V."""
     return 0.1 * (1.0 - 5.25 * th**2) * w - th
 
 
-def _knee_drift(th, w, theta_e, p, th1, w1, w_nbrs, k, cross_only=False):
+def knee_drift(th, w, theta_e, p, th1, w1, w_nbrs, k, cross_only=False):
     """Knee drift, θ2/θ3's equation of Section V with the chain's neighbours.
 
     Same operations in the same order as :func:`ntgpy.models.walking_robot.drift`, so a knee
@@ -264,14 +266,14 @@ def drift(theta, dtheta, params=STANCE, coupling=1.0, cross_coupling_only=False)
         raise ValueError(f"theta and dtheta must have the same length N >= 2, got {len(theta)} "
                          f"and {len(dtheta)}")
     k = wr.check_coupling(coupling)
-    cross_only = _check_mode(cross_coupling_only, k)
+    cross_only = check_coupling_mode(cross_coupling_only, k)
     # κ = 0 (a number): no coupling terms at all, so the graph has no edges
     coupled = True if isinstance(k, sp.Basic) else k != 0
-    out = [_hip_drift(theta[0], dtheta[0])]
+    out = [hip_drift(theta[0], dtheta[0])]
     for i in range(1, n):
         te, p = knee_parameters(i, params)
         nb = _knee_neighbours(i, n) if coupled else ()
-        out.append(_knee_drift(theta[i], dtheta[i], te, p, theta[0] if coupled else None,
+        out.append(knee_drift(theta[i], dtheta[i], te, p, theta[0] if coupled else None,
                                dtheta[0], [dtheta[j] for j in nb], k, cross_only))
     return out
 
@@ -288,13 +290,13 @@ class _ChainArrays:
         self.has_lo = kk - 1 >= 1
         self.has_hi = kk + 1 <= n - 1
         self.k = float(coupling)
-        self.cross_only = _check_mode(cross_only, self.k)
+        self.cross_only = check_coupling_mode(cross_only, self.k)
 
 
 def _drift_array(th, w, ca):
     """Vectorised :func:`drift` on arrays (N, ...) (identical arithmetic per element)."""
     f = np.empty_like(th)
-    f[0] = _hip_drift(th[0], w[0])
+    f[0] = hip_drift(th[0], w[0])
     thk, wk = th[1:], w[1:]
     te = ca.theta_e.reshape((-1,) + (1,) * (th.ndim - 1))
     p = ca.p.reshape(te.shape)
@@ -308,7 +310,7 @@ def _drift_array(th, w, ca):
         hi = np.concatenate([k * 0.1 * (wk[:-1] - wk[1:]), zero])   # knee j with j + 1
         m_lo = ca.has_lo.reshape(te.shape)
         m_hi = ca.has_hi.reshape(te.shape)
-        own = (1.0 - k) * 0.1 * wk if ca.cross_only else None   # _knee_drift's cross_only
+        own = (1.0 - k) * 0.1 * wk if ca.cross_only else None   # knee_drift's cross_only
         fk = np.where(m_lo, fk + lo, fk)
         if own is not None:
             fk = np.where(m_lo, fk + own, fk)
@@ -412,7 +414,7 @@ def coupling_graph(n_agents, params=STANCE, coupling=1.0):
 
     Examples
     --------
-    >>> coupling_graph(3).upstream == wr.coupling_graph().upstream
+    >>> coupling_graph(3).upstream == wl.coupling_graph().upstream
     True
     >>> coupling_graph(5).upstream
     ((0,), (0, 1, 2), (0, 1, 2, 3), (0, 2, 3, 4), (0, 3, 4))
@@ -477,291 +479,3 @@ def agent_types(setup, graph=None):
         out.append(AgentType("odd" if i % 2 else "even", 0 in others,
                              sum(1 for j in others if j != 0)))
     return out
-
-
-class Linearization(wr.Linearization):
-    """A = ∂f/∂z (2N x 2N) and B = ∂f/∂u (2N x N) at (z, u) = (0, 0), agent-major
-    (Section II); :class:`ntgpy.models.walking_robot.Linearization` for N agents."""
-
-    @property
-    def B_blocks(self):
-        """Stack of B_i, shape (N, 2, 1)."""
-        n = self.B.shape[1]
-        return np.array([self.B[2 * i:2 * i + 2, i:i + 1] for i in range(n)])
-
-
-def _type_derivatives(atype, params, coupling, cross_only=False):
-    """∂f_i/∂(own θ, own θ̇, hip θ, hip θ̇, knee-neighbour θ̇ ...) at the equilibrium."""
-    f, (th, w), at = _type_drift(atype, params, coupling, cross_only)
-    syms = {s.name: s for s in f.free_symbols} if isinstance(f, sp.Basic) else {}
-    names = ["theta", "dtheta", "theta_hip", "dtheta_hip"] + [
-        f"dtheta_nbr{m}" for m in range(atype.n_knee_neighbours)]
-    out = []
-    for nm in names:
-        s = syms.get(nm)
-        out.append(0.0 if s is None else float(sp.diff(f, s).subs(at)))
-    return out
-
-
-def linearization(n_agents, params=STANCE, coupling=1.0, graph=None,
-                  cross_coupling_only=False):
-    """Analytic A and B of the chain at its equilibrium (SymPy derivatives of the drift).
-
-    Differentiated once per agent type (:class:`AgentType`) and placed by the graph, so this
-    stays cheap for N = 1000. N = 3 gives the paper's blocks (A11 = [[0,1],[−1,0.1]],
-    A22 = A33 = [[0,1],[−4,0.11]], A23 = A32 = [[0,0],[0,−0.1]], A21 = A31 = 0: the hip term
-    0.057 θ1 θ̇1 is purely quadratic); a knee with two knee neighbours has
-    A_kk = [[0,1],[−4,0.21]]. With ``cross_coupling_only`` (:class:`ChainSetup`) the knees'
-    own damping entries stay at their κ = 1 values (0.11, 0.21) for every κ.
-
-    Examples
-    --------
-    >>> np.array_equal(linearization(3).A, wr.linearization().A)
-    True
-    """
-    setup = ChainSetup(n_agents, params=params, coupling=coupling,
-                       cross_coupling_only=cross_coupling_only)
-    g = coupling_graph(n_agents, params, coupling) if graph is None else graph
-    types = agent_types(setup, g)
-    cache = {}
-    A = np.zeros((2 * n_agents, 2 * n_agents))
-    for i, t in enumerate(types):
-        if t not in cache:
-            cache[t] = _type_derivatives(t, params, coupling, setup.cross_coupling_only)
-        d = cache[t]
-        r = 2 * i + 1
-        A[2 * i, 2 * i + 1] = 1.0
-        A[r, 2 * i], A[r, 2 * i + 1] = d[0], d[1]
-        others = [j for j in g.upstream[i] if j != i]
-        if t.reads_hip:
-            A[r, 0], A[r, 1] = d[2], d[3]
-            others = others[1:]
-        for m, j in enumerate(others):
-            A[r, 2 * j + 1] = d[4 + m]
-    B = np.zeros((2 * n_agents, n_agents))
-    B[1::2, :] = np.eye(n_agents)
-    A.setflags(write=False)
-    B.setflags(write=False)
-    return Linearization(A, B)
-
-
-def gains(setup):
-    """K_i stacked, shape (N, 1, 2): K_hip for agent 0, K_knee for the knees (u = −Kz)."""
-    s = check_setup(setup)
-    K = np.tile(np.asarray(s.K_knee, dtype=float), (s.n_agents, 1))
-    K[0] = s.K_hip
-    return K.reshape(s.n_agents, 1, 2)
-
-
-def chain_spec(setup, lyapunov="paper", graph=None):
-    """:class:`ntgpy.theory.CoupledLinearSpec` of the whole chain (N agents)."""
-    s = check_setup(setup)
-    lin = linearization(s.n_agents, s.params, s.coupling, graph, s.cross_coupling_only)
-    return theory.CoupledLinearSpec(A=lin.A, B=lin.B_blocks, K=gains(s), Q=np.diag(s.Q_diag),
-                                    R=[[s.R]], n_agents=s.n_agents, lyapunov=lyapunov)
-
-
-def _type_drift(atype, params, coupling, cross_only=False):
-    """Symbolic drift of one agent type: (f, own (θ, θ̇), equilibrium substitution)."""
-    th, w = sp.symbols("theta dtheta", real=True)
-    if atype.kind == "hip":
-        return _hip_drift(th, w), (th, w), {th: 0.0, w: 0.0}
-    te, p = knee_parameters(1 if atype.kind == "odd" else 2, params)
-    th1, w1 = sp.symbols("theta_hip dtheta_hip", real=True)
-    wn = sp.symbols(f"dtheta_nbr0:{atype.n_knee_neighbours}", real=True)
-    f = _knee_drift(th, w, te, p, th1 if atype.reads_hip else None, w1, list(wn),
-                    wr.check_coupling(coupling), cross_only)
-    at = {th: te, w: 0.0, th1: 0.0, w1: 0.0}
-    at.update({s: 0.0 for s in wn})
-    return f, (th, w), at
-
-
-def _type_linear_block(atype, params, coupling, cross_only=False):
-    """A_ii of one agent type (2x2): ∂(θ̇_i, f_i)/∂z_i at the equilibrium."""
-    d = _type_derivatives(atype, params, coupling, cross_only)
-    return np.array([[0.0, 1.0], [d[0], d[1]]])
-
-
-@dataclass(frozen=True, eq=False)
-class ChainData:
-    """Per-agent numbers of the problems: K_i, Q, R, P_i and the radius of Ω_i(ε/2)."""
-
-    K: np.ndarray          # (N, 2), applied as u_i = −K_i z_i
-    Q: np.ndarray          # (2, 2)
-    R: float
-    P: np.ndarray          # (N, 2, 2), the paper's Lyapunov equation
-    terminal_radius: float  # ε / (2 √N_a), eq. (8)
-    u_max: float
-    epsilon: float
-
-
-def type_lyapunov(atype, setup, lyapunov="paper"):
-    """P_i of one agent type from :func:`ntgpy.theory.lyapunov_matrices` (a 1-agent spec).
-
-    P_i depends on A_di = A_ii − B_i K_i, Q_i, R_i only, so a one-agent spec with the agent's
-    own block gives the same matrix as the whole chain's spec.
-    """
-    s = setup
-    K = np.asarray(s.K_hip if atype.kind == "hip" else s.K_knee, dtype=float).reshape(1, 1, 2)
-    A = _type_linear_block(atype, s.params, s.coupling, s.cross_coupling_only)
-    spec = theory.CoupledLinearSpec(A=A, B=[[0.0], [1.0]], K=K, Q=np.diag(s.Q_diag), R=[[s.R]],
-                                    n_agents=1, lyapunov=lyapunov)
-    return theory.lyapunov_matrices(spec)[0], A
-
-
-def chain_data(setup, lyapunov="paper"):
-    """:class:`ChainData` of a chain (P_i computed once per agent type)."""
-    s = check_setup(setup)
-    types = agent_types(s)
-    cache = {}
-    P = np.empty((s.n_agents, 2, 2))
-    for i, t in enumerate(types):
-        if t not in cache:
-            cache[t] = type_lyapunov(t, s, lyapunov)[0]
-        P[i] = cache[t]
-    return ChainData(K=gains(s)[:, 0, :], Q=np.diag(s.Q_diag), R=float(s.R), P=P,
-                     terminal_radius=theory.terminal_radius(s.epsilon, s.n_agents),
-                     u_max=float(s.u_max), epsilon=float(s.epsilon))
-
-
-def assumption_checks(setup, lyapunov="paper", dense_eig_max_n=300):
-    """Assumptions 2 and 3 for the chain (:func:`ntgpy.theory.check_assumptions`), as a dict.
-
-    ``dense_eig_max_n``: largest N for which A_c's eigenvalues are computed densely; beyond,
-    A_c's stability is certified by the Lyapunov bound only. Adds the terminal radius
-    ε/(2√N_a), which shrinks with N.
-    """
-    s = check_setup(setup)
-    out = theory.check_assumptions(chain_spec(s, lyapunov), dense_eig_max_n).as_dict()
-    out["terminal_radius"] = theory.terminal_radius(s.epsilon, s.n_agents)
-    return out
-
-
-def centralized_system(setup):
-    """The N oscillators as one flat system: outputs θ_0..θ_{N−1}, states z, inputs u.
-
-    u_i = θ̈_i − f_i(θ, θ̇) by flatness (Section V), z agent-major.
-    """
-    s = check_setup(setup)
-    n = s.n_agents
-    xe = equilibrium(n, s.params)
-
-    def states(y, p):
-        return [y[i][0] - xe[2 * i] if d == 0 else y[i][1] for i in range(n) for d in (0, 1)]
-
-    def inputs(y, p):
-        f = drift([y[i][0] for i in range(n)], [y[i][1] for i in range(n)], s.params,
-                  s.coupling, s.cross_coupling_only)
-        return [y[i][2] - f[i] for i in range(n)]
-
-    return FlatSystem(states=states, inputs=inputs, nderivs=2, noutputs=n,
-                      name=f"oscillator chain N={n} (centralized)",
-                      state_names=tuple(f"{v}{i}" for i in range(n) for v in ("z", "dtheta")),
-                      input_names=tuple(f"u{i}" for i in range(n)),
-                      output_names=tuple(f"theta{i}" for i in range(n)))
-
-
-class _TerminalController:
-    """u_i = −K_i z_i for all agents (Assumption 2, u = −Kz), vectorised over columns."""
-
-    def __init__(self, K):
-        self.K = np.asarray(K, dtype=float).reshape(-1, 2)
-
-    def __call__(self, z):
-        z = np.asarray(z, dtype=float)
-        return -np.einsum("ij,ij...->i...", self.K, z.reshape((-1, 2) + z.shape[1:]))
-
-
-def terminal_controller(setup):
-    """The decoupled terminal controllers u_i = −K_i z_i of the chain."""
-    return _TerminalController(gains(setup)[:, 0, :])
-
-
-class _OutputMapAll:
-    def __init__(self, theta_e):
-        self.theta_e = np.asarray(theta_e, dtype=float)
-
-    def __call__(self, z):
-        z = np.asarray(z, dtype=float)
-        return z[0::2] + self.theta_e.reshape((-1,) + (1,) * (z.ndim - 1))
-
-
-def output_map(setup):
-    """Flat outputs θ_i from z (columns), for the warm start's tail."""
-    s = check_setup(setup)
-    return _OutputMapAll(equilibrium(s.n_agents, s.params)[0::2])
-
-
-def agent_system(atype, params=STANCE, coupling=1.0, cross_coupling_only=False):
-    """Flat system of one agent type: output θ_i, states z_i, input u_i = θ̈_i − f_i.
-
-    Parameters (the upstream neighbours' states, eq. (3)): the hip's z_0 (if read), then the
-    knee neighbours' z_j in increasing index, 2 each; only the velocities θ̇_j enter.
-    ``cross_coupling_only``: as in :class:`ChainSetup`.
-    """
-    if not isinstance(atype, AgentType):
-        raise TypeError(f"atype must be an AgentType, got {type(atype).__name__}")
-    if atype.kind == "hip":
-        te, p = 0.0, None
-    else:
-        te, p = knee_parameters(1 if atype.kind == "odd" else 2, params)
-    k = wr.check_coupling(coupling)
-    cross_only = _check_mode(cross_coupling_only, k)
-    n_o = atype.n_others
-
-    def states(y, pr):
-        return [y[0][0] - te, y[0][1]]
-
-    def inputs(y, pr):
-        th, w, acc = y[0]
-        if atype.kind == "hip":
-            return [acc - _hip_drift(th, w)]
-        off = 2 if atype.reads_hip else 0
-        th1, w1 = (pr[0], pr[1]) if atype.reads_hip else (None, None)
-        wn = [pr[off + 2 * m + 1] for m in range(atype.n_knee_neighbours)]
-        return [acc - _knee_drift(th, w, te, p, th1, w1, wn, k, cross_only)]
-
-    name = f"chain agent {atype.kind} (hip={int(atype.reads_hip)}, " \
-           f"nbrs={atype.n_knee_neighbours})"
-    return FlatSystem(states=states, inputs=inputs, nderivs=2, nparams=2 * n_o, name=name,
-                      state_names=("z", "dtheta"), input_names=("u",), output_names=("theta",))
-
-
-class AgentDynamics:
-    """ż_i = f_i(z_i, z_{−i}, u_i) of one agent type (eq. (1)), on plain arithmetic (SymPy
-    symbols for :class:`ntgpy.distributed.Agent`); picklable.
-
-    ``z_others`` are the upstream neighbours' states (hip first if read, then the knee
-    neighbours in increasing index, 2 each), the agent's flat-system parameters.
-    ``cross_coupling_only``: as in :class:`ChainSetup`.
-    """
-
-    def __init__(self, atype, params=STANCE, coupling=1.0, cross_coupling_only=False):
-        self.atype = atype
-        self.hip = atype.kind == "hip"
-        if self.hip:
-            self.te, self.p = 0.0, None
-        else:
-            self.te, self.p = knee_parameters(1 if atype.kind == "odd" else 2, params)
-        self.k = wr.check_coupling(coupling)
-        self.cross_only = _check_mode(cross_coupling_only, self.k)
-        self.off = 2 if atype.reads_hip else 0
-
-    def drift(self, z, zo):
-        """f_i from the agent's z_i and its upstream neighbours' stacked states."""
-        th = z[0] + self.te
-        if self.hip:
-            return _hip_drift(th, z[1])
-        th1, w1 = (zo[0], zo[1]) if self.atype.reads_hip else (None, None)
-        wn = [zo[self.off + 2 * m + 1] for m in range(self.atype.n_knee_neighbours)]
-        return _knee_drift(th, z[1], self.te, self.p, th1, w1, wn, self.k, self.cross_only)
-
-    def __call__(self, z, zo, u):
-        return [z[1], self.drift(z, zo) + u[0]]
-
-
-def type_offset(atype, setup):
-    """θ_ie of an agent type (the flat output is θ_i = z_i[0] + θ_ie)."""
-    if atype.kind == "hip":
-        return 0.0
-    return knee_parameters(1 if atype.kind == "odd" else 2, check_setup(setup).params)[0]

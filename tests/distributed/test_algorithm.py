@@ -12,6 +12,7 @@ from ntgpy.closed_loop import run
 from ntgpy.distributed import CoupledAgents, DistributedOptions, DistributedRHC
 from ntgpy.models import chain_rhc as cr
 from ntgpy.models import oscillator_chain as oc
+from ntgpy.models import chain_linear as cl
 from ntgpy.trajectory import SplineTrajectory
 
 N_PAPER = 67  # 67 updates of 0.15 s: the length of our Fig. 2/3 runs (≈ 10 s)
@@ -49,7 +50,7 @@ def test_distributed_close_to_centralized(paper_runs):
 def test_feasible_pair_of_theorem_1_checked(paper_runs):
     # Theorem 1: (ū_i, z̄_i) of eqs. (6)-(7) is feasible for Problem 1 at every update.
     dis, _ = paper_runs
-    r_term = oc.chain_data(oc.PAPER_CHAIN).terminal_radius
+    r_term = cl.chain_data(oc.PAPER_CHAIN).terminal_radius
     recs = [r for u in _solved(dis) for r in u.agents]
     for rec in recs:
         assert rec.feasible_terminal_norm <= r_term  # Ω_i(ε/2): a wide margin
@@ -183,7 +184,7 @@ def test_dual_mode_switches_to_terminal_controllers(init):
     k = kinds.index("dual mode")
     assert all(x == "dual mode" for x in kinds[k:])
     t_dual = res.updates[k].t
-    d = oc.chain_data(oc.PAPER_CHAIN)
+    d = cl.chain_data(oc.PAPER_CHAIN)
     after = res.time >= t_dual
     u_lin = np.stack([-(d.K[i] @ res.states[2 * i:2 * i + 2, after]) for i in range(3)])
     np.testing.assert_allclose(res.inputs[:, after], u_lin, atol=1e-12)

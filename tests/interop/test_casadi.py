@@ -14,6 +14,7 @@ ca = pytest.importorskip("casadi", reason="casadi is not installed (optional ext
 import ntgpy  # noqa: E402
 from ntgpy.interop import casadi as nc  # noqa: E402
 from ntgpy.models import walking_robot as wr  # noqa: E402
+from ntgpy.models import walking_robot_linear as wl  # noqa: E402
 from ntgpy.distributed import CONSISTENCY, DEVIATION, local_problem  # noqa: E402
 from ntgpy.models import chain_rhc as cr  # noqa: E402
 
@@ -21,7 +22,7 @@ from conftest import vdp_problem  # noqa: E402
 
 
 def _paper_centralized():
-    z0 = wr.to_z(wr.PAPER.x0(), wr.PAPER.params)
+    z0 = wr.to_z(wl.PAPER.x0(), wl.PAPER.params)
     return cr.centralized_problem(), None, {"x0": (z0, z0)}
 
 

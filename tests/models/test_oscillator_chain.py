@@ -6,7 +6,9 @@ import sympy as sp
 
 from ntgpy import theory
 from ntgpy.models import oscillator_chain as oc
+from ntgpy.models import chain_linear as cl
 from ntgpy.models import walking_robot as wr
+from ntgpy.models import walking_robot_linear as wl
 from ntgpy.closed_loop import run
 from ntgpy.distributed import CoupledAgents, local_problem
 from ntgpy.models import chain_rhc as cr
@@ -48,28 +50,28 @@ def test_n3_drift_on_symbols_equals_the_paper():
 
 @pytest.mark.parametrize("coupling", [1.0, 0.3, 0.0])
 def test_n3_graph_and_linearisation_equal_the_paper(coupling):
-    assert oc.coupling_graph(3, wr.STANCE, coupling) == wr.coupling_graph(wr.STANCE, coupling)
-    lin, ref = oc.linearization(3, wr.STANCE, coupling), wr.linearization(wr.STANCE, coupling)
+    assert oc.coupling_graph(3, wr.STANCE, coupling) == wl.coupling_graph(wr.STANCE, coupling)
+    lin, ref = cl.linearization(3, wr.STANCE, coupling), wl.linearization(wr.STANCE, coupling)
     np.testing.assert_array_equal(lin.A, ref.A)
     np.testing.assert_array_equal(lin.B, ref.B)
     np.testing.assert_array_equal(lin.B_blocks, ref.B_blocks)
 
 
 def test_n3_data_equal_the_paper():
-    d, spec = oc.chain_data(oc.PAPER_CHAIN), wr.paper_spec()
-    np.testing.assert_array_equal(d.K, wr.PAPER.gains()[:, 0, :])
-    np.testing.assert_array_equal(d.Q, np.diag(wr.PAPER.Q_diag))
-    assert d.R == wr.PAPER.R and d.u_max == wr.PAPER.u_max
+    d, spec = cl.chain_data(oc.PAPER_CHAIN), wl.paper_spec()
+    np.testing.assert_array_equal(d.K, wl.PAPER.gains()[:, 0, :])
+    np.testing.assert_array_equal(d.Q, np.diag(wl.PAPER.Q_diag))
+    assert d.R == wl.PAPER.R and d.u_max == wl.PAPER.u_max
     # P_i from a one-agent spec per type vs the paper's 3-agent spec: same Lyapunov solve
     np.testing.assert_allclose(d.P, theory.lyapunov_matrices(spec), rtol=1e-14, atol=0)
-    assert d.terminal_radius == theory.terminal_radius(wr.PAPER.epsilon, 3)
-    np.testing.assert_array_equal(oc.PAPER_CHAIN.x0(), wr.PAPER.x0())
+    assert d.terminal_radius == theory.terminal_radius(wl.PAPER.epsilon, 3)
+    np.testing.assert_array_equal(oc.PAPER_CHAIN.x0(), wl.PAPER.x0())
     np.testing.assert_array_equal(oc.equilibrium(3), wr.equilibrium())
 
 
 def test_n3_assumption_checks_reproduce_the_paper_numbers():
-    c = oc.assumption_checks(oc.PAPER_CHAIN)
-    a2 = theory.assumption2(*[getattr(wr.paper_spec(), k) for k in ("A", "B", "K")])
+    c = cl.assumption_checks(oc.PAPER_CHAIN)
+    a2 = theory.assumption2(*[getattr(wl.paper_spec(), k) for k in ("A", "B", "K")])
     assert c["assumption2"]["holds"]
     assert c["assumption2"]["max_real_eig_Ac"] == pytest.approx(a2.max_real_Ac, abs=1e-12)
     assert c["assumption2"]["Ac_lyapunov_bound"] < 0
@@ -103,7 +105,7 @@ def test_graph_n6():
 
 def test_linearisation_n6_matches_sympy_jacobian_and_finite_differences():
     n = 6
-    lin = oc.linearization(n)
+    lin = cl.linearization(n)
     # direct SymPy Jacobian of the whole drift (independent of the per-type shortcut)
     th, w = sp.symbols(f"t0:{n}"), sp.symbols(f"w0:{n}")
     f = oc.drift(th, w)
@@ -128,9 +130,9 @@ def test_linearisation_n6_matches_sympy_jacobian_and_finite_differences():
 
 def test_per_type_P_equals_the_whole_chain_spec():
     s = oc.ChainSetup(6)
-    P_full = theory.lyapunov_matrices(oc.chain_spec(s))
-    np.testing.assert_allclose(oc.chain_data(s).P, P_full, rtol=1e-13, atol=0)
-    c = oc.assumption_checks(s)
+    P_full = theory.lyapunov_matrices(cl.chain_spec(s))
+    np.testing.assert_allclose(cl.chain_data(s).P, P_full, rtol=1e-13, atol=0)
+    c = cl.assumption_checks(s)
     assert c["assumption2"]["holds"] and c["assumption3"]["Qhat"]["holds"]
     assert c["assumption3"]["Q"]["holds"]
     assert sum(b["count"] for b in c["assumption2"]["blocks"]) == 6
@@ -138,7 +140,7 @@ def test_per_type_P_equals_the_whole_chain_spec():
 
 def test_terminal_radius_shrinks_with_n():
     for n in (3, 10, 1000):
-        assert oc.chain_data(oc.ChainSetup(n)).terminal_radius == pytest.approx(
+        assert cl.chain_data(oc.ChainSetup(n)).terminal_radius == pytest.approx(
             0.2 / (2 * np.sqrt(n)), rel=1e-15)
 
 
@@ -177,7 +179,7 @@ def test_bad_input():
     with pytest.raises(ValueError, match="coupling must be a finite real number"):
         oc.ChainSetup(3, coupling=float("nan"))
     with pytest.raises(TypeError, match="setup must be a ChainSetup"):
-        oc.chain_data(wr.PAPER)
+        cl.chain_data(wl.PAPER)
     with pytest.raises(ValueError, match="theta and dtheta must have the same length"):
         oc.drift([0.0], [0.0])
     with pytest.raises(ValueError, match="k must be a knee index"):
@@ -193,7 +195,7 @@ def test_distributed_run_n5_completes():
     res = run(ctrl, oc.plant_z(s), s.z0(), n_updates=2)
     # the saturated terminal-law plan is admissible and (for N = 5) reaches Ω(ε/2)
     assert np.max(np.abs(ctrl.initial_plan.u)) <= s.u_max + 1e-12
-    assert np.all(ctrl.initial_terminal_norms <= oc.chain_data(s).terminal_radius)
+    assert np.all(ctrl.initial_terminal_norms <= cl.chain_data(s).terminal_radius)
     assert res.states.shape[0] == 10 and np.all(np.isfinite(res.states))
     assert [u.kind for u in res.updates] == ["initial", "solve"]
     assert len(res.updates[1].agents) == 5 and res.n_fallbacks == 0

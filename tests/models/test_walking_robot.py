@@ -9,6 +9,7 @@ import sympy as sp
 
 from ntgpy import theory
 from ntgpy.models import walking_robot as wr
+from ntgpy.models import walking_robot_linear as wl
 
 
 def random_states(k, seed=0):
@@ -125,7 +126,7 @@ def test_rhs_vectorised_and_controls():
 # structure: graph and linearisation
 # --------------------------------------------------------------------------- #
 def test_coupling_graph_derived_from_symbols():
-    g = wr.coupling_graph()
+    g = wl.coupling_graph()
     assert g.upstream == ((0,), (0, 1, 2), (0, 1, 2))     # N_1 = {1}, N_2 = N_3 = {1,2,3}
     assert g.downstream == ((0, 1, 2), (1, 2), (1, 2))
     assert g.one_based().upstream == ((1,), (1, 2, 3), (1, 2, 3))
@@ -137,20 +138,20 @@ def test_coupling_graph_derived_from_symbols():
 def test_quadratic_edge_has_zero_linear_block():
     # agent 1 -> 2, 3 exists only through 0.057 theta1 dtheta1: the graph has the
     # edge, the linearisation block is exactly zero
-    lin = wr.linearization()
-    assert 0 in wr.coupling_graph().upstream[1]
+    lin = wl.linearization()
+    assert 0 in wl.coupling_graph().upstream[1]
     np.testing.assert_array_equal(lin.block(1, 0), 0.0)
     np.testing.assert_array_equal(lin.block(2, 0), 0.0)
 
 
 def test_coupling_graph_follows_kappa():
-    assert wr.coupling_graph(coupling=0.0).upstream == ((0,), (1,), (2,))
-    assert wr.coupling_graph(coupling=2.5).upstream == ((0,), (0, 1, 2),
+    assert wl.coupling_graph(coupling=0.0).upstream == ((0,), (1,), (2,))
+    assert wl.coupling_graph(coupling=2.5).upstream == ((0,), (0, 1, 2),
                                                         (0, 1, 2))
 
 
 def test_linearization_expected_blocks():
-    lin = wr.linearization()
+    lin = wl.linearization()
     # analytic values, exact up to float formatting of the coefficients
     np.testing.assert_allclose(lin.block(0, 0), [[0, 1], [-1, 0.1]], atol=1e-15)
     np.testing.assert_allclose(lin.block(1, 1), [[0, 1], [-4, 0.11]],
@@ -163,7 +164,7 @@ def test_linearization_expected_blocks():
     np.testing.assert_array_equal(lin.block(0, 2), 0.0)
     np.testing.assert_array_equal(lin.B_blocks, np.tile([[0.0], [1.0]],
                                                         (3, 1, 1)))
-    lin_k = wr.linearization(coupling=0.5)
+    lin_k = wl.linearization(coupling=0.5)
     np.testing.assert_allclose(lin_k.block(1, 1), [[0, 1], [-4, 0.06]],
                                atol=1e-15)
 
@@ -172,7 +173,7 @@ def test_linearization_expected_blocks():
                                               (wr.SWING, 1.0),
                                               (wr.STANCE, 3.0)])
 def test_linearization_matches_finite_differences(params, coupling):
-    lin = wr.linearization(params, coupling)
+    lin = wl.linearization(params, coupling)
     xe = wr.equilibrium(params)
     h = 1e-6
     A_fd = np.empty((6, 6))
@@ -195,7 +196,7 @@ def test_linearization_matches_finite_differences(params, coupling):
 
 def test_jacobian_matches_finite_differences_off_equilibrium():
     x = random_states(3, seed=4) * 0.3
-    J = wr.jacobian(x, wr.SWING)
+    J = wl.jacobian(x, wr.SWING)
     h = 1e-6
     for k in range(3):
         for j in range(6):
@@ -211,32 +212,32 @@ def test_jacobian_matches_finite_differences_off_equilibrium():
 # paper data
 # --------------------------------------------------------------------------- #
 def test_paper_setup_values():
-    s = wr.PAPER
+    s = wl.PAPER
     np.testing.assert_array_equal(s.gains()[:, 0, :],
                                   [[3.6, 5.3], [2.0, 5.0], [2.0, 5.0]])
     assert (s.Q_diag, s.R, s.u_max, s.epsilon, s.q, s.r, s.T, s.delta) == \
         ((30.0, 30.0), 0.1, 1.0, 0.2, 90, 6, 6.0, 0.15)
     np.testing.assert_allclose(s.x0(), np.deg2rad([40, 0, 3, 0, -3, 0]))
-    spec = wr.paper_spec()
+    spec = wl.paper_spec()
     assert isinstance(spec, theory.CoupledLinearSpec)
     assert spec.feedback_sign == -1 and spec.n_agents == 3
-    d = wr.paper_design()
+    d = wl.paper_design()
     assert (d.q, d.r, d.T, d.delta, d.epsilon) == (90, 6, 6.0, 0.15, 0.2)
     with pytest.raises(ValueError, match="Hurwitz"):
-        wr.paper_spec(feedback_sign=+1)          # the printed u = +Kz
+        wl.paper_spec(feedback_sign=+1)          # the printed u = +Kz
 
 
 def test_closed_loop_vector_field_matches_rhs():
-    g = wr.closed_loop_vector_field()
+    g = wl.closed_loop_vector_field()
     z = random_states(5, seed=2).T * 0.2
-    K = wr.PAPER.gains()[:, 0, :]
+    K = wl.PAPER.gains()[:, 0, :]
     for k in range(5):
         u = -np.array([K[i] @ z[k, 2 * i:2 * i + 2] for i in range(3)])
         x = wr.from_z(z[k])
         np.testing.assert_allclose(g(z[k:k + 1])[0], wr.rhs(0.0, x, u),
                                    rtol=1e-14, atol=1e-14)
     # its linear part is A_c of the theory spec (finite differences, 1e-6)
-    spec = wr.paper_spec()
+    spec = wl.paper_spec()
     h = 1e-6
     E = np.eye(6) * h
     Ac_fd = ((g(E) - g(-E)) / (2 * h)).T
@@ -294,7 +295,7 @@ def test_open_loop_matches_independent_integration(fig1):
         rtol=1e-11, atol=1e-13)
     np.testing.assert_allclose(fig1.x[0], vdp.y[0], atol=1e-7)
     # the switch: integrate [0, pi] STANCE then [pi, 2 pi] SWING by hand
-    x = wr.PAPER.x0()
+    x = wl.PAPER.x0()
     for k, p in enumerate((wr.STANCE, wr.SWING)):
         x = scipy.integrate.solve_ivp(
             wr.rhs, (k * math.pi, (k + 1) * math.pi), x, method="LSODA",

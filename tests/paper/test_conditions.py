@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ntgpy import theory
-from ntgpy.models import walking_robot as wr
+from ntgpy.models import walking_robot_linear as wl
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
@@ -32,24 +32,24 @@ def matches(computed, printed):
 
 @pytest.fixture(scope="module")
 def spec():
-    return wr.paper_spec("paper")
+    return wl.paper_spec("paper")
 
 
 @pytest.fixture(scope="module")
 def spec_t():
-    return wr.paper_spec("transposed")
+    return wl.paper_spec("transposed")
 
 
 @pytest.fixture(scope="module")
 def design():
-    return wr.paper_design()
+    return wl.paper_design()
 
 
 # --------------------------------------------------------------------------- #
 # eigenvalues, P, Assumption 3
 # --------------------------------------------------------------------------- #
 def test_eigenvalues_of_the_linearisation():
-    lin = wr.linearization()
+    lin = wl.linearization()
     e11 = np.linalg.eigvals(lin.block(0, 0))
     assert all(matches(e.real, "0.05") and matches(abs(e.imag), "1")
                for e in e11)                                 # "0.05 +- j"
@@ -70,8 +70,8 @@ def test_eig_Ac_under_u_minus_Kz(spec):
 
 
 def test_eig_Ac_under_printed_u_plus_Kz_is_unstable():
-    lin = wr.linearization()
-    r = theory.assumption2(lin.A, lin.B_blocks, wr.PAPER.gains(), +1)
+    lin = wl.linearization()
+    r = theory.assumption2(lin.A, lin.B_blocks, wl.PAPER.gains(), +1)
     assert not r.holds and r.max_real_Ac > 4.0        # 5.84: erratum 1
 
 
@@ -79,8 +79,8 @@ def test_assumption2_needs_A_c_stable_not_only_A_d():
     # with the coupling scaled by 30 each A_di stays Hurwitz but A_c does not
     # (largest real part of eig A_c measured +0.505, of the A_di -0.995): Assumption 2 fails
     # on A_c alone.  Margins of +-0.1 around the measured values
-    lin = wr.linearization(coupling=30.0)
-    r = theory.assumption2(lin.A, lin.B_blocks, wr.PAPER.gains(), -1)
+    lin = wl.linearization(coupling=30.0)
+    r = theory.assumption2(lin.A, lin.B_blocks, wl.PAPER.gains(), -1)
     assert np.all(r.max_real_Ad < -0.1) and r.max_real_Ac > 0.1
     assert not r.holds
 
@@ -269,7 +269,7 @@ def test_lemma1_input_eps_02(spec):
 
 
 def test_lemma1_invariance_eps_02(spec):
-    g = wr.closed_loop_vector_field()
+    g = wl.closed_loop_vector_field()
     r = theory.lemma1_invariance(spec, g, 0.2)
     assert r.holds and r.rate_holds and r.guaranteed_rate > 0
     assert r.remainder.value < r.remainder_bound
@@ -279,7 +279,7 @@ def test_lemma1_invariance_eps_02(spec):
 
 
 def test_lemma1_largest_invariant_eps(spec):
-    g = wr.closed_loop_vector_field()
+    g = wl.closed_loop_vector_field()
     eps = theory.largest_epsilon_invariant(spec, g, tol=1e-3)
     # NOTES.md: "holds up to eps ~ 0.30" (2 decimals: +-0.005)
     assert matches(eps, "0.30")

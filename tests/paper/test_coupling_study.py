@@ -19,6 +19,10 @@ import pytest
 import sympy as sp
 
 from ntgpy.models import oscillator_chain as oc
+
+from ntgpy.models import chain_systems as cs
+
+from ntgpy.models import chain_linear as cl
 from ntgpy.models import walking_robot as wr
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -179,13 +183,13 @@ def test_cross_only_mode_is_one_model_in_every_form():
     assert np.allclose(oc.plant_z(s)(0.0, z)[1::2], np.array(f), rtol=0, atol=1e-13)
     g = oc.coupling_graph(5, s.params, 4.0)
     for i, t in enumerate(oc.agent_types(s, g)):
-        dyn = oc.AgentDynamics(t, s.params, 4.0, cross_coupling_only=True)
+        dyn = cs.AgentDynamics(t, s.params, 4.0, cross_coupling_only=True)
         zo = np.concatenate([z[2 * j:2 * j + 2] for j in g.upstream[i] if j != i]) \
             if t.n_others else np.zeros((0, 7))
         assert np.allclose(dyn.drift(z[2 * i:2 * i + 2], zo), f[i], rtol=0, atol=1e-13)
-    A = oc.linearization(5, s.params, 4.0, cross_coupling_only=True).A
+    A = cl.linearization(5, s.params, 4.0, cross_coupling_only=True).A
     assert np.allclose(np.diag(A)[3::2], [0.11, 0.21, 0.21, 0.11], atol=1e-14)
-    assert np.allclose(np.diag(oc.linearization(5, s.params, 4.0).A)[3::2],
+    assert np.allclose(np.diag(cl.linearization(5, s.params, 4.0).A)[3::2],
                        [0.41, 0.81, 0.81, 0.41], atol=1e-14)
     assert oc.ChainSetup().cross_coupling_only is False
     with pytest.raises(ValueError, match="coupling != 0"):
