@@ -1,6 +1,7 @@
 """Tests of ntgpy.interop.casadi: the exported CasADi NLP is the NLP ntgpy solves."""
 
 import doctest
+import os
 import subprocess
 import sys
 
@@ -8,8 +9,11 @@ import numpy as np
 import pytest
 import sympy
 
-ca = pytest.importorskip("casadi", reason="casadi is not installed (optional extra 'bench': "
-                                          "pip install 'ntgpy[bench]')")
+if os.environ.get("CI"):
+    import casadi as ca  # installed by `make test` (extra 'dev'): must not skip in CI
+else:
+    ca = pytest.importorskip("casadi", reason="casadi is not installed (extras 'dev' or "
+                                              "'bench': pip install 'ntgpy[bench]')")
 
 import ntgpy  # noqa: E402
 from ntgpy.interop import casadi as nc  # noqa: E402
