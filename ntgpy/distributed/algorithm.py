@@ -26,6 +26,7 @@ from concurrent.futures import BrokenExecutor, Executor, ThreadPoolExecutor, wai
 from concurrent.futures import TimeoutError as FuturesTimeout
 
 import numpy as np
+import scipy.sparse
 from scipy.integrate import solve_ivp
 from scipy.interpolate import make_interp_spline
 
@@ -55,13 +56,12 @@ def saturated_terminal_plan(coupled: CoupledAgents, z0, t0, T, dt=0.01):
     -------
     (SampledTrajectory, ndarray)
     """
-    offs = coupled.state_offsets
     lb = np.concatenate([a.input_bounds[0] for a in coupled.agents])
     ub = np.concatenate([a.input_bounds[1] for a in coupled.agents])
-    Ks = [a.terminal.K for a in coupled.agents]
+    K = _block_gain(coupled)
 
     def control(z):
-        u = np.concatenate([-Ks[i] @ z[offs[i]:offs[i + 1]] for i in range(coupled.n_agents)])
+        u = -(K @ z)
         return np.clip(u, lb[:, None] if u.ndim > 1 else lb, ub[:, None] if u.ndim > 1 else ub)
 
     t = np.linspace(0.0, T, int(round(T / dt)) + 1)
@@ -71,8 +71,9 @@ def saturated_terminal_plan(coupled: CoupledAgents, z0, t0, T, dt=0.01):
     if sol.status != 0:
         raise RuntimeError(f"the saturated terminal-law initial plan failed: {sol.message}")
     Z = sol.y
-    U = np.array([control(Z[:, k]) for k in range(t.size)]).T
+    U = control(Z)
     Zd = np.array([coupled.plant(t0 + tk, Z[:, k], U[:, k]) for k, tk in enumerate(t)]).T
+    offs = coupled.state_offsets
     norms = np.array([math.sqrt(Z[offs[i]:offs[i + 1], -1] @ a.terminal.P
                                 @ Z[offs[i]:offs[i + 1], -1])
                       for i, a in enumerate(coupled.agents)])
@@ -259,15 +260,8 @@ class DistributedRHC:
             self._mult = [m if m is not None else old for m, old in zip(mults, self._mult)]
 
     def safe_feedback(self):
-        c = self.coupled
-        offs = c.state_offsets
-        Ks = [a.terminal.K for a in c.agents]
-
-        def feedback(z):
-            return np.concatenate([-Ks[i] @ z[offs[i]:offs[i + 1]]
-                                   for i in range(c.n_agents)])
-
-        return feedback
+        K = _block_gain(self.coupled)
+        return lambda z: -(K @ z)  # u_i = -K_i z_i for every agent (sparse, O(N))
 
     # -- internals -----------------------------------------------------------------------------
     def _pnorm(self, z):
@@ -364,6 +358,11 @@ class DistributedRHC:
             except Exception as exc:  # noqa: BLE001 - recorded per agent
                 out.append(exc)
         return out
+
+
+def _block_gain(coupled):
+    """diag(K_1, ..., K_N) as a sparse matrix: u = -K z for all agents in one product."""
+    return scipy.sparse.block_diag([a.terminal.K for a in coupled.agents], format="csr")
 
 
 def _is_solve_result(obj):
