@@ -1,46 +1,60 @@
 """ntgpy benchmarks (``make bench``): Fig. 4's claim with modern solvers, and at scale.
 
 Dunbar (CDC 2006), Section V, Fig. 4: each agent's problem (27 variables) solved 43–58 times
-faster than the centralized one (81 variables), 50× on average (MATLAB fmincon, finite
-differences, ``cputime``). This script measures, with BLAS pinned to one thread
-(``OPENBLAS_NUM_THREADS=1`` and threadpoolctl):
+faster than the centralized one (81 variables), 50× on average (MATLAB ``fmincon``, timed with
+``cputime``; the text does not say how fmincon's gradients were obtained). This script
+measures, with BLAS pinned to one thread (``OPENBLAS_NUM_THREADS=1`` and threadpoolctl):
 
 1. **The paper's problems (N = 3).** The NLP callback time per IPOPT iteration of the
    81-variable problem (objective, constraints, gradient, Jacobian and Hessian at a new point);
    the centralized problem of update 5 and the three agents' Problem 1 of update 2, captured
-   from the closed loops of Figs. 2 and 3 and solved repeatedly from the same warm start by
-   ntgpy + IPOPT, by CasADi + IPOPT on the *identical* NLP (the problem exported by
-   :func:`ntgpy.interop.casadi.export`: the same collocation matrices, 121 timepts, trapezoid
-   weights, constraints and bounds; ``nlpsol("ipopt")`` with the exact Hessian; skipped if
-   casadi is not installed), and by scipy SLSQP with finite differences (the fmincon analogue).
+   from the closed loops of Figs. 2 and 3 (:func:`ntgpy.models.chain_rhc.run_centralized`,
+   :func:`~ntgpy.models.chain_rhc.run_distributed` from
+   :func:`~ntgpy.models.chain_rhc.initial_solve`, with a capturing ``solver`` callable) and
+   solved repeatedly from the same warm start by ntgpy + IPOPT, by CasADi + IPOPT on the
+   *identical* NLP (the problem exported by :func:`ntgpy.interop.casadi.export`: the same
+   collocation matrices, 121 timepts, trapezoid weights, constraints and bounds;
+   ``nlpsol("ipopt")`` with the exact Hessian; skipped if casadi is not installed), and by
+   scipy SLSQP with finite differences (our stand-in for fmincon: an assumption, since the
+   paper does not say how fmincon's gradients were obtained).
 2. **A chain of N oscillators** (:mod:`ntgpy.models.oscillator_chain`) for N = 3, 10, 30, 100,
    300, 1000: Assumption 2–3 checks; the warm per-update centralized solve time (up to the
    largest N where one solve takes under 60 s and building the problem fits the build
    budget); the median and max per-agent solve time; the wall time of one distributed update
-   with the in-process executor, a 2-process ``ProcessPoolExecutor`` and a dask
-   ``LocalCluster(n_workers=2, threads_per_worker=1)`` (``client.get_executor``); peak memory
-   (``resource`` max RSS of this process, the pool's workers and the dask workers). The pool
-   is forked at start-up (its workers run the code this process imported) and kept; the dask
-   cluster too; every worker builds the agent types before the timed update.
+   (:meth:`ntgpy.distributed.DistributedRHC.update`: the assumed trajectories, every agent's
+   feasible pair and Problem 1, run by :func:`ntgpy.closed_loop.run`) with the in-process
+   executor, a 2-process ``ProcessPoolExecutor`` and a dask
+   ``LocalCluster(n_workers=2, threads_per_worker=1)`` (``client.get_executor``); peak memory.
+   The pool is forked at start-up (its workers run the code this process imported) and kept;
+   the dask cluster too; every worker builds each agent type's Problem 1 (one warm-up
+   :func:`ntgpy.distributed.agent_step` per type) before the timed update.
 
-All chain runs of Algorithm 1 start from the same kind of initial trajectory,
-:func:`ntgpy.models.oscillator_chain.closed_loop_initial` (the coupled plant under the
-saturated terminal controllers), so that N is the only thing that changes (a centralized t_0
-solve is impossible at large N). Agents' models are built on every worker before the timed
-update (one Problem 1 per agent type), so update times exclude building.
+All chain runs of Algorithm 1 start from the same kind of initial plan, the default of
+:func:`ntgpy.models.chain_rhc.distributed_rhc` (:func:`ntgpy.distributed.saturated_terminal_plan`:
+the coupled plant under the saturated terminal controllers), so that N is the only thing that
+changes (a centralized t_0 solve is impossible at large N).
+
+Memory. The recorded peaks are per N and per process: this (driving) process's peak RSS
+during the N's distributed updates (``VmHWM``, reset through ``/proc/self/clear_refs`` before
+them), the pool's and dask's workers' peaks over the same span, and the peak of the separate
+process that builds and runs the centralized problem (spawned per N, so that its symbolic
+build, ~1 GB at N = 100, is not charged to the engine's distributed updates). Each process's
+cache of built local problems is cleared after each N.
 
 Writes ``bench/results.json``, ``bench/README_performance.md`` (the README's "Performance"
 section, generated, never hand-typed) and ``figures/scaling.png``; prints a table.
 
 Centralized problem: built and timed for increasing N while the last warm solve and the
 predicted next one (power law through the last two N) stay under 60 s and the predicted build
-time stays under ``--build-budget`` (240 s). Building, not solving, is the limit: with a warm
-compiled-code cache (``~/.cache/ntgpy/cgen``) N = 100 builds in ~100 s (200–300 s cold), N = 300
-is predicted at ~400 s. ``--full`` removes the build budget.
+time stays under ``--build-budget`` (240 s). An N with no smaller N measured in the same run
+(e.g. ``--n 1000`` alone) has no prediction: it is built only up to N = 30
+(``CENTRALIZED_UNPREDICTED_MAX_N``) and skipped, with that reason, beyond. Building, not
+solving, is the limit: with a warm compiled-code cache N = 100 built in ~100 s (200–300 s cold),
+N = 300 was predicted at ~400 s. ``--full`` removes the build budget and the unpredicted-N rule.
 
 Duration on this 2-core machine: ~9 min (quiet, warm cache) to ~15 min (loaded, cold cache);
-``--quick`` (N = 3, 10, 30, fewer repeats): ~2 min; ``--from-json``: seconds (regenerates the
-report from ``bench/results.json``). Peak memory ~10 GB at N = 1000 (see the JSON's maxrss).
+``--quick`` (N = 3, 10, 30, fewer repeats): ~2 min (quiet); ``--from-json``: seconds
+(regenerates the report from ``bench/results.json``).
 """
 
 from __future__ import annotations
@@ -62,28 +76,30 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
-from concurrent.futures import Executor, ProcessPoolExecutor  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "paper"))
 
 import numpy as np  # noqa: E402
 from threadpoolctl import threadpool_info, threadpool_limits  # noqa: E402
 
-from _common import _clean  # noqa: E402  (paper/_common.py: NaN -> null, numpy -> lists)
-
 import ntgpy  # noqa: E402
-from ntgpy.distributed import InProcessExecutor, _agent_model, simulate_distributed  # noqa: E402
+from ntgpy.closed_loop import RunOptions, run  # noqa: E402
+from ntgpy.distributed import DistributedOptions, agent_step  # noqa: E402
+from ntgpy.models import chain_rhc as cr  # noqa: E402
 from ntgpy.models import oscillator_chain as oc  # noqa: E402
-from ntgpy.models import walking_robot_ocp as wo  # noqa: E402
+from ntgpy.results import jsonable  # noqa: E402
+from ntgpy.rhc import WARM_START_IPOPT_OPTIONS, RHCOptions  # noqa: E402
 
 BENCH = ROOT / "bench"
 FIGURES = Path(os.environ.get("NTGPY_FIGURES", ROOT / "figures"))
 N_LIST = (3, 10, 30, 100, 300, 1000)
 N_QUICK = (3, 10, 30)
 SOLVE_LIMIT_S = 60.0
+CENTRALIZED_UNPREDICTED_MAX_N = 30  # largest N built without a smaller N to predict from
+QUIET = RunOptions(progress=False)
 IPOPT_OPTIONS = {"tol": 1e-8, "hessian_approximation": "exact"}  # = ntgpy's defaults
 
 
@@ -149,6 +165,44 @@ def maxrss_mb(who=resource.RUSAGE_SELF):
     return resource.getrusage(who).ru_maxrss / 1024.0  # Linux: kilobytes
 
 
+def _proc_status_mb(field):
+    """``VmHWM`` (peak RSS since the last reset) or ``VmRSS`` of this process, MB (Linux)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
+def reset_peak_rss():
+    """Reset this process's peak RSS (``VmHWM``) to its current RSS (Linux >= 4.0:
+    ``echo 5 > /proc/self/clear_refs``), so that a later peak belongs to what ran after.
+    Returns the current RSS (MB), or None where unsupported."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        return None
+    return _proc_status_mb("VmRSS")
+
+
+def peak_rss_mb():
+    """Peak RSS since the last :func:`reset_peak_rss` (``VmHWM``; ``ru_maxrss`` elsewhere)."""
+    v = _proc_status_mb("VmHWM")
+    return maxrss_mb() if v is None else v
+
+
+def _clear_worker_cache():
+    """Forget this process's built local problems (the previous N's agents)."""
+    from ntgpy.distributed.executors import WORKER_CACHE  # the worker's own, not a pickled copy
+
+    WORKER_CACHE.clear()
+    return os.getpid()
+
+
 def stats(x):
     x = np.asarray(x, dtype=float)
     if x.size == 0:
@@ -157,37 +211,48 @@ def stats(x):
             "mean": float(np.mean(x)), "n": int(x.size)}
 
 
-class MapTimer(Executor):
-    """Wraps an executor and records the wall time of each ``map`` (one update's solves)."""
+class TimedUpdates:
+    """A controller for :func:`ntgpy.closed_loop.run` that records the wall time of each of its
+    inner controller's updates (``kinds`` and ``walls``); everything else is the inner one's."""
 
-    def __init__(self, inner, chunksize=None):
-        self.inner, self.chunksize, self.walls = inner, chunksize, []
+    def __init__(self, inner):
+        self.inner, self.kinds, self.walls = inner, [], []
 
-    def submit(self, fn, /, *args, **kwargs):
-        return self.inner.submit(fn, *args, **kwargs)
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
 
-    def map(self, fn, *iterables, timeout=None, chunksize=1):
-        kw = {"chunksize": self.chunksize} if self.chunksize else {}
-        t = time.perf_counter()
-        out = list(self.inner.map(fn, *iterables, **kw))
-        self.walls.append(time.perf_counter() - t)
-        return out
+    def update(self, t, x):
+        w = time.perf_counter()
+        dec = self.inner.update(t, x)
+        self.walls.append(time.perf_counter() - w)
+        self.kinds.append(dec.record.kind)
+        return dec
 
-
-def _prebuild(specs):
-    """Build (and cache) every agent type's model and Problem 1 in this process."""
-    for s in specs:
-        _agent_model(s)
-    return os.getpid()
+    def solve_walls(self):
+        """Wall times of the updates that solved (not the initial plan)."""
+        return [w for k, w in zip(self.kinds, self.walls) if k == "solve"]
 
 
-def _pid_after(sleep):
-    time.sleep(sleep)
-    return os.getpid()
+def warm_up_tasks(setup, executor):
+    """One agent task per agent type at the first solving update t_0 + δ, for a controller on
+    ``executor`` (so their payloads are what that executor's workers receive)."""
+    ctrl = cr.distributed_rhc(setup, executor=executor)
+    t0 = 0.0
+    ctrl.start(t0, setup.z0())
+    t1 = t0 + setup.delta
+    z1 = np.asarray(ctrl.initial_plan.states(np.array([t1])), dtype=float)[:, 0]
+    first = {}
+    for task in ctrl.tasks(t1, z1):
+        first.setdefault(task.key, task)
+    return list(first.values()), ctrl
 
 
-def _worker_maxrss_mb():
-    return maxrss_mb()
+def _warm_agents(tasks):
+    """Run each task once in this process: builds (and caches) each agent type's Problem 1 and
+    RK4; returns (wall, sum of the solves' wall) in seconds."""
+    w = time.perf_counter()
+    solves = sum(agent_step(task)[1].solve_wall_s for task in tasks)
+    return time.perf_counter() - w, solves
 
 
 def _power_extrapolate(points, n):
@@ -205,43 +270,50 @@ def _power_extrapolate(points, n):
 # ---------------------------------------------------------------------------------------------
 # 1. the paper's problems: capture the NLPs of the closed loops
 # ---------------------------------------------------------------------------------------------
-class CaptureCentralized:
-    """``solver`` callable for simulate_rhc that keeps the NLP data of update ``at``."""
+class CaptureSolves:
+    """A ``solver`` callable (:func:`ntgpy.solve`'s signature, for ``RHCOptions`` and
+    ``DistributedOptions`` alike) that solves with :func:`ntgpy.solve` and keeps the NLP data
+    (problem, warm start, bounds, parameters at the timepts) of the calls numbered in ``keep``.
 
-    def __init__(self, at):
-        self.at, self.k, self.data = at, 0, None
+    A callable solver is not given the warm-start IPOPT options the built-in ``"ipopt"`` adds
+    (:data:`ntgpy.rhc.WARM_START_IPOPT_OPTIONS`), so it adds them to the calls from
+    ``warm_from`` on (the centralized controller's first solve is cold, the agents' never),
+    and the captured closed loops are those of Figs. 2 and 3.
+    """
 
-    def __call__(self, problem, initial_guess=None, **kw):
-        if self.k == self.at:
-            self.data = {"problem": problem, "guess": np.array(initial_guess),
-                         "bounds": dict(kw.get("bounds") or {}), "params": None}
-        self.k += 1
-        return ntgpy.solve(problem, initial_guess, **kw)
+    def __init__(self, keep, warm_from=0):
+        self.keep, self.warm_from, self.calls, self.data = set(keep), warm_from, 0, {}
+
+    def __call__(self, problem, initial_guess=None, *, options=None, params=None, bounds=None,
+                 **kw):
+        k = self.calls
+        self.calls += 1
+        if k >= self.warm_from:
+            options = {**WARM_START_IPOPT_OPTIONS, **(options or {})}
+        if k in self.keep:
+            P = None if params is None else np.asarray(params(problem.timepts), dtype=float)
+            self.data[k] = {"problem": problem, "guess": np.array(initial_guess),
+                            "bounds": dict(bounds or {}), "params": P}
+        return ntgpy.solve(problem, initial_guess, options=options, params=params,
+                           bounds=bounds, **kw)
 
 
-class CaptureAgents:
-    """``solve_fn`` for simulate_distributed that keeps every agent's NLP of update ``at``."""
-
-    def __init__(self, at):
-        self.at, self.count, self.data = at, {}, {}
-
-    def __call__(self, problem, initial_guess=None, agent=None, t=None, **kw):
-        k = self.count.get(agent, 0) + 1
-        self.count[agent] = k
-        if k == self.at:
-            P = np.asarray(kw["params"](problem.timepts), dtype=float)
-            self.data[agent] = {"problem": problem, "guess": np.array(initial_guess),
-                                "bounds": dict(kw["bounds"]), "params": P, "t": t}
-        return ntgpy.solve(problem, initial_guess, **kw)
+CAPTURED_CENTRALIZED_UPDATE = 5  # update k = 5 of Fig. 2's closed loop (k = 0 solves cold)
+CAPTURED_AGENT_UPDATE = 2        # update k = 2 of Fig. 3's (k = 0 is the initial plan)
 
 
 def capture_paper_nlps():
-    cen = CaptureCentralized(at=5)
-    wo.run_centralized(n_updates=6, solver=cen, progress=False)
-    init = wo.initial_solve()
-    ag = CaptureAgents(at=2)
-    wo.run_distributed(n_updates=3, initial=init, solve_fn=ag, progress=False)
-    return cen.data, [ag.data[i] for i in sorted(ag.data)]
+    """The NLPs of update 5 of Fig. 2's closed loop and of the three agents at update 2 of
+    Fig. 3's (the in-process executor runs agents 0, 1, 2 in turn: calls 3, 4, 5)."""
+    kc = CAPTURED_CENTRALIZED_UPDATE
+    cen = CaptureSolves(keep=[kc], warm_from=1)
+    cr.run_centralized(n_updates=kc + 1, options=RHCOptions(solver=cen), run_options=QUIET)
+    n = oc.PAPER_CHAIN.n_agents
+    first = n * (CAPTURED_AGENT_UPDATE - 1)
+    ag = CaptureSolves(keep=range(first, first + n))
+    cr.run_distributed(n_updates=CAPTURED_AGENT_UPDATE + 1, initial=cr.initial_solve(),
+                       options=DistributedOptions(solver=ag), run_options=QUIET)
+    return cen.data[kc], [ag.data[first + i] for i in range(n)]
 
 
 def callback_time(problem, bounds, params, x, n_points=1000, repeats=5, seed=0):
@@ -356,7 +428,8 @@ def casadi_compare(d, repeats, label):
 def bench_paper(args):
     log("paper problems: capturing the NLPs of the closed loops (Figs. 2, 3)")
     cen, agents = capture_paper_nlps()
-    res = {"captured": {"centralized_update": 5, "agent_update": 2}}
+    res = {"captured": {"centralized_update": CAPTURED_CENTRALIZED_UPDATE,
+                        "agent_update": CAPTURED_AGENT_UPDATE}}
     log("paper problems: NLP callback time per IPOPT iteration")
     x_c = ntgpy.solve(cen["problem"], cen["guess"], bounds=cen["bounds"]).coefs
     res["callbacks_centralized"] = callback_time(cen["problem"], cen["bounds"], None, x_c,
@@ -381,7 +454,7 @@ def bench_paper(args):
         for clock in ("wall_s", "cpu_s"):
             res["casadi"][f"agent_ratio_{clock}"] = float(np.median(
                 [a[f"ratio_{clock}"] for a in res["casadi"]["agents"]]))
-    log("paper problems: scipy SLSQP with finite differences (the fmincon analogue)")
+    log("paper problems: scipy SLSQP with finite differences (our stand-in for fmincon)")
     kw = dict(solver="scipy", method="SLSQP", derivatives="finite-difference")
     sl_c = [ntgpy_solve_timed(cen, **kw) for _ in range(args.slsqp_repeats)]
     sl_a = [[ntgpy_solve_timed(a, **kw) for _ in range(args.slsqp_repeats)] for a in agents]
@@ -409,10 +482,11 @@ def bench_paper(args):
 # 2. the chain of N oscillators
 # ---------------------------------------------------------------------------------------------
 def _agent_records(results, types):
-    """Per-agent statistics over one or more runs (``results``) of one distributed update;
-    ``types`` labels each agent (its :class:`~ntgpy.models.oscillator_chain.AgentType`)."""
-    recs = [r for res in results for up in res.updates for r in up]
-    labels = [types[i] for res in results for up in res.updates for i in range(len(up))]
+    """Per-agent statistics over one or more closed loops (``results``) of one distributed
+    update; ``types`` labels each agent (its :class:`~ntgpy.models.oscillator_chain.AgentType`)."""
+    ups = [up.agents for res in results for up in res.updates if up.kind == "solve"]
+    recs = [r for up in ups for r in up]
+    labels = [types[i] for up in ups for i in range(len(up))]
     by_type = {}
     for lab, r in zip(labels, recs):
         by_type.setdefault(lab, []).append(r)
@@ -465,6 +539,47 @@ def on_each_worker(pool, fn, *args):
     return [f.result() for f in futs]
 
 
+def _centralized_job(N, n_updates):
+    """Build the centralized problem for N agents and run a short closed loop (in a process of
+    its own: its peak memory is its own, not the distributed engine's)."""
+    warnings.filterwarnings("ignore")
+    with threadpool_limits(limits=1):
+        s = oc.ChainSetup(N)
+        t = time.perf_counter()
+        ocp = cr.centralized_problem(s)
+        build = time.perf_counter() - t
+        r = cr.run_centralized(s, n_updates=n_updates, problem=ocp, run_options=QUIET)
+    warm = r.updates[1:]
+    return {"nvars": ocp.nvars, "ncons": ocp.ncons, "build_s": build, "n_updates": n_updates,
+            "cold_solve_wall_s": r.updates[0].solve_wall_s,
+            "warm_solve_wall_s": stats([u.solve_wall_s for u in warm]),
+            "warm_solve_cpu_s": stats([u.solve_cpu_s for u in warm]),
+            "warm_iterations": [u.iterations for u in warm],
+            "success": all(u.success for u in r.updates),
+            "process_peak_rss_mb": maxrss_mb()}
+
+
+def centralized_skip_reason(N, args, state):
+    """Why the centralized problem is not built at this N (None: build it), and the
+    predicted build and solve times."""
+    pred_build = _power_extrapolate(state["cen_build"], N)
+    pred_solve = _power_extrapolate(state["cen_solve"], N)
+    reason = None
+    if state["cen_solve"] and state["cen_solve"][-1][1] >= SOLVE_LIMIT_S:
+        reason = f"a solve at N={state['cen_solve'][-1][0]} already took >= {SOLVE_LIMIT_S} s"
+    elif pred_solve is not None and pred_solve > SOLVE_LIMIT_S:
+        reason = f"predicted solve {pred_solve:.0f} s > {SOLVE_LIMIT_S:.0f} s"
+    elif pred_build is not None and pred_build > args.build_budget:
+        reason = (f"predicted build {pred_build:.0f} s > build budget {args.build_budget:.0f} s"
+                  f" (--full raises it)")
+    elif (pred_build is None and N > CENTRALIZED_UNPREDICTED_MAX_N
+          and math.isfinite(args.build_budget)):
+        reason = (f"no smaller N was built in this run to predict its build time from, and "
+                  f"without a prediction only N <= {CENTRALIZED_UNPREDICTED_MAX_N} is built "
+                  f"(N = 100 has taken ~100 s; --full builds it)")
+    return reason, pred_build, pred_solve
+
+
 def bench_chain_n(N, args, pool, client, state):
     s = oc.ChainSetup(N)
     rec = {"N": N, "loadavg": os.getloadavg()}
@@ -480,80 +595,82 @@ def bench_chain_n(N, args, pool, client, state):
         "assumption3_Qhat": ch["assumption3"]["Qhat"]["max_eig"],
         "assumption3_Q": ch["assumption3"]["Q"]["max_eig"],
         "assumption3_holds": ch["assumption3"]["Qhat"]["holds"],
-        "agent_types": {k: v["count"] for k, v in ch["assumption2"]["types"].items()},
+        "agent_blocks": [b["count"] for b in ch["assumption2"]["blocks"]],
         "terminal_radius": ch["terminal_radius"]}
-    # -- centralized --------------------------------------------------------------------------
-    pred_build = _power_extrapolate(state["cen_build"], N)
-    pred_solve = _power_extrapolate(state["cen_solve"], N)
-    reason = None
-    if state["cen_solve"] and state["cen_solve"][-1][1] >= SOLVE_LIMIT_S:
-        reason = f"a solve at N={state['cen_solve'][-1][0]} already took >= {SOLVE_LIMIT_S} s"
-    elif pred_solve is not None and pred_solve > SOLVE_LIMIT_S:
-        reason = f"predicted solve {pred_solve:.0f} s > {SOLVE_LIMIT_S:.0f} s"
-    elif pred_build is not None and pred_build > args.build_budget:
-        reason = (f"predicted build {pred_build:.0f} s > build budget {args.build_budget:.0f} s"
-                  f" (--full raises it)")
+    # -- centralized, in a process of its own -------------------------------------------------
+    reason, pred_build, pred_solve = centralized_skip_reason(N, args, state)
     if reason is None:
-        log(f"N={N}: centralized problem ({27 * N} variables): build")
-        t = time.perf_counter()
-        ocp = oc.centralized_problem(s)
-        build = time.perf_counter() - t
         n_up = args.cen_updates if N < 100 else 3
-        log(f"N={N}: centralized: built in {build:.1f} s; closed loop, {n_up} updates")
-        r = oc.run_centralized(s, n_updates=n_up, problem=ocp, progress=False)
-        warm = r.updates[1:]
-        rec["centralized"] = {
-            "nvars": ocp.nvars, "ncons": ocp.ncons, "build_s": build,
-            "cold_solve_wall_s": r.updates[0].solve_wall_s,
-            "warm_solve_wall_s": stats([u.solve_wall_s for u in warm]),
-            "warm_solve_cpu_s": stats([u.solve_cpu_s for u in warm]),
-            "warm_iterations": [u.iterations for u in warm],
-            "success": all(u.success for u in r.updates)}
-        state["cen_build"].append((N, build))
-        state["cen_solve"].append((N, rec["centralized"]["warm_solve_wall_s"]["median"]))
-        del ocp, r
+        log(f"N={N}: centralized problem ({27 * N} variables): build and {n_up} updates, in a "
+            f"separate process")
+        with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as one:
+            rec["centralized"] = one.submit(_centralized_job, N, n_up).result()
+        c = rec["centralized"]
+        log(f"N={N}: centralized: built in {c['build_s']:.1f} s, warm solve "
+            f"{c['warm_solve_wall_s']['median']:.2f} s, process peak "
+            f"{c['process_peak_rss_mb']:.0f} MB")
+        state["cen_build"].append((N, c["build_s"]))
+        state["cen_solve"].append((N, c["warm_solve_wall_s"]["median"]))
     else:
         rec["centralized"] = {"skipped": reason, "predicted_build_s": pred_build,
                               "predicted_solve_s": pred_solve}
         log(f"N={N}: centralized skipped: {reason}")
     # -- distributed --------------------------------------------------------------------------
-    ca = oc.coupled_agents(s)
-    specs = tuple(dict.fromkeys(ca.agents))
-    t = time.perf_counter()
-    ca.models()
-    rec["agent_types"] = len(specs)
-    rec["agent_build_s"] = time.perf_counter() - t
-    init = oc.closed_loop_initial(s)
-    rec["initial"] = {"kind": "closed_loop_initial (saturated terminal controllers)",
-                      "max_terminal_norm": float(np.max(init.terminal_norms)),
-                      "terminal_radius": init.terminal_radius,
-                      "reaches_terminal_sets": bool(np.all(init.terminal_norms
-                                                           <= init.terminal_radius))}
-    runs = {}
-    execs = [("in_process", lambda: (MapTimer(InProcessExecutor()), None))]
+    rss = {"main_at_start": reset_peak_rss()}
     if pool is not None:
-        execs.append(("process_pool_2", lambda: _pool_executor(pool, specs, N)))
+        on_each_worker(pool, reset_peak_rss)
     if client is not None:
-        execs.append(("dask_localcluster_2", lambda: _dask_executor(client, specs)))
+        client.run(reset_peak_rss)
+    main_peak = 0.0
+    t = time.perf_counter()
+    tasks, ctrl0 = warm_up_tasks(s, pool)  # payloads as the workers receive them
+    rec["agent_types"] = len(tasks)
+    rec["initial"] = {"kind": "saturated_terminal_plan (saturated terminal controllers)",
+                      "seconds": time.perf_counter() - t,
+                      "max_terminal_norm": float(np.max(ctrl0.initial_terminal_norms)),
+                      "terminal_radius": ctrl0.coupled.agents[0].terminal.radius,
+                      "reaches_terminal_sets": bool(np.all(
+                          ctrl0.initial_terminal_norms
+                          <= ctrl0.coupled.agents[0].terminal.radius))}
+    del ctrl0
+    wall, solves = _warm_agents(tasks)
+    rec["agent_build_s"] = wall - solves  # build + feasible pair of one agent per type
     labels = [f"{t.kind}/hip={int(t.reads_hip)}/nbrs={t.n_knee_neighbours}"
               for t in oc.agent_types(s, oc.coupling_graph(N, s.params, s.coupling))]
-    for name, make in execs:
+    execs = [("in_process", None)]
+    if pool is not None:
+        execs.append(("process_pool_2", pool))
+    if client is not None:
+        execs.append(("dask_localcluster_2", client))
+    runs = {}
+    for name, where in execs:
+        if name == "process_pool_2":
+            on_each_worker(pool, _warm_agents, tasks)  # every worker builds each type once
+            ex = pool
+        elif name == "dask_localcluster_2":
+            client.run(_warm_agents, tasks)
+            ex = client.get_executor(pure=False)
+        else:
+            ex = None  # the default, ntgpy.distributed.InProcessExecutor
         # small N: repeat the (identical) update in-process so the per-agent statistics rest on
         # at least ~30 solves
         reps = max(1, math.ceil(30 / N)) if name == "in_process" else 1
         log(f"N={N}: one distributed update, {name}" + (f" (x{reps})" if reps > 1 else ""))
-        ex, closer = make()
+        reset_peak_rss()
+        ctrl = TimedUpdates(cr.distributed_rhc(s, executor=ex))
         t = time.perf_counter()
-        out = [simulate_distributed(ca, s.z0(), init, delta=s.delta, n_updates=2, a=0.1, b=0.1,
-                                    executor=ex) for _ in range(reps)]
+        out = [run(ctrl, oc.plant_z(s), s.z0(), n_updates=2, options=QUIET)
+               for _ in range(reps)]
         total = (time.perf_counter() - t) / reps
-        runs[name] = dict(_agent_records(out, labels), update_wall_s=float(np.median(ex.walls)),
-                          update_wall_s_all=ex.walls, simulate_wall_s=total)
-        if closer is not None:
-            runs[name].update(closer())
-        del out
-        log(f"N={N}: {name}: update {runs[name]['update_wall_s']:.2f} s (simulate_distributed "
-            f"{total:.1f} s), agent median {runs[name]['solve_wall_s']['median'] * 1e3:.1f} ms")
+        walls = ctrl.solve_walls()
+        runs[name] = dict(_agent_records(out, labels), update_wall_s=float(np.median(walls)),
+                          update_wall_s_all=walls, run_wall_s=total,
+                          main_peak_rss_mb=peak_rss_mb())
+        main_peak = max(main_peak, runs[name]["main_peak_rss_mb"])
+        del out, ctrl
+        log(f"N={N}: {name}: update {runs[name]['update_wall_s']:.2f} s (run {total:.1f} s), "
+            f"agent median {runs[name]['solve_wall_s']['median'] * 1e3:.1f} ms, main peak "
+            f"{runs[name]['main_peak_rss_mb']:.0f} MB")
     rec["distributed"] = runs
     ip = runs["in_process"]
     rec["agent_task_wall_s"] = ip["update_wall_s"] / N  # solve + feasible pair + overhead
@@ -563,27 +680,21 @@ def bench_chain_n(N, args, pool, client, state):
                                              / ip["solve_wall_s"]["median"])
         rec["ratio_centralized_to_agent_cpu"] = (
             rec["centralized"]["warm_solve_cpu_s"]["median"] / ip["solve_cpu_s"]["median"])
-    rec["maxrss_mb"] = {"main": maxrss_mb()}
+    rss["main"] = max(main_peak, peak_rss_mb())
     if pool is not None:
-        rec["maxrss_mb"]["pool_workers"] = max(on_each_worker(pool, _worker_maxrss_mb))
+        rss["pool_workers"] = max(on_each_worker(pool, peak_rss_mb))
     if client is not None:
-        rec["maxrss_mb"]["dask_workers"] = max(client.run(_worker_maxrss_mb).values())
+        rss["dask_workers"] = max(client.run(peak_rss_mb).values())
+    if "process_peak_rss_mb" in rec["centralized"]:
+        rss["centralized_process"] = rec["centralized"]["process_peak_rss_mb"]
+    rec["maxrss_mb"] = rss
+    # the next N's agents differ (the terminal radius shrinks with N): free this N's
+    _clear_worker_cache()
+    if pool is not None:
+        on_each_worker(pool, _clear_worker_cache)
+    if client is not None:
+        client.run(_clear_worker_cache)
     return rec
-
-
-def _pool_executor(pool, specs, N):
-    on_each_worker(pool, _prebuild, specs)  # every worker builds each agent type once
-    chunk = max(1, math.ceil(N / 16))
-
-    def close():
-        return {"chunksize": chunk}
-
-    return MapTimer(pool, chunksize=chunk), close
-
-
-def _dask_executor(client, specs):
-    client.run(_prebuild, specs)  # every worker builds each agent type once
-    return MapTimer(client.get_executor(pure=False)), None
 
 
 def start_dask():
@@ -636,6 +747,10 @@ def targets(results):
         lim = 1.3 * ch[n_hi]["ideal_2_workers_s"]
         add(f"dask 2 workers, one update, N={n_hi} (s)", dk["update_wall_s"],
             f"<= 1.3 x N x agent / 2 = {lim:.1f} s", dk["update_wall_s"] <= lim)
+    mem = ch[n_hi]["maxrss_mb"]["main"]
+    add(f"peak RSS of the driving process, distributed, N={n_hi} (MB)", mem,
+        "<= 1000 at N=1000 (issue 13)", mem <= 1000 if n_hi == 1000 else None,
+        "" if n_hi == 1000 else "the target is at N=1000")
     return out
 
 
@@ -703,7 +818,8 @@ def paper_rows(p):
                         / max(a["casadi"]["cpu_s"]["median"] for a in ag), 1, "{:.1f}"),
                      str(int(np.median(c["casadi"]["iterations"]))),
                      str(int(np.median([np.median(a["casadi"]["iterations"]) for a in ag])))])
-    rows.append(["paper: MATLAB fmincon, finite differences", "—", "—", "43–58 (mean 50)",
+    rows.append(["paper: MATLAB fmincon (gradients not stated), cputime", "—", "—",
+                 "43–58 (mean 50)",
                  "—", "—"])
     return rows
 
@@ -773,9 +889,13 @@ def write_readme(results, path):
               markdown_table(HEAD, table_rows(results)), "",
               "Agent solves in-process, one at a time (wall); centralized: median of the "
               "warm-started updates of a short closed loop; \"update\": wall time of one "
-              "distributed update (all agents' feasible trajectories and Problem 1 solves); "
+              "distributed update (`DistributedRHC.update`: the assumed trajectories, all agents' "
+              "feasible trajectories and Problem 1 solves); "
               "N x agent / 2 is the ideal 2-worker time from the median agent solve. All chain "
-              "runs start from `closed_loop_initial`. The terminal sets Ω_i(ε/2) shrink as "
+              "runs start from `ntgpy.distributed.saturated_terminal_plan` (the coupled plant "
+              "under the saturated terminal laws). Peak RSS main: the driving process "
+              "during the N's distributed updates (reset per N); the centralized problem is "
+              "built and run in a separate process. The terminal sets Ω_i(ε/2) shrink as "
               "ε/(2√N): radius "
               + ", ".join(f"{r['assumptions']['terminal_radius']:.4f} (N={r['N']})"
                           for r in results["chain"]) + ".", ""]
@@ -868,17 +988,18 @@ def main(argv=None):
                "settings": {"quick": args.quick, "full": args.full, "N": Ns,
                             "build_budget_s": args.build_budget, "repeats": args.repeats,
                             "slsqp_repeats": args.slsqp_repeats, "ipopt_options": IPOPT_OPTIONS,
-                            "solve_limit_s": SOLVE_LIMIT_S}}
+                            "solve_limit_s": SOLVE_LIMIT_S,
+                            "centralized_unpredicted_max_n": CENTRALIZED_UNPREDICTED_MAX_N}}
     if args.from_json:
         results = json.loads((BENCH / "results.json").read_text())
         results["targets"] = targets(results)
-        (BENCH / "results.json").write_text(json.dumps(_clean(results), indent=1) + "\n")
+        (BENCH / "results.json").write_text(json.dumps(jsonable(results), indent=1) + "\n")
         report(results)
         return
     if args.paper_only:
         with threadpool_limits(limits=1):
             paper = bench_paper(args)
-        print(json.dumps(_clean(paper), indent=1))
+        print(json.dumps(jsonable(paper), indent=1))
         print()
         print_table(PAPER_HEAD, paper_rows(paper))
         return
@@ -900,7 +1021,7 @@ def main(argv=None):
     results["machine"]["loadavg_end"] = os.getloadavg()
     results["targets"] = targets(results)
     results["wall_s"] = time.perf_counter() - t_start
-    (BENCH / "results.json").write_text(json.dumps(_clean(results), indent=1) + "\n")
+    (BENCH / "results.json").write_text(json.dumps(jsonable(results), indent=1) + "\n")
     report(results)
 
 
