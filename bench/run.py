@@ -632,18 +632,16 @@ def bench_chain_n(N, args, pool, client, state):
                       "reaches_terminal_sets": bool(np.all(
                           ctrl0.initial_terminal_norms
                           <= ctrl0.coupled.agents[0].terminal.radius))}
+    plan = ctrl0.initial_plan  # computed once: every run below starts from it
     del ctrl0
     wall, solves = _warm_agents(tasks)
     rec["agent_build_s"] = wall - solves  # build + feasible pair of one agent per type
     labels = [f"{t.kind}/hip={int(t.reads_hip)}/nbrs={t.n_knee_neighbours}"
               for t in oc.agent_types(s, oc.coupling_graph(N, s.params, s.coupling))]
-    execs = [("in_process", None)]
-    if pool is not None:
-        execs.append(("process_pool_2", pool))
-    if client is not None:
-        execs.append(("dask_localcluster_2", client))
+    execs = (["in_process"] + (["process_pool_2"] if pool is not None else [])
+             + (["dask_localcluster_2"] if client is not None else []))
     runs = {}
-    for name, where in execs:
+    for name in execs:
         if name == "process_pool_2":
             on_each_worker(pool, _warm_agents, tasks)  # every worker builds each type once
             ex = pool
@@ -657,7 +655,7 @@ def bench_chain_n(N, args, pool, client, state):
         reps = max(1, math.ceil(30 / N)) if name == "in_process" else 1
         log(f"N={N}: one distributed update, {name}" + (f" (x{reps})" if reps > 1 else ""))
         reset_peak_rss()
-        ctrl = TimedUpdates(cr.distributed_rhc(s, executor=ex))
+        ctrl = TimedUpdates(cr.distributed_rhc(s, initial=plan, executor=ex))
         t = time.perf_counter()
         out = [run(ctrl, oc.plant_z(s), s.z0(), n_updates=2, options=QUIET)
                for _ in range(reps)]
@@ -671,6 +669,7 @@ def bench_chain_n(N, args, pool, client, state):
         log(f"N={N}: {name}: update {runs[name]['update_wall_s']:.2f} s (run {total:.1f} s), "
             f"agent median {runs[name]['solve_wall_s']['median'] * 1e3:.1f} ms, main peak "
             f"{runs[name]['main_peak_rss_mb']:.0f} MB")
+    del plan
     rec["distributed"] = runs
     ip = runs["in_process"]
     rec["agent_task_wall_s"] = ip["update_wall_s"] / N  # solve + feasible pair + overhead
