@@ -53,7 +53,8 @@ solving, is the limit: with a warm compiled-code cache N = 100 built in ~100 s (
 N = 300 was predicted at ~400 s. ``--full`` removes the build budget and the unpredicted-N rule.
 
 Duration on this 2-core machine: ~9 min (quiet, warm cache) to ~15 min (loaded, cold cache);
-``--quick`` (N = 3, 10, 30, fewer repeats): ~2 min (quiet); ``--from-json``: seconds
+``--n 3 10 30``: ~1.5 min, ``--quick`` (the same N, fewer repeats): ~1 min (load 2–5);
+``--from-json``: seconds
 (regenerates the report from ``bench/results.json``).
 """
 
