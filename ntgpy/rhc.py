@@ -36,7 +36,7 @@ from .solvers import RealTimeIteration, solve
 from .trajectory import SplineTrajectory
 
 __all__ = ["RHCOptions", "CentralizedRHC", "WarmStart", "WARM_START_IPOPT_OPTIONS",
-           "BUILTIN_SOLVERS", "input_bounds_of"]
+           "BUILTIN_SOLVERS", "input_bounds_of", "check_solver", "frozen_options"]
 
 logger = logging.getLogger("ntgpy.rhc")
 
@@ -47,6 +47,23 @@ WARM_START_IPOPT_OPTIONS = MappingProxyType({"mu_init": 1e-5})
 
 #: The back ends of :func:`ntgpy.solve` a controller can name.
 BUILTIN_SOLVERS = ("ipopt", "scipy", "sqp")
+
+
+def check_solver(solver):
+    """``solver`` if it names a built-in back end or is callable, else a ``ValueError``."""
+    if not (solver in BUILTIN_SOLVERS or callable(solver)):
+        raise ValueError(f"solver must be one of {BUILTIN_SOLVERS} or a callable with "
+                         f"ntgpy.solve's signature, got {solver!r}")
+    return solver
+
+
+def frozen_options(options):
+    """Solver options as a read-only mapping (None stays None), else a ``TypeError``."""
+    if options is None:
+        return None
+    if not isinstance(options, Mapping):
+        raise TypeError(f"solver_options must be a mapping, got {type(options).__name__}")
+    return MappingProxyType(dict(options))
 
 
 @dataclass(frozen=True)
@@ -92,21 +109,14 @@ class RHCOptions:
     rti_kkt_threshold: float = 1e-2
 
     def __post_init__(self):
-        if not (self.solver in BUILTIN_SOLVERS or callable(self.solver)):
-            raise ValueError(f"solver must be one of {BUILTIN_SOLVERS} or a callable with "
-                             f"ntgpy.solve's signature, got {self.solver!r}")
+        check_solver(self.solver)
+        object.__setattr__(self, "solver_options", frozen_options(self.solver_options))
         if self.real_time_iteration and self.solver != "sqp":
             raise ValueError(f"real_time_iteration=True needs solver='sqp', got "
                              f"{self.solver!r}")
         k = self.rti_kkt_threshold
         if isinstance(k, bool) or not isinstance(k, numbers.Real) or not (0 < k < math.inf):
             raise ValueError(f"rti_kkt_threshold must be a positive finite number, got {k!r}")
-        if self.solver_options is not None:
-            if not isinstance(self.solver_options, Mapping):
-                raise TypeError(f"solver_options must be a mapping, got "
-                                f"{type(self.solver_options).__name__}")
-            object.__setattr__(self, "solver_options",
-                               MappingProxyType(dict(self.solver_options)))
         b = self.time_budget
         if b is not None and (isinstance(b, bool) or not isinstance(b, numbers.Real)
                               or not (0 < b < math.inf)):

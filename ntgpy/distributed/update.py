@@ -13,13 +13,12 @@ import numbers
 import time as _time
 import traceback
 from dataclasses import asdict, dataclass, field
-from types import MappingProxyType
 from typing import Callable, Mapping
 
 import numpy as np
 
 from ..codegen import compile_rk4
-from ..rhc import BUILTIN_SOLVERS
+from ..rhc import BUILTIN_SOLVERS, WARM_START_IPOPT_OPTIONS, check_solver, frozen_options
 from ..results import verdict
 from ..solvers import solve
 from ..trajectory import SampledTrajectory, SplineTrajectory
@@ -27,14 +26,7 @@ from .exchange import feasible_trajectory, neighbour_states
 from .executors import WORKER_CACHE
 from .problem import CONSISTENCY, DEVIATION, local_problem
 
-__all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "agent_step",
-           "WARM_START_IPOPT_OPTIONS"]
-
-#: IPOPT options added to warm-started solves unless the caller sets them: a small initial
-#: barrier parameter keeps IPOPT near the (good) warm start instead of re-centring it; on the
-#: paper's agent problems this cut the mean iterations from 11.9 to 8.0 (same solutions).
-WARM_START_IPOPT_OPTIONS = MappingProxyType({"mu_init": 1e-5})
-
+__all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "agent_step"]
 
 def _nonneg(name, v):
     if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (0 <= v < math.inf):
@@ -91,15 +83,8 @@ class DistributedOptions:
                                                             self.deviation_bound))
         object.__setattr__(self, "consistency_bound", _nonneg("consistency_bound",
                                                               self.consistency_bound))
-        if not (self.solver in BUILTIN_SOLVERS or callable(self.solver)):
-            raise ValueError(f"solver must be one of {BUILTIN_SOLVERS} or a callable with "
-                             f"ntgpy.solve's signature, got {self.solver!r}")
-        if self.solver_options is not None:
-            if not isinstance(self.solver_options, Mapping):
-                raise TypeError(f"solver_options must be a mapping, got "
-                                f"{type(self.solver_options).__name__}")
-            object.__setattr__(self, "solver_options",
-                               MappingProxyType(dict(self.solver_options)))
+        check_solver(self.solver)
+        object.__setattr__(self, "solver_options", frozen_options(self.solver_options))
         for name in ("time_budget", "update_timeout", "dual_mode_radius"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, numbers.Real)
