@@ -32,10 +32,13 @@ from __future__ import annotations
 import logging
 import math
 import numbers
+import os
+import pickle
 import sys
 import time as _time
 import traceback
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Callable, Protocol
 
 import numpy as np
@@ -46,7 +49,7 @@ from .results import FALLBACK_REASONS, ClosedLoopResult, UpdateRecord
 
 __all__ = ["IntegratorOptions", "ODE23_DEFAULTS", "RunOptions", "ControlSegment", "Decision",
            "UpdateRecord", "Controller", "ClosedLoopResult", "run", "integrate",
-           "closed_loop_cost", "FALLBACK_REASONS"]
+           "closed_loop_cost", "FALLBACK_REASONS", "resume"]
 
 logger = logging.getLogger("ntgpy.closed_loop")
 
@@ -118,6 +121,10 @@ class RunOptions:
         for the paper's problem), hence the default 0.02.
     check_points : int
         Points of the fine grid on which each update's control is checked before it is applied.
+    checkpoint : str or path, optional
+        A file that the run's state (controller, state, finished updates) is pickled to every
+        ``checkpoint_every`` updates, atomically; :func:`resume` continues from it.
+    checkpoint_every : int
     """
 
     dt: float = 0.01
@@ -126,6 +133,8 @@ class RunOptions:
     on_error: str = "fallback"
     input_tolerance: float = 0.02
     check_points: int = 61
+    checkpoint: str | os.PathLike | None = None
+    checkpoint_every: int = 1
 
     def __post_init__(self):
         _positive("dt", self.dt)
@@ -142,6 +151,12 @@ class RunOptions:
         n = self.check_points
         if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 2:
             raise ValueError(f"check_points must be an integer >= 2, got {self.check_points!r}")
+        e = self.checkpoint_every
+        if isinstance(e, bool) or not isinstance(e, numbers.Integral) or e < 1:
+            raise ValueError(f"checkpoint_every must be an integer >= 1, got {e!r}")
+        if self.checkpoint is not None and not isinstance(self.checkpoint, (str, os.PathLike)):
+            raise TypeError(f"checkpoint must be None or a file path, got "
+                            f"{type(self.checkpoint).__name__}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -391,18 +406,88 @@ def run(controller: Controller, plant: Callable, x0, *, t0: float = 0.0,
                          f"states), got {np.shape(x0)}")
     if not np.all(np.isfinite(x)):
         raise ValueError(f"x0 must be finite, got {x}")
+    controller.start(t0, x)
+    state = _RunState(t0=t0, n_updates=n_updates, k=0, x=x, options=options,
+                      controller=controller)
+    return _loop(state, plant, _time.perf_counter())
+
+
+@dataclass(eq=False)
+class _RunState:
+    """Everything a run carries from one update to the next (what a checkpoint holds)."""
+
+    t0: float
+    n_updates: int
+    k: int
+    x: np.ndarray
+    options: RunOptions
+    controller: object
+    records: list = field(default_factory=list)
+    plans: list = field(default_factory=list)
+    T_out: list = field(default_factory=list)
+    X_out: list = field(default_factory=list)
+    U_out: list = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def resume(checkpoint, plant: Callable, *, executor=None) -> ClosedLoopResult:
+    """Continue a run from its checkpoint file (``RunOptions.checkpoint``).
+
+    The file holds the controller (its predictions, the agents' plans and multipliers), the
+    state and every finished update; the run goes on from the next update exactly as it
+    would have. A distributed controller's executor is not saved: pass ``executor=`` (else
+    the updates run in-process). A prepared real-time iteration is not saved either: the
+    first resumed update of such a run converges fully.
+    """
+    if not callable(plant):
+        raise TypeError(f"plant must be a callable plant(t, x, u) -> dx/dt, got "
+                        f"{type(plant).__name__}")
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise ValueError(f"checkpoint must be an existing checkpoint file, got {checkpoint!r}")
+    with path.open("rb") as f:
+        state = pickle.load(f)
+    if not isinstance(state, _RunState):
+        raise ValueError(f"{checkpoint!r} is not a checkpoint of ntgpy.closed_loop.run")
+    if executor is not None:
+        if not hasattr(state.controller, "executor"):
+            raise TypeError(f"executor= given, but a {type(state.controller).__name__} "
+                            "runs no executor")
+        state.controller.executor = executor
+    return _loop(state, plant, _time.perf_counter() - state.wall_s)
+
+
+def _write_checkpoint(state, w0):
+    """Atomically (a temporary file, then ``os.replace``) pickle the run's state."""
+    path = Path(state.options.checkpoint)
+    state.wall_s = _time.perf_counter() - w0
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with tmp.open("wb") as f:
+            pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+    except Exception as exc:  # noqa: BLE001 - a failed checkpoint never ends the run
+        tmp.unlink(missing_ok=True)
+        logger.warning("checkpoint to %s failed: %s", path, _where(exc))
+
+
+def _loop(state, plant, w0):
+    """The update loop from ``state.k`` on (Section III; eq. (5) between updates)."""
+    controller, options = state.controller, state.options
+    delta = float(controller.period)
     dt = options.dt
     bounds = controller.input_bounds
     m = controller.ninputs
     strict = options.on_error == "raise"
-    w0 = _time.perf_counter()
-    controller.start(t0, x)
-    records, plans, T_out, X_out, U_out = [], [], [], [], []
+    n_updates = state.n_updates
+    records, plans, T_out, X_out, U_out = (state.records, state.plans, state.T_out,
+                                           state.X_out, state.U_out)
+    x = state.x
     status, message = "completed", ""
-    bar = _progress(n_updates, options.progress, type(controller).__name__)
+    bar = _progress(n_updates - state.k, options.progress, type(controller).__name__)
     try:
-        for k in range(n_updates):
-            tk = t0 + k * delta
+        for k in range(state.k, n_updates):
+            tk = state.t0 + k * delta
             tn = tk + delta
             dec = _decide(controller, tk, tn, x, bounds, options, strict, m)
             control = _apply(dec.control, bounds)
@@ -430,6 +515,10 @@ def run(controller: Controller, plant: Callable, x0, *, t0: float = 0.0,
             records.append(dec.record)
             plans.append(dec.plan)
             x = sol.y[:, -1]
+            state.k, state.x = k + 1, x
+            if options.checkpoint is not None and (
+                    state.k % options.checkpoint_every == 0 or state.k == n_updates):
+                _write_checkpoint(state, w0)
             if bar is not None:
                 bar.update(1)
     except KeyboardInterrupt as exc:

@@ -262,6 +262,11 @@ class CentralizedRHC:
     def start(self, t0, x0):
         self._last, self._mult, self._t_prev, self._rti = None, None, None, None
 
+    def __getstate__(self):
+        # a prepared real-time iteration holds a DAQP model (not picklable): a checkpoint
+        # drops it, and the first resumed update converges fully
+        return {**self.__dict__, "_rti": None}
+
     def _window_params(self, t):
         if self.params is None:
             return None

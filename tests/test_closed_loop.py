@@ -203,3 +203,62 @@ def test_distributed_time_budget(init):
     assert recs and all(r.fallback_reason == "time budget" for r in recs)
     assert all("time_budget" in r.message for r in recs)
     assert _within_bounds(res)
+
+
+class _SigintOnce:
+    """ntgpy.solve that sends SIGINT at call ``at`` once (a marker file), picklable."""
+
+    def __init__(self, marker, at):
+        self.marker, self.at, self.calls = marker, at, 0
+
+    def __call__(self, prob, guess, **kw):
+        self.calls += 1
+        if self.calls == self.at and not os.path.exists(self.marker):
+            open(self.marker, "w").close()
+            signal.raise_signal(signal.SIGINT)
+        return solve(prob, guess, **kw)
+
+
+def test_checkpoint_and_resume_continue_the_run_exactly(tmp_path):
+    from ntgpy.closed_loop import resume
+
+    ref = run(_ctrl(_SigintOnce(str(tmp_path / "never"), at=10**9)), plant, X0, n_updates=8)
+    ck = tmp_path / "run.ckpt"
+    opts = RunOptions(checkpoint=str(ck))
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt) as info:
+            run(_ctrl(_SigintOnce(str(tmp_path / "fired"), at=5)), plant, X0, n_updates=8,
+                options=opts)
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert len(info.value.result.updates) == 4 and ck.exists()
+    res = resume(ck, plant)
+    assert res.status == "completed" and len(res.updates) == 8
+    # the same solves from the same (pickled) predictions: identical arithmetic
+    np.testing.assert_array_equal(res.time, ref.time)
+    np.testing.assert_allclose(res.states, ref.states, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="checkpoint"):
+        resume(tmp_path / "missing", plant)
+    with pytest.raises(TypeError, match="runs no executor"):
+        resume(ck, plant, executor=ProcessPoolExecutor(1))
+
+
+def test_distributed_checkpoint_and_resume(init, tmp_path):
+    from ntgpy.closed_loop import resume
+
+    solver = _SigintOnce(str(tmp_path / "never"), at=10**9)
+    ref = cr.run_distributed(n_updates=5, initial=init, options=DistributedOptions(solver=solver))
+    ck = tmp_path / "dist.ckpt"
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            cr.run_distributed(n_updates=5, initial=init,
+                               options=DistributedOptions(
+                                   solver=_SigintOnce(str(tmp_path / "fired"), at=7)),
+                               run_options=RunOptions(checkpoint=str(ck)))
+    finally:
+        signal.signal(signal.SIGINT, old)
+    res = resume(ck, cr.oc.plant_z(cr.oc.PAPER_CHAIN))
+    assert res.status == "completed" and len(res.updates) == 5 and res.n_fallbacks == 0
+    np.testing.assert_allclose(res.states, ref.states, rtol=0, atol=1e-12)

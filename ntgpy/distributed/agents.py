@@ -335,8 +335,9 @@ class Agent:
         return hashlib.sha256(pickle.dumps(parts)).hexdigest()
 
     def __getstate__(self):
+        # the content key travels with the agent (it names its built problem everywhere);
+        # the lambdified dynamics do not pickle and are rebuilt on demand
         state = dict(self.__dict__)
-        state.pop("key", None)
         state.pop("_f", None)
         return state
 

@@ -166,6 +166,11 @@ class DistributedRHC:
                 f" ({exc}); give it a picklable output_map (a module-level function or a class "
                 "instance), or use the in-process executor") from None
 
+    def __getstate__(self):
+        # executors do not pickle (a checkpoint, ntgpy.closed_loop.resume): in-process after
+        # a resume unless one is given
+        return {**self.__dict__, "executor": InProcessExecutor(), "_factory": None}
+
     # -- the Controller protocol ---------------------------------------------------------------
     def start(self, t0, z0):
         z0 = np.asarray(z0, dtype=float)
