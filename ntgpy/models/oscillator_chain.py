@@ -81,8 +81,8 @@ def check_coupling_mode(cross_coupling_only, coupling):
 class ChainSetup:
     """Data of an N-oscillator chain experiment (the paper's values by default).
 
-    Frozen and hashable: it is part of the agents' :class:`ntgpy.distributed.AgentSpec`
-    arguments, so equal set-ups share cached Problem 1 instances.
+    Frozen and hashable, so equal set-ups give equal agents (one built Problem 1 per agent
+    type, :func:`ntgpy.models.chain_rhc.coupled_agents`).
 
     Attributes
     ----------
