@@ -56,6 +56,7 @@ import sympy as sp
 from . import walking_robot as wr
 
 from .walking_robot import STANCE, GaitParameters
+from . import walking_robot_linear as wl
 from .walking_robot_linear import CouplingGraph
 
 __all__ = ["ChainSetup", "PAPER_CHAIN", "AgentType", "knee_parameters", "drift", "rhs",
@@ -114,17 +115,18 @@ class ChainSetup:
     [0.6981, 0.0, 0.0524, 0.0, -0.0524, 0.0]
     """
 
+    # the defaults are Section V's data (walking_robot_linear.PAPER): N = 3 is the paper
     n_agents: int = 3
-    K_hip: tuple = (3.6, 5.3)
-    K_knee: tuple = (2.0, 5.0)
-    Q_diag: tuple = (30.0, 30.0)
-    R: float = 0.1
-    u_max: float = 1.0
-    epsilon: float = 0.2
-    delta: float = 0.15
-    theta0_hip_deg: float = 40.0
-    theta0_knee_deg: tuple = (3.0, -3.0)
-    params: GaitParameters = STANCE
+    K_hip: tuple = wl.PAPER.K[0]
+    K_knee: tuple = wl.PAPER.K[1]
+    Q_diag: tuple = wl.PAPER.Q_diag
+    R: float = wl.PAPER.R
+    u_max: float = wl.PAPER.u_max
+    epsilon: float = wl.PAPER.epsilon
+    delta: float = wl.PAPER.delta
+    theta0_hip_deg: float = wl.PAPER.theta0_deg[0]
+    theta0_knee_deg: tuple = wl.PAPER.theta0_deg[1:]
+    params: GaitParameters = wl.PAPER.params
     coupling: float = 1.0
     cross_coupling_only: bool = False
 
