@@ -37,16 +37,17 @@ def _rss_mb():
 
 
 class _Probe:
-    """``ntgpy.solve`` that notes (time, RSS) at the first solve of each update time."""
+    """``ntgpy.solve`` that notes (time, RSS) at the first solve of each update: every
+    ``per_update``-th call (one solve per update centralized, one per agent in Algorithm 1,
+    in order on the default in-process executor)."""
 
-    def __init__(self, solver):
-        self.solver, self.marks, self._last_t = solver, [], None
+    def __init__(self, solver, per_update=1):
+        self.solver, self.per_update, self.marks, self.calls = solver, per_update, [], 0
 
     def __call__(self, problem, guess, **kw):
-        key = id(kw.get("bounds", {}).get("x0", (None,))[0])
-        if key != self._last_t:  # the agents of one update share the measured-state arrays?
+        if self.calls % self.per_update == 0:
             self.marks.append((time.perf_counter(), _rss_mb()))
-            self._last_t = key
+        self.calls += 1
         if self.solver == "ipopt" and guess is not None:
             kw["options"] = {**ntgpy.rhc.WARM_START_IPOPT_OPTIONS, **(kw.get("options") or {})}
         return ntgpy.solve(problem, guess, solver=self.solver, **kw)
@@ -84,7 +85,7 @@ def main(argv=None):
         res = cr.run_centralized(n_updates=args.centralized, options=RHCOptions(solver=probe))
         out["centralized"] = _summary(probe.marks, res)
     if args.distributed:
-        probe = _Probe(args.solver)
+        probe = _Probe(args.solver, per_update=3)   # the paper's three agents
         res = cr.run_distributed(n_updates=args.distributed, initial=cr.initial_solve(),
                                  options=DistributedOptions(solver=probe))
         out["distributed"] = _summary(probe.marks, res)
