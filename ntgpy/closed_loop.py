@@ -42,8 +42,8 @@ from pathlib import Path
 from typing import Any, Callable, Protocol
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
+from .integration import ODE23_DEFAULTS, IntegratorOptions, integrate, positive_number
 from .ocp import trapezoid_weights
 from .results import FALLBACK_REASONS, ClosedLoopResult, UpdateRecord
 
@@ -53,51 +53,6 @@ __all__ = ["IntegratorOptions", "ODE23_DEFAULTS", "RunOptions", "ControlSegment"
 
 logger = logging.getLogger("ntgpy.closed_loop")
 
-
-
-def _positive(name, v, allow_inf=False):
-    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not v > 0 or (
-            not allow_inf and not math.isfinite(v)) or math.isnan(v):
-        raise ValueError(f"{name} must be a positive {'' if allow_inf else 'finite '}number, "
-                         f"got {v!r}")
-    return float(v)
-
-
-@dataclass(frozen=True)
-class IntegratorOptions:
-    """Options of ``scipy.integrate.solve_ivp`` for the closed loop, eq. (5).
-
-    The defaults (``RK23``, rtol 1e-8, atol 1e-10) are our choice, tight enough that no figure
-    depends on them. The paper names MATLAB's ``ode23`` and no tolerances; ``RK23`` is the
-    same Bogacki–Shampine pair, and :data:`ODE23_DEFAULTS` holds MATLAB's default tolerances
-    (an assumption about the paper's runs, not a statement of it).
-
-    ``max_evaluations`` caps the right-hand-side evaluations of one update interval, so that a
-    plant whose step size collapses cannot hang a run.
-    """
-
-    method: str = "RK23"
-    rtol: float = 1e-8
-    atol: float = 1e-10
-    max_step: float = np.inf
-    max_evaluations: int = 1_000_000
-
-    def __post_init__(self):
-        if self.method not in ("RK23", "RK45", "DOP853", "Radau", "BDF", "LSODA"):
-            raise ValueError(f"method must be a solve_ivp method name, got {self.method!r}")
-        _positive("rtol", self.rtol)
-        _positive("atol", self.atol)
-        _positive("max_step", self.max_step, allow_inf=True)
-        if (isinstance(self.max_evaluations, bool)
-                or not isinstance(self.max_evaluations, numbers.Integral)
-                or self.max_evaluations < 10):
-            raise ValueError(f"max_evaluations must be an integer >= 10, got "
-                             f"{self.max_evaluations!r}")
-
-
-#: MATLAB ``ode23``'s default tolerances (RelTol 1e-3, AbsTol 1e-6). The paper names ode23 but
-#: no tolerances: using these is an assumption.
-ODE23_DEFAULTS = IntegratorOptions(method="RK23", rtol=1e-3, atol=1e-6)
 
 
 @dataclass(frozen=True)
@@ -137,7 +92,7 @@ class RunOptions:
     checkpoint_every: int = 1
 
     def __post_init__(self):
-        _positive("dt", self.dt)
+        positive_number("dt", self.dt)
         if not isinstance(self.integrator, IntegratorOptions):
             raise TypeError(f"integrator must be an IntegratorOptions, got "
                             f"{type(self.integrator).__name__}")
@@ -233,47 +188,6 @@ def closed_loop_cost(time, values):
     For the closed loop of a run, e.g. per agent ``∫ ‖z_i‖²_{Q_i} + R_i u_i² dt``.
     """
     return np.asarray(values, dtype=float) @ trapezoid_weights(time)
-
-
-class _IntegrationAbort(RuntimeError):
-    pass
-
-
-def integrate(plant, t_span, x0, control, options=IntegratorOptions(), t_eval=None):
-    """Integrate ``ẋ = plant(t, x, control(t, x))`` over ``t_span`` (eq. (5)), guarded.
-
-    Raises ``RuntimeError`` (never hangs) when the state or its derivative is not finite, the
-    right-hand side is evaluated more than ``options.max_evaluations`` times, or the
-    integrator fails.
-
-    Returns
-    -------
-    scipy.integrate.OdeResult
-    """
-    count = [0]
-    cap = options.max_evaluations
-
-    def fun(t, x):
-        count[0] += 1
-        if count[0] > cap:
-            raise _IntegrationAbort(f"more than max_evaluations={cap} right-hand-side "
-                                    f"evaluations on {t_span}")
-        if not np.all(np.isfinite(x)):
-            raise _IntegrationAbort(f"the state became non-finite at t={t:.6g}")
-        dx = plant(t, x, control(t, x))
-        if not np.all(np.isfinite(dx)):
-            raise _IntegrationAbort(f"the plant returned non-finite values at t={t:.6g}")
-        return dx
-
-    try:
-        sol = solve_ivp(fun, t_span, np.asarray(x0, dtype=float), method=options.method,
-                        rtol=options.rtol, atol=options.atol, max_step=options.max_step,
-                        t_eval=t_eval)
-    except _IntegrationAbort as exc:
-        raise RuntimeError(f"integration stopped: {exc}") from None
-    if sol.status < 0 or not np.all(np.isfinite(sol.y)):
-        raise RuntimeError(f"integration failed on {t_span}: {sol.message}")
-    return sol
 
 
 def _where(exc):

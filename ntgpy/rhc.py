@@ -29,7 +29,8 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from .closed_loop import ControlSegment, Decision, IntegratorOptions, UpdateRecord, integrate
+from .closed_loop import ControlSegment, Decision, UpdateRecord
+from .integration import IntegratorOptions, integrate
 from .results import verdict
 from .ocp import OptimalControlProblem
 from .solvers import RealTimeIteration, solve
