@@ -54,21 +54,6 @@ SWITCH = 600        # steps j < SWITCH use the previous plan's input
 K2 = np.array([[2.0, 5.0]])
 
 
-def _AgentDynamics(i, others, params, coupling):
-    """ż_i of the paper's oscillator i (eq. (1)) in numpy, from ``walking_robot.drift``: an
-    independent reference for the compiled loop (written from the model, not the agent's
-    SymPy expressions)."""
-    xe = wr.equilibrium(params)
-
-    def f(z, zo, u):
-        th, w = [0.0] * 3, [0.0] * 3
-        th[i], w[i] = z[0] + xe[2 * i], z[1]
-        for k, j in enumerate(others):
-            th[j], w[j] = zo[2 * k] + xe[2 * j], zo[2 * k + 1]
-        return np.array([z[1], wr.drift(th, w, params, coupling)[i] + u[0]])
-
-    return f
-
 
 def agent1():
     """ż of agent 1 (0-based) with agents 0 and 2 as neighbour symbols."""
@@ -98,9 +83,9 @@ def workload(n_points=N, switch=SWITCH):
 
 def model_loop(f, K, z0, tg, Og, Om, Ug, Um, head_m):
     """The RK4 loop of ``feasible_trajectory`` as it is, with the model's numpy dynamics."""
-    from ntgpy.distributed import _rk4_loop
+    from ntgpy.distributed.exchange import rk4_fixed_grid
 
-    return _rk4_loop(f, K, z0, tg, Og, Om, Ug, Um, head_m)
+    return rk4_fixed_grid(f, K, z0, tg, Og, Om, Ug, Um, head_m)
 
 
 def per_call_us(fn, repeat=15, min_time=0.2):
@@ -139,7 +124,7 @@ def main():
         record["build_s"] = {"numpy": t_numpy, "c_cold": t_cold, "c_cached": t_cached,
                              "c_source_lines": rc.__source__.count("\n")}
 
-        f = _AgentDynamics(1, (0, 2), wr.STANCE, 1.0)
+        f = wr.agent_rhs(1, (0, 2), wr.STANCE, 1.0)
         z0, tg, Og, Om, Ug, Um, head = args
         Zm = model_loop(f, K2, *args)
         scale = np.max(np.abs(Zm))

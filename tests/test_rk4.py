@@ -82,21 +82,6 @@ def reference_rk4(f, K, z0, tg, Og, Om, Ug, Um, head_m):
     return Z
 
 
-def _AgentDynamics(i, others, params, coupling):
-    """ż_i of the paper's oscillator i (eq. (1)) in numpy, from ``walking_robot.drift``: an
-    independent reference for the compiled loop (written from the model, not the agent's
-    SymPy expressions)."""
-    xe = wr.equilibrium(params)
-
-    def f(z, zo, u):
-        th, w = [0.0] * 3, [0.0] * 3
-        th[i], w[i] = z[0] + xe[2 * i], z[1]
-        for k, j in enumerate(others):
-            th[j], w[j] = zo[2 * k] + xe[2 * j], zo[2 * k + 1]
-        return np.array([z[1], wr.drift(th, w, params, coupling)[i] + u[0]])
-
-    return f
-
 
 def grid(N=616, h=0.01, t0=2.25, uneven=False, seed=0):
     """Plan grid (like the driver's: N points, step h) and its midpoints."""
@@ -233,7 +218,7 @@ def test_walking_robot_agent_with_switch(backend, uneven):
     rk = compile_rk4(exprs, z, zo, u, K_AGENT, codegen=backend)
     args = agent_case(uneven=uneven)
     assert args[-1].any() and not args[-1].all()
-    f = _AgentDynamics(1, others, wr.STANCE, 1.0)   # the model's numpy dynamics
+    f = wr.agent_rhs(1, others, wr.STANCE, 1.0)   # the model's numpy dynamics
     Z = rk(*args)
     assert Z.shape == (2, 616) and np.all(np.isfinite(Z))
     np.testing.assert_array_equal(Z[:, 0], args[0])
@@ -259,7 +244,7 @@ def test_no_neighbours(backend):
     assert rk.n_o == 0
     z0, tg, _, _, Ug, Um, head = agent_case(N=300, switch=100)
     args = (z0, tg, np.zeros((0, 300)), np.zeros((0, 299)), Ug, Um, head)
-    f = _AgentDynamics(0, (), wr.STANCE, 1.0)
+    f = wr.agent_rhs(0, (), wr.STANCE, 1.0)
     assert_close(rk(*args), reference_rk4(f, K0, *args))
 
 
@@ -283,7 +268,7 @@ def test_single_point_and_all_feedback(backend):
     Z1 = rk(z0, tg[:1], Og[:, :1], Om[:, :0], Ug[:, :1], Um[:, :0], head[:0])
     np.testing.assert_array_equal(Z1, z0[:, None])
     off = np.zeros(49, dtype=bool)
-    f = _AgentDynamics(1, others, wr.STANCE, 1.0)
+    f = wr.agent_rhs(1, others, wr.STANCE, 1.0)
     assert_close(rk(z0, tg, Og, Om, Ug, Um, off),
                  reference_rk4(f, K_AGENT, z0, tg, Og, Om, Ug, Um, off))
 

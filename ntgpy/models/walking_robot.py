@@ -56,6 +56,7 @@ __all__ = [
     "drift",
     "rhs",
     "equilibrium",
+    "agent_rhs",
     "to_z",
     "from_z",
     "harmonic_balance",
@@ -276,6 +277,25 @@ def rhs(t, x, u=None, params=STANCE, coupling=1.0):
     for i in range(N_AGENTS):
         out[2 * i + 1] = acc[i]
     return out
+
+
+def agent_rhs(i, others, params=STANCE, coupling=1.0):
+    """ż_i = f_i(z_i, z_{−i}, u_i) of oscillator ``i`` alone (eq. (1)), in numpy.
+
+    ``others`` are the upstream neighbours whose states ``z_others`` (2 each, in that order)
+    the returned ``f(z, z_others, u)`` reads; written from :func:`drift` (an independent
+    reference for compiled agent dynamics).
+    """
+    xe = equilibrium(params)
+
+    def f(z, zo, u):
+        th, w = [0.0] * N_AGENTS, [0.0] * N_AGENTS
+        th[i], w[i] = z[0] + xe[2 * i], z[1]
+        for k, j in enumerate(others):
+            th[j], w[j] = zo[2 * k] + xe[2 * j], zo[2 * k + 1]
+        return np.array([z[1], drift(th, w, params, coupling)[i] + u[0]])
+
+    return f
 
 
 def equilibrium(params=STANCE):
