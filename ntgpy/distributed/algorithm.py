@@ -31,6 +31,7 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import make_interp_spline
 
 from ..closed_loop import ControlSegment, Decision, UpdateRecord
+from ..solvers import SolveResult
 from ..trajectory import SampledTrajectory, SplineTrajectory, Trajectory
 from .agents import AgentsPlant, CoupledAgents
 from .exchange import assumed_trajectory
@@ -126,7 +127,7 @@ class DistributedRHC:
                              f"previous plan must cover the next period), got {period!r}")
         self.period = period
         if not (initial is None or isinstance(initial, Trajectory)
-                or _is_solve_result(initial)):
+                or isinstance(initial, SolveResult)):
             raise TypeError("initial must be None, a trajectory (t_start, states(t), inputs(t))"
                             f" or a centralized SolveResult, got {type(initial).__name__}")
         self.initial = initial
@@ -188,7 +189,7 @@ class DistributedRHC:
         init = self.initial
         if init is None:
             init, self.initial_terminal_norms = saturated_terminal_plan(c, z0, t0, T)
-        elif _is_solve_result(init) and not isinstance(init, Trajectory):
+        elif isinstance(init, SolveResult):
             init = _spline_from_result(init, t0)
         if init.t_start > t0 + 1e-12 or init.t_end < t0 + T - 1e-9:
             raise ValueError(f"the initial plan covers [{init.t_start:g}, {init.t_end:g}], not "
@@ -368,10 +369,6 @@ class DistributedRHC:
 def _block_gain(coupled):
     """diag(K_1, ..., K_N) as a sparse matrix: u = -K z for all agents in one product."""
     return scipy.sparse.block_diag([a.terminal.K for a in coupled.agents], format="csr")
-
-
-def _is_solve_result(obj):
-    return hasattr(obj, "problem") and hasattr(obj, "coefs") and hasattr(obj, "success")
 
 
 def _spline_from_result(res, t0):
