@@ -19,6 +19,7 @@ import sympy
 
 from ntgpy import codegen
 from ntgpy.codegen import RK4, compile_rk4
+from ntgpy.distributed.exchange import rk4_fixed_grid
 from ntgpy.models import walking_robot as wr
 
 RTOL = 1e-13
@@ -55,32 +56,10 @@ def backend(request, no_c):
 
 
 # -- reference -------------------------------------------------------------------------------
-def reference_rk4(f, K, z0, tg, Og, Om, Ug, Um, head_m):
-    """The loop of ``ntgpy.distributed.feasible_trajectory`` with a numpy dynamics ``f``."""
-    N = tg.size
-    Z = np.empty((K.shape[1], N))
-    z = np.asarray(z0, dtype=float).copy()
-    Z[:, 0] = z
-    h = np.diff(tg)
-    for j in range(N - 1):
-        if head_m[j]:
-            u0, um, u1 = Ug[:, j], Um[:, j], Ug[:, j + 1]
-            k1 = f(z, Og[:, j], u0)
-            k2 = f(z + 0.5 * h[j] * k1, Om[:, j], um)
-            k3 = f(z + 0.5 * h[j] * k2, Om[:, j], um)
-            k4 = f(z + h[j] * k3, Og[:, j + 1], u1)
-        else:
-            k1 = f(z, Og[:, j], -K @ z)
-            y2 = z + 0.5 * h[j] * k1
-            k2 = f(y2, Om[:, j], -K @ y2)
-            y3 = z + 0.5 * h[j] * k2
-            k3 = f(y3, Om[:, j], -K @ y3)
-            y4 = z + h[j] * k3
-            k4 = f(y4, Og[:, j + 1], -K @ y4)
-        z = z + (h[j] / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        Z[:, j + 1] = z
-    return Z
-
+# The Python loop of ntgpy.distributed.feasible_trajectory (checked against closed-form
+# solutions of eqs. (6)-(7) in tests/distributed/test_equations.py): the compiled loop must
+# reproduce it operation for operation.
+reference_rk4 = rk4_fixed_grid
 
 
 def grid(N=616, h=0.01, t0=2.25, uneven=False, seed=0):

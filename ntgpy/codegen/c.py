@@ -52,7 +52,8 @@ from sympy.printing.c import C99CodePrinter
 
 from .arrays import array_layout, struct_access_c
 from .cache import CodegenError, UnsupportedExpression, compile_library
-from .numpy_gen import common_subexpressions, constant_rows, new_buffer_factory, used_symbols
+from .numpy_gen import (argument_loads, common_subexpressions, constant_rows, new_buffer_factory,
+                        used_symbols)
 
 __all__ = ["C_HEADER", "MATH_MACROS", "c_assignments", "c_name", "generate_c", "library_source",
            "load_library", "load_routine"]
@@ -385,16 +386,9 @@ def _source(outputs, variables, params, cname, layout, cse=None):
     # Same common-subexpression pass as the numpy generator (numpy_gen.numpy_source), so both
     # evaluate the same expression trees; the locals loaded are those the code reads.
     reduced = common_subexpressions([e for _, _, e in varying], cse)
-    rename, loads = {}, []
-    used = used_symbols(reduced)
-    for i, v in enumerate(variables):
-        rename[v] = sympy.Symbol(f"v{i}")
-        if v in used:
-            loads.append(f"        const double v{i} = F[{_row(i)}t];")
-    for i, p in enumerate(params):
-        rename[p] = sympy.Symbol(f"p{i}")
-        if p in used:
-            loads.append(f"        const double p{i} = P[{_row(i)}t];")
+    rename, loads = argument_loads(
+        variables, params, used_symbols(reduced),
+        lambda k, i: f"        const double {'v' if k == 'F' else 'p'}{i} = {k}[{_row(i)}t];")
     body, helpers = c_assignments([e for _, _, e in varying],
                                   [f"out{j}[{_row(i)}t]" for j, i, _ in varying], rename, cname,
                                   indent="        ", cse=lambda _: reduced)

@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 import sympy
 
-__all__ = ["common_subexpressions", "constant_rows", "generate_numpy", "load_numpy",
+__all__ = ["argument_loads", "common_subexpressions", "constant_rows", "generate_numpy",
+           "load_numpy",
            "new_buffer_factory", "numpy_source", "used_symbols"]
 
 #: The names generated numpy code may call, and what they are bound to.
@@ -46,16 +47,9 @@ def numpy_source(outputs, variables, params, name, cse=None):
     varying = [(k, i, e) for k in argnames for i, e in enumerate(outputs[k]) if e.free_symbols]
     reps, reduced = reduction = common_subexpressions([e for _, _, e in varying], cse)
     used = used_symbols(reduction)
-    lines = [f"def {name}(F, P, {', '.join(argnames)}):"]
-    rename = {}
-    for i, v in enumerate(variables):
-        rename[v] = sympy.Symbol(f"v{i}")
-        if v in used:
-            lines.append(f"    v{i} = F[{i}]")
-    for i, p in enumerate(params):
-        rename[p] = sympy.Symbol(f"p{i}")
-        if p in used:
-            lines.append(f"    p{i} = P[{i}]")
+    rename, loads = argument_loads(
+        variables, params, used, lambda k, i: f"    {'v' if k == 'F' else 'p'}{i} = {k}[{i}]")
+    lines = [f"def {name}(F, P, {', '.join(argnames)}):", *loads]
     for sym, e in reps:
         lines.append(f"    {sym} = {printer.doprint(e.xreplace(rename))}")
     for (k, i, _), e in zip(varying, reduced):
@@ -78,6 +72,18 @@ def used_symbols(reduction):
     """The free symbols of a ``(replacements, reduced)`` pair (the locals code must load)."""
     reps, exprs = reduction
     return set().union(*(e.free_symbols for _, e in reps), *(e.free_symbols for e in exprs))
+
+
+def argument_loads(variables, params, used, load):
+    """``(rename, lines)``: the flag variables and parameters renamed ``v<i>``/``p<i>``, and
+    ``load("F" | "P", i)`` for each one the code reads (both generators load their locals so)."""
+    rename, lines = {}, []
+    for kind, syms, prefix in (("F", variables, "v"), ("P", params, "p")):
+        for i, s in enumerate(syms):
+            rename[s] = sympy.Symbol(f"{prefix}{i}")
+            if s in used:
+                lines.append(load(kind, i))
+    return rename, lines
 
 
 def constant_rows(outputs):
