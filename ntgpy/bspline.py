@@ -17,6 +17,13 @@ ntgpy             NTG (Milam et al.)          relation
 ``ncoef``         ncoef                       ninterv·(order − mult) + mult
 ================  ==========================  =====================================
 
+One :class:`BSplineBasis` may be shared by every flat output (the paper's problems), or each
+output may have its own space (a degree, smoothness and breakpoints per output, as NTG and
+python-control's ``BSplineFamily(breakpoints, degree, smoothness, vars)`` allow):
+:class:`BSplineProduct` holds one :class:`BSplineBasis` per output. Both answer
+:meth:`~BSplineBasis.output_bases`, the per-output spaces that an optimal control problem
+reads.
+
 The basis functions and their derivatives are evaluated by :class:`scipy.interpolate.BSpline`
 (``design_matrix`` for values); nothing here re-implements de Boor's recursion.
 """
@@ -24,12 +31,13 @@ The basis functions and their derivatives are evaluated by :class:`scipy.interpo
 from __future__ import annotations
 
 import numbers
+from collections.abc import Sequence
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.interpolate import BSpline
 
-__all__ = ["BSplineBasis", "uniform_breakpoints"]
+__all__ = ["BSplineBasis", "BSplineProduct", "uniform_breakpoints"]
 
 
 def _check_int(name, value, minimum=None):
@@ -137,6 +145,56 @@ class BSplineBasis:
         27
         """
         return cls(uniform_breakpoints(t0, t1, nintervals), degree, smoothness)
+
+    @classmethod
+    def from_knots(cls, knots, degree):
+        """Basis of a clamped knot vector (end knots repeated ``degree + 1`` times, every
+        interior breakpoint repeated the same number of times ``degree - smoothness``).
+
+        Parameters
+        ----------
+        knots : array_like
+            Non-decreasing, finite knots, e.g. :attr:`knots` of another basis or scipy's
+            ``BSpline.t``.
+        degree : int
+
+        Raises
+        ------
+        ValueError
+            Knots that are not clamped, or interior multiplicities that differ (a smoothness
+            that varies from breakpoint to breakpoint is not supported).
+
+        Examples
+        --------
+        >>> b = BSplineBasis.uniform(0, 6, 8, 5, 2)
+        >>> BSplineBasis.from_knots(b.knots, 5) == b
+        True
+        """
+        degree = _check_int("degree", degree, 1)
+        t = np.asarray(knots, dtype=float)
+        if t.ndim != 1 or not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+            raise ValueError(f"knots must be a 1-D, finite, non-decreasing array, got {t!r}")
+        bp, mult = np.unique(t, return_counts=True)
+        if bp.size < 2 or mult[0] != degree + 1 or mult[-1] != degree + 1:
+            raise ValueError(f"knots must be clamped: both end knots repeated degree + 1 = "
+                             f"{degree + 1} times, got multiplicities {mult.tolist()}")
+        inner = set(mult[1:-1].tolist())
+        if len(inner) > 1:
+            raise ValueError(f"knots must repeat every interior breakpoint equally often "
+                             f"(one smoothness), got multiplicities {mult[1:-1].tolist()}")
+        return cls(bp, degree, degree - inner.pop() if inner else degree - 1)
+
+    def output_bases(self, noutputs):
+        """The space of each of ``noutputs`` flat outputs: this basis, shared by all.
+
+        Examples
+        --------
+        >>> b = BSplineBasis.uniform(0, 1, 2, 3, 2)
+        >>> b.output_bases(2) == (b, b)
+        True
+        """
+        noutputs = _check_int("noutputs", noutputs, 1)
+        return (self,) * noutputs
 
     # -- attributes -------------------------------------------------------------------------
     breakpoints = property(lambda self: self._breakpoints)
@@ -262,3 +320,151 @@ class BSplineBasis:
                              f"{np.size(timepts)} timepts); give more timepts, spread over "
                              "every interval")
         return coef
+
+
+def _per_output(name, value, noutputs):
+    """``value`` (one int, or one per output) as a tuple of ``noutputs`` entries."""
+    if isinstance(value, Sequence) or isinstance(value, np.ndarray):
+        values = tuple(value)
+        if len(values) != noutputs:
+            raise ValueError(f"{name} must have one entry per flat output (noutputs={noutputs}), "
+                             f"got {len(values)}: {list(values)!r}")
+        return values
+    return (value,) * noutputs
+
+
+class BSplineProduct:
+    """One spline space per flat output: the product of :class:`BSplineBasis` spaces.
+
+    Flat output ``j`` is a spline in ``bases[j]``; the stacked coefficients are
+    ``(c_0, ..., c_{noutputs-1})`` with ``c_j`` of length ``bases[j].ncoef``. Every space
+    must have the same interval (the horizon); degrees, smoothness and breakpoints may differ.
+    NTG's per-output ``order``/``mult``/``ninterv`` and python-control's
+    ``BSplineFamily(breakpoints, degree, smoothness, vars)`` describe the same spaces.
+
+    Parameters
+    ----------
+    bases : sequence of BSplineBasis
+        One per flat output, at least one.
+
+    Attributes
+    ----------
+    bases : tuple of BSplineBasis
+    noutputs : int
+    degree, smoothness, ncoefs : tuple of int
+        Per output.
+    ncoef : int
+        Total number of coefficients, ``sum(ncoefs)``.
+    coef_slices : tuple of slice
+        Output ``j``'s coefficients in the stacked vector.
+    interval : (float, float)
+
+    Examples
+    --------
+    Degree 5 (C²) for the first output, degree 3 (C¹) for the second, on 4 intervals:
+
+    >>> prod = BSplineProduct.from_values(uniform_breakpoints(0, 2, 4), [5, 3], [2, 1])
+    >>> prod.ncoefs, prod.ncoef
+    ((15, 10), 25)
+    >>> prod.coef_slices[1]
+    slice(15, 25, None)
+    """
+
+    def __init__(self, bases):
+        if isinstance(bases, BSplineBasis) or not isinstance(bases, (Sequence, np.ndarray)):
+            raise TypeError(f"bases must be a sequence of BSplineBasis, got {bases!r}")
+        bases = tuple(bases)
+        if not bases:
+            raise ValueError("bases must hold at least one BSplineBasis, got none")
+        for j, b in enumerate(bases):
+            if not isinstance(b, BSplineBasis):
+                raise TypeError(f"bases[{j}] must be a BSplineBasis, got {type(b).__name__}")
+            if b.interval != bases[0].interval:
+                raise ValueError(f"every basis must have the same interval: bases[0] has "
+                                 f"{bases[0].interval}, bases[{j}] has {b.interval}")
+        self._bases = bases
+        stops = np.cumsum([b.ncoef for b in bases])
+        self._slices = tuple(slice(int(a), int(b)) for a, b in zip(np.r_[0, stops[:-1]], stops))
+
+    @classmethod
+    def from_values(cls, breakpoints, degree, smoothness=None, noutputs=None):
+        """Spaces from per-output values (python-control's ``BSplineFamily`` arguments).
+
+        Parameters
+        ----------
+        breakpoints : array_like (K,) or sequence of array_like
+            Shared breakpoints, or one array per output (same first and last value).
+        degree : int or sequence of int
+            Per output, or one for all.
+        smoothness : int or sequence of int, optional
+            Per output, or one for all; default ``degree - 1`` (python-control's default).
+        noutputs : int, optional
+            Number of flat outputs; inferred from a sequence argument otherwise.
+
+        Raises
+        ------
+        ValueError
+            Sequences of different lengths, or a length other than ``noutputs``.
+        """
+        lengths = {len(v) for v in (degree, smoothness)
+                   if isinstance(v, (Sequence, np.ndarray))}
+        bp = breakpoints
+        per_output_bp = (isinstance(bp, Sequence) and len(bp) > 0
+                         and all(np.ndim(b) == 1 for b in bp))
+        if per_output_bp:
+            lengths.add(len(bp))
+        if noutputs is not None:
+            lengths.add(_check_int("noutputs", noutputs, 1))
+        if len(lengths) > 1:
+            raise ValueError(f"breakpoints, degree, smoothness and noutputs give different "
+                             f"numbers of flat outputs: {sorted(lengths)}")
+        n = lengths.pop() if lengths else 1
+        degrees = _per_output("degree", degree, n)
+        if smoothness is None:
+            smoothness = [_check_int(f"degree[{j}]", d, 1) - 1 for j, d in enumerate(degrees)]
+        smooths = _per_output("smoothness", smoothness, n)
+        bps = tuple(bp) if per_output_bp else (bp,) * n
+        return cls([BSplineBasis(b, d, s) for b, d, s in zip(bps, degrees, smooths)])
+
+    def output_bases(self, noutputs):
+        """The space of each flat output, checked against the system's ``noutputs``."""
+        noutputs = _check_int("noutputs", noutputs, 1)
+        if noutputs != len(self._bases):
+            raise ValueError(f"the basis has {len(self._bases)} spaces (one per flat output), "
+                             f"but the system has noutputs={noutputs}")
+        return self._bases
+
+    bases = property(lambda self: self._bases)
+    noutputs = property(lambda self: len(self._bases))
+    degree = property(lambda self: tuple(b.degree for b in self._bases))
+    smoothness = property(lambda self: tuple(b.smoothness for b in self._bases))
+    ncoefs = property(lambda self: tuple(b.ncoef for b in self._bases))
+    ncoef = property(lambda self: int(sum(self.ncoefs)))
+    coef_slices = property(lambda self: self._slices)
+    interval = property(lambda self: self._bases[0].interval)
+
+    def __getitem__(self, j):
+        return self._bases[j]
+
+    def __len__(self):
+        return len(self._bases)
+
+    def __repr__(self):
+        return f"BSplineProduct([{', '.join(map(repr, self._bases))}])"
+
+    def __eq__(self, other):
+        return isinstance(other, BSplineProduct) and self._bases == other._bases
+
+    def __hash__(self):
+        return hash(self._bases)
+
+    def __reduce__(self):
+        return (type(self), (self._bases,))
+
+    def evaluate(self, coefs, timepts, deriv=0):
+        """Values (or a derivative) of every output at ``timepts``: ``(noutputs, T)``."""
+        c = np.asarray(coefs, dtype=float)
+        if c.shape != (self.ncoef,):
+            raise ValueError(f"coefs must have shape ({self.ncoef},), got {c.shape}")
+        return np.array([b.evaluate(c[s], timepts, deriv)
+                         for b, s in zip(self._bases, self._slices)])

@@ -34,29 +34,46 @@ def flag_collocation_matrix(basis, system, times):
 
     Row ``v * T + t`` of ``M @ c`` is flag entry ``v`` (``system.flag_index[v] = (j, d)``: the
     ``d``-th derivative of flat output ``j``) at ``times[t]``: the block ``(v, j)`` of ``M`` is
-    ``basis.collocation(times, d)``, every other block is zero.
+    ``bases[j].collocation(times, d)`` (``bases = basis.output_bases(noutputs)``), every
+    other block is zero.
 
     Parameters
     ----------
-    basis : BSplineBasis
+    basis : BSplineBasis or BSplineProduct
+        One space shared by every flat output, or one per output.
     system : FlatSystem
     times : array_like (T,)
 
     Returns
     -------
-    scipy.sparse.csr_array, shape (nflag * T, noutputs * basis.ncoef)
+    scipy.sparse.csr_array, shape (nflag * T, sum of the outputs' ncoef)
+
+    Notes
+    -----
+    Built from the nonzeros of the ``nflag`` nonzero blocks alone (``O(nnz)``): the zero
+    blocks are never formed, so the cost does not grow with ``noutputs**2``. A space and
+    derivative shared by several flag entries is collocated once.
     """
     times = np.asarray(times, dtype=float)
-    T, nc = times.size, basis.ncoef
-    by_deriv = {}
-    blocks = []
+    bases = basis.output_bases(system.noutputs)
+    offsets = np.concatenate([[0], np.cumsum([b.ncoef for b in bases])])
+    cache = {}
+    data, indices, counts = [], [], []
     for j, d in system.flag_index:
-        if d not in by_deriv:
-            by_deriv[d] = sp.csr_array(basis.collocation(times, d))
-        row = [sp.csr_array((T, nc))] * system.noutputs
-        row[j] = by_deriv[d]
-        blocks.append(row)
-    return sp.csr_array(sp.block_array(blocks, format="csr"))
+        key = (id(bases[j]), d)
+        if key not in cache:
+            C = sp.csr_array(bases[j].collocation(times, d))
+            C.sort_indices()
+            cache[key] = C
+        C = cache[key]
+        data.append(C.data)
+        indices.append(C.indices + offsets[j])
+        counts.append(np.diff(C.indptr))
+    indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
+    shape = (len(counts) * times.size, int(offsets[-1]))
+    idx = np.int32 if max(int(indptr[-1]), *shape) < 2**31 else np.int64  # as scipy chooses
+    return sp.csr_array((np.concatenate(data), np.concatenate(indices).astype(idx),
+                         indptr.astype(idx)), shape=shape)
 
 
 @dataclass(frozen=True, eq=False)

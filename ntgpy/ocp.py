@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy
 
-from .bspline import BSplineBasis
+from .bspline import BSplineBasis, BSplineProduct
 from .flat import FlatSystem, PointwiseMap, as_expressions, symbolic_call_error
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
 
@@ -201,8 +201,9 @@ class OptimalControlProblem:
     Parameters
     ----------
     system : FlatSystem
-    basis : BSplineBasis
-        Spline space of every flat output; its interval is the horizon ``[t0, t0 + T]``.
+    basis : BSplineBasis or BSplineProduct
+        Spline space of every flat output, or one space per output (a degree, smoothness and
+        breakpoints of its own); its interval is the horizon ``[t0, t0 + T]``.
     timepts : array_like
         Collocation timepts in the basis interval, increasing, at least 2. The integral cost is
         the trapezoid rule over them, trajectory constraints hold at each of them.
@@ -221,6 +222,8 @@ class OptimalControlProblem:
         Quadrature weights of the integral cost.
     nvars, ncons : int
         Numbers of NLP variables (stacked coefficients) and constraint rows.
+    coef_slices : tuple of slice
+        Flat output ``j``'s coefficients in the stacked vector.
     constraints : tuple of TranscribedConstraint
         In row order.
     transcription : ntgpy.nlp.Transcription
@@ -232,7 +235,8 @@ class OptimalControlProblem:
     Notes
     -----
     The decision variables are the coefficients of all flat outputs stacked,
-    ``c = (c_0, ..., c_{noutputs-1})``, each of length ``basis.ncoef``. For the paper's
+    ``c = (c_0, ..., c_{noutputs-1})``, ``c_j`` of length ``bases[j].ncoef`` where
+    ``bases = basis.output_bases(system.noutputs)`` (:attr:`coef_slices`). For the paper's
     centralized problem (three angles, 8 intervals, degree 5, C²) that is 81 variables; for
     each agent of the distributed problem, 27.
 
@@ -255,13 +259,19 @@ class OptimalControlProblem:
                  initial_cost=None, initial=(), trajectory=(), final=(), quadrature="trapezoid"):
         if not isinstance(system, FlatSystem):
             raise TypeError(f"system must be a FlatSystem, got {type(system).__name__}")
-        if not isinstance(basis, BSplineBasis):
-            raise TypeError(f"basis must be a BSplineBasis, got {type(basis).__name__}")
-        if max(system.nderivs) > basis.degree:
-            raise ValueError(
-                f"the flat system reads derivative {max(system.nderivs)} of its outputs, but a "
-                f"spline of degree={basis.degree} has only derivatives up to {basis.degree}; "
-                f"use a basis of degree >= {max(system.nderivs)}")
+        if not isinstance(basis, (BSplineBasis, BSplineProduct)):
+            raise TypeError(f"basis must be a BSplineBasis or a BSplineProduct, got "
+                            f"{type(basis).__name__}")
+        try:
+            bases = basis.output_bases(system.noutputs)
+        except ValueError as exc:
+            raise ValueError(f"basis: {exc}") from None
+        for j, (r, b) in enumerate(zip(system.nderivs, bases)):
+            if r > b.degree:
+                raise ValueError(
+                    f"the flat system reads derivative {r} of flat output {j}, but its spline "
+                    f"of degree={b.degree} has only derivatives up to {b.degree}; use a basis "
+                    f"of degree >= {r} for that output")
         tp = np.asarray(timepts, dtype=float)
         if tp.ndim != 1 or tp.size < 2:
             raise ValueError(f"timepts must be a 1-D array of at least 2 points, got shape "
@@ -278,7 +288,10 @@ class OptimalControlProblem:
         self.timepts = tp
         self.quadrature = quadrature
         self.weights = quadrature_weights(tp, quadrature)
-        self.nvars = system.noutputs * basis.ncoef
+        stops = np.cumsum([b.ncoef for b in bases])
+        self.coef_slices = tuple(slice(int(a), int(z)) for a, z in zip(np.r_[0, stops[:-1]],
+                                                                      stops))
+        self.nvars = int(stops[-1])
         times = {"initial": np.array([t0]), "trajectory": tp, "final": np.array([t1])}
         costs = {"initial": initial_cost, "trajectory": integral_cost, "final": terminal_cost}
         cons = {"initial": initial, "trajectory": trajectory, "final": final}
@@ -459,8 +472,8 @@ class OptimalControlProblem:
     def flag(self, coefs, times):
         """Flag ``(nflag, len(times))`` of the splines with stacked ``coefs`` at ``times``."""
         c = self._check_coefs(coefs)
-        nc = self.basis.ncoef
-        return np.array([self.basis.collocation(times, d) @ c[j * nc:(j + 1) * nc]
+        bases = self.basis.output_bases(self.system.noutputs)
+        return np.array([bases[j].collocation(times, d) @ c[self.coef_slices[j]]
                          for j, d in self.system.flag_index])
 
     def _check_coefs(self, coefs):
@@ -478,7 +491,10 @@ class OptimalControlProblem:
         if Y.shape != (self.system.noutputs, np.size(times)):
             raise ValueError(f"outputs must have shape ({self.system.noutputs}, {np.size(times)}),"
                              f" got {Y.shape}")
-        return np.asarray(self.basis.fit(times, Y.T, minimum_norm=True)).T.ravel()
+        bases = self.basis.output_bases(self.system.noutputs)
+        if isinstance(self.basis, BSplineBasis):  # one space: one fit of every output
+            return np.asarray(self.basis.fit(times, Y.T, minimum_norm=True)).T.ravel()
+        return np.concatenate([b.fit(times, y, minimum_norm=True) for b, y in zip(bases, Y)])
 
     def __repr__(self):
         return (f"OptimalControlProblem(system={self.system.name!r}, nvars={self.nvars}, "
