@@ -86,17 +86,25 @@ def trapezoid_weights(timepts):
 
 
 def quadrature_weights(timepts, rule="trapezoid"):
-    """Weights of a quadrature rule on ``timepts``: ``"trapezoid"`` or ``"simpson"``.
+    """Weights of a quadrature rule on ``timepts``: ``"trapezoid"``, ``"simpson"`` or given.
 
     The trapezoid rule is NTG's and the paper's. Simpson's rule (``scipy.integrate.simpson``,
     which is linear in the integrand, applied to unit vectors) is exact for cubics on pairs
     of intervals; it is offered for problems whose integrand the trapezoid rule would bias.
+    An array of ``len(timepts)`` finite weights is used as given (e.g. python-control's
+    rectangle sums, :mod:`ntgpy.interop.control`).
 
     Examples
     --------
     >>> quadrature_weights([0.0, 0.5, 1.0], "simpson")
     array([0.16666667, 0.66666667, 0.16666667])
     """
+    if not isinstance(rule, str):
+        w = np.array(rule, dtype=float)
+        if w.shape != np.shape(timepts) or not np.all(np.isfinite(w)):
+            raise ValueError(f"quadrature weights must be {np.size(timepts)} finite numbers "
+                             f"(one per timept), got {np.array2string(w, threshold=8)}")
+        return w
     if rule == "trapezoid":
         return trapezoid_weights(timepts)
     if rule == "simpson":
@@ -211,8 +219,9 @@ class OptimalControlProblem:
         ``L(x, u, p)`` returning one expression.
     initial, trajectory, final : sequence of Constraint
         Constraints at ``t0``, at every timept, and at ``t0 + T``.
-    quadrature : {"trapezoid", "simpson"}
-        Rule for the integral cost over the timepts (NTG and the paper: trapezoid).
+    quadrature : {"trapezoid", "simpson"} or array_like (len(timepts),)
+        Rule for the integral cost over the timepts (NTG and the paper: trapezoid), or the
+        weights themselves.
 
     Attributes
     ----------

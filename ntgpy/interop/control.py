@@ -1,0 +1,657 @@
+"""python-control's ``flatsys`` names and argument conventions, solved by ntgpy.
+
+A python-control user's calls run unchanged with ``fs`` replaced by this module::
+
+    import control.flatsys as fs                    import ntgpy.interop.control as fs
+    traj = fs.point_to_point(vehicle_flat, timepts, x0, u0, xf, uf, cost=traj_cost,
+                             constraints=constraints, basis=fs.BSplineFamily([0, 2, 4], 6))
+    xd, ud = traj.eval(T)
+
+* Systems: a :class:`control.flatsys.FlatSystem` (or :class:`~control.flatsys.LinearFlatSystem`)
+  whose ``reverse(zflag, params)`` can be evaluated on SymPy symbols (:func:`flat_system`; a
+  clear ``TypeError`` names the line that cannot), or an :class:`ntgpy.FlatSystem` with a
+  python-control style ``forward(x, u, params)``.
+* Costs and constraints: python-control's own (``control.optimal.quadratic_cost``,
+  ``input_range_constraint``, ``(NonlinearConstraint, fun, lb, ub)`` tuples) or this module's
+  equivalents, which need no python-control; they are traced once on SymPy symbols.
+* Bases: :func:`BSplineFamily` (a degree and smoothness per flat output), python-control's
+  ``BSplineFamily`` and ``PolyFamily`` (the same spline or polynomial space).
+* Boundary conditions on the whole flag (:func:`flag_equality`): python-control's
+  ``forward(x0, u0)`` at the ends, so the flat outputs' derivatives beyond the states are
+  fixed as python-control fixes them.
+* Start: the least-norm coefficients meeting the boundary flags (:func:`minimum_norm_guess`),
+  python-control's own particular solution; an all-zero start would mean zero speed, where the
+  car's flat map is singular.
+* ``cost_sum="control"``: python-control's rectangle sums
+  (``point_to_point``: :math:`\\sum_{k=1}^{T-2} L(t_k)(t_k - t_{k-1})`; ``solve_flat_ocp``:
+  :math:`\\sum_{k=0}^{T-2} L(t_k)(t_{k+1} - t_k)`) and its constraint points (interior
+  timepts for ``point_to_point``); the default ``"trapezoid"`` is NTG's rule.
+
+The NLP is ntgpy's (IPOPT, exact sparse derivatives). python-control itself is imported only by
+:func:`time_response` and ``SystemTrajectory.response``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import scipy.optimize as opt
+
+from ..bspline import BSplineBasis, BSplineProduct
+from ..flat import FlatSystem, as_expressions, flag_symbols, symbolic_call_error
+from ..nlp import flag_collocation_matrix
+from ..ocp import Constraint, OptimalControlProblem
+from ..solvers import SolveResult, solve
+
+__all__ = ["BSplineFamily", "flat_system", "flag_equality", "minimum_norm_guess",
+           "point_to_point", "solve_flat_ocp", "solve_flat_optimal", "quadratic_cost",
+           "input_range_constraint", "state_range_constraint", "SystemTrajectory",
+           "time_response", "COST_SUMS"]
+
+COST_SUMS = ("trapezoid", "control")
+_ALIASES = {"x0": "initial_state", "u0": "initial_input", "xf": "final_state",
+            "uf": "final_input", "T0": "initial_time", "cost": "integral_cost",
+            "constraints": "trajectory_constraints"}
+
+
+def _import_control():
+    try:
+        import control
+    except ImportError as exc:
+        raise ImportError("this needs python-control: pip install 'ntgpy[control]' (or "
+                          "pip install 'control>=0.10')") from exc
+    return control
+
+
+class _SymbolArray(np.ndarray):
+    """An object array of SymPy expressions whose scalar results stay 0-d arrays.
+
+    python-control's costs end in ``.item()`` (``((x - x0) @ Q @ (x - x0)).item()``); numpy
+    returns the bare SymPy object for a 1-D @ 1-D product of object arrays, which has no
+    ``item``. Keeping scalar results as arrays lets those functions run unchanged.
+    """
+
+    def __array_wrap__(self, arr, context=None, return_scalar=False):
+        return np.asarray(arr).view(_SymbolArray)
+
+
+def _symbols(values):
+    return np.array(list(values), dtype=object).view(_SymbolArray)
+
+
+def _expression_list(label, value):
+    """A traced function's value as a list of SymPy expressions."""
+    if isinstance(value, np.ndarray):
+        value = list(np.asarray(value, dtype=object).ravel())
+    return as_expressions(label, value)
+
+
+# -- systems ---------------------------------------------------------------------------------
+def flat_system(sys, params=None, nderivs=None, codegen=None) -> FlatSystem:
+    """An :class:`ntgpy.FlatSystem` from a :class:`control.flatsys.FlatSystem`.
+
+    ``sys.reverse(zflag, params)`` is called once with ``zflag[i]`` an array of SymPy symbols
+    (output ``i`` and its derivatives); its states and inputs become the expressions that
+    ntgpy differentiates exactly.
+
+    Parameters
+    ----------
+    sys : control.flatsys.FlatSystem
+        Its ``reverse`` must work on SymPy symbols: ``+ - * / **`` and ``sympy`` functions
+        (``sympy.atan2``, not ``np.arctan2``), results returned as lists or
+        ``np.array([...])`` (``np.zeros(n)`` holds floats only).
+    params : dict, optional
+        Passed to ``forward``/``reverse``; default ``sys.params``. Their values are constants
+        of the returned system.
+    nderivs : sequence of int, optional
+        Highest derivative of each flat output; default from ``len(zflag[i]) - 1`` of
+        ``sys.forward`` at zero state and input.
+    codegen : {None, "auto", "c", "numpy"}
+
+    Raises
+    ------
+    TypeError
+        ``sys`` has no ``forward``/``reverse``, or ``reverse`` fails on SymPy symbols (the
+        message names the failing line and what to use instead).
+    """
+    if not (callable(getattr(sys, "reverse", None)) and callable(getattr(sys, "forward", None))
+            and hasattr(sys, "nstates") and hasattr(sys, "ninputs")):
+        raise TypeError(f"sys must be a control.flatsys.FlatSystem (forward, reverse, nstates, "
+                        f"ninputs), got {type(sys).__name__}")
+    params = getattr(sys, "params", {}) if params is None else params
+    if nderivs is None:
+        try:
+            zflag = sys.forward(np.zeros(sys.nstates), np.zeros(sys.ninputs), params)
+        except Exception as exc:
+            raise ValueError(f"sys.forward(0, 0, params) failed ({type(exc).__name__}: {exc});"
+                             f" pass nderivs (the flag length of each output minus 1)") from exc
+        nderivs = [len(z) - 1 for z in zflag]
+    flag = flag_symbols(nderivs)
+    try:
+        x, u = sys.reverse([_symbols(f) for f in flag], params)
+    except (TypeError, AttributeError, ValueError) as exc:
+        msg = str(symbolic_call_error(f"reverse(zflag, params) of {sys.name!r}", exc))
+        if "float" in str(exc):
+            msg = msg.replace("it calls a math function on a symbol: use the sympy function of "
+                              "that name", "it stores a symbol into a float array (np.zeros, "
+                              "np.empty) or calls a math function on one: return lists or "
+                              "np.array([...]) of expressions, and use sympy functions")
+        raise TypeError(msg) from None
+    states, inputs = _expression_list("reverse (x)", x), _expression_list("reverse (u)", u)
+    if (len(states), len(inputs)) != (sys.nstates, sys.ninputs):
+        raise ValueError(f"reverse(zflag, params) of {sys.name!r} returned {len(states)} states "
+                         f"and {len(inputs)} inputs, expected {sys.nstates} and {sys.ninputs}")
+    names = {k: tuple(getattr(sys, f"{k}_labels", ()) or ()) or None
+             for k in ("state", "input")}
+    return FlatSystem(states=states, inputs=inputs, nderivs=list(nderivs), name=sys.name,
+                      state_names=names["state"], input_names=names["input"], codegen=codegen)
+
+
+def _resolve_system(sys, forward, params):
+    """``(ntgpy system, forward(x, u) -> flag vector or None, python-control system or None)``."""
+    if isinstance(sys, FlatSystem):
+        if sys.nparams:
+            raise ValueError(f"sys reads nparams={sys.nparams} parameter trajectories; these "
+                             "helpers solve problems without parameters")
+        if forward is not None and not callable(forward):
+            raise TypeError(f"forward must be a callable (x, u, params) -> zflag, got "
+                            f"{forward!r}")
+        fwd = None if forward is None else (lambda x, u: forward(x, u, params))
+        return sys, fwd, None
+    if forward is not None:
+        raise TypeError("forward is for an ntgpy FlatSystem; a python-control FlatSystem "
+                        "brings its own")
+    params = getattr(sys, "params", {}) if params is None else params
+    return flat_system(sys, params), (lambda x, u: sys.forward(x, u, params)), sys
+
+
+def _flag_vector(system, zflag, label):
+    """A python-control ``zflag`` (one array per output) as a vector in flag order."""
+    try:
+        parts = [np.asarray(z, dtype=float).ravel() for z in zflag]
+    except (TypeError, ValueError):
+        raise TypeError(f"{label} must return one array per flat output, got {zflag!r}") from None
+    lens = [r + 1 for r in system.nderivs]
+    if [p.size for p in parts] != lens:
+        raise ValueError(f"{label} returned flags of lengths {[p.size for p in parts]}, but the "
+                         f"system's flag lengths are {lens} (nderivs + 1)")
+    return np.concatenate(parts)
+
+
+def _vector(name, value, n):
+    v = np.asarray(value, dtype=float)
+    v = np.full(n, float(v)) if v.ndim == 0 else v.ravel()
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be a scalar or {n} finite values, got {value!r}")
+    return v
+
+
+# -- bases -----------------------------------------------------------------------------------
+def BSplineFamily(breakpoints, degree, smoothness=None, vars=None):  # noqa: N802 (its name)
+    """python-control's ``BSplineFamily``: an ntgpy spline space per flat output.
+
+    Parameters
+    ----------
+    breakpoints : array_like
+        Strictly increasing; the first and last are the horizon's ends.
+    degree : int or sequence of int
+        Per flat output (a sequence needs ``vars``), or one for all.
+    smoothness : int or sequence of int, optional
+        Continuity at interior breakpoints; default ``degree - 1`` (python-control's).
+    vars : int, optional
+        Number of flat outputs; ``None``: one space shared by every output.
+
+    Returns
+    -------
+    BSplineBasis (shared) or BSplineProduct (per output)
+
+    Examples
+    --------
+    >>> BSplineFamily([0, 2, 4], [4, 6], vars=2).ncoefs
+    (6, 8)
+    >>> BSplineFamily([0, 2, 4], 6).ncoef
+    8
+    """
+    if vars is None:
+        if isinstance(degree, (Sequence, np.ndarray)) or isinstance(smoothness,
+                                                                    (Sequence, np.ndarray)):
+            raise ValueError(f"vars must give the number of flat outputs when degree or "
+                             f"smoothness is per output, got degree={degree!r}, "
+                             f"smoothness={smoothness!r}")
+        return BSplineBasis(breakpoints, degree, degree - 1 if smoothness is None else smoothness)
+    return BSplineProduct.from_values(breakpoints, degree, smoothness, noutputs=vars)
+
+
+def _as_basis(basis, system, t0, t1):
+    """An ntgpy basis on ``[t0, t1]`` from ntgpy's or python-control's description."""
+    if basis is None:  # python-control's default PolyFamily(2 (nstates + ninputs))
+        n = 2 * (system.nstates + system.ninputs)
+        basis = BSplineBasis([t0, t1], n - 1, n - 2)
+    elif not isinstance(basis, (BSplineBasis, BSplineProduct)):
+        kind = type(basis).__name__
+        if kind == "BSplineFamily" and hasattr(basis, "knotpoints"):
+            if basis.nvars is None:
+                basis = BSplineBasis(basis.breakpoints, basis.degree[0], basis.smoothness[0])
+            else:
+                basis = BSplineProduct.from_values(basis.breakpoints, basis.degree,
+                                                   basis.smoothness, noutputs=basis.nvars)
+        elif kind in ("PolyFamily", "BezierFamily") and getattr(basis, "nvars", None) is None:
+            # the same space: polynomials of degree N - 1 on the horizon
+            basis = BSplineBasis([t0, t1], basis.N - 1, basis.N - 2)
+        else:
+            raise TypeError(f"basis must be an ntgpy BSplineBasis/BSplineProduct or "
+                            f"python-control's BSplineFamily, PolyFamily or BezierFamily, got "
+                            f"{kind}")
+    if not np.allclose(basis.interval, (t0, t1), rtol=0, atol=1e-12 * max(1.0, abs(t1))):
+        raise ValueError(f"basis must span the horizon [{t0:g}, {t1:g}] of timepts, got "
+                         f"{basis.interval}")
+    return basis
+
+
+# -- costs and constraints -------------------------------------------------------------------
+def _weight(name, W, n):
+    W = np.atleast_2d(np.asarray(W, dtype=float))
+    if W.size == 1:
+        return np.eye(n) * W.item()
+    if W.shape != (n, n):
+        raise ValueError(f"{name} must be a scalar or an ({n}, {n}) matrix, got shape {W.shape}")
+    return W
+
+
+def quadratic_cost(sys, Q, R, x0=0, u0=0) -> Callable:
+    """``cost(x, u) = (x − x0)ᵀ Q (x − x0) + (u − u0)ᵀ R (u − u0)``, python-control's
+    ``quadratic_cost``; works on numbers and on SymPy expressions.
+
+    ``Q`` or ``R`` may be ``None`` (no term) or a scalar (times the identity).
+    """
+    Q = None if Q is None else _weight("Q", Q, sys.nstates)
+    R = None if R is None else _weight("R", R, sys.ninputs)
+    x0 = _vector("x0", x0, sys.nstates)
+    u0 = _vector("u0", u0, sys.ninputs)
+
+    def cost(x, u):
+        total = 0
+        for W, v, v0 in ((Q, x, x0), (R, u, u0)):
+            if W is not None:
+                d = np.asarray(v, dtype=object if _is_symbolic(v) else float) - v0
+                total = total + d @ W @ d
+        return total.item() if isinstance(total, np.ndarray) else total
+
+    return cost
+
+
+def _is_symbolic(v):
+    return isinstance(v, np.ndarray) and v.dtype == object or any(
+        hasattr(e, "free_symbols") for e in np.ravel(np.asarray(v, dtype=object)))
+
+
+def _range_constraint(kind, sys, lb, ub, first):
+    n, m = (sys.nstates, sys.ninputs) if first else (sys.ninputs, sys.nstates)
+    lb, ub = np.atleast_1d(np.asarray(lb, dtype=float)), np.atleast_1d(np.asarray(ub, dtype=float))
+    if lb.shape != (n,) or ub.shape != (n,):
+        raise ValueError(f"lb and ub must have one bound per {kind} ({n}), got shapes "
+                         f"{lb.shape} and {ub.shape}")
+    A = np.hstack([np.eye(n), np.zeros((n, m))] if first else [np.zeros((n, m)), np.eye(n)])
+    return (opt.LinearConstraint, A, lb, ub)
+
+
+def state_range_constraint(sys, lb, ub) -> tuple:
+    """``lb <= x <= ub`` as python-control's tuple ``(LinearConstraint, A, lb, ub)``."""
+    return _range_constraint("state", sys, lb, ub, first=True)
+
+
+def input_range_constraint(sys, lb, ub) -> tuple:
+    """``lb <= u <= ub`` as python-control's tuple ``(LinearConstraint, A, lb, ub)``."""
+    return _range_constraint("input", sys, lb, ub, first=False)
+
+
+def _cost(label, fun):
+    """A python-control ``cost(x, u)`` as an ntgpy ``L(x, u, p)``."""
+    if fun is None:
+        return None
+    if not callable(fun):
+        raise TypeError(f"{label} must be a callable cost(x, u), got {fun!r}")
+
+    def traced(x, u, p):
+        value = fun(_symbols(x), _symbols(u))
+        return value.item() if isinstance(value, np.ndarray) and value.size == 1 else value
+
+    return traced
+
+
+def _constraints(trajectory_constraints, system, T, interior_only):
+    """python-control's constraint tuples as ntgpy trajectory :class:`Constraint` objects."""
+    cons = trajectory_constraints
+    if cons is None:
+        return []
+    if isinstance(cons, tuple):
+        cons = [cons]
+    if not isinstance(cons, list):
+        raise TypeError(f"trajectory_constraints must be a list of tuples, got {cons!r}")
+    out = []
+    for k, c in enumerate(cons):
+        if not (isinstance(c, tuple) and len(c) == 4):
+            raise TypeError(f"trajectory_constraints[{k}] must be a tuple (LinearConstraint, A, "
+                            f"lb, ub) or (NonlinearConstraint, fun, lb, ub), got {c!r}")
+        kind, fun, lb, ub = c
+        if kind is opt.LinearConstraint:
+            A = np.atleast_2d(np.asarray(fun, dtype=float))
+            if A.shape[1] != system.nstates + system.ninputs:
+                raise ValueError(f"trajectory_constraints[{k}]: A must have nstates + ninputs ="
+                                 f" {system.nstates + system.ninputs} columns, got {A.shape}")
+            g = (lambda x, u, p, A=A: list(A @ np.concatenate([_symbols(x), _symbols(u)])))
+        elif kind is opt.NonlinearConstraint:
+            if not callable(fun):
+                raise TypeError(f"trajectory_constraints[{k}]: fun must be callable, got {fun!r}")
+            g = (lambda x, u, p, f=fun: _expression_list(
+                f"trajectory_constraints[{k}]", f(_symbols(x), _symbols(u))))
+        else:
+            raise TypeError(f"trajectory_constraints[{k}]: the type must be "
+                            f"scipy.optimize.LinearConstraint or NonlinearConstraint, got {kind!r}")
+        nrow = len(g(system.state_exprs, system.input_exprs, ()))
+        lb = np.broadcast_to(np.asarray(lb, dtype=float).reshape(-1, 1), (nrow, T)).copy()
+        ub = np.broadcast_to(np.asarray(ub, dtype=float).reshape(-1, 1), (nrow, T)).copy()
+        if interior_only:  # python-control's point_to_point skips the end points
+            lb[:, [0, -1]], ub[:, [0, -1]] = -np.inf, np.inf
+        out.append(Constraint(g, lb, ub, name=f"trajectory_constraints[{k}]"))
+    return out
+
+
+def flag_equality(system: FlatSystem, flag, name: str | None = None) -> Constraint:
+    """The whole flag equal to ``flag`` (at the location the constraint is placed at).
+
+    Parameters
+    ----------
+    system : FlatSystem
+    flag : array_like (nflag,) or sequence of array_like
+        In :attr:`~ntgpy.FlatSystem.flag_index` order, or python-control's ``zflag`` (one
+        array per output).
+
+    Notes
+    -----
+    The function returns the flag symbols themselves, which the problem evaluates on the
+    splines' flag, whatever ``x``, ``u``; so it constrains the derivatives of the flat outputs
+    that the states and inputs do not fix (the car's tangential acceleration), as
+    python-control's ``point_to_point`` does.
+    """
+    if not isinstance(system, FlatSystem):
+        raise TypeError(f"system must be an ntgpy FlatSystem, got {type(system).__name__}")
+    value = (_flag_vector(system, flag, "flag") if not np.ndim(flag) == 1
+             else _vector("flag", flag, system.nflag))
+    return Constraint.equality(lambda x, u, p: list(system.flag_variables), value, name)
+
+
+def minimum_norm_guess(problem: OptimalControlProblem, flags, start=None) -> np.ndarray:
+    """Coefficients closest to ``start`` (default 0: of least norm) meeting flag conditions.
+
+    Solves :math:`\\min \\|c - c_s\\|` s.t. :math:`M c = Z`, where :math:`M` stacks the flag
+    collocation matrices at the given times and :math:`Z` the flags there; python-control's
+    particular solution (``lstsq(M, Z)``), and with ``start`` its projection of a fitted guess.
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+    flags : dict
+        ``{time: flag vector (nflag,)}``.
+    start : array_like (nvars,), optional
+    """
+    if not isinstance(flags, dict) or not flags:
+        raise TypeError(f"flags must be a non-empty dict {{time: flag}}, got {flags!r}")
+    s = problem.system
+    M = flag_collocation_matrix(problem.basis, s, list(flags)).toarray()
+    # rows of M are flag entry-major, time-minor
+    Z = np.array([_vector("flags", f, s.nflag) for f in flags.values()]).T.ravel()
+    c0 = np.zeros(problem.nvars) if start is None else _vector("start", start, problem.nvars)
+    return c0 + np.linalg.lstsq(M, Z - M @ c0, rcond=None)[0]
+
+
+# -- problems --------------------------------------------------------------------------------
+def _arguments(kwargs, values):
+    """python-control's aliases (``x0``, ``cost``, ...) and its ``minimize_*`` keywords."""
+    for alias, name in _ALIASES.items():
+        if alias in kwargs:
+            if values.get(name) is not None and not np.array_equal(values[name], 0):
+                raise TypeError(f"{name} given twice (also as {alias})")
+            values[name] = kwargs.pop(alias)
+    solver = {"solver": kwargs.pop("solver", "ipopt"), "options": kwargs.pop("options", None)}
+    if "minimize_method" in kwargs or "minimize_options" in kwargs:  # scipy, as python-control
+        solver = {"solver": "scipy", "method": kwargs.pop("minimize_method", None),
+                  "options": kwargs.pop("minimize_options", None)}
+    if kwargs:
+        raise TypeError(f"unrecognized keywords: {sorted(kwargs)}")
+    return values, solver
+
+
+def _timepts(timepts, t0):
+    tp = np.atleast_1d(np.asarray(timepts, dtype=float))
+    if tp.ndim != 1 or tp.size < 1:
+        raise ValueError(f"timepts must be a final time or a 1-D array, got {timepts!r}")
+    return np.array([float(t0), tp[0]]) if tp.size == 1 else tp
+
+
+def _weights(cost_sum, tp, interior):
+    if cost_sum not in COST_SUMS:
+        raise ValueError(f"cost_sum must be one of {COST_SUMS}, got {cost_sum!r}")
+    if cost_sum == "trapezoid":
+        return "trapezoid"
+    w = np.zeros(tp.size)
+    if interior:   # point_to_point: sum_{k=1}^{T-2} L(t_k) (t_k - t_{k-1})
+        w[1:-1] = np.diff(tp)[:-1]
+    else:          # solve_flat_ocp: sum_{k=0}^{T-2} L(t_k) (t_{k+1} - t_k)
+        w[:-1] = np.diff(tp)
+    return w
+
+
+def _solve(problem, flags, initial_guess, solver, csys, params):
+    if initial_guess is None:
+        guess = minimum_norm_guess(problem, flags)
+    else:
+        g = np.asarray(initial_guess, dtype=float)
+        if g.shape == (problem.system.noutputs, problem.timepts.size):
+            # python-control's convention: flat outputs at timepts, fitted, then projected
+            # onto the boundary conditions
+            g = minimum_norm_guess(problem, flags, problem.coefs_from_flat_outputs(
+                problem.timepts, g))
+        elif g.shape != (problem.nvars,):
+            raise ValueError(f"initial_guess must be flat outputs at timepts, shape "
+                             f"({problem.system.noutputs}, {problem.timepts.size}), or "
+                             f"coefficients ({problem.nvars},), got {g.shape}")
+        guess = g
+    res = solve(problem, guess, **solver)
+    if not res.success:
+        warnings.warn(f"unable to solve optimal control problem\nntgpy: {res.message!r}",
+                      UserWarning, stacklevel=3)
+    return SystemTrajectory(problem, res, csys, params)
+
+
+def point_to_point(sys, timepts, initial_state=0, initial_input=0, final_state=0,
+                   final_input=0, initial_time=0, integral_cost=None, basis=None,
+                   trajectory_constraints=None, initial_guess=None, params=None, *,
+                   forward=None, cost_sum="trapezoid", **kwargs) -> SystemTrajectory:
+    """python-control's ``point_to_point``: from ``(x0, u0)`` at ``timepts[0]`` to
+    ``(xf, uf)`` at ``timepts[-1]``, optionally minimising ``integral_cost`` subject to
+    ``trajectory_constraints``.
+
+    The whole flag is fixed at both ends (``forward(x0, u0)``, ``forward(xf, uf)``,
+    :func:`flag_equality`); the start is the least-norm solution of those conditions
+    (:func:`minimum_norm_guess`).
+
+    Parameters
+    ----------
+    sys : control.flatsys.FlatSystem or ntgpy.FlatSystem
+        An ntgpy system needs ``forward``.
+    timepts : float or array_like
+        Collocation timepts (or the final time, for a problem without cost).
+    initial_state, initial_input, final_state, final_input : array_like or float
+        Also ``x0``, ``u0``, ``xf``, ``uf``.
+    initial_time : float
+        Also ``T0``; used when ``timepts`` is a float.
+    integral_cost : callable ``cost(x, u)``, optional
+        Also ``cost``.
+    basis : BSplineBasis, BSplineProduct or python-control basis, optional
+        Default: polynomials of degree ``2 (nstates + ninputs) - 1`` (python-control's).
+    trajectory_constraints : list of tuple, optional
+        Also ``constraints``; python-control's ``(LinearConstraint, A, lb, ub)`` or
+        ``(NonlinearConstraint, fun, lb, ub)``.
+    initial_guess : array_like, optional
+        Flat outputs at ``timepts`` ``(noutputs, T)`` or coefficients ``(nvars,)``.
+    params : dict, optional
+        For python-control's ``forward``/``reverse``.
+    forward : callable ``forward(x, u, params) -> zflag``, optional
+        For an ntgpy system.
+    cost_sum : {"trapezoid", "control"}
+        ``"control"``: python-control's sum and constraint points (module doc).
+    **kwargs
+        ``solver``, ``options`` (:func:`ntgpy.solve`), or python-control's
+        ``minimize_method``/``minimize_options`` (then scipy solves).
+
+    Returns
+    -------
+    SystemTrajectory
+    """
+    v, solver = _arguments(kwargs, dict(
+        initial_state=initial_state, initial_input=initial_input, final_state=final_state,
+        final_input=final_input, initial_time=initial_time, integral_cost=integral_cost,
+        trajectory_constraints=trajectory_constraints))
+    system, fwd, csys = _resolve_system(sys, forward, params)
+    if fwd is None:
+        raise TypeError("point_to_point of an ntgpy FlatSystem needs forward(x, u, params) "
+                        "for the boundary flags")
+    tp = _timepts(timepts, v["initial_time"])
+    n, m = system.nstates, system.ninputs
+    Z0 = _flag_vector(system, fwd(_vector("initial_state", v["initial_state"], n),
+                                  _vector("initial_input", v["initial_input"], m)), "forward")
+    Zf = _flag_vector(system, fwd(_vector("final_state", v["final_state"], n),
+                                  _vector("final_input", v["final_input"], m)), "forward")
+    problem = OptimalControlProblem(
+        system, _as_basis(basis, system, tp[0], tp[-1]), tp,
+        integral_cost=_cost("integral_cost", v["integral_cost"]),
+        initial=[flag_equality(system, Z0, "initial flag")],
+        final=[flag_equality(system, Zf, "final flag")],
+        trajectory=_constraints(v["trajectory_constraints"], system, tp.size,
+                                interior_only=cost_sum == "control"),
+        quadrature=_weights(cost_sum, tp, interior=True))
+    return _solve(problem, {tp[0]: Z0, tp[-1]: Zf}, initial_guess, solver, csys, params)
+
+
+def solve_flat_ocp(sys, timepts, initial_state=0, initial_input=0, integral_cost=None,
+                   basis=None, terminal_cost=None, trajectory_constraints=None,
+                   initial_guess=None, params=None, *, forward=None, cost_sum="trapezoid",
+                   **kwargs) -> SystemTrajectory:
+    """python-control's ``solve_flat_ocp`` (``solve_flat_optimal``): from ``(x0, u0)``,
+    minimise ``integral_cost`` plus ``terminal_cost`` at ``timepts[-1]``.
+
+    The whole flag is fixed at ``timepts[0]``; trajectory constraints hold at every timept.
+    The default start is the least-norm solution of the initial flag condition
+    (python-control starts from ones in its null space); an ``initial_guess`` of flat outputs
+    is fitted and projected onto that condition, as python-control does. Parameters as
+    :func:`point_to_point`; ``cost_sum="control"`` gives python-control's left rectangle sum.
+
+    Returns
+    -------
+    SystemTrajectory
+    """
+    v, solver = _arguments(kwargs, dict(
+        initial_state=initial_state, initial_input=initial_input, integral_cost=integral_cost,
+        trajectory_constraints=trajectory_constraints))
+    if v["integral_cost"] is None and terminal_cost is None:
+        raise TypeError("solve_flat_ocp needs integral_cost and/or terminal_cost")
+    system, fwd, csys = _resolve_system(sys, forward, params)
+    if fwd is None:
+        raise TypeError("solve_flat_ocp of an ntgpy FlatSystem needs forward(x, u, params) "
+                        "for the initial flag")
+    tp = _timepts(timepts, 0.0)
+    Z0 = _flag_vector(system, fwd(_vector("initial_state", v["initial_state"], system.nstates),
+                                  _vector("initial_input", v["initial_input"], system.ninputs)),
+                      "forward")
+    problem = OptimalControlProblem(
+        system, _as_basis(basis, system, tp[0], tp[-1]), tp,
+        integral_cost=_cost("integral_cost", v["integral_cost"]),
+        terminal_cost=_cost("terminal_cost", terminal_cost),
+        initial=[flag_equality(system, Z0, "initial flag")],
+        trajectory=_constraints(v["trajectory_constraints"], system, tp.size, False),
+        quadrature=_weights(cost_sum, tp, interior=False))
+    return _solve(problem, {tp[0]: Z0}, initial_guess, solver, csys, params)
+
+
+solve_flat_optimal = solve_flat_ocp
+
+
+# -- results ---------------------------------------------------------------------------------
+class SystemTrajectory:
+    """python-control's ``SystemTrajectory`` of an ntgpy solve: ``eval(t)``, ``response(t)``.
+
+    Attributes
+    ----------
+    problem : OptimalControlProblem
+    result : SolveResult
+    system : control.flatsys.FlatSystem or ntgpy.FlatSystem
+    coeffs : list of ndarray
+        Per flat output, its spline coefficients (python-control's layout).
+    flaglen : list of int
+    cost : float
+        The NLP's objective (the chosen ``cost_sum``).
+    success : bool
+    message : str
+    params : dict or None
+    """
+
+    def __init__(self, problem, result, control_system=None, params=None):
+        self.problem, self.result = problem, result
+        self.system = problem.system if control_system is None else control_system
+        self._control = control_system
+        self.params = params
+        self.coeffs = [result.coefs[s] for s in problem.coef_slices]
+        self.flaglen = [r + 1 for r in problem.system.nderivs]
+        self.nstates, self.ninputs = problem.system.nstates, problem.system.ninputs
+        self.cost, self.success, self.message = result.cost, result.success, result.message
+
+    def eval(self, tlist):
+        """States ``(nstates, T)`` and inputs ``(ninputs, T)`` at times ``tlist``."""
+        t = np.atleast_1d(np.asarray(tlist, dtype=float))
+        F = self.problem.flag(self.result.coefs, t)
+        s = self.problem.system
+        return s.states_from_flag(F), s.inputs_from_flag(F)
+
+    def response(self, timepts, transpose=False, return_x=False, squeeze=None):
+        """The trajectory as a ``control.TimeResponseData`` (python-control's
+        ``SystemTrajectory.response``)."""
+        return time_response(self, timepts, transpose=transpose, return_x=return_x,
+                             squeeze=squeeze)
+
+    def __repr__(self):
+        return (f"SystemTrajectory(success={self.success}, cost={self.cost:.6g}, "
+                f"nvars={self.problem.nvars})")
+
+
+def time_response(result, timepts, **kwargs):
+    """A :class:`SystemTrajectory` or an ntgpy :class:`~ntgpy.SolveResult` as a
+    ``control.TimeResponseData`` at ``timepts``.
+
+    Outputs are the python-control system's ``output(t, x, u)`` when there is one, else the
+    flat outputs. ``kwargs`` go to ``TimeResponseData`` (``transpose``, ``return_x``,
+    ``squeeze``).
+    """
+    control = _import_control()
+    if isinstance(result, SolveResult):
+        result = SystemTrajectory(result.problem, result)
+    if not isinstance(result, SystemTrajectory):
+        raise TypeError(f"result must be a SystemTrajectory or a SolveResult, got "
+                        f"{type(result).__name__}")
+    t = np.atleast_1d(np.asarray(timepts, dtype=float))
+    x, u = result.eval(t)
+    csys, s = result._control, result.problem.system
+    if csys is not None:
+        y = np.array([csys.output(ti, x[:, i], u[:, i]) for i, ti in enumerate(t)]).T
+        labels = dict(input_labels=csys.input_labels, output_labels=csys.output_labels,
+                      state_labels=csys.state_labels, sysname=csys.name, issiso=csys.issiso())
+    else:
+        y = result.problem.flag(result.result.coefs, t)[[sum(s.nderivs[:j]) + j
+                                                         for j in range(s.noutputs)]]
+        labels = dict(input_labels=list(s.input_names), output_labels=list(s.output_names),
+                      state_labels=list(s.state_names), sysname=s.name,
+                      issiso=s.ninputs == 1 and s.noutputs == 1)
+    return control.TimeResponseData(t, y, x, u, success=result.success,
+                                     message=result.message, **labels, **kwargs)
