@@ -28,22 +28,26 @@ A python-control user's calls run unchanged with ``fs`` replaced by this module:
   timepts for ``point_to_point``); the default ``"trapezoid"`` is NTG's rule.
 
 The NLP is ntgpy's (IPOPT, exact sparse derivatives). python-control itself is imported only by
-:func:`time_response` and ``SystemTrajectory.response``.
+:func:`time_response` and ``SystemTrajectory.response``. The bases are in
+:mod:`ntgpy.interop.control_bases`, the results in :mod:`ntgpy.interop.control_results`;
+everything is importable from here.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import numpy as np
 import scipy.optimize as opt
 
-from ..bspline import BSplineBasis, BSplineProduct
 from ..flat import FlatSystem, as_expressions, flag_symbols, symbolic_call_error
 from ..nlp import flag_collocation_matrix
 from ..ocp import Constraint, OptimalControlProblem
-from ..solvers import SolveResult, solve
+from ..solvers import solve
+from .control_bases import BSplineFamily, as_basis
+from .control_results import SystemTrajectory, time_response
 
 __all__ = ["BSplineFamily", "flat_system", "flag_equality", "minimum_norm_guess",
            "point_to_point", "solve_flat_ocp", "solve_flat_optimal", "quadratic_cost",
@@ -54,15 +58,6 @@ COST_SUMS = ("trapezoid", "control")
 _ALIASES = {"x0": "initial_state", "u0": "initial_input", "xf": "final_state",
             "uf": "final_input", "T0": "initial_time", "cost": "integral_cost",
             "constraints": "trajectory_constraints"}
-
-
-def _import_control():
-    try:
-        import control
-    except ImportError as exc:
-        raise ImportError("this needs python-control: pip install 'ntgpy[control]' (or "
-                          "pip install 'control>=0.10')") from exc
-    return control
 
 
 class _SymbolArray(np.ndarray):
@@ -186,68 +181,6 @@ def _vector(name, value, n):
     if v.shape != (n,) or not np.all(np.isfinite(v)):
         raise ValueError(f"{name} must be a scalar or {n} finite values, got {value!r}")
     return v
-
-
-# -- bases -----------------------------------------------------------------------------------
-def BSplineFamily(breakpoints, degree, smoothness=None, vars=None):  # noqa: N802 (its name)
-    """python-control's ``BSplineFamily``: an ntgpy spline space per flat output.
-
-    Parameters
-    ----------
-    breakpoints : array_like
-        Strictly increasing; the first and last are the horizon's ends.
-    degree : int or sequence of int
-        Per flat output (a sequence needs ``vars``), or one for all.
-    smoothness : int or sequence of int, optional
-        Continuity at interior breakpoints; default ``degree - 1`` (python-control's).
-    vars : int, optional
-        Number of flat outputs; ``None``: one space shared by every output.
-
-    Returns
-    -------
-    BSplineBasis (shared) or BSplineProduct (per output)
-
-    Examples
-    --------
-    >>> BSplineFamily([0, 2, 4], [4, 6], vars=2).ncoefs
-    (6, 8)
-    >>> BSplineFamily([0, 2, 4], 6).ncoef
-    8
-    """
-    if vars is None:
-        if isinstance(degree, (Sequence, np.ndarray)) or isinstance(smoothness,
-                                                                    (Sequence, np.ndarray)):
-            raise ValueError(f"vars must give the number of flat outputs when degree or "
-                             f"smoothness is per output, got degree={degree!r}, "
-                             f"smoothness={smoothness!r}")
-        return BSplineBasis(breakpoints, degree, degree - 1 if smoothness is None else smoothness)
-    return BSplineProduct.from_values(breakpoints, degree, smoothness, noutputs=vars)
-
-
-def _as_basis(basis, system, t0, t1):
-    """An ntgpy basis on ``[t0, t1]`` from ntgpy's or python-control's description."""
-    if basis is None:  # python-control's default PolyFamily(2 (nstates + ninputs))
-        n = 2 * (system.nstates + system.ninputs)
-        basis = BSplineBasis([t0, t1], n - 1, n - 2)
-    elif not isinstance(basis, (BSplineBasis, BSplineProduct)):
-        kind = type(basis).__name__
-        if kind == "BSplineFamily" and hasattr(basis, "knotpoints"):
-            if basis.nvars is None:
-                basis = BSplineBasis(basis.breakpoints, basis.degree[0], basis.smoothness[0])
-            else:
-                basis = BSplineProduct.from_values(basis.breakpoints, basis.degree,
-                                                   basis.smoothness, noutputs=basis.nvars)
-        elif kind in ("PolyFamily", "BezierFamily") and getattr(basis, "nvars", None) is None:
-            # the same space: polynomials of degree N - 1 on the horizon
-            basis = BSplineBasis([t0, t1], basis.N - 1, basis.N - 2)
-        else:
-            raise TypeError(f"basis must be an ntgpy BSplineBasis/BSplineProduct or "
-                            f"python-control's BSplineFamily, PolyFamily or BezierFamily, got "
-                            f"{kind}")
-    if not np.allclose(basis.interval, (t0, t1), rtol=0, atol=1e-12 * max(1.0, abs(t1))):
-        raise ValueError(f"basis must span the horizon [{t0:g}, {t1:g}] of timepts, got "
-                         f"{basis.interval}")
-    return basis
 
 
 # -- costs and constraints -------------------------------------------------------------------
@@ -444,8 +377,22 @@ def _weights(cost_sum, tp, interior):
     return w
 
 
+def _taylor_outputs(problem, flag, t0):
+    """Flat outputs continuing the flag at ``t0`` as its Taylor polynomial, at the timepts."""
+    s, tau = problem.system, problem.timepts - t0
+    rows = iter(flag)
+    return np.array([sum(next(rows) * tau**d / math.factorial(d) for d in range(r + 1))
+                     for r in s.nderivs])
+
+
 def _solve(problem, flags, initial_guess, solver, csys, params):
-    if initial_guess is None:
+    if initial_guess is None and len(flags) == 1:
+        # only the initial flag: the least-norm coefficients would bring the outputs to rest
+        # (zero speed, where the car's map is singular); continue the initial motion instead
+        ((t0, Z0),) = flags.items()
+        guess = minimum_norm_guess(problem, flags, problem.coefs_from_flat_outputs(
+            problem.timepts, _taylor_outputs(problem, Z0, t0)))
+    elif initial_guess is None:
         guess = minimum_norm_guess(problem, flags)
     else:
         g = np.asarray(initial_guess, dtype=float)
@@ -526,7 +473,7 @@ def point_to_point(sys, timepts, initial_state=0, initial_input=0, final_state=0
     Zf = _flag_vector(system, fwd(_vector("final_state", v["final_state"], n),
                                   _vector("final_input", v["final_input"], m)), "forward")
     problem = OptimalControlProblem(
-        system, _as_basis(basis, system, tp[0], tp[-1]), tp,
+        system, as_basis(basis, system, tp[0], tp[-1]), tp,
         integral_cost=_cost("integral_cost", v["integral_cost"]),
         initial=[flag_equality(system, Z0, "initial flag")],
         final=[flag_equality(system, Zf, "final flag")],
@@ -544,10 +491,12 @@ def solve_flat_ocp(sys, timepts, initial_state=0, initial_input=0, integral_cost
     minimise ``integral_cost`` plus ``terminal_cost`` at ``timepts[-1]``.
 
     The whole flag is fixed at ``timepts[0]``; trajectory constraints hold at every timept.
-    The default start is the least-norm solution of the initial flag condition
-    (python-control starts from ones in its null space); an ``initial_guess`` of flat outputs
-    is fitted and projected onto that condition, as python-control does. Parameters as
-    :func:`point_to_point`; ``cost_sum="control"`` gives python-control's left rectangle sum.
+    The default start continues the initial flag (each output's Taylor polynomial), fitted
+    and projected onto the initial condition (python-control starts from ones in its null
+    space; the least-norm solution alone would bring the outputs to rest); an
+    ``initial_guess`` of flat outputs is fitted and projected likewise, as python-control
+    does. Parameters as :func:`point_to_point`; ``cost_sum="control"`` gives python-control's
+    left rectangle sum.
 
     Returns
     -------
@@ -567,7 +516,7 @@ def solve_flat_ocp(sys, timepts, initial_state=0, initial_input=0, integral_cost
                                   _vector("initial_input", v["initial_input"], system.ninputs)),
                       "forward")
     problem = OptimalControlProblem(
-        system, _as_basis(basis, system, tp[0], tp[-1]), tp,
+        system, as_basis(basis, system, tp[0], tp[-1]), tp,
         integral_cost=_cost("integral_cost", v["integral_cost"]),
         terminal_cost=_cost("terminal_cost", terminal_cost),
         initial=[flag_equality(system, Z0, "initial flag")],
@@ -577,81 +526,3 @@ def solve_flat_ocp(sys, timepts, initial_state=0, initial_input=0, integral_cost
 
 
 solve_flat_optimal = solve_flat_ocp
-
-
-# -- results ---------------------------------------------------------------------------------
-class SystemTrajectory:
-    """python-control's ``SystemTrajectory`` of an ntgpy solve: ``eval(t)``, ``response(t)``.
-
-    Attributes
-    ----------
-    problem : OptimalControlProblem
-    result : SolveResult
-    system : control.flatsys.FlatSystem or ntgpy.FlatSystem
-    coeffs : list of ndarray
-        Per flat output, its spline coefficients (python-control's layout).
-    flaglen : list of int
-    cost : float
-        The NLP's objective (the chosen ``cost_sum``).
-    success : bool
-    message : str
-    params : dict or None
-    """
-
-    def __init__(self, problem, result, control_system=None, params=None):
-        self.problem, self.result = problem, result
-        self.system = problem.system if control_system is None else control_system
-        self._control = control_system
-        self.params = params
-        self.coeffs = [result.coefs[s] for s in problem.coef_slices]
-        self.flaglen = [r + 1 for r in problem.system.nderivs]
-        self.nstates, self.ninputs = problem.system.nstates, problem.system.ninputs
-        self.cost, self.success, self.message = result.cost, result.success, result.message
-
-    def eval(self, tlist):
-        """States ``(nstates, T)`` and inputs ``(ninputs, T)`` at times ``tlist``."""
-        t = np.atleast_1d(np.asarray(tlist, dtype=float))
-        F = self.problem.flag(self.result.coefs, t)
-        s = self.problem.system
-        return s.states_from_flag(F), s.inputs_from_flag(F)
-
-    def response(self, timepts, transpose=False, return_x=False, squeeze=None):
-        """The trajectory as a ``control.TimeResponseData`` (python-control's
-        ``SystemTrajectory.response``)."""
-        return time_response(self, timepts, transpose=transpose, return_x=return_x,
-                             squeeze=squeeze)
-
-    def __repr__(self):
-        return (f"SystemTrajectory(success={self.success}, cost={self.cost:.6g}, "
-                f"nvars={self.problem.nvars})")
-
-
-def time_response(result, timepts, **kwargs):
-    """A :class:`SystemTrajectory` or an ntgpy :class:`~ntgpy.SolveResult` as a
-    ``control.TimeResponseData`` at ``timepts``.
-
-    Outputs are the python-control system's ``output(t, x, u)`` when there is one, else the
-    flat outputs. ``kwargs`` go to ``TimeResponseData`` (``transpose``, ``return_x``,
-    ``squeeze``).
-    """
-    control = _import_control()
-    if isinstance(result, SolveResult):
-        result = SystemTrajectory(result.problem, result)
-    if not isinstance(result, SystemTrajectory):
-        raise TypeError(f"result must be a SystemTrajectory or a SolveResult, got "
-                        f"{type(result).__name__}")
-    t = np.atleast_1d(np.asarray(timepts, dtype=float))
-    x, u = result.eval(t)
-    csys, s = result._control, result.problem.system
-    if csys is not None:
-        y = np.array([csys.output(ti, x[:, i], u[:, i]) for i, ti in enumerate(t)]).T
-        labels = dict(input_labels=csys.input_labels, output_labels=csys.output_labels,
-                      state_labels=csys.state_labels, sysname=csys.name, issiso=csys.issiso())
-    else:
-        y = result.problem.flag(result.result.coefs, t)[[sum(s.nderivs[:j]) + j
-                                                         for j in range(s.noutputs)]]
-        labels = dict(input_labels=list(s.input_names), output_labels=list(s.output_names),
-                      state_labels=list(s.state_names), sysname=s.name,
-                      issiso=s.ninputs == 1 and s.noutputs == 1)
-    return control.TimeResponseData(t, y, x, u, success=result.success,
-                                     message=result.message, **labels, **kwargs)
