@@ -73,3 +73,26 @@ def test_spring_carts_distributed_on_a_process_pool(carts):
     # digits); IPOPT's tolerance 1e-8 and the integrator's rtol 1e-8 reproduce it far better
     # than the 1e-3 asked here, which leaves room for another BLAS or code generator
     assert cost == pytest.approx(1.5417, rel=1e-3)
+
+
+@pytest.fixture(scope="module")
+def control_user():
+    pytest.importorskip("control")
+    return _run("python_control_lane_change.py")
+
+
+def test_python_control_user_lane_change(control_user):
+    ok, cost, _ = _number(r"point_to_point: success (\w+), cost (\S+), (\d+) iterations",
+                          control_user.replace("True", "1").replace("False", "0"))
+    assert ok == 1
+    # python-control's own SLSQP reaches 1.26113131 on this problem (tests/interop); IPOPT's
+    # tol 1e-8 reproduces ntgpy's 1.26113121 to far better than the 1e-6 asked here
+    assert cost == pytest.approx(1.26113121, rel=1e-6)
+    (d_max,) = _number(r"max \|delta\| at the interior timepts (\S+)", control_user)
+    assert d_max <= 0.1 + 1e-6                       # the steering bound, active
+    ok4, cost4 = _number(r"solve_flat_ocp: success (\w+), cost (\S+),",
+                         control_user.replace("True", "1").replace("False", "0"))
+    assert ok4 == 1 and cost4 == pytest.approx(0.01929855, rel=1e-5)
+    assert "coefficients per output (6, 8)" in control_user      # degrees 4 and 6
+    y, theta = _number(r"final y (\S+) m, theta (\S+) rad", control_user)
+    assert y == pytest.approx(2.0, abs=1e-3) and abs(theta) < 1e-3
