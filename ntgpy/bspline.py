@@ -35,6 +35,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 from scipy.interpolate import BSpline
 
 __all__ = ["BSplineBasis", "BSplineProduct", "uniform_breakpoints"]
@@ -147,7 +148,7 @@ class BSplineBasis:
         return cls(uniform_breakpoints(t0, t1, nintervals), degree, smoothness)
 
     @classmethod
-    def from_knots(cls, knots, degree):
+    def from_knots(cls, knots: ArrayLike, degree: int) -> BSplineBasis:
         """Basis of a clamped knot vector (end knots repeated ``degree + 1`` times, every
         interior breakpoint repeated the same number of times ``degree - smoothness``).
 
@@ -184,7 +185,7 @@ class BSplineBasis:
                              f"(one smoothness), got multiplicities {mult[1:-1].tolist()}")
         return cls(bp, degree, degree - inner.pop() if inner else degree - 1)
 
-    def output_bases(self, noutputs):
+    def output_bases(self, noutputs: int) -> tuple[BSplineBasis, ...]:
         """The space of each of ``noutputs`` flat outputs: this basis, shared by all.
 
         Examples
@@ -370,7 +371,7 @@ class BSplineProduct:
     slice(15, 25, None)
     """
 
-    def __init__(self, bases):
+    def __init__(self, bases: Sequence[BSplineBasis]):
         if isinstance(bases, BSplineBasis) or not isinstance(bases, (Sequence, np.ndarray)):
             raise TypeError(f"bases must be a sequence of BSplineBasis, got {bases!r}")
         bases = tuple(bases)
@@ -387,7 +388,9 @@ class BSplineProduct:
         self._slices = tuple(slice(int(a), int(b)) for a, b in zip(np.r_[0, stops[:-1]], stops))
 
     @classmethod
-    def from_values(cls, breakpoints, degree, smoothness=None, noutputs=None):
+    def from_values(cls, breakpoints: ArrayLike | Sequence[ArrayLike],
+                    degree: int | Sequence[int], smoothness: int | Sequence[int] | None = None,
+                    noutputs: int | None = None) -> BSplineProduct:
         """Spaces from per-output values (python-control's ``BSplineFamily`` arguments).
 
         Parameters
@@ -426,7 +429,7 @@ class BSplineProduct:
         bps = tuple(bp) if per_output_bp else (bp,) * n
         return cls([BSplineBasis(b, d, s) for b, d, s in zip(bps, degrees, smooths)])
 
-    def output_bases(self, noutputs):
+    def output_bases(self, noutputs: int) -> tuple[BSplineBasis, ...]:
         """The space of each flat output, checked against the system's ``noutputs``."""
         noutputs = _check_int("noutputs", noutputs, 1)
         if noutputs != len(self._bases):
@@ -461,7 +464,7 @@ class BSplineProduct:
     def __reduce__(self):
         return (type(self), (self._bases,))
 
-    def evaluate(self, coefs, timepts, deriv=0):
+    def evaluate(self, coefs: ArrayLike, timepts: ArrayLike, deriv: int = 0) -> np.ndarray:
         """Values (or a derivative) of every output at ``timepts``: ``(noutputs, T)``."""
         c = np.asarray(coefs, dtype=float)
         if c.shape != (self.ncoef,):

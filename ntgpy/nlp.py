@@ -24,12 +24,14 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .flat import PointwiseMap
+from .bspline import BSplineBasis, BSplineProduct
+from .flat import FlatSystem, PointwiseMap
 
 __all__ = ["CollocationBlock", "Transcription", "NLP", "flag_collocation_matrix"]
 
 
-def flag_collocation_matrix(basis, system, times):
+def flag_collocation_matrix(basis: BSplineBasis | BSplineProduct, system: FlatSystem,
+                            times: np.ndarray | list) -> sp.csr_array:
     """Matrix ``M`` mapping stacked coefficients to the flag at ``times``.
 
     Row ``v * T + t`` of ``M @ c`` is flag entry ``v`` (``system.flag_index[v] = (j, d)``: the

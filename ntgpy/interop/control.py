@@ -29,7 +29,7 @@ A python-control user's calls run unchanged with ``fs`` replaced by this module:
 
 The NLP is ntgpy's (IPOPT, exact sparse derivatives). python-control itself is imported only by
 :func:`time_response` and ``SystemTrajectory.response``. The bases are in
-:mod:`ntgpy.interop.control_bases`, the results in :mod:`ntgpy.interop.control_results`;
+``ntgpy.interop.control_bases``, the results in ``ntgpy.interop.control_results``;
 everything is importable from here.
 """
 
@@ -37,10 +37,12 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import scipy.optimize as opt
+from numpy.typing import ArrayLike
 
 from ..flat import FlatSystem, as_expressions, flag_symbols, symbolic_call_error
 from ..nlp import flag_collocation_matrix
@@ -49,7 +51,7 @@ from ..solvers import solve
 from .control_bases import BSplineFamily, as_basis
 from .control_results import SystemTrajectory, time_response
 
-__all__ = ["BSplineFamily", "flat_system", "flag_equality", "minimum_norm_guess",
+__all__ = ["BSplineFamily", "as_basis", "flat_system", "flag_equality", "minimum_norm_guess",
            "point_to_point", "solve_flat_ocp", "solve_flat_optimal", "quadratic_cost",
            "input_range_constraint", "state_range_constraint", "SystemTrajectory",
            "time_response", "COST_SUMS"]
@@ -84,7 +86,8 @@ def _expression_list(label, value):
 
 
 # -- systems ---------------------------------------------------------------------------------
-def flat_system(sys, params=None, nderivs=None, codegen=None) -> FlatSystem:
+def flat_system(sys: Any, params: dict | None = None, nderivs: Sequence[int] | None = None,
+                codegen: str | None = None) -> FlatSystem:
     """An :class:`ntgpy.FlatSystem` from a :class:`control.flatsys.FlatSystem`.
 
     ``sys.reverse(zflag, params)`` is called once with ``zflag[i]`` an array of SymPy symbols
@@ -193,7 +196,8 @@ def _weight(name, W, n):
     return W
 
 
-def quadratic_cost(sys, Q, R, x0=0, u0=0) -> Callable:
+def quadratic_cost(sys: Any, Q: ArrayLike | None, R: ArrayLike | None, x0: ArrayLike = 0,
+                   u0: ArrayLike = 0) -> Callable:
     """``cost(x, u) = (x − x0)ᵀ Q (x − x0) + (u − u0)ᵀ R (u − u0)``, python-control's
     ``quadratic_cost``; works on numbers and on SymPy expressions.
 
@@ -230,12 +234,12 @@ def _range_constraint(kind, sys, lb, ub, first):
     return (opt.LinearConstraint, A, lb, ub)
 
 
-def state_range_constraint(sys, lb, ub) -> tuple:
+def state_range_constraint(sys: Any, lb: ArrayLike, ub: ArrayLike) -> tuple:
     """``lb <= x <= ub`` as python-control's tuple ``(LinearConstraint, A, lb, ub)``."""
     return _range_constraint("state", sys, lb, ub, first=True)
 
 
-def input_range_constraint(sys, lb, ub) -> tuple:
+def input_range_constraint(sys: Any, lb: ArrayLike, ub: ArrayLike) -> tuple:
     """``lb <= u <= ub`` as python-control's tuple ``(LinearConstraint, A, lb, ub)``."""
     return _range_constraint("input", sys, lb, ub, first=False)
 
@@ -292,14 +296,14 @@ def _constraints(trajectory_constraints, system, T, interior_only):
     return out
 
 
-def flag_equality(system: FlatSystem, flag, name: str | None = None) -> Constraint:
+def flag_equality(system: FlatSystem, flag: ArrayLike, name: str | None = None) -> Constraint:
     """The whole flag equal to ``flag`` (at the location the constraint is placed at).
 
     Parameters
     ----------
     system : FlatSystem
     flag : array_like (nflag,) or sequence of array_like
-        In :attr:`~ntgpy.FlatSystem.flag_index` order, or python-control's ``zflag`` (one
+        In :attr:`~ntgpy.flat.FlatSystem.flag_index` order, or python-control's ``zflag`` (one
         array per output).
 
     Notes
@@ -316,7 +320,8 @@ def flag_equality(system: FlatSystem, flag, name: str | None = None) -> Constrai
     return Constraint.equality(lambda x, u, p: list(system.flag_variables), value, name)
 
 
-def minimum_norm_guess(problem: OptimalControlProblem, flags, start=None) -> np.ndarray:
+def minimum_norm_guess(problem: OptimalControlProblem, flags: dict,
+                       start: ArrayLike | None = None) -> np.ndarray:
     """Coefficients closest to ``start`` (default 0: of least norm) meeting flag conditions.
 
     Solves :math:`\\min \\|c - c_s\\|` s.t. :math:`M c = Z`, where :math:`M` stacks the flag
@@ -413,10 +418,14 @@ def _solve(problem, flags, initial_guess, solver, csys, params):
     return SystemTrajectory(problem, res, csys, params)
 
 
-def point_to_point(sys, timepts, initial_state=0, initial_input=0, final_state=0,
-                   final_input=0, initial_time=0, integral_cost=None, basis=None,
-                   trajectory_constraints=None, initial_guess=None, params=None, *,
-                   forward=None, cost_sum="trapezoid", **kwargs) -> SystemTrajectory:
+def point_to_point(sys: Any, timepts: ArrayLike, initial_state: ArrayLike = 0,
+                   initial_input: ArrayLike = 0, final_state: ArrayLike = 0,
+                   final_input: ArrayLike = 0, initial_time: float = 0,
+                   integral_cost: Callable | None = None, basis: Any = None,
+                   trajectory_constraints: list | tuple | None = None,
+                   initial_guess: ArrayLike | None = None, params: dict | None = None, *,
+                   forward: Callable | None = None, cost_sum: str = "trapezoid",
+                   **kwargs: Any) -> SystemTrajectory:
     """python-control's ``point_to_point``: from ``(x0, u0)`` at ``timepts[0]`` to
     ``(xf, uf)`` at ``timepts[-1]``, optionally minimising ``integral_cost`` subject to
     ``trajectory_constraints``.
@@ -483,10 +492,13 @@ def point_to_point(sys, timepts, initial_state=0, initial_input=0, final_state=0
     return _solve(problem, {tp[0]: Z0, tp[-1]: Zf}, initial_guess, solver, csys, params)
 
 
-def solve_flat_ocp(sys, timepts, initial_state=0, initial_input=0, integral_cost=None,
-                   basis=None, terminal_cost=None, trajectory_constraints=None,
-                   initial_guess=None, params=None, *, forward=None, cost_sum="trapezoid",
-                   **kwargs) -> SystemTrajectory:
+def solve_flat_ocp(sys: Any, timepts: ArrayLike, initial_state: ArrayLike = 0,
+                   initial_input: ArrayLike = 0, integral_cost: Callable | None = None,
+                   basis: Any = None, terminal_cost: Callable | None = None,
+                   trajectory_constraints: list | tuple | None = None,
+                   initial_guess: ArrayLike | None = None, params: dict | None = None, *,
+                   forward: Callable | None = None, cost_sum: str = "trapezoid",
+                   **kwargs: Any) -> SystemTrajectory:
     """python-control's ``solve_flat_ocp`` (``solve_flat_optimal``): from ``(x0, u0)``,
     minimise ``integral_cost`` plus ``terminal_cost`` at ``timepts[-1]``.
 

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..bspline import BSplineBasis, BSplineProduct
 
 __all__ = ["BSplineFamily", "as_basis"]
 
 
-def BSplineFamily(breakpoints, degree, smoothness=None, vars=None):  # noqa: N802 (its name)
+def BSplineFamily(breakpoints: ArrayLike, degree: int | Sequence[int],  # noqa: N802 (its name)
+                  smoothness: int | Sequence[int] | None = None,
+                  vars: int | None = None) -> BSplineBasis | BSplineProduct:
     """python-control's ``BSplineFamily``: an ntgpy spline space per flat output.
 
     Parameters
@@ -46,7 +50,7 @@ def BSplineFamily(breakpoints, degree, smoothness=None, vars=None):  # noqa: N80
     return BSplineProduct.from_values(breakpoints, degree, smoothness, noutputs=vars)
 
 
-def as_basis(basis, system, t0: float, t1: float) -> BSplineBasis | BSplineProduct:
+def as_basis(basis: Any, system: Any, t0: float, t1: float) -> BSplineBasis | BSplineProduct:
     """An ntgpy spline space on ``[t0, t1]`` from ntgpy's or python-control's description.
 
     Parameters

@@ -3,8 +3,12 @@
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Any
 
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..ocp import OptimalControlProblem
 from ..solvers import SolveResult
 
 __all__ = ["SystemTrajectory", "time_response"]
@@ -39,7 +43,11 @@ class SystemTrajectory:
     params : dict or None
     """
 
-    def __init__(self, problem, result, control_system=None, params=None):
+    def __init__(self, problem: OptimalControlProblem, result: SolveResult,
+                 control_system: Any = None, params: dict | None = None):
+        if problem.system.nparams:
+            raise ValueError(f"problem reads nparams={problem.system.nparams} parameter "
+                             "trajectories; a SystemTrajectory evaluates problems without them")
         self.problem, self.result = problem, result
         self.system = problem.system if control_system is None else control_system
         self.control_system = control_system
@@ -49,14 +57,15 @@ class SystemTrajectory:
         self.nstates, self.ninputs = problem.system.nstates, problem.system.ninputs
         self.cost, self.success, self.message = result.cost, result.success, result.message
 
-    def eval(self, tlist):
+    def eval(self, tlist: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """States ``(nstates, T)`` and inputs ``(ninputs, T)`` at times ``tlist``."""
         t = np.atleast_1d(np.asarray(tlist, dtype=float))
         F = self.problem.flag(self.result.coefs, t)
         s = self.problem.system
         return s.states_from_flag(F), s.inputs_from_flag(F)
 
-    def response(self, timepts, transpose=False, return_x=False, squeeze=None):
+    def response(self, timepts: ArrayLike, transpose: bool = False, return_x: bool = False,
+                 squeeze: bool | None = None) -> Any:
         """The trajectory as a ``control.TimeResponseData`` (python-control's
         ``SystemTrajectory.response``)."""
         return time_response(self, timepts, transpose=transpose, return_x=return_x,
@@ -67,7 +76,8 @@ class SystemTrajectory:
                 f"nvars={self.problem.nvars})")
 
 
-def time_response(result, timepts, **kwargs):
+def time_response(result: SystemTrajectory | SolveResult, timepts: ArrayLike,
+                  **kwargs: Any) -> Any:
     """A :class:`SystemTrajectory` or an ntgpy :class:`~ntgpy.SolveResult` as a
     ``control.TimeResponseData`` at ``timepts``.
 

@@ -212,7 +212,9 @@ def test_time_response_of_helpers_and_of_a_native_result(lane_change):
 
 def test_per_output_bases_collocate_exactly():
     bp = [0.0, 0.3, 1.1, 2.0]
-    prod = nfs.BSplineFamily(bp, [5, 3], [2, 1], vars=2)
+    # output 0: degree 5, C², on bp; output 1: degree 3, C¹, on its own breakpoints
+    prod = BSplineProduct.from_values([bp, [0.0, 1.0, 1.5, 2.0]], [5, 3], [2, 1])
+    assert prod.ncoefs == (12, 8)
     sys2 = FlatSystem(states=lambda y, p: [y[0][0], y[1][0]],
                       inputs=lambda y, p: [y[0][2], y[1][2]], nderivs=[3, 2])
     t = np.linspace(0, 2, 17)
