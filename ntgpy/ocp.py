@@ -267,7 +267,10 @@ class OptimalControlProblem:
     def __init__(self, system, basis, timepts, integral_cost=None, terminal_cost=None,
                  initial_cost=None, initial=(), trajectory=(), final=(), quadrature="trapezoid"):
         if not isinstance(system, FlatSystem):
-            raise TypeError(f"system must be a FlatSystem, got {type(system).__name__}")
+            kind = f"{type(system).__module__}.{type(system).__qualname__}"
+            hint = ("; convert it with ntgpy.interop.control.flat_system(system)"
+                    if kind.startswith("control.") else "")
+            raise TypeError(f"system must be a FlatSystem (ntgpy.FlatSystem), got {kind}{hint}")
         if not isinstance(basis, (BSplineBasis, BSplineProduct)):
             raise TypeError(f"basis must be a BSplineBasis or a BSplineProduct, got "
                             f"{type(basis).__name__}")

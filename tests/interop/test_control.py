@@ -273,6 +273,8 @@ def test_reverse_written_with_numpy_names_the_line_and_the_fix():
      ValueError, "flat output 1"),
     (lambda: OptimalControlProblem(native_car(), BSplineBasis([0, 1], 3, 2), [0, 1],
                                    quadrature=[1.0]), ValueError, "quadrature weights"),
+    (lambda: OptimalControlProblem(CAR_SYMPY, BSplineBasis([0, 1], 3, 2), [0, 1]), TypeError,
+     r"got control\.flatsys\.flatsys\.FlatSystem; convert it with .*flat_system"),
 ])
 def test_bad_input_names_the_argument(call, exc, match):
     with pytest.raises(exc, match=match):
