@@ -28,8 +28,8 @@ A python-control user's calls run unchanged with ``fs`` replaced by this module:
   timepts for ``point_to_point``); the default ``"trapezoid"`` is NTG's rule.
 
 The NLP is ntgpy's (IPOPT, exact sparse derivatives). python-control itself is imported only by
-:func:`time_response` and ``SystemTrajectory.response``. The bases are in
-``ntgpy.interop.control_bases``, the results in ``ntgpy.interop.control_results``;
+:func:`time_response` and ``SystemTrajectory.response``. The bases, costs and constraints
+are in ``ntgpy.interop.control_terms``, the results in ``ntgpy.interop.control_results``;
 everything is importable from here.
 """
 
@@ -48,7 +48,8 @@ from ..flat import FlatSystem, as_expressions, flag_symbols, symbolic_call_error
 from ..nlp import flag_collocation_matrix
 from ..ocp import Constraint, OptimalControlProblem
 from ..solvers import solve
-from .control_bases import BSplineFamily, as_basis
+from .control_terms import (BSplineFamily, as_basis, input_range_constraint, quadratic_cost,
+                            state_range_constraint)
 from .control_results import SystemTrajectory, time_response
 
 __all__ = ["BSplineFamily", "as_basis", "flat_system", "flag_equality", "minimum_norm_guess",
@@ -187,63 +188,6 @@ def _vector(name, value, n):
 
 
 # -- costs and constraints -------------------------------------------------------------------
-def _weight(name, W, n):
-    W = np.atleast_2d(np.asarray(W, dtype=float))
-    if W.size == 1:
-        return np.eye(n) * W.item()
-    if W.shape != (n, n):
-        raise ValueError(f"{name} must be a scalar or an ({n}, {n}) matrix, got shape {W.shape}")
-    return W
-
-
-def quadratic_cost(sys: Any, Q: ArrayLike | None, R: ArrayLike | None, x0: ArrayLike = 0,
-                   u0: ArrayLike = 0) -> Callable:
-    """``cost(x, u) = (x − x0)ᵀ Q (x − x0) + (u − u0)ᵀ R (u − u0)``, python-control's
-    ``quadratic_cost``; works on numbers and on SymPy expressions.
-
-    ``Q`` or ``R`` may be ``None`` (no term) or a scalar (times the identity).
-    """
-    Q = None if Q is None else _weight("Q", Q, sys.nstates)
-    R = None if R is None else _weight("R", R, sys.ninputs)
-    x0 = _vector("x0", x0, sys.nstates)
-    u0 = _vector("u0", u0, sys.ninputs)
-
-    def cost(x, u):
-        total = 0
-        for W, v, v0 in ((Q, x, x0), (R, u, u0)):
-            if W is not None:
-                d = np.asarray(v, dtype=object if _is_symbolic(v) else float) - v0
-                total = total + d @ W @ d
-        return total.item() if isinstance(total, np.ndarray) else total
-
-    return cost
-
-
-def _is_symbolic(v):
-    return isinstance(v, np.ndarray) and v.dtype == object or any(
-        hasattr(e, "free_symbols") for e in np.ravel(np.asarray(v, dtype=object)))
-
-
-def _range_constraint(kind, sys, lb, ub, first):
-    n, m = (sys.nstates, sys.ninputs) if first else (sys.ninputs, sys.nstates)
-    lb, ub = np.atleast_1d(np.asarray(lb, dtype=float)), np.atleast_1d(np.asarray(ub, dtype=float))
-    if lb.shape != (n,) or ub.shape != (n,):
-        raise ValueError(f"lb and ub must have one bound per {kind} ({n}), got shapes "
-                         f"{lb.shape} and {ub.shape}")
-    A = np.hstack([np.eye(n), np.zeros((n, m))] if first else [np.zeros((n, m)), np.eye(n)])
-    return (opt.LinearConstraint, A, lb, ub)
-
-
-def state_range_constraint(sys: Any, lb: ArrayLike, ub: ArrayLike) -> tuple:
-    """``lb <= x <= ub`` as python-control's tuple ``(LinearConstraint, A, lb, ub)``."""
-    return _range_constraint("state", sys, lb, ub, first=True)
-
-
-def input_range_constraint(sys: Any, lb: ArrayLike, ub: ArrayLike) -> tuple:
-    """``lb <= u <= ub`` as python-control's tuple ``(LinearConstraint, A, lb, ub)``."""
-    return _range_constraint("input", sys, lb, ub, first=False)
-
-
 def _cost(label, fun):
     """A python-control ``cost(x, u)`` as an ntgpy ``L(x, u, p)``."""
     if fun is None:

@@ -291,3 +291,20 @@ def test_python_control_polynomial_basis_is_the_same_space():
     # the same polynomial space in another basis: the same optimum (python-control's SLSQP
     # stops at ftol 1e-6; measured 5e-11 relative)
     assert ours.success and ours.cost == pytest.approx(ref.cost, rel=1e-6)
+
+
+def test_costs_and_constraints_are_python_controls_objects():
+    rng = np.random.default_rng(2)
+    Q, R = np.diag([1.0, 2.0, 3.0]), np.array([[1.0, 0.2], [0.2, 0.5]])
+    ours, theirs = (f(CAR_SYMPY, Q, R, x0=XF, u0=UF) for f in (nfs.quadratic_cost,
+                                                               opt.quadratic_cost))
+    for _ in range(3):
+        x, u = rng.normal(size=3), rng.normal(size=2)
+        # the same formula in the same order of operations
+        assert ours(x, u) == pytest.approx(theirs(x, u), rel=1e-15)
+    assert nfs.quadratic_cost(CAR_SYMPY, None, 2.0)([0, 0, 0], [1, 1]) == 4.0
+    for f in ("input_range_constraint", "state_range_constraint"):
+        n = 2 if f.startswith("input") else 3
+        a, b = getattr(nfs, f)(CAR_SYMPY, -np.ones(n), np.ones(n)), getattr(opt, f)(
+            CAR_SYMPY, -np.ones(n), np.ones(n))
+        assert a[0] is b[0] and all(np.array_equal(p, q) for p, q in zip(a[1:], b[1:]))

@@ -1,16 +1,23 @@
-"""python-control's spline bases as ntgpy spline spaces (:mod:`ntgpy.interop.control`)."""
+"""python-control's bases, costs and constraints as ntgpy objects (:mod:`ntgpy.interop.control`).
+
+The costs and constraints are python-control's own objects (callables ``cost(x, u)``, tuples
+``(scipy.optimize.LinearConstraint, A, lb, ub)``), made without python-control; they work on
+numbers and on SymPy expressions alike.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+import scipy.optimize as opt
 from numpy.typing import ArrayLike
 
 from ..bspline import BSplineBasis, BSplineProduct
 
-__all__ = ["BSplineFamily", "as_basis"]
+__all__ = ["BSplineFamily", "as_basis", "quadratic_cost", "state_range_constraint",
+           "input_range_constraint"]
 
 
 def BSplineFamily(breakpoints: ArrayLike, degree: int | Sequence[int],  # noqa: N802 (its name)
@@ -93,3 +100,62 @@ def as_basis(basis: Any, system: Any, t0: float, t1: float) -> BSplineBasis | BS
         raise ValueError(f"basis must span the horizon [{t0:g}, {t1:g}] of timepts, got "
                          f"{basis.interval}")
     return basis
+
+
+def _weight(name, W, n):
+    W = np.atleast_2d(np.asarray(W, dtype=float))
+    if W.size == 1:
+        return np.eye(n) * W.item()
+    if W.shape != (n, n):
+        raise ValueError(f"{name} must be a scalar or an ({n}, {n}) matrix, got shape {W.shape}")
+    return W
+
+
+def quadratic_cost(sys: Any, Q: ArrayLike | None, R: ArrayLike | None, x0: ArrayLike = 0,
+                   u0: ArrayLike = 0) -> Callable:
+    """``cost(x, u) = (x − x0)ᵀ Q (x − x0) + (u − u0)ᵀ R (u − u0)``, python-control's
+    ``quadratic_cost``; works on numbers and on SymPy expressions.
+
+    ``Q`` or ``R`` may be ``None`` (no term) or a scalar (times the identity).
+    """
+    Q = None if Q is None else _weight("Q", Q, sys.nstates)
+    R = None if R is None else _weight("R", R, sys.ninputs)
+    x0, u0 = _nominal("x0", x0, sys.nstates), _nominal("u0", u0, sys.ninputs)
+
+    def cost(x, u):
+        total = 0
+        for W, v, v0 in ((Q, x, x0), (R, u, u0)):
+            if W is not None:
+                d = np.asarray(v) - v0      # floats, or objects for SymPy expressions
+                total = total + d @ W @ d
+        return total.item() if isinstance(total, np.ndarray) else total
+
+    return cost
+
+
+def _nominal(name, value, n):
+    try:
+        v = np.array(np.broadcast_to(np.asarray(value, dtype=float).ravel(), (n,)))
+    except ValueError:
+        raise ValueError(f"{name} must be a scalar or {n} values, got {value!r}") from None
+    return v
+
+
+def _range_constraint(kind, sys, lb, ub, first):
+    n, m = (sys.nstates, sys.ninputs) if first else (sys.ninputs, sys.nstates)
+    lb, ub = np.atleast_1d(np.asarray(lb, dtype=float)), np.atleast_1d(np.asarray(ub, dtype=float))
+    if lb.shape != (n,) or ub.shape != (n,):
+        raise ValueError(f"lb and ub must have one bound per {kind} ({n}), got shapes "
+                         f"{lb.shape} and {ub.shape}")
+    A = np.hstack([np.eye(n), np.zeros((n, m))] if first else [np.zeros((n, m)), np.eye(n)])
+    return (opt.LinearConstraint, A, lb, ub)
+
+
+def state_range_constraint(sys: Any, lb: ArrayLike, ub: ArrayLike) -> tuple:
+    """``lb <= x <= ub`` as python-control's tuple ``(LinearConstraint, A, lb, ub)``."""
+    return _range_constraint("state", sys, lb, ub, first=True)
+
+
+def input_range_constraint(sys: Any, lb: ArrayLike, ub: ArrayLike) -> tuple:
+    """``lb <= u <= ub`` as python-control's tuple ``(LinearConstraint, A, lb, ub)``."""
+    return _range_constraint("input", sys, lb, ub, first=False)
