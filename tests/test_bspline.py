@@ -120,3 +120,37 @@ def test_basis_pickles_and_compares():
     b2 = pickle.loads(pickle.dumps(b))
     assert b2 == b and hash(b2) == hash(b)
     assert b != BSplineBasis.uniform(0, 6, 8, 5, 1)
+
+
+def test_product_of_bases_per_output_values_and_round_trips():
+    import pickle
+
+    from ntgpy.bspline import BSplineProduct
+
+    bp = uniform_breakpoints(0, 2, 4)
+    p = BSplineProduct.from_values(bp, [5, 3], [2, 1])
+    assert p.degree == (5, 3) and p.smoothness == (2, 1) and p.ncoefs == (15, 10)
+    assert p.coef_slices == (slice(0, 15), slice(15, 25)) and p.interval == (0.0, 2.0)
+    # python-control's defaults: one value for all outputs, smoothness = degree - 1
+    q = BSplineProduct.from_values(bp, 4, noutputs=3)
+    assert q.degree == (4, 4, 4) and q.smoothness == (3, 3, 3)
+    assert pickle.loads(pickle.dumps(p)) == p and hash(p) == hash(BSplineProduct(p.bases))
+    assert p.output_bases(2) == p.bases
+    c = np.arange(25.0)
+    assert p.evaluate(c, [0.0, 1.0, 2.0], deriv=1).shape == (2, 3)
+    with pytest.raises(ValueError, match="noutputs=3"):
+        p.output_bases(3)
+    with pytest.raises(ValueError, match="different numbers of flat outputs"):
+        BSplineProduct.from_values(bp, [5, 3], [2, 1, 0])
+
+
+def test_basis_from_knots_of_scipy_spline():
+    from scipy.interpolate import make_interp_spline
+
+    x = np.linspace(0, 1, 9)
+    spl = make_interp_spline(x, np.sin(x), k=3)          # not-a-knot: interior knots simple
+    b = BSplineBasis.from_knots(spl.t, 3)
+    assert (b.degree, b.smoothness, b.ncoef) == (3, 2, spl.c.size)
+    assert np.allclose(b.evaluate(spl.c, x), np.sin(x), atol=1e-14)
+    with pytest.raises(ValueError, match="one smoothness"):
+        BSplineBasis.from_knots([0, 0, 0, 0, 0.5, 0.6, 0.6, 1, 1, 1, 1], 3)

@@ -259,7 +259,8 @@ def flag_equality(system: FlatSystem, flag: ArrayLike, name: str | None = None) 
     """
     if not isinstance(system, FlatSystem):
         raise TypeError(f"system must be an ntgpy FlatSystem, got {type(system).__name__}")
-    value = (_flag_vector(system, flag, "flag") if not np.ndim(flag) == 1
+    zflag = isinstance(flag, (list, tuple)) and len(flag) > 0 and np.ndim(flag[0]) == 1
+    value = (_flag_vector(system, flag, "flag") if zflag
              else _vector("flag", flag, system.nflag))
     return Constraint.equality(lambda x, u, p: list(system.flag_variables), value, name)
 

@@ -308,3 +308,16 @@ def test_costs_and_constraints_are_python_controls_objects():
         a, b = getattr(nfs, f)(CAR_SYMPY, -np.ones(n), np.ones(n)), getattr(opt, f)(
             CAR_SYMPY, -np.ones(n), np.ones(n))
         assert a[0] is b[0] and all(np.array_equal(p, q) for p, q in zip(a[1:], b[1:]))
+
+
+def test_flag_equality_takes_python_controls_zflag_of_unequal_lengths():
+    sys2 = FlatSystem(states=lambda y, p: [y[0][0], y[1][0]],
+                      inputs=lambda y, p: [y[0][2], y[1][1]], nderivs=[2, 1])
+    zflag = [np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0])]
+    a = nfs.flag_equality(sys2, zflag, name="z")
+    b = nfs.flag_equality(sys2, np.arange(1.0, 6.0))
+    assert np.array_equal(a.lb, np.arange(1.0, 6.0)) and np.array_equal(a.lb, b.ub)
+    with pytest.raises(ValueError, match=r"lengths \[3, 3\].*\[3, 2\]"):
+        nfs.flag_equality(sys2, [np.zeros(3), np.zeros(3)])
+    with pytest.raises(ValueError, match="flag must be"):
+        nfs.flag_equality(sys2, np.zeros(4))
