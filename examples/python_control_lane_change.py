@@ -3,17 +3,15 @@
 python-control's ``examples/kincar-flatsys.py`` with one change of import: ``fs`` is
 :mod:`ntgpy.interop.control`, so the same calls (``point_to_point``, ``solve_flat_ocp``,
 ``BSplineFamily``, python-control's own ``quadratic_cost`` and ``input_range_constraint``)
-are solved by IPOPT on ntgpy's exact sparse NLP. The system stays a
-``control.flatsys.FlatSystem``; its ``reverse`` map is written with SymPy functions
-(``sympy.atan2`` where python-control's example has ``np.arctan2``, and arrays built from the
-expressions rather than filled into ``np.zeros``), so ntgpy can differentiate it exactly.
+on the same ``control.flatsys.FlatSystem`` are solved by IPOPT on ntgpy's exact sparse NLP.
+ntgpy calls the numpy ``reverse`` map once on SymPy symbols (its ``np`` names rebound to
+SymPy's functions and object arrays for that call) and differentiates the result exactly.
 
 ``cost_sum="control"`` sums the cost as python-control does (rectangles over the interior
 timepts), so the optimum is python-control's; the default is the trapezoid rule.
 """
 
 import numpy as np
-import sympy
 import control.flatsys as control_fs
 import control.optimal as opt
 
@@ -29,13 +27,17 @@ def vehicle_flat_forward(x, u, params={}):
 
 
 def vehicle_flat_reverse(zflag, params={}):
-    """State (x, y, θ) and input (v, δ) from the flat flag."""
+    """State (x, y, θ) and input (v, δ) from the flat flag (python-control's code)."""
     b = params.get("wheelbase", 3.0)
-    theta = sympy.atan2(zflag[1][1], zflag[0][1])
-    v = zflag[0][1] * sympy.cos(theta) + zflag[1][1] * sympy.sin(theta)
-    thdot_v = zflag[1][2] * sympy.cos(theta) - zflag[0][2] * sympy.sin(theta)
-    return (np.array([zflag[0][0], zflag[1][0], theta]),
-            np.array([v, sympy.atan2(thdot_v, v**2 / b)]))
+    x = np.zeros(3)
+    u = np.zeros(2)
+    x[0] = zflag[0][0]
+    x[1] = zflag[1][0]
+    x[2] = np.arctan2(zflag[1][1], zflag[0][1])
+    u[0] = zflag[0][1] * np.cos(x[2]) + zflag[1][1] * np.sin(x[2])
+    thdot_v = zflag[1][2] * np.cos(x[2]) - zflag[0][2] * np.sin(x[2])
+    u[1] = np.arctan2(thdot_v, u[0]**2 / b)
+    return x, u
 
 
 def vehicle_update(t, x, u, params):

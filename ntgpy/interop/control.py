@@ -8,12 +8,14 @@ A python-control user's calls run unchanged with ``fs`` replaced by this module:
     xd, ud = traj.eval(T)
 
 * Systems: a :class:`control.flatsys.FlatSystem` (or :class:`~control.flatsys.LinearFlatSystem`)
-  whose ``reverse(zflag, params)`` can be evaluated on SymPy symbols (:func:`flat_system`; a
-  clear ``TypeError`` names the line that cannot), or an :class:`ntgpy.FlatSystem` with a
-  python-control style ``forward(x, u, params)``.
+  whose ``reverse(zflag, params)`` is traced once on SymPy symbols (:func:`flat_system`): its
+  numpy calls (``np.zeros``, ``np.arctan2``, ...) are rebound to SymPy's for that call
+  (``ntgpy.interop.control_trace``), and a map that still cannot be traced gets a clear
+  ``TypeError`` naming its line; or an :class:`ntgpy.FlatSystem` with a python-control style
+  ``forward(x, u, params)``.
 * Costs and constraints: python-control's own (``control.optimal.quadratic_cost``,
   ``input_range_constraint``, ``(NonlinearConstraint, fun, lb, ub)`` tuples) or this module's
-  equivalents, which need no python-control; they are traced once on SymPy symbols.
+  equivalents, which need no python-control; they are traced the same way.
 * Bases: :func:`BSplineFamily` (a degree and smoothness per flat output), python-control's
   ``BSplineFamily`` and ``PolyFamily`` (the same spline or polynomial space).
 * Boundary conditions on the whole flag (:func:`flag_equality`): python-control's
@@ -51,6 +53,7 @@ from ..solvers import solve
 from .control_terms import (BSplineFamily, as_basis, input_range_constraint, quadratic_cost,
                             state_range_constraint)
 from .control_results import SystemTrajectory, time_response
+from .control_trace import expression_list, symbol_array, with_sympy_numpy
 
 __all__ = ["BSplineFamily", "as_basis", "flat_system", "flag_equality", "minimum_norm_guess",
            "point_to_point", "solve_flat_ocp", "solve_flat_optimal", "quadratic_cost",
@@ -63,27 +66,8 @@ _ALIASES = {"x0": "initial_state", "u0": "initial_input", "xf": "final_state",
             "constraints": "trajectory_constraints"}
 
 
-class _SymbolArray(np.ndarray):
-    """An object array of SymPy expressions whose scalar results stay 0-d arrays.
-
-    python-control's costs end in ``.item()`` (``((x - x0) @ Q @ (x - x0)).item()``); numpy
-    returns the bare SymPy object for a 1-D @ 1-D product of object arrays, which has no
-    ``item``. Keeping scalar results as arrays lets those functions run unchanged.
-    """
-
-    def __array_wrap__(self, arr, context=None, return_scalar=False):
-        return np.asarray(arr).view(_SymbolArray)
-
-
-def _symbols(values):
-    return np.array(list(values), dtype=object).view(_SymbolArray)
-
-
-def _expression_list(label, value):
-    """A traced function's value as a list of SymPy expressions."""
-    if isinstance(value, np.ndarray):
-        value = list(np.asarray(value, dtype=object).ravel())
-    return as_expressions(label, value)
+def _traced_list(label, value):
+    return as_expressions(label, expression_list(value))
 
 
 # -- systems ---------------------------------------------------------------------------------
@@ -98,9 +82,11 @@ def flat_system(sys: Any, params: dict | None = None, nderivs: Sequence[int] | N
     Parameters
     ----------
     sys : control.flatsys.FlatSystem
-        Its ``reverse`` must work on SymPy symbols: ``+ - * / **`` and ``sympy`` functions
-        (``sympy.atan2``, not ``np.arctan2``), results returned as lists or
-        ``np.array([...])`` (``np.zeros(n)`` holds floats only).
+        Its ``reverse`` is called on SymPy symbols, with the numpy names of its own module
+        rebound to SymPy's functions and object arrays
+        (``ntgpy.interop.control_trace.with_sympy_numpy``): ``+ - * / **``, numpy's or
+        SymPy's elementary functions and ``np.zeros`` work; ``math`` functions, branches on
+        values and numpy calls in helpers of other modules do not.
     params : dict, optional
         Passed to ``forward``/``reverse``; default ``sys.params``. Their values are constants
         of the returned system.
@@ -129,7 +115,7 @@ def flat_system(sys: Any, params: dict | None = None, nderivs: Sequence[int] | N
         nderivs = [len(z) - 1 for z in zflag]
     flag = flag_symbols(nderivs)
     try:
-        x, u = sys.reverse([_symbols(f) for f in flag], params)
+        x, u = with_sympy_numpy(sys.reverse)([symbol_array(f) for f in flag], params)
     except (TypeError, AttributeError, ValueError) as exc:
         msg = str(symbolic_call_error(f"reverse(zflag, params) of {sys.name!r}", exc))
         if "float" in str(exc):
@@ -138,7 +124,7 @@ def flat_system(sys: Any, params: dict | None = None, nderivs: Sequence[int] | N
                               "np.empty) or calls a math function on one: return lists or "
                               "np.array([...]) of expressions, and use sympy functions")
         raise TypeError(msg) from None
-    states, inputs = _expression_list("reverse (x)", x), _expression_list("reverse (u)", u)
+    states, inputs = _traced_list("reverse (x)", x), _traced_list("reverse (u)", u)
     if (len(states), len(inputs)) != (sys.nstates, sys.ninputs):
         raise ValueError(f"reverse(zflag, params) of {sys.name!r} returned {len(states)} states "
                          f"and {len(inputs)} inputs, expected {sys.nstates} and {sys.ninputs}")
@@ -195,8 +181,10 @@ def _cost(label, fun):
     if not callable(fun):
         raise TypeError(f"{label} must be a callable cost(x, u), got {fun!r}")
 
+    fun = with_sympy_numpy(fun)
+
     def traced(x, u, p):
-        value = fun(_symbols(x), _symbols(u))
+        value = fun(symbol_array(x), symbol_array(u))
         return value.item() if isinstance(value, np.ndarray) and value.size == 1 else value
 
     return traced
@@ -222,12 +210,12 @@ def _constraints(trajectory_constraints, system, T, interior_only):
             if A.shape[1] != system.nstates + system.ninputs:
                 raise ValueError(f"trajectory_constraints[{k}]: A must have nstates + ninputs ="
                                  f" {system.nstates + system.ninputs} columns, got {A.shape}")
-            g = (lambda x, u, p, A=A: list(A @ np.concatenate([_symbols(x), _symbols(u)])))
+            g = (lambda x, u, p, A=A: list(A @ np.concatenate([symbol_array(x), symbol_array(u)])))
         elif kind is opt.NonlinearConstraint:
             if not callable(fun):
                 raise TypeError(f"trajectory_constraints[{k}]: fun must be callable, got {fun!r}")
-            g = (lambda x, u, p, f=fun: _expression_list(
-                f"trajectory_constraints[{k}]", f(_symbols(x), _symbols(u))))
+            g = (lambda x, u, p, f=with_sympy_numpy(fun): _traced_list(
+                f"trajectory_constraints[{k}]", f(symbol_array(x), symbol_array(u))))
         else:
             raise TypeError(f"trajectory_constraints[{k}]: the type must be "
                             f"scipy.optimize.LinearConstraint or NonlinearConstraint, got {kind!r}")

@@ -10,12 +10,14 @@ import warnings
 import numpy as np
 import pytest
 import sympy
+from numpy import arctan2
 from scipy.interpolate import BSpline
 
 import ntgpy
 from ntgpy import BSplineBasis, Constraint, FlatSystem, OptimalControlProblem
 from ntgpy.bspline import BSplineProduct
 from ntgpy.interop import control as nfs
+from ntgpy.interop.control_trace import symbol_array, with_sympy_numpy
 from ntgpy.nlp import flag_collocation_matrix
 
 ct = pytest.importorskip("control")
@@ -238,9 +240,38 @@ def test_per_output_bases_collocate_exactly():
     assert np.allclose(ocp.flag(coefs, t)[3], 60 * t**2, atol=1e-8)     # (t⁵)''' = 60 t²
 
 
-def test_reverse_written_with_numpy_names_the_line_and_the_fix():
-    with pytest.raises(TypeError, match=r"reverse\(zflag, params\).*float array.*at: x\[0\]"):
-        nfs.flat_system(CAR_NUMPY)
+def test_python_controls_own_numpy_reverse_is_traced(lane_change):
+    # the example's system itself (np.zeros filled entry by entry, np.arctan2, np.cos): its
+    # numpy names are rebound to SymPy's for the one symbolic call
+    ours = nfs.point_to_point(CAR_NUMPY, TIMEPTS, X0, U0, XF, UF, cost=COST3,
+                              constraints=CONSTRAINTS, basis=fs.BSplineFamily([0, TF / 2, TF], 6),
+                              cost_sum="control")
+    # the traced expressions are those of the SymPy-written map, term for term, so the
+    # generated code and the optimum are the same, bit for bit
+    assert ours.problem.system.inputs == lane_change.problem.system.inputs
+    assert ours.success and ours.cost == lane_change.cost
+    assert np.array_equal(ours.result.coefs, lane_change.result.coefs)
+    assert reverse_numpy([np.array([1.0, 2.0, 0.0]), np.array([0.0, 1.0, 0.0])])[0][2] == \
+        pytest.approx(np.arctan2(1.0, 2.0))        # the original function is untouched
+
+
+def test_reverse_that_cannot_be_traced_names_the_line_and_the_fix():
+    import math
+
+    def reverse_math(zflag, params={}):
+        theta = math.atan2(zflag[1][1], zflag[0][1])
+        return [zflag[0][0], zflag[1][0], theta], [zflag[0][1], zflag[1][2]]
+
+    with pytest.raises(TypeError, match=r"reverse\(zflag, params\).*math\.atan2.*sympy\.atan2"):
+        nfs.flat_system(vehicle(reverse_math))
+
+    def reverse_float(zflag, params={}):
+        x = [0.0] * 3
+        x[0] = float(zflag[0][0])
+        return x, [0.0, 0.0]
+
+    with pytest.raises(TypeError, match=r"float array.*at: x\[0\] = float"):
+        nfs.flat_system(vehicle(reverse_float))
 
 
 @pytest.mark.parametrize("call, exc, match", [
@@ -321,3 +352,19 @@ def test_flag_equality_takes_python_controls_zflag_of_unequal_lengths():
         nfs.flag_equality(sys2, [np.zeros(3), np.zeros(3)])
     with pytest.raises(ValueError, match="flag must be"):
         nfs.flag_equality(sys2, np.zeros(4))
+
+
+def numpy_map(z):
+    """A map on numpy names: a module global bound to a numpy function and the module."""
+    out = np.empty(2)
+    out[0] = arctan2(z[0], z[1])
+    out[1] = np.abs(z[0]) + np.sqrt(z[1])
+    return out
+
+
+def test_numpy_names_are_rebound_for_the_traced_call_only():
+    a, b = sympy.symbols("a b", real=True)
+    traced = with_sympy_numpy(numpy_map)(symbol_array([a, b]))
+    assert list(traced) == [sympy.atan2(a, b), sympy.Abs(a) + sympy.sqrt(b)]
+    assert numpy_map(np.array([1.0, 4.0])).dtype == float      # the function is untouched
+    assert np.empty(1).dtype == float and arctan2 is np.arctan2  # and so is its module
