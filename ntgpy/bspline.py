@@ -76,7 +76,67 @@ def uniform_breakpoints(t0, t1, nintervals):
     return np.linspace(t0, t1, nintervals + 1)
 
 
-class BSplineBasis:
+class _OutputSpaces:
+    """What an optimal control problem reads of its spline spaces, one per flat output
+    (:meth:`output_bases`); shared by :class:`BSplineBasis` and :class:`BSplineProduct`."""
+
+    def output_bases(self, noutputs, nderivs=None):
+        raise NotImplementedError
+
+    def output_slices(self, noutputs: int) -> tuple[slice, ...]:
+        """Each flat output's coefficients in the stacked vector ``(c_0, ..., c_{n-1})``."""
+        stops = np.cumsum([b.ncoef for b in self.output_bases(noutputs)])
+        return tuple(slice(int(a), int(z)) for a, z in zip(np.r_[0, stops[:-1]], stops))
+
+    def flag_collocation(self, pairs, timepts: ArrayLike, noutputs: int) -> sp.csr_array:
+        """Sparse matrix from the stacked coefficients to derivative ``d`` of output ``j`` at
+        ``timepts``, for each ``(j, d)`` in ``pairs``: rows pair-major, time-minor.
+
+        Built from the nonzeros of the ``len(pairs)`` nonzero blocks alone (``O(nnz)``): the
+        zero blocks are never formed, so the cost does not grow with ``noutputs**2``. A space
+        and derivative shared by several pairs is collocated once.
+        """
+        bases = self.output_bases(noutputs)
+        offsets = [s.start for s in self.output_slices(noutputs)] + [0]
+        T = np.size(timepts)
+        cache, data, indices, counts = {}, [], [], []
+        for j, d in pairs:
+            key = (id(bases[j]), d)
+            if key not in cache:
+                C = sp.csr_array(bases[j].collocation(timepts, d))
+                C.sort_indices()
+                cache[key] = C
+            C = cache[key]
+            data.append(C.data)
+            indices.append(C.indices + offsets[j])
+            counts.append(np.diff(C.indptr))
+        indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
+        shape = (len(counts) * T, sum(b.ncoef for b in bases))
+        idx = np.int32 if max(int(indptr[-1]), *shape) < 2**31 else np.int64  # as scipy does
+        return sp.csr_array((np.concatenate(data), np.concatenate(indices).astype(idx),
+                             indptr.astype(idx)), shape=shape)
+
+    def fit_outputs(self, timepts: ArrayLike, outputs: ArrayLike) -> np.ndarray:
+        """Stacked least-squares coefficients of splines through ``outputs``
+        ``(noutputs, T)`` at ``timepts``, of least norm where the timepts leave some free."""
+        Y = np.asarray(outputs, dtype=float)
+        if isinstance(self, BSplineBasis):  # one space: one fit of every output
+            return np.asarray(self.fit(timepts, Y.T, minimum_norm=True)).T.ravel()
+        return np.concatenate([b.fit(timepts, y, minimum_norm=True)
+                               for b, y in zip(self.output_bases(len(Y)), Y)])
+
+
+def _check_derivatives(bases, nderivs):
+    """``bases`` (one per output) have the derivatives ``nderivs`` that a system reads."""
+    for j, (r, b) in enumerate(zip(nderivs or (), bases)):
+        if r > b.degree:
+            raise ValueError(f"the flat system reads derivative {r} of flat output {j}, but its "
+                             f"spline of degree={b.degree} has only derivatives up to "
+                             f"{b.degree}; use a basis of degree >= {r} for that output")
+    return bases
+
+
+class BSplineBasis(_OutputSpaces):
     """Spline space of given degree and interior smoothness on breakpoints.
 
     Parameters
@@ -185,8 +245,12 @@ class BSplineBasis:
                              f"(one smoothness), got multiplicities {mult[1:-1].tolist()}")
         return cls(bp, degree, degree - inner.pop() if inner else degree - 1)
 
-    def output_bases(self, noutputs: int) -> tuple[BSplineBasis, ...]:
+    def output_bases(self, noutputs: int,
+                     nderivs: Sequence[int] | None = None) -> tuple[BSplineBasis, ...]:
         """The space of each of ``noutputs`` flat outputs: this basis, shared by all.
+
+        ``nderivs`` (the derivative of each output that a flat system reads) is checked
+        against the degree.
 
         Examples
         --------
@@ -195,7 +259,7 @@ class BSplineBasis:
         True
         """
         noutputs = _check_int("noutputs", noutputs, 1)
-        return (self,) * noutputs
+        return _check_derivatives((self,) * noutputs, nderivs)
 
     # -- attributes -------------------------------------------------------------------------
     breakpoints = property(lambda self: self._breakpoints)
@@ -334,7 +398,7 @@ def _per_output(name, value, noutputs):
     return (value,) * noutputs
 
 
-class BSplineProduct:
+class BSplineProduct(_OutputSpaces):
     """One spline space per flat output: the product of :class:`BSplineBasis` spaces.
 
     Flat output ``j`` is a spline in ``bases[j]``; the stacked coefficients are
@@ -429,13 +493,15 @@ class BSplineProduct:
         bps = tuple(bp) if per_output_bp else (bp,) * n
         return cls([BSplineBasis(b, d, s) for b, d, s in zip(bps, degrees, smooths)])
 
-    def output_bases(self, noutputs: int) -> tuple[BSplineBasis, ...]:
-        """The space of each flat output, checked against the system's ``noutputs``."""
+    def output_bases(self, noutputs: int,
+                     nderivs: Sequence[int] | None = None) -> tuple[BSplineBasis, ...]:
+        """The space of each flat output, checked against the system's ``noutputs`` (and the
+        derivatives ``nderivs`` it reads, against each degree)."""
         noutputs = _check_int("noutputs", noutputs, 1)
         if noutputs != len(self._bases):
             raise ValueError(f"the basis has {len(self._bases)} spaces (one per flat output), "
                              f"but the system has noutputs={noutputs}")
-        return self._bases
+        return _check_derivatives(self._bases, nderivs)
 
     bases = property(lambda self: self._bases)
     noutputs = property(lambda self: len(self._bases))

@@ -52,30 +52,11 @@ def flag_collocation_matrix(basis: BSplineBasis | BSplineProduct, system: FlatSy
 
     Notes
     -----
-    Built from the nonzeros of the ``nflag`` nonzero blocks alone (``O(nnz)``): the zero
-    blocks are never formed, so the cost does not grow with ``noutputs**2``. A space and
-    derivative shared by several flag entries is collocated once.
+    Built in ``O(nnz)``, from the nonzero blocks alone
+    (:meth:`ntgpy.bspline.BSplineBasis.flag_collocation`).
     """
-    times = np.asarray(times, dtype=float)
-    bases = basis.output_bases(system.noutputs)
-    offsets = np.concatenate([[0], np.cumsum([b.ncoef for b in bases])])
-    cache = {}
-    data, indices, counts = [], [], []
-    for j, d in system.flag_index:
-        key = (id(bases[j]), d)
-        if key not in cache:
-            C = sp.csr_array(bases[j].collocation(times, d))
-            C.sort_indices()
-            cache[key] = C
-        C = cache[key]
-        data.append(C.data)
-        indices.append(C.indices + offsets[j])
-        counts.append(np.diff(C.indptr))
-    indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
-    shape = (len(counts) * times.size, int(offsets[-1]))
-    idx = np.int32 if max(int(indptr[-1]), *shape) < 2**31 else np.int64  # as scipy chooses
-    return sp.csr_array((np.concatenate(data), np.concatenate(indices).astype(idx),
-                         indptr.astype(idx)), shape=shape)
+    return basis.flag_collocation(system.flag_index, np.asarray(times, dtype=float),
+                                  system.noutputs)
 
 
 @dataclass(frozen=True, eq=False)

@@ -91,8 +91,7 @@ def quadrature_weights(timepts, rule="trapezoid"):
     The trapezoid rule is NTG's and the paper's. Simpson's rule (``scipy.integrate.simpson``,
     which is linear in the integrand, applied to unit vectors) is exact for cubics on pairs
     of intervals; it is offered for problems whose integrand the trapezoid rule would bias.
-    An array of ``len(timepts)`` finite weights is used as given (e.g. python-control's
-    rectangle sums, :mod:`ntgpy.interop.control`).
+    An array of ``len(timepts)`` weights is used as given (:mod:`ntgpy.interop.control`).
 
     Examples
     --------
@@ -210,8 +209,7 @@ class OptimalControlProblem:
     ----------
     system : FlatSystem
     basis : BSplineBasis or BSplineProduct
-        Spline space of every flat output, or one space per output (a degree, smoothness and
-        breakpoints of its own); its interval is the horizon ``[t0, t0 + T]``.
+        Spline space of every flat output, or one per output; its interval is the horizon.
     timepts : array_like
         Collocation timepts in the basis interval, increasing, at least 2. The integral cost is
         the trapezoid rule over them, trajectory constraints hold at each of them.
@@ -220,8 +218,7 @@ class OptimalControlProblem:
     initial, trajectory, final : sequence of Constraint
         Constraints at ``t0``, at every timept, and at ``t0 + T``.
     quadrature : {"trapezoid", "simpson"} or array_like (len(timepts),)
-        Rule for the integral cost over the timepts (NTG and the paper: trapezoid), or the
-        weights themselves.
+        Rule for the integral cost over the timepts (NTG and the paper: trapezoid) or weights.
 
     Attributes
     ----------
@@ -244,8 +241,7 @@ class OptimalControlProblem:
     Notes
     -----
     The decision variables are the coefficients of all flat outputs stacked,
-    ``c = (c_0, ..., c_{noutputs-1})``, ``c_j`` of length ``bases[j].ncoef`` where
-    ``bases = basis.output_bases(system.noutputs)`` (:attr:`coef_slices`). For the paper's
+    ``c = (c_0, ..., c_{noutputs-1})`` (:attr:`coef_slices`). For the paper's
     centralized problem (three angles, 8 intervals, degree 5, C²) that is 81 variables; for
     each agent of the distributed problem, 27.
 
@@ -268,22 +264,15 @@ class OptimalControlProblem:
                  initial_cost=None, initial=(), trajectory=(), final=(), quadrature="trapezoid"):
         if not isinstance(system, FlatSystem):
             kind = f"{type(system).__module__}.{type(system).__qualname__}"
-            hint = ("; convert it with ntgpy.interop.control.flat_system(system)"
-                    if kind.startswith("control.") else "")
-            raise TypeError(f"system must be a FlatSystem (ntgpy.FlatSystem), got {kind}{hint}")
+            raise TypeError(f"system must be a FlatSystem (ntgpy.FlatSystem), got {kind}" + (
+                "; convert it by ntgpy.interop.control.flat_system" * kind.startswith("control")))
         if not isinstance(basis, (BSplineBasis, BSplineProduct)):
             raise TypeError(f"basis must be a BSplineBasis or a BSplineProduct, got "
                             f"{type(basis).__name__}")
         try:
-            bases = basis.output_bases(system.noutputs)
+            basis.output_bases(system.noutputs, system.nderivs)
         except ValueError as exc:
             raise ValueError(f"basis: {exc}") from None
-        for j, (r, b) in enumerate(zip(system.nderivs, bases)):
-            if r > b.degree:
-                raise ValueError(
-                    f"the flat system reads derivative {r} of flat output {j}, but its spline "
-                    f"of degree={b.degree} has only derivatives up to {b.degree}; use a basis "
-                    f"of degree >= {r} for that output")
         tp = np.asarray(timepts, dtype=float)
         if tp.ndim != 1 or tp.size < 2:
             raise ValueError(f"timepts must be a 1-D array of at least 2 points, got shape "
@@ -300,10 +289,8 @@ class OptimalControlProblem:
         self.timepts = tp
         self.quadrature = quadrature
         self.weights = quadrature_weights(tp, quadrature)
-        stops = np.cumsum([b.ncoef for b in bases])
-        self.coef_slices = tuple(slice(int(a), int(z)) for a, z in zip(np.r_[0, stops[:-1]],
-                                                                      stops))
-        self.nvars = int(stops[-1])
+        self.coef_slices = basis.output_slices(system.noutputs)
+        self.nvars = self.coef_slices[-1].stop
         times = {"initial": np.array([t0]), "trajectory": tp, "final": np.array([t1])}
         costs = {"initial": initial_cost, "trajectory": integral_cost, "final": terminal_cost}
         cons = {"initial": initial, "trajectory": trajectory, "final": final}
@@ -503,10 +490,7 @@ class OptimalControlProblem:
         if Y.shape != (self.system.noutputs, np.size(times)):
             raise ValueError(f"outputs must have shape ({self.system.noutputs}, {np.size(times)}),"
                              f" got {Y.shape}")
-        bases = self.basis.output_bases(self.system.noutputs)
-        if isinstance(self.basis, BSplineBasis):  # one space: one fit of every output
-            return np.asarray(self.basis.fit(times, Y.T, minimum_norm=True)).T.ravel()
-        return np.concatenate([b.fit(times, y, minimum_norm=True) for b, y in zip(bases, Y)])
+        return self.basis.fit_outputs(times, Y)
 
     def __repr__(self):
         return (f"OptimalControlProblem(system={self.system.name!r}, nvars={self.nvars}, "

@@ -305,7 +305,7 @@ def test_reverse_that_cannot_be_traced_names_the_line_and_the_fix():
     (lambda: OptimalControlProblem(native_car(), BSplineBasis([0, 1], 3, 2), [0, 1],
                                    quadrature=[1.0]), ValueError, "quadrature weights"),
     (lambda: OptimalControlProblem(CAR_SYMPY, BSplineBasis([0, 1], 3, 2), [0, 1]), TypeError,
-     r"got control\.flatsys\.flatsys\.FlatSystem; convert it with .*flat_system"),
+     r"got control\.flatsys\.flatsys\.FlatSystem; convert it by .*flat_system"),
 ])
 def test_bad_input_names_the_argument(call, exc, match):
     with pytest.raises(exc, match=match):
