@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import numbers
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -475,7 +476,7 @@ class BSplineProduct(_OutputSpaces):
         """
         lengths = {len(v) for v in (degree, smoothness)
                    if isinstance(v, (Sequence, np.ndarray))}
-        bp = breakpoints
+        bp: Any = breakpoints
         per_output_bp = (isinstance(bp, Sequence) and len(bp) > 0
                          and all(np.ndim(b) == 1 for b in bp))
         if per_output_bp:

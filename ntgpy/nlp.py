@@ -20,6 +20,7 @@ blocks, the bounds and the parameter values, and calls :class:`NLP`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import scipy.sparse as sp
@@ -55,8 +56,8 @@ def flag_collocation_matrix(basis: BSplineBasis | BSplineProduct, system: FlatSy
     Built in ``O(nnz)``, from the nonzero blocks alone
     (:meth:`ntgpy.bspline.BSplineBasis.flag_collocation`).
     """
-    return basis.flag_collocation(system.flag_index, np.asarray(times, dtype=float),
-                                  system.noutputs)
+    noutputs = cast(int, system.noutputs)     # an int once the FlatSystem is built
+    return basis.flag_collocation(system.flag_index, np.asarray(times, dtype=float), noutputs)
 
 
 @dataclass(frozen=True, eq=False)

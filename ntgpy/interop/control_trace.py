@@ -105,9 +105,9 @@ def with_sympy_numpy(fn: Callable) -> Callable:
     for name, value in target.__globals__.items():
         if value is np:
             glob[name] = shim
-        elif getattr(value, "__name__", None) in SYMPY_OF_NUMPY and getattr(
-                np, value.__name__, None) is value:
-            glob[name] = getattr(shim, value.__name__)
+        elif (fname := getattr(value, "__name__", None)) in SYMPY_OF_NUMPY and getattr(
+                np, str(fname), None) is value:
+            glob[name] = getattr(shim, str(fname))
     new = types.FunctionType(target.__code__, glob, target.__name__, target.__defaults__,
                              target.__closure__)
     new.__kwdefaults__ = target.__kwdefaults__
