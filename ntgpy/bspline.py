@@ -39,7 +39,8 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike
 from scipy.interpolate import BSpline
 
-__all__ = ["BSplineBasis", "BSplineProduct", "uniform_breakpoints"]
+__all__ = ["BSplineBasis", "BSplineProduct", "uniform_breakpoints", "output_slices",
+           "flag_collocation", "fit_outputs"]
 
 
 def _check_int(name, value, minimum=None):
@@ -77,56 +78,6 @@ def uniform_breakpoints(t0, t1, nintervals):
     return np.linspace(t0, t1, nintervals + 1)
 
 
-class _OutputSpaces:
-    """What an optimal control problem reads of its spline spaces, one per flat output
-    (:meth:`output_bases`); shared by :class:`BSplineBasis` and :class:`BSplineProduct`."""
-
-    def output_bases(self, noutputs, nderivs=None):
-        raise NotImplementedError
-
-    def output_slices(self, noutputs: int) -> tuple[slice, ...]:
-        """Each flat output's coefficients in the stacked vector ``(c_0, ..., c_{n-1})``."""
-        stops = np.cumsum([b.ncoef for b in self.output_bases(noutputs)])
-        return tuple(slice(int(a), int(z)) for a, z in zip(np.r_[0, stops[:-1]], stops))
-
-    def flag_collocation(self, pairs, timepts: ArrayLike, noutputs: int) -> sp.csr_array:
-        """Sparse matrix from the stacked coefficients to derivative ``d`` of output ``j`` at
-        ``timepts``, for each ``(j, d)`` in ``pairs``: rows pair-major, time-minor.
-
-        Built from the nonzeros of the ``len(pairs)`` nonzero blocks alone (``O(nnz)``): the
-        zero blocks are never formed, so the cost does not grow with ``noutputs**2``. A space
-        and derivative shared by several pairs is collocated once.
-        """
-        bases = self.output_bases(noutputs)
-        offsets = [s.start for s in self.output_slices(noutputs)] + [0]
-        T = np.size(timepts)
-        cache, data, indices, counts = {}, [], [], []
-        for j, d in pairs:
-            key = (id(bases[j]), d)
-            if key not in cache:
-                C = sp.csr_array(bases[j].collocation(timepts, d))
-                C.sort_indices()
-                cache[key] = C
-            C = cache[key]
-            data.append(C.data)
-            indices.append(C.indices + offsets[j])
-            counts.append(np.diff(C.indptr))
-        indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
-        shape = (len(counts) * T, sum(b.ncoef for b in bases))
-        idx = np.int32 if max(int(indptr[-1]), *shape) < 2**31 else np.int64  # as scipy does
-        return sp.csr_array((np.concatenate(data), np.concatenate(indices).astype(idx),
-                             indptr.astype(idx)), shape=shape)
-
-    def fit_outputs(self, timepts: ArrayLike, outputs: ArrayLike) -> np.ndarray:
-        """Stacked least-squares coefficients of splines through ``outputs``
-        ``(noutputs, T)`` at ``timepts``, of least norm where the timepts leave some free."""
-        Y = np.asarray(outputs, dtype=float)
-        if isinstance(self, BSplineBasis):  # one space: one fit of every output
-            return np.asarray(self.fit(timepts, Y.T, minimum_norm=True)).T.ravel()
-        return np.concatenate([b.fit(timepts, y, minimum_norm=True)
-                               for b, y in zip(self.output_bases(len(Y)), Y)])
-
-
 def _check_derivatives(bases, nderivs):
     """``bases`` (one per output) have the derivatives ``nderivs`` that a system reads."""
     for j, (r, b) in enumerate(zip(nderivs or (), bases)):
@@ -137,7 +88,7 @@ def _check_derivatives(bases, nderivs):
     return bases
 
 
-class BSplineBasis(_OutputSpaces):
+class BSplineBasis:
     """Spline space of given degree and interior smoothness on breakpoints.
 
     Parameters
@@ -213,18 +164,9 @@ class BSplineBasis(_OutputSpaces):
         """Basis of a clamped knot vector (end knots repeated ``degree + 1`` times, every
         interior breakpoint repeated the same number of times ``degree - smoothness``).
 
-        Parameters
-        ----------
-        knots : array_like
-            Non-decreasing, finite knots, e.g. :attr:`knots` of another basis or scipy's
-            ``BSpline.t``.
-        degree : int
-
-        Raises
-        ------
-        ValueError
-            Knots that are not clamped, or interior multiplicities that differ (a smoothness
-            that varies from breakpoint to breakpoint is not supported).
+        ``knots``: e.g. :attr:`knots` of another basis or scipy's ``BSpline.t``. Knots that
+        are not clamped, or interior multiplicities that differ (a smoothness varying from
+        breakpoint to breakpoint), are a ``ValueError``.
 
         Examples
         --------
@@ -250,8 +192,7 @@ class BSplineBasis(_OutputSpaces):
                      nderivs: Sequence[int] | None = None) -> tuple[BSplineBasis, ...]:
         """The space of each of ``noutputs`` flat outputs: this basis, shared by all.
 
-        ``nderivs`` (the derivative of each output that a flat system reads) is checked
-        against the degree.
+        ``nderivs`` (the derivative of each output that a system reads) is checked.
 
         Examples
         --------
@@ -399,7 +340,7 @@ def _per_output(name, value, noutputs):
     return (value,) * noutputs
 
 
-class BSplineProduct(_OutputSpaces):
+class BSplineProduct:
     """One spline space per flat output: the product of :class:`BSplineBasis` spaces.
 
     Flat output ``j`` is a spline in ``bases[j]``; the stacked coefficients are
@@ -531,10 +472,69 @@ class BSplineProduct(_OutputSpaces):
     def __reduce__(self):
         return (type(self), (self._bases,))
 
-    def evaluate(self, coefs: ArrayLike, timepts: ArrayLike, deriv: int = 0) -> np.ndarray:
-        """Values (or a derivative) of every output at ``timepts``: ``(noutputs, T)``."""
-        c = np.asarray(coefs, dtype=float)
-        if c.shape != (self.ncoef,):
-            raise ValueError(f"coefs must have shape ({self.ncoef},), got {c.shape}")
-        return np.array([b.evaluate(c[s], timepts, deriv)
-                         for b, s in zip(self._bases, self._slices)])
+
+
+def output_slices(basis: BSplineBasis | BSplineProduct, noutputs: int) -> tuple[slice, ...]:
+    """Each flat output's coefficients in the stacked vector ``(c_0, ..., c_{n-1})``.
+
+    Examples
+    --------
+    >>> output_slices(BSplineBasis.uniform(0, 1, 2, 3, 2), 2)
+    (slice(0, 5, None), slice(5, 10, None))
+    """
+    stops = np.cumsum([b.ncoef for b in basis.output_bases(noutputs)])
+    return tuple(slice(int(a), int(z)) for a, z in zip(np.r_[0, stops[:-1]], stops))
+
+
+def flag_collocation(basis: BSplineBasis | BSplineProduct, pairs: Sequence[tuple[int, int]],
+                     timepts: ArrayLike, noutputs: int) -> sp.csr_array:
+    """Sparse matrix from the stacked coefficients to derivative ``d`` of output ``j`` at
+    ``timepts``, for each ``(j, d)`` in ``pairs``: rows pair-major, time-minor.
+
+    Built from the nonzeros of the ``len(pairs)`` nonzero blocks alone (``O(nnz)``): the
+    zero blocks are never formed, so the cost does not grow with ``noutputs**2``. A space and
+    derivative shared by several pairs is collocated once.
+
+    Parameters
+    ----------
+    basis : BSplineBasis or BSplineProduct
+    pairs : sequence of (int, int)
+        ``(output, derivative)``, e.g. :attr:`ntgpy.flat.FlatSystem.flag_index`.
+    timepts : array_like (T,)
+    noutputs : int
+
+    Returns
+    -------
+    scipy.sparse.csr_array, shape (len(pairs) * T, total ncoef)
+    """
+    bases = basis.output_bases(noutputs)
+    offsets = [s.start for s in output_slices(basis, noutputs)]
+    T = np.size(timepts)
+    cache: dict = {}
+    data, indices, counts = [], [], []
+    for j, d in pairs:
+        key = (id(bases[j]), d)
+        if key not in cache:
+            C = sp.csr_array(bases[j].collocation(timepts, d))
+            C.sort_indices()
+            cache[key] = C
+        C = cache[key]
+        data.append(C.data)
+        indices.append(C.indices + offsets[j])
+        counts.append(np.diff(C.indptr))
+    indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
+    shape = (len(counts) * T, sum(b.ncoef for b in bases))
+    idx = np.int32 if max(int(indptr[-1]), *shape) < 2**31 else np.int64  # as scipy does
+    return sp.csr_array((np.concatenate(data), np.concatenate(indices).astype(idx),
+                         indptr.astype(idx)), shape=shape)
+
+
+def fit_outputs(basis: BSplineBasis | BSplineProduct, timepts: ArrayLike,
+                outputs: ArrayLike) -> np.ndarray:
+    """Stacked least-squares coefficients of splines through ``outputs`` ``(noutputs, T)`` at
+    ``timepts``, of least norm where the timepts leave some free (a starting guess)."""
+    Y = np.asarray(outputs, dtype=float)
+    if isinstance(basis, BSplineBasis):  # one space: one fit of every output
+        return np.asarray(basis.fit(timepts, Y.T, minimum_norm=True)).T.ravel()
+    return np.concatenate([b.fit(timepts, y, minimum_norm=True)
+                           for b, y in zip(basis.output_bases(len(Y)), Y)])

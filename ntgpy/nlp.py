@@ -25,7 +25,7 @@ from typing import cast
 import numpy as np
 import scipy.sparse as sp
 
-from .bspline import BSplineBasis, BSplineProduct
+from .bspline import BSplineBasis, BSplineProduct, flag_collocation
 from .flat import FlatSystem, PointwiseMap
 
 __all__ = ["CollocationBlock", "Transcription", "NLP", "flag_collocation_matrix"]
@@ -53,11 +53,10 @@ def flag_collocation_matrix(basis: BSplineBasis | BSplineProduct, system: FlatSy
 
     Notes
     -----
-    Built in ``O(nnz)``, from the nonzero blocks alone
-    (:meth:`ntgpy.bspline.BSplineBasis.flag_collocation`).
+    Built in ``O(nnz)``, from the nonzero blocks alone (:func:`ntgpy.bspline.flag_collocation`).
     """
     noutputs = cast(int, system.noutputs)     # an int once the FlatSystem is built
-    return basis.flag_collocation(system.flag_index, np.asarray(times, dtype=float), noutputs)
+    return flag_collocation(basis, system.flag_index, np.asarray(times, dtype=float), noutputs)
 
 
 @dataclass(frozen=True, eq=False)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy
 
-from .bspline import BSplineBasis, BSplineProduct
+from .bspline import BSplineBasis, BSplineProduct, fit_outputs, output_slices
 from .flat import FlatSystem, PointwiseMap, as_expressions, symbolic_call_error
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
 
@@ -289,7 +289,7 @@ class OptimalControlProblem:
         self.timepts = tp
         self.quadrature = quadrature
         self.weights = quadrature_weights(tp, quadrature)
-        self.coef_slices = basis.output_slices(system.noutputs)
+        self.coef_slices = output_slices(basis, system.noutputs)
         self.nvars = self.coef_slices[-1].stop
         times = {"initial": np.array([t0]), "trajectory": tp, "final": np.array([t1])}
         costs = {"initial": initial_cost, "trajectory": integral_cost, "final": terminal_cost}
@@ -490,7 +490,7 @@ class OptimalControlProblem:
         if Y.shape != (self.system.noutputs, np.size(times)):
             raise ValueError(f"outputs must have shape ({self.system.noutputs}, {np.size(times)}),"
                              f" got {Y.shape}")
-        return self.basis.fit_outputs(times, Y)
+        return fit_outputs(self.basis, times, Y)
 
     def __repr__(self):
         return (f"OptimalControlProblem(system={self.system.name!r}, nvars={self.nvars}, "

@@ -125,7 +125,7 @@ def test_basis_pickles_and_compares():
 def test_product_of_bases_per_output_values_and_round_trips():
     import pickle
 
-    from ntgpy.bspline import BSplineProduct
+    from ntgpy.bspline import BSplineProduct, fit_outputs, flag_collocation, output_slices
 
     bp = uniform_breakpoints(0, 2, 4)
     p = BSplineProduct.from_values(bp, [5, 3], [2, 1])
@@ -137,7 +137,13 @@ def test_product_of_bases_per_output_values_and_round_trips():
     assert pickle.loads(pickle.dumps(p)) == p and hash(p) == hash(BSplineProduct(p.bases))
     assert p.output_bases(2) == p.bases
     c = np.arange(25.0)
-    assert p.evaluate(c, [0.0, 1.0, 2.0], deriv=1).shape == (2, 3)
+    F = flag_collocation(p, [(0, 0), (1, 1)], [0.0, 1.0, 2.0], 2) @ c
+    assert np.allclose(F, np.r_[p[0].evaluate(c[:15], [0, 1, 2]),
+                                p[1].evaluate(c[15:], [0, 1, 2], deriv=1)], atol=1e-12)
+    # partition of unity: y = 1 has all coefficients 1 (to the least-squares rounding)
+    assert np.allclose(fit_outputs(p, np.linspace(0, 2, 30), [np.zeros(30), np.ones(30)]),
+                       np.r_[np.zeros(15), np.ones(10)], atol=1e-12)
+    assert output_slices(p, 2) == p.coef_slices
     with pytest.raises(ValueError, match="noutputs=3"):
         p.output_bases(3)
     with pytest.raises(ValueError, match="different numbers of flat outputs"):
