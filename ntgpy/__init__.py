@@ -7,17 +7,35 @@ Layers, bottom-up: :mod:`ntgpy.bspline` (spline spaces); :mod:`ntgpy.codegen`,
 runner) and :mod:`ntgpy.rhc` (centralized controller); :mod:`ntgpy.distributed` (Dunbar's
 Algorithm 1). Beside them: :mod:`ntgpy.theory`, :mod:`ntgpy.interop`; on top
 :mod:`ntgpy.models`.
+
+Diagnostics go to the loggers under ``"ntgpy"`` (nothing is printed; configure them with
+:mod:`logging`):
+
+* ``ntgpy.build``: each C compilation and its time (INFO);
+* ``ntgpy.codegen``: the back end of each generated routine (DEBUG), the on-disk cache, and
+  a warning, once per reason, when ``codegen="auto"`` falls back from C to numpy;
+* ``ntgpy.solve``: every solve's back end, status, iterations and time (DEBUG), failures (INFO);
+* ``ntgpy.fallback``: ``solver="auto"`` using SQP, and every update of a receding horizon run
+  that fell back, with the reason (INFO);
+* ``ntgpy.closed_loop``, ``ntgpy.rhc``, ``ntgpy.distributed``: the runner and controllers
+  (a failed checkpoint, a stopped run, a broken executor).
+
+Warnings (:mod:`warnings`, as python-control's): :class:`SolveWarning` for a solve that did not
+succeed (``solve(..., warn=False)`` switches it off) and :class:`FallbackWarning` for
+``solver="auto"`` without cyipopt and for a run with fallbacks (one per run;
+``RunOptions(warn=False)``).
 """
 
 from .bspline import BSplineBasis, uniform_breakpoints
 from .flat import FlatSystem, PointwiseMap
 from .nlp import NLP
 from .ocp import Constraint, OptimalControlProblem, quadrature_weights, trapezoid_weights
-from .solvers import SolveResult, solve
+from .solvers import FallbackWarning, SolveResult, SolveWarning, solve
 from .trajectory import SampledTrajectory, SplineTrajectory, Trajectory
 
 __version__ = "0.1.0"
 
 __all__ = ["BSplineBasis", "uniform_breakpoints", "FlatSystem", "PointwiseMap", "Constraint",
            "OptimalControlProblem", "NLP", "Trajectory", "SplineTrajectory", "SampledTrajectory",
-           "trapezoid_weights", "quadrature_weights", "SolveResult", "solve"]
+           "trapezoid_weights", "quadrature_weights", "SolveResult", "solve", "SolveWarning",
+           "FallbackWarning"]

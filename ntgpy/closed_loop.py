@@ -37,6 +37,7 @@ import pickle
 import sys
 import time as _time
 import traceback
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Protocol
@@ -46,13 +47,14 @@ import numpy as np
 from .integration import ODE23_DEFAULTS, IntegratorOptions, integrate, positive_number
 from .ocp import trapezoid_weights
 from .results import FALLBACK_REASONS, ClosedLoopResult, UpdateRecord
+from .solvers import FallbackWarning
 
 __all__ = ["IntegratorOptions", "ODE23_DEFAULTS", "RunOptions", "ControlSegment", "Decision",
            "UpdateRecord", "Controller", "ClosedLoopResult", "run", "integrate",
            "closed_loop_cost", "FALLBACK_REASONS", "resume"]
 
 logger = logging.getLogger("ntgpy.closed_loop")
-
+fallback_log = logging.getLogger("ntgpy.fallback")
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,10 @@ class RunOptions:
         A file that the run's state (controller, state, finished updates) is pickled to every
         ``checkpoint_every`` updates, atomically; :func:`resume` continues from it.
     checkpoint_every : int
+    warn : bool
+        At the end of a run in which updates fell back (or the plant failed), issue one
+        :class:`ntgpy.FallbackWarning` saying how many, when first and why (default True).
+        Each fallback is also logged on ``ntgpy.fallback`` (INFO) whatever this says.
     """
 
     dt: float = 0.01
@@ -90,9 +96,12 @@ class RunOptions:
     check_points: int = 61
     checkpoint: str | os.PathLike | None = None
     checkpoint_every: int = 1
+    warn: bool = True
 
     def __post_init__(self):
         positive_number("dt", self.dt)
+        if not isinstance(self.warn, bool):
+            raise TypeError(f"warn must be True or False, got {self.warn!r}")
         if not isinstance(self.integrator, IntegratorOptions):
             raise TypeError(f"integrator must be an IntegratorOptions, got "
                             f"{type(self.integrator).__name__}")
@@ -404,6 +413,9 @@ def _loop(state, plant, w0):
             tk = state.t0 + k * delta
             tn = tk + delta
             dec = _decide(controller, tk, tn, x, bounds, options, strict, m)
+            if dec.record.n_fallbacks:
+                fallback_log.info("update at t=%.6g: %d fallback(s) (%s: %s)", tk,
+                                  dec.record.n_fallbacks, *dec.record.fallback_cause)
             control = _apply(dec.control, bounds)
             nfine = max(int(math.floor(delta / dt + 1e-9)), 1)
             te = tk + dt * np.arange(nfine + 1)
@@ -443,8 +455,13 @@ def _loop(state, plant, w0):
     finally:
         if bar is not None:
             bar.close()
-    return _result(T_out, X_out, U_out, records, plans, bounds, w0, status, message,
-                   controller.nstates, m)
+    result = _result(T_out, X_out, U_out, records, plans, bounds, w0, status, message,
+                     controller.nstates, m)
+    summary = result.fallback_summary()
+    if options.warn and summary:  # stacklevel 3: the caller of run() or resume()
+        warnings.warn(f"{summary} (ClosedLoopResult.updates has every record; "
+                      "RunOptions(warn=False) silences this)", FallbackWarning, stacklevel=3)
+    return result
 
 
 def _decide(controller, tk, tn, x, bounds, options, strict, m):
@@ -458,7 +475,6 @@ def _decide(controller, tk, tn, x, bounds, options, strict, m):
         if strict:
             raise
         reason, msg, err = "exception", _where(exc), _where(exc)
-        logger.warning("update at t=%.6g raised %s; falling back", tk, err)
     solved = {}  # a rejected plan's solve statistics stay in the record
     if dec is not None:
         bad = _check(dec.control, tk, tn, bounds, options.input_tolerance, options.check_points,
@@ -470,7 +486,6 @@ def _decide(controller, tk, tn, x, bounds, options, strict, m):
         if strict:
             raise RuntimeError(f"update at t={tk:.6g}: {bad[1]}")
         reason, msg = bad
-        logger.warning("update at t=%.6g: %s; falling back", tk, msg)
     try:
         fb = controller.fallback(tk, x.copy(), reason, msg)
         bad = _check(fb.control, tk, tn, bounds, options.input_tolerance, options.check_points,

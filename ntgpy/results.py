@@ -98,6 +98,13 @@ class UpdateRecord:
             return sum(bool(a.fallback) for a in self.agents)
         return int(self.fallback)
 
+    @property
+    def fallback_cause(self) -> tuple[str | None, str]:
+        """``(fallback_reason, message)`` of this update's fallback, or of the first agent's
+        that fell back in a distributed update."""
+        why = next((a for a in self.agents if a.fallback), self)
+        return why.fallback_reason, why.message
+
     def as_dict(self) -> dict:
         """Numbers, strings and lists only (``json.dumps`` accepts it; NaN → None)."""
         d = {}
@@ -186,6 +193,19 @@ class ClosedLoopResult:
     @property
     def n_fallbacks(self) -> int:
         return sum(u.n_fallbacks for u in self.updates)
+
+    def fallback_summary(self) -> str | None:
+        """How many updates fell back, when first and why, and how the run stopped if it did
+        not complete; None for a run without either."""
+        fell = [u for u in self.updates if u.n_fallbacks]
+        parts = []
+        if fell:
+            parts.append(f"{self.n_fallbacks} fallback(s) in {len(fell)} of "
+                         f"{len(self.updates)} updates; the first at t={fell[0].t:.6g} "
+                         "({}: {})".format(*fell[0].fallback_cause))
+        if self.status != "completed":
+            parts.append(f"the run stopped ({self.status}) {self.message}")
+        return "; ".join(parts) or None
 
     @property
     def update_times(self) -> np.ndarray:

@@ -312,8 +312,9 @@ class CentralizedRHC:
         if o.solver == "sqp" and self._mult is not None:
             kw["multipliers"] = self._mult  # SQP's Hessian and DAQP's active set
         builtin = o.solver in BUILTIN_SOLVERS
-        if builtin:  # the back end is told its budget (IPOPT max_wall_time, ...)
-            kw.update(solver=o.solver, method=o.method, time_budget=o.time_budget)
+        if builtin:  # the back end is told its budget (IPOPT max_wall_time, ...); a failed
+            # solve is reported by the run (a fallback), not by a warning of its own
+            kw.update(solver=o.solver, method=o.method, time_budget=o.time_budget, warn=False)
         return (solve if builtin else o.solver)(self.problem, guess, **kw), 0.0
 
     def update(self, t, x):

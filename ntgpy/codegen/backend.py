@@ -58,11 +58,13 @@ def routine_generator(codegen=None):
     def numpy_routine(outputs, variables, params, name):
         fn = generate_numpy(outputs, variables, params, name)
         fn.backend = "numpy"
+        log.debug("routine %s: numpy back end", name)
         return fn
 
     def c_routine(outputs, variables, params, name):
         fn = _c_backend.generate_c(outputs, variables, params, name)
         fn.backend = "c"
+        log.debug("routine %s: C back end", name)
         return fn
 
     if mode == "numpy":

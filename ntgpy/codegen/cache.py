@@ -51,12 +51,14 @@ import socket
 import subprocess
 import sys
 import sysconfig
+import time
 
 __all__ = ["CodegenError", "CompilerUnavailable", "UnsupportedExpression", "build_entry",
            "c_available", "cache_dir", "cflags", "clear_cache", "compile_library",
            "compiler_command", "entry_name", "load_entry"]
 
 log = logging.getLogger("ntgpy.codegen")
+build_log = logging.getLogger("ntgpy.build")  # INFO: each compiler run and its time
 
 # Bump when the generated code, its interface or the build changes: it is part of every key.
 GENERATOR_VERSION = "3"
@@ -381,7 +383,10 @@ def build_entry(name, metadata, source=None):
             cmd, flags = compiler_command(), cflags()
             with open(tmp_c, "w") as fh:
                 fh.write(source)
+            w0 = time.perf_counter()
             res = _run(cmd + flags + ["-o", tmp_lib, tmp_c, "-lm"])
+            build_log.info("compiled %s (%d bytes of C) in %.3g s: %s", name, len(source),
+                           time.perf_counter() - w0, "ok" if res.returncode == 0 else "failed")
             if res.returncode != 0:
                 _check_compiler_works(cmd, flags, directory)
                 failed = base + ".failed.c"

@@ -223,7 +223,7 @@ def agent_step(task: AgentTask):
               bounds={"x0": (z_now, z_now), DEVIATION: (-np.inf, ub9),
                       CONSISTENCY: (-np.inf, ub10)})
     if builtin:  # the back end is told its budget (IPOPT max_wall_time, ...)
-        kw.update(solver=opt.solver, method=opt.method, time_budget=opt.time_budget)
+        kw.update(solver=opt.solver, method=opt.method, time_budget=opt.time_budget, warn=False)
     if opt.solver == "sqp" and task.multipliers is not None:
         kw["multipliers"] = task.multipliers  # the agent's previous solve's
     solve_fn = solve if builtin else opt.solver

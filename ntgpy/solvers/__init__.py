@@ -1,7 +1,9 @@
 """One ``solve`` for the transcribed optimal control problem, three back ends (layer 4).
 
-* ``solver="ipopt"`` (default, the reference): IPOPT through cyipopt with the exact sparse
-  gradient, Jacobian and Hessian of the Lagrangian (:mod:`ntgpy.solvers.ipopt`).
+* ``solver="auto"`` (default): IPOPT when cyipopt is installed, else SQP with a
+  :class:`FallbackWarning` naming the pip command that adds IPOPT.
+* ``solver="ipopt"`` (the reference of the paper's figures): IPOPT through cyipopt with the
+  exact sparse gradient, Jacobian and Hessian of the Lagrangian (:mod:`ntgpy.solvers.ipopt`).
 * ``solver="scipy"``: :func:`scipy.optimize.minimize` with ``method="SLSQP"`` or
   ``"trust-constr"`` (:mod:`ntgpy.solvers.scipy_backend`).
 * ``solver="sqp"``: exact-Hessian SQP on dense QPs solved by DAQP, with a fixed-iteration
@@ -10,26 +12,46 @@
 
 Every back end returns a :class:`SolveResult` with KKT residuals, and stops at
 ``time_budget`` wall seconds with the message "time budget exceeded after ... s".
+
+A solve that does not succeed issues a :class:`SolveWarning` (``warnings.warn``, as
+python-control's ``solve_ocp`` does), unless ``warn=False``; every solve is logged on the
+logger ``ntgpy.solve`` (DEBUG: back end, status, iterations, time; INFO: a failure).
 """
 
 from __future__ import annotations
 
+import importlib.util
+import logging
 import math
+import warnings
+from collections.abc import Callable, Mapping
 from numbers import Real
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..ocp import OptimalControlProblem
-from .ipopt import DEFAULT_IPOPT_OPTIONS, solve_ipopt
-from .result import KKTResiduals, SolveResult, constraint_violation, kkt_residuals
+from .ipopt import DEFAULT_IPOPT_OPTIONS, IPOPT_INSTALL_HINT, solve_ipopt
+from .result import (FallbackWarning, KKTResiduals, SolveResult, SolveWarning,
+                     constraint_violation, kkt_residuals)
 from .scipy_backend import SCIPY_METHODS, solve_scipy
 from .rti import RealTimeIteration
 from .sqp import SQP_STATUS, SQPOptions, solve_sqp
 
 __all__ = ["SolveResult", "KKTResiduals", "SQPOptions", "SQP_STATUS", "RealTimeIteration",
-           "solve", "SOLVERS", "DEFAULT_IPOPT_OPTIONS"]
+           "solve", "SOLVERS", "DEFAULT_IPOPT_OPTIONS", "SolveWarning", "FallbackWarning",
+           "ipopt_available"]
 
-SOLVERS = {"ipopt": (None,), "scipy": SCIPY_METHODS, "sqp": (None,)}
+#: The back ends of :func:`solve` and their methods ("auto" picks "ipopt" or "sqp").
+SOLVERS = {"auto": (None,), "ipopt": (None,), "scipy": SCIPY_METHODS, "sqp": (None,)}
+
+log = logging.getLogger("ntgpy.solve")
+fallback_log = logging.getLogger("ntgpy.fallback")
+
+
+def ipopt_available() -> bool:
+    """Whether the ``cyipopt`` module (IPOPT's binding) can be imported."""
+    return importlib.util.find_spec("cyipopt") is not None
 
 
 def _positive_float(name, value, allow_none=False):
@@ -42,9 +64,14 @@ def _positive_float(name, value, allow_none=False):
     return float(value)
 
 
-def solve(problem, initial_guess=None, solver="ipopt", method=None, *, params=None,
-          bounds=None, options=None, multipliers=None, derivatives="exact",
-          feasibility_tol=1e-6, time_budget=None):
+def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None,
+          solver: str = "auto", method: str | None = None, *,
+          params: ArrayLike | Callable | None = None,
+          bounds: Mapping[str, tuple] | None = None,
+          options: Mapping | SQPOptions | None = None,
+          multipliers: ArrayLike | None = None, derivatives: str = "exact",
+          feasibility_tol: float = 1e-6, time_budget: float | None = None,
+          warn: bool = True) -> SolveResult:
     """Solve an :class:`~ntgpy.ocp.OptimalControlProblem`.
 
     Parameters
@@ -52,7 +79,13 @@ def solve(problem, initial_guess=None, solver="ipopt", method=None, *, params=No
     problem : OptimalControlProblem
     initial_guess : array_like (nvars,), optional
         Starting coefficients (a warm start); zeros by default.
-    solver : {"ipopt", "scipy", "sqp"}
+    solver : {"auto", "ipopt", "scipy", "sqp"}
+        ``"auto"``: ``"ipopt"`` when cyipopt is installed, else ``"sqp"`` with a
+        :class:`FallbackWarning` that names the pip command adding IPOPT (``options`` are then
+        IPOPT options, and giving some without cyipopt is an ``ImportError``). IPOPT is the
+        reference of the paper's figures; SQP (DAQP, a core dependency) converges to the same
+        optima on the test problems. ``"ipopt"`` without cyipopt is an ``ImportError`` with
+        that pip command.
     method : str, optional
         For ``solver="scipy"``: ``"SLSQP"`` (default) or ``"trust-constr"``.
     params : array_like or callable, optional
@@ -77,6 +110,10 @@ def solve(problem, initial_guess=None, solver="ipopt", method=None, *, params=No
         Wall seconds the back end may take: IPOPT's ``max_wall_time``, a deadline in scipy's
         callback, SQP's own loop. A solve it stops has ``success=False`` and the message
         "time budget exceeded after ... s".
+    warn : bool
+        Issue a :class:`SolveWarning` when the solve does not succeed, and a
+        :class:`FallbackWarning` when ``"auto"`` falls back to SQP (default True). The
+        controllers pass False and report through their run instead.
 
     Returns
     -------
@@ -105,6 +142,10 @@ def solve(problem, initial_guess=None, solver="ipopt", method=None, *, params=No
         raise TypeError(f"problem must be an OptimalControlProblem, got {type(problem).__name__}")
     if not isinstance(solver, str) or solver not in SOLVERS:
         raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
+    if not isinstance(warn, bool):
+        raise TypeError(f"warn must be True or False, got {warn!r}")
+    if solver == "auto":
+        solver = _auto_solver(options, warn)
     if solver == "scipy":
         method = "SLSQP" if method is None else method
         if method not in SOLVERS["scipy"]:
@@ -160,8 +201,37 @@ def solve(problem, initial_guess=None, solver="ipopt", method=None, *, params=No
         cost, viol = np.inf, np.inf
     ok = bool(out.ok and np.isfinite(cost) and viol <= feasibility_tol)
     mult = np.zeros(nlp.m) if out.multipliers is None else out.multipliers
+    log.debug("solver=%s: status %s (%s), %d iterations, %.4g s, cost %.10g, violation %.3g",
+              solver, out.status, out.message, out.iterations, out.wall, cost, viol)
+    if not ok:
+        if not out.ok:
+            why = f"status {out.status}: {out.message}"
+        elif not np.isfinite(cost):
+            why = f"{out.message}, but the cost is not finite"
+        else:
+            why = (f"{out.message}, but the constraint violation {viol:.3g} exceeds "
+                   f"feasibility_tol={feasibility_tol:g}")
+        log.info("solver=%s failed: %s", solver, why)
+        if warn:
+            warnings.warn(f"unable to solve the optimal control problem (solver={solver!r}): "
+                          f"{why}", SolveWarning, stacklevel=2)
     return SolveResult(success=ok, status=out.status, message=out.message, cost=float(cost),
                        iterations=out.iterations, solve_wall_s=out.wall, solve_cpu_s=out.cpu,
                        coefs=x, max_violation=viol, multipliers=mult, solver=solver,
                        method=method, problem=problem, params=params, kkt=kkt,
                        info=dict(out.info))
+
+
+def _auto_solver(options, warn):
+    """``solver="auto"``: IPOPT if cyipopt imports, else SQP (announced by a warning)."""
+    if ipopt_available():
+        return "ipopt"
+    if options:
+        raise ImportError(f"solver='auto' was given IPOPT options, but cyipopt is not "
+                          f"installed: {IPOPT_INSTALL_HINT}; or pass solver='sqp' with "
+                          f"SQPOptions")
+    msg = f"cyipopt is not installed: solving with solver='sqp' instead; {IPOPT_INSTALL_HINT}"
+    fallback_log.info(msg)
+    if warn:
+        warnings.warn(msg, FallbackWarning, stacklevel=3)
+    return "sqp"

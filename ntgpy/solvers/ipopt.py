@@ -10,7 +10,14 @@ import numpy as np
 
 from .result import BackendOutput, time_budget_message
 
-__all__ = ["DEFAULT_IPOPT_OPTIONS", "IPOPT_STATUS", "solve_ipopt"]
+__all__ = ["DEFAULT_IPOPT_OPTIONS", "IPOPT_STATUS", "IPOPT_INSTALL_HINT", "solve_ipopt"]
+
+#: How to add IPOPT: the two distributions of the ``cyipopt`` module (pyproject.toml's extras
+#: ``ipopt-wheels`` and ``ipopt``); install exactly one of them.
+IPOPT_INSTALL_HINT = ("add IPOPT with `pip install cyipopt-wheels` (Linux x86_64 wheel, bundles "
+                      "Ipopt; from a checkout: pip install '.[ipopt-wheels]') or "
+                      "`pip install cyipopt` (builds against a system Ipopt found by pkg-config, "
+                      "e.g. Debian's coinor-libipopt-dev; from a checkout: pip install '.[ipopt]')")
 
 #: IPOPT options applied unless overridden (quiet, exact Hessian).
 DEFAULT_IPOPT_OPTIONS = {
@@ -56,10 +63,8 @@ def solve_ipopt(nlp, x0, options, multipliers, time_budget=None) -> BackendOutpu
     """One IPOPT solve of ``nlp`` from ``x0``; ``time_budget`` becomes ``max_wall_time``."""
     try:
         import cyipopt
-    except ImportError as exc:  # pragma: no cover - installation problem
-        raise ImportError("solver='ipopt' needs cyipopt: run `make test` (installs it), or "
-                          "`pip install -e '.[ipopt-wheels]'` (pip only) or "
-                          "`pip install -e '.[ipopt]'` (builds against a system Ipopt)") from exc
+    except ImportError as exc:
+        raise ImportError(f"solver='ipopt' needs cyipopt: {IPOPT_INSTALL_HINT}") from exc
     opts = dict(DEFAULT_IPOPT_OPTIONS)
     if time_budget is not None:
         opts["max_wall_time"] = float(time_budget)

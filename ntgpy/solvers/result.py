@@ -24,7 +24,21 @@ from ..ocp import OptimalControlProblem
 from ..trajectory import SplineTrajectory
 
 __all__ = ["SolveResult", "KKTResiduals", "BackendOutput", "kkt_residuals",
-           "constraint_violation", "time_budget_message"]
+           "constraint_violation", "time_budget_message", "SolveWarning", "FallbackWarning"]
+
+
+class SolveWarning(UserWarning):
+    """A solve that did not succeed (``SolveResult.success`` is False).
+
+    Issued by :func:`ntgpy.solve` unless ``warn=False``, as python-control's
+    ``solve_ocp`` warns "unable to solve optimal control problem"; silence it with
+    ``warnings.filterwarnings("ignore", category=ntgpy.SolveWarning)``.
+    """
+
+
+class FallbackWarning(UserWarning):
+    """Something fell back: ``solver="auto"`` used SQP for want of cyipopt, or updates of a
+    receding horizon run applied a fallback control instead of a verified plan."""
 
 
 @dataclass(frozen=True)
