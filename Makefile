@@ -3,7 +3,7 @@
 # Each target first brings this machine up to date (idempotently; see `setup`):
 #   - the Debian packages of the chosen IPOPT route, if it needs any and they are missing,
 #   - a virtualenv in .venv (python3 -m venv),
-#   - `pip install -e .[dev,<ipopt extra>]`, re-run only when pyproject.toml changes,
+#   - `pip install -e .[dev,paper,<ipopt extra>]`, re-run only when pyproject.toml changes,
 #     the venv is recreated or the route changes (stamp files in .make-stamps/).
 #
 # IPOPT route (see README, "Set-up"):
@@ -55,7 +55,7 @@ BENCH_STAMP := $(STAMPS)/bench-$(IPOPT)
 .PHONY: help setup _setup system-packages test figures bench study clean
 
 help:
-	@echo "make test     set up (idempotent), ruff check, the test suite"
+	@echo "make test     set up (idempotent), ruff check, mypy, the test suite, the doctests"
 	@echo "make figures  set up, regenerate figures/ (Figs. 1-4, conditions (11)-(13), REPORT.md)"
 	@echo "make bench    set up (+ casadi), benchmarks: bench/run.py (README table), $(BENCH_EXTRA)"
 	@echo "make study    the coupling-strength x update-period study (paper/coupling_study.py)"
@@ -119,20 +119,23 @@ $(STAMP): pyproject.toml $(VENV)/pyvenv.cfg
 	  echo "== switching IPOPT route: removing $(IPOPT_OTHER_DIST)"; \
 	  $(PY) -m pip uninstall -y -q $(IPOPT_OTHER_DIST); \
 	fi
-	$(PY) -m pip install --progress-bar off -e '.[dev,$(IPOPT_EXTRA)]'
+	$(PY) -m pip install --progress-bar off -e '.[dev,paper,$(IPOPT_EXTRA)]'
 	@$(PY) -c 'import cyipopt, importlib.metadata as m; \
 	  print("== IPOPT route $(IPOPT):", m.packages_distributions()["cyipopt"][0], \
 	        cyipopt.__version__, "/ Ipopt", ".".join(map(str, cyipopt.IPOPT_VERSION)))'
 	@touch $@
 
 $(BENCH_STAMP): $(STAMP)
-	$(PY) -m pip install --progress-bar off -e '.[dev,bench,$(IPOPT_EXTRA)]'
+	$(PY) -m pip install --progress-bar off -e '.[dev,paper,bench,$(IPOPT_EXTRA)]'
 	@touch $@
 
 # ---- user targets --------------------------------------------------------------------------
+# mypy reads [tool.mypy] in pyproject.toml; the doctests are those of the installed package.
 test: setup
 	$(PY) -m ruff check ntgpy paper bench tests examples
+	$(PY) -m mypy
 	$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS)
+	$(PY) -m pytest -q -p no:cacheprovider --doctest-modules --pyargs ntgpy
 
 figures: setup
 	@for s in $(FIGURE_SCRIPTS); do \

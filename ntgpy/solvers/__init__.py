@@ -68,7 +68,7 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
           solver: str = "auto", method: str | None = None, *,
           params: ArrayLike | Callable | None = None,
           bounds: Mapping[str, tuple] | None = None,
-          options: Mapping | SQPOptions | None = None,
+          options: dict | SQPOptions | None = None,
           multipliers: ArrayLike | None = None, derivatives: str = "exact",
           feasibility_tol: float = 1e-6, time_budget: float | None = None,
           warn: bool = True) -> SolveResult:
@@ -167,7 +167,7 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
         sqp_options = SQPOptions.from_value(options)
     elif options is not None and not isinstance(options, dict):
         raise TypeError(f"options must be a dict, got {type(options).__name__}")
-    options = dict(options or {}) if solver != "sqp" else None
+    backend_options = dict(options) if isinstance(options, dict) else {}
     n = problem.nvars
     x0 = np.zeros(n) if initial_guess is None else np.asarray(initial_guess, dtype=float)
     if x0.shape != (n,):
@@ -181,9 +181,9 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
             raise ValueError(f"multipliers must be a finite array of shape ({nlp.m},), got "
                              f"shape {multipliers.shape}")
     if solver == "ipopt":
-        out = solve_ipopt(nlp, x0, options, multipliers, time_budget)
+        out = solve_ipopt(nlp, x0, backend_options, multipliers, time_budget)
     elif solver == "scipy":
-        out = solve_scipy(nlp, problem, x0, method, options, derivatives, time_budget)
+        out = solve_scipy(nlp, problem, x0, method, backend_options, derivatives, time_budget)
     else:
         out = solve_sqp(nlp, x0, sqp_options, multipliers, time_budget)
     x = out.x

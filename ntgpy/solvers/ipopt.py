@@ -85,7 +85,7 @@ def solve_ipopt(nlp, x0, options, multipliers, time_budget=None) -> BackendOutpu
         except (TypeError, ValueError) as exc:
             raise ValueError(f"IPOPT rejected option {key!r}={value!r}: unknown option or "
                              f"invalid value ({exc})") from None
-    lam = [] if multipliers is None else np.asarray(multipliers, dtype=float)
+    lam: list | np.ndarray = [] if multipliers is None else np.asarray(multipliers, dtype=float)
     w0, c0 = time.perf_counter(), time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

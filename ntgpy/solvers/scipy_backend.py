@@ -12,9 +12,11 @@ most one iteration.
 from __future__ import annotations
 
 import inspect
+import numbers
 import re
 import time
 import warnings
+from typing import Any
 
 import numpy as np
 import scipy.optimize as so
@@ -142,7 +144,7 @@ def solve_scipy(nlp, ocp, x0, method, options, derivatives, time_budget=None) ->
     elif method == "trust-constr":
         kw["jac"] = "2-point"
         kw["hess"] = so.BFGS()
-    opts = {"maxiter": 500}
+    opts: dict[str, Any] = {"maxiter": 500}
     if method == "SLSQP":
         opts["ftol"] = 1e-10
     else:
@@ -181,7 +183,7 @@ def solve_scipy(nlp, ocp, x0, method, options, derivatives, time_budget=None) ->
             v = np.asarray(res.v[k]) if k < len(res.v) else None
             if v is not None and v.size == rows.sum():
                 mult[rows] = v
-    status = int(res.status) if np.isscalar(res.status) else -1
+    status = int(res.status) if isinstance(res.status, numbers.Integral) else -1
     message = str(res.message)
     if stopped:
         message = time_budget_message(wall, time_budget, f"scipy {method}")

@@ -184,6 +184,7 @@ def check_assumptions(spec: CoupledLinearSpec,
     blocks = _agent_blocks(spec)
     max_ad = max(b.max_real_eig_Ad for b in blocks)
     bound = -0.5 * closed_loop_decay_rate(spec)
+    holds2: bool | None
     if spec.n_agents <= dense_eig_max_agents:
         max_ac = assumption2(spec.A, spec.B, spec.K,
                              spec.feedback_sign).max_real_Ac

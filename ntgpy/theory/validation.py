@@ -84,7 +84,7 @@ def as_positive_float(value, name: str) -> float:
 def as_nonnegative_float(value, name: str) -> float:
     """``value`` as a real ``float >= 0`` (``bool`` is rejected)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-            or not (value >= 0.0):
+            or not (float(value) >= 0.0):
         raise ValueError(f"{name} must be a real number >= 0, got {value!r}")
     return float(value)
 
