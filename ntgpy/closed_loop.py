@@ -40,9 +40,11 @@ import traceback
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from concurrent.futures import Executor
 from typing import Any, Callable, Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .integration import ODE23_DEFAULTS, IntegratorOptions, integrate, positive_number
 from .ocp import trapezoid_weights
@@ -191,7 +193,7 @@ class Controller(Protocol):
     def safe_feedback(self) -> Callable | None: ...
 
 
-def closed_loop_cost(time, values):
+def closed_loop_cost(time: ArrayLike, values: ArrayLike) -> np.ndarray:
     """Trapezoid integral over ``time`` of stage costs ``values`` (k, N) → (k,).
 
     For the closed loop of a run, e.g. per agent ``∫ ‖z_i‖²_{Q_i} + R_i u_i² dt``.
@@ -289,7 +291,7 @@ def _check_times(t0, n_updates, t_final, period):
     return float(t0), int(n_updates)
 
 
-def run(controller: Controller, plant: Callable, x0, *, t0: float = 0.0,
+def run(controller: Controller, plant: Callable, x0: ArrayLike, *, t0: float = 0.0,
         n_updates: int | None = None, t_final: float | None = None,
         options: RunOptions = RunOptions()) -> ClosedLoopResult:
     """Run a receding horizon controller on ``plant`` and simulate the closed loop.
@@ -353,7 +355,8 @@ class _RunState:
     wall_s: float = 0.0
 
 
-def resume(checkpoint, plant: Callable, *, executor=None) -> ClosedLoopResult:
+def resume(checkpoint: str | os.PathLike, plant: Callable, *,
+           executor: Executor | Callable[[], Executor] | None = None) -> ClosedLoopResult:
     """Continue a run from its checkpoint file (``RunOptions.checkpoint``).
 
     The file holds the controller (its predictions, the agents' plans and multipliers), the

@@ -13,8 +13,14 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:  # for annotations only: results imports no solver, nor pandas
+    import pandas
+
+    from .solvers import SolveResult
 
 __all__ = ["UpdateRecord", "ClosedLoopResult", "FALLBACK_REASONS", "jsonable", "verdict"]
 
@@ -86,7 +92,7 @@ class UpdateRecord:
     preparation_s: float = 0.0
     kkt_residual: float = math.nan
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.fallback_reason is not None and self.fallback_reason not in FALLBACK_REASONS:
             raise ValueError(f"fallback_reason must be None or one of {FALLBACK_REASONS}, got "
                              f"{self.fallback_reason!r}")
@@ -116,7 +122,8 @@ class UpdateRecord:
         return d
 
 
-def verdict(result, time_budget=None):
+def verdict(result: SolveResult, time_budget: float | None = None
+            ) -> tuple[bool, str | None, str]:
     """Whether a controller may use a solve: ``(ok, fallback_reason, message)``.
 
     Not when the back end reports failure (``"solver status"``), took longer than
@@ -136,7 +143,7 @@ def verdict(result, time_budget=None):
     return True, None, msg
 
 
-def jsonable(v):
+def jsonable(v: Any) -> Any:
     """``v`` as JSON-ready numbers, strings and lists (arrays to lists, NaN/inf to None)."""
     if isinstance(v, np.ndarray):
         return [jsonable(x) for x in v.tolist()]
@@ -241,7 +248,7 @@ class ClosedLoopResult:
                 "wall_s": jsonable(self.wall_s), "status": self.status,
                 "message": self.message}
 
-    def to_pandas(self):
+    def to_pandas(self) -> tuple[pandas.DataFrame, pandas.DataFrame]:
         """``(closed_loop, updates)`` as two ``pandas.DataFrame`` (pandas must be installed)."""
         try:
             import pandas as pd

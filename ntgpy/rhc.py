@@ -25,9 +25,10 @@ import math
 import numbers
 from dataclasses import dataclass, replace
 from types import MappingProxyType
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .closed_loop import ControlSegment, Decision, UpdateRecord
 from .integration import IntegratorOptions, integrate
@@ -50,7 +51,7 @@ WARM_START_IPOPT_OPTIONS = MappingProxyType({"mu_init": 1e-5})
 BUILTIN_SOLVERS = ("ipopt", "scipy", "sqp")
 
 
-def check_solver(solver):
+def check_solver(solver: str | Callable) -> str | Callable:
     """``solver`` if it names a built-in back end or is callable, else a ``ValueError``."""
     if not (solver in BUILTIN_SOLVERS or callable(solver)):
         raise ValueError(f"solver must be one of {BUILTIN_SOLVERS} or a callable with "
@@ -58,7 +59,7 @@ def check_solver(solver):
     return solver
 
 
-def frozen_options(options):
+def frozen_options(options: Mapping | None) -> MappingProxyType | None:
     """Solver options as a read-only mapping (None stays None), else a ``TypeError``."""
     if options is None:
         return None
@@ -137,8 +138,10 @@ class WarmStart:
     is least squares at the collocation timepts (a fixed pseudo-inverse, computed once).
     """
 
-    def __init__(self, problem, model=None, terminal_controller=None, output_map=None,
-                 integrator=IntegratorOptions()):
+    def __init__(self, problem: OptimalControlProblem, model: Callable | None = None,
+                 terminal_controller: Callable | None = None,
+                 output_map: Callable | None = None,
+                 integrator: IntegratorOptions = IntegratorOptions()) -> None:
         self.problem = problem
         self.model = model
         self.kappa = terminal_controller
@@ -202,7 +205,9 @@ class CentralizedRHC:
     def __init__(self, problem: OptimalControlProblem, period: float, *,
                  options: RHCOptions = RHCOptions(), terminal_controller: Callable | None = None,
                  model: Callable | None = None, output_map: Callable | None = None,
-                 initial_guess=None, input_bounds=None, params: Callable | None = None):
+                 initial_guess: ArrayLike | Callable | str | None = None,
+                 input_bounds: tuple[ArrayLike, ArrayLike] | None = None,
+                 params: Callable | None = None) -> None:
         if not isinstance(problem, OptimalControlProblem):
             raise TypeError(f"problem must be an OptimalControlProblem, got "
                             f"{type(problem).__name__}")
@@ -236,7 +241,7 @@ class CentralizedRHC:
         self._shift = WarmStart(problem, model, terminal_controller, output_map)
         self._last = None
         self._mult = None
-        self._t_prev = None
+        self._t_prev: float | None = None
         self._rti = None
 
     def _initial_guess(self, g):
@@ -260,7 +265,7 @@ class CentralizedRHC:
         return c
 
     # -- the Controller protocol ---------------------------------------------------------------
-    def start(self, t0, x0):
+    def start(self, t0: float, x0: np.ndarray) -> None:
         self._last, self._mult, self._t_prev, self._rti = None, None, None, None
 
     def __getstate__(self):
@@ -317,7 +322,7 @@ class CentralizedRHC:
             kw.update(solver=o.solver, method=o.method, time_budget=o.time_budget, warn=False)
         return (solve if builtin else o.solver)(self.problem, guess, **kw), 0.0
 
-    def update(self, t, x):
+    def update(self, t: float, x: np.ndarray) -> Decision:
         o = self.options
         wparams = self._window_params(t)
         res, prep = self._solve(t, x)
@@ -335,10 +340,10 @@ class CentralizedRHC:
                                t + self.period)[:, 0], **info)
         return Decision(self._segment(pred), rec, pred, memo=(pred, res.multipliers))
 
-    def fallback(self, t, x, reason, message):
+    def fallback(self, t: float, x: np.ndarray, reason: str | None, message: str) -> Decision:
         last = self._last
-        rec = dict(t=t, state=x, success=False, fallback=True, fallback_reason=reason,
-                   message=message)
+        rec: dict[str, Any] = dict(t=t, state=x, success=False, fallback=True,
+                                   fallback_reason=reason, message=message)
         if last is not None and last.t_end > t:
             return Decision(self._segment(last), UpdateRecord(**rec), last)
         fb = self.safe_feedback()
@@ -350,7 +355,7 @@ class CentralizedRHC:
                               "the admissible input nearest zero"
         return Decision(ControlSegment(feedback=fb, switch_time=-math.inf), UpdateRecord(**rec))
 
-    def accept(self, decision):
+    def accept(self, decision: Decision) -> None:
         self._t_prev = decision.record.t
         if decision.memo is not None:
             self._last, self._mult = decision.memo
@@ -366,7 +371,7 @@ class CentralizedRHC:
                 logger.warning("real-time iteration not prepared (%s): a full solve next", exc)
                 self._rti = None
 
-    def safe_feedback(self):
+    def safe_feedback(self) -> Callable | None:
         return self.terminal_controller
 
     def _segment(self, pred):
@@ -381,7 +386,7 @@ def _kkt(res):
     return float(kkt.max()) if kkt is not None else math.nan
 
 
-def input_bounds_of(problem: OptimalControlProblem):
+def input_bounds_of(problem: OptimalControlProblem) -> tuple[np.ndarray, np.ndarray] | None:
     """``(lb, ub)`` of the problem's trajectory constraint that is exactly its inputs
     ``(u_0, ..., u_{m-1})`` with the same bounds at every timept, or None."""
     f = next(f for f in problem.functions if f.location == "trajectory")

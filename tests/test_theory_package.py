@@ -21,7 +21,8 @@ from ntgpy import theory
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "ntgpy" / "theory"
 MODULES = sorted(PACKAGE.glob("*.py"))
-ALLOWED_TOP = {"__future__", "collections", "dataclasses", "math", "numbers", "numpy", "scipy"}
+ALLOWED_TOP = {"__future__", "collections", "dataclasses", "math", "numbers", "typing", "numpy",
+               "scipy"}
 
 
 @pytest.mark.parametrize("path", MODULES, ids=lambda p: p.name)

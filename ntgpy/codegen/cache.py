@@ -52,6 +52,7 @@ import subprocess
 import sys
 import sysconfig
 import time
+from typing import cast
 
 __all__ = ["CodegenError", "CompilerUnavailable", "UnsupportedExpression", "build_entry",
            "c_available", "cache_dir", "cflags", "clear_cache", "compile_library",
@@ -84,7 +85,7 @@ class CodegenError(RuntimeError):
 
 
 # -- compiler -----------------------------------------------------------------------------------
-def compiler_command():
+def compiler_command() -> list[str]:
     """The C compiler command line, as a list of strings.
 
     ``$CC`` if set (split like a shell command), else the first of the compiler Python was built
@@ -112,13 +113,13 @@ def compiler_command():
     raise CompilerUnavailable(f"no C compiler found (tried $CC, {', '.join(candidates)})")
 
 
-def cflags():
+def cflags() -> list[str]:
     """The compiler flags: the fixed ones of the module docstring, then ``$NTGPY_CFLAGS``."""
     extra = os.environ.get("NTGPY_CFLAGS", "").strip()
     return list(_BASE_CFLAGS) + (shlex.split(extra) if extra else [])
 
 
-def c_available():
+def c_available() -> bool:
     """Whether a C compiler is on ``PATH`` (a cheap check; nothing is run).
 
     A compiler that is found but does not work (say, no C library headers) is only detected
@@ -154,7 +155,7 @@ def _check_compiler_works(cmd, flags, directory):
 
 
 # -- directory ----------------------------------------------------------------------------------
-def cache_dir():
+def cache_dir() -> str:
     """The cache root: ``$NTGPY_CACHE_DIR``, ``$XDG_CACHE_HOME/ntgpy`` or ``~/.cache/ntgpy``.
 
     Entries live in its ``cgen`` subdirectory. Nothing is created here.
@@ -186,7 +187,7 @@ def _writable_dir():
     return path
 
 
-def clear_cache():
+def clear_cache() -> int:
     """Remove every cache entry (and leftover temporary files).
 
     Returns
@@ -285,7 +286,7 @@ def _sweep(directory):
 
 
 # -- entries ------------------------------------------------------------------------------------
-def entry_name(stem, key, compiled=True):
+def entry_name(stem: str, key: str, compiled: bool = True) -> str:
     """File-name stem ``<stem>-<digest>`` of the entry for ``key`` (a str).
 
     The digest covers ``key``, the generator version, the platform and, when ``compiled``,
@@ -309,7 +310,7 @@ def _sha256(path):
         return hashlib.sha256(fh.read()).hexdigest()
 
 
-def load_entry(name):
+def load_entry(name: str) -> tuple[str | None, dict] | None:
     """The complete entry ``name``: ``(library path or None, metadata dict)``, or None.
 
     None when there is no manifest (a miss). A corrupt entry (manifest that does not parse, a
@@ -346,7 +347,7 @@ def load_entry(name):
     return lib, meta
 
 
-def build_entry(name, metadata, source=None):
+def build_entry(name: str, metadata: object, source: str | None = None) -> str | None:
     """Publish the entry ``name``, compiling ``source`` (C) first when given; its library path.
 
     ``metadata`` (JSON-serialisable) goes into the manifest, which is written last. Prunes the
@@ -411,7 +412,7 @@ def build_entry(name, metadata, source=None):
     return lib
 
 
-def compile_library(source, stem):
+def compile_library(source: str, stem: str) -> tuple[str, bool]:
     """Build (or find in the cache) the shared library of a C ``source``.
 
     Parameters
@@ -438,4 +439,4 @@ def compile_library(source, stem):
     hit = load_entry(name)
     if hit is not None and hit[0] is not None:
         return hit[0], False
-    return build_entry(name, {}, source), True
+    return cast(str, build_entry(name, {}, source)), True  # a library: a source was given

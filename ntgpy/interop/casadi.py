@@ -32,11 +32,14 @@ from __future__ import annotations
 
 import functools
 import operator
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 import sympy
+from numpy.typing import ArrayLike
 
 try:
     import casadi as ca
@@ -60,7 +63,8 @@ _RELATIONAL = {sympy.StrictLessThan: operator.lt, sympy.LessThan: operator.le,
                sympy.Equality: ca.eq, sympy.Unequality: ca.ne}
 
 
-def sympy_to_casadi(expr, symbols, memo=None):
+def sympy_to_casadi(expr: sympy.Basic, symbols: Mapping[sympy.Symbol, Any],
+                    memo: dict | None = None) -> Any:
     """The SymPy expression ``expr`` as a CasADi expression.
 
     Written by hand because SymPy's ``lambdify`` (the library route) prints floats with 15
@@ -149,7 +153,8 @@ def sympy_to_casadi(expr, symbols, memo=None):
     return tr(sympy.sympify(expr))
 
 
-def location_function(problem, index, name=None):
+def location_function(problem: OptimalControlProblem, index: int,
+                      name: str | None = None) -> Any:
     """The functions of block ``index`` of ``problem`` as a CasADi SX ``Function(v, p) -> g``.
 
     ``v`` are the flag variables and ``p`` the parameters (the order of the block's
@@ -168,15 +173,15 @@ def location_function(problem, index, name=None):
     pv = dict(zip(block.functions.params, ca.vertsplit(p)))
     flag = dict(zip(block.functions.variables, ca.vertsplit(v)))
     flag.update(pv)
-    memo = {}
+    memo: dict = {}
     xu = dict(pv)
     xu.update(zip(problem.state_symbols, [sympy_to_casadi(e, flag, memo) for e in s.state_exprs]))
     xu.update(zip(problem.input_symbols, [sympy_to_casadi(e, flag, memo) for e in s.input_exprs]))
     memo = {}
     exprs = ([lf.cost] if lf.cost is not None else []) + list(lf.constraints)
-    g = [ca.SX(sympy_to_casadi(e, xu, memo)) for e in exprs]
+    terms = [ca.SX(sympy_to_casadi(e, xu, memo)) for e in exprs]
     # CasADi's common subexpression elimination (ntgpy's code generation uses sympy.cse)
-    g = ca.cse(ca.vertcat(*g)) if g else ca.SX(0, 1)
+    g = ca.cse(ca.vertcat(*terms)) if terms else ca.SX(0, 1)
     return ca.Function(name or f"ntgpy_{block.name}", [v, p], [g], ["v", "p"], ["g"])
 
 
@@ -213,25 +218,26 @@ class CasadiNLP:
     """
 
     problem: OptimalControlProblem
-    x: object
-    p: object
-    f: object
-    g: object
+    x: Any
+    p: Any
+    f: Any
+    g: Any
     lbg: np.ndarray
     ubg: np.ndarray
     p_value: np.ndarray
 
-    def parameter_values(self, params):
+    def parameter_values(self, params: ArrayLike | Callable | None) -> np.ndarray:
         """Values of :attr:`p` for ``params`` (as :meth:`OptimalControlProblem.nlp` takes)."""
         return np.concatenate(
             [self.problem.params_at(params, b.times).ravel(order="F")
              for b in self.problem.transcription.blocks])
 
-    def function(self, name="ntgpy_fg"):
+    def function(self, name: str = "ntgpy_fg") -> Any:
         """``casadi.Function(name, [x, p], [f, g])``."""
         return ca.Function(name, [self.x, self.p], [self.f, self.g], ["x", "p"], ["f", "g"])
 
-    def nlpsol(self, name="ntgpy_nlp", solver="ipopt", options=None):
+    def nlpsol(self, name: str = "ntgpy_nlp", solver: str = "ipopt",
+               options: dict | None = None) -> Any:
         """``casadi.nlpsol`` of this NLP.
 
         For ``solver="ipopt"`` ntgpy's IPOPT defaults (``ntgpy.solvers.DEFAULT_IPOPT_OPTIONS``:
@@ -239,7 +245,7 @@ class CasadiNLP:
         timing printout is off; ``options`` (CasADi's plugin options, IPOPT's as
         ``"ipopt.name"``) override them.
         """
-        opts = {}
+        opts: dict[str, Any] = {}
         if solver == "ipopt":
             opts["print_time"] = False
             opts.update({f"ipopt.{k}": v for k, v in DEFAULT_IPOPT_OPTIONS.items()})
@@ -247,7 +253,8 @@ class CasadiNLP:
         return ca.nlpsol(name, solver, {"x": self.x, "p": self.p, "f": self.f, "g": self.g},
                          opts)
 
-    def arguments(self, x0, params=None, bounds=None):
+    def arguments(self, x0: ArrayLike, params: ArrayLike | Callable | None = None,
+                  bounds: Mapping[str, tuple] | None = None) -> dict[str, np.ndarray]:
         """Keyword arguments ``x0, p, lbg, ubg`` of the :meth:`nlpsol` function.
 
         Parameters
@@ -268,7 +275,8 @@ class CasadiNLP:
         return {"x0": x0, "p": p, "lbg": lbg, "ubg": ubg}
 
 
-def export(problem, params=None, bounds=None, *, symbolic="SX"):
+def export(problem: OptimalControlProblem, params: ArrayLike | Callable | None = None,
+           bounds: Mapping[str, tuple] | None = None, *, symbolic: str = "SX") -> CasadiNLP:
     """The NLP of ``problem.nlp(params, bounds)`` as CasADi expressions.
 
     Per block (initial point, timepts, final point) of the problem's
@@ -295,7 +303,7 @@ def export(problem, params=None, bounds=None, *, symbolic="SX"):
         raise TypeError(f"problem must be an OptimalControlProblem, got {type(problem).__name__}")
     if symbolic not in ("SX", "MX"):
         raise ValueError(f"symbolic must be 'SX' or 'MX', got {symbolic!r}")
-    S = ca.SX if symbolic == "SX" else ca.MX
+    S: Any = ca.SX if symbolic == "SX" else ca.MX  # either graph type, one code path
     nlp = problem.nlp(params=params, bounds=bounds)
     tr = problem.transcription
     x = S.sym("c", tr.nvars)

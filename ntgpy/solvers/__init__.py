@@ -54,9 +54,9 @@ def ipopt_available() -> bool:
     return importlib.util.find_spec("cyipopt") is not None
 
 
-def _positive_float(name, value, allow_none=False):
-    if value is None and allow_none:
-        return None
+def _positive_float(name: str, value: object, allow_none: bool = False) -> float:
+    """``value`` as a positive finite float, else a ``ValueError`` (saying "or None" when
+    None is allowed: the caller passes None through)."""
     if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value) \
             or value <= 0:
         raise ValueError(f"{name} must be a positive finite number{' or None' * allow_none},"
@@ -159,7 +159,8 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
         raise ValueError(f"solver={solver!r} uses exact derivatives; "
                          "derivatives='finite-difference' is for solver='scipy'")
     feasibility_tol = _positive_float("feasibility_tol", feasibility_tol)
-    time_budget = _positive_float("time_budget", time_budget, allow_none=True)
+    if time_budget is not None:
+        time_budget = _positive_float("time_budget", time_budget, allow_none=True)
     if solver == "sqp":
         if options is not None and not isinstance(options, (dict, SQPOptions)):
             raise TypeError(f"options for solver='sqp' must be an SQPOptions or a dict, got "
@@ -183,7 +184,8 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
     if solver == "ipopt":
         out = solve_ipopt(nlp, x0, backend_options, multipliers, time_budget)
     elif solver == "scipy":
-        out = solve_scipy(nlp, problem, x0, method, backend_options, derivatives, time_budget)
+        out = solve_scipy(nlp, problem, x0, method or "SLSQP", backend_options, derivatives,
+                          time_budget)
     else:
         out = solve_sqp(nlp, x0, sqp_options, multipliers, time_budget)
     x = out.x
@@ -222,7 +224,7 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
                        info=dict(out.info))
 
 
-def _auto_solver(options, warn):
+def _auto_solver(options: object, warn: bool) -> str:
     """``solver="auto"``: IPOPT if cyipopt imports, else SQP (announced by a warning)."""
     if ipopt_available():
         return "ipopt"

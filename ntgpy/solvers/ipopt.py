@@ -8,6 +8,7 @@ import warnings
 
 import numpy as np
 
+from ..nlp import NLP
 from .result import BackendOutput, time_budget_message
 
 __all__ = ["DEFAULT_IPOPT_OPTIONS", "IPOPT_STATUS", "IPOPT_INSTALL_HINT", "solve_ipopt"]
@@ -44,7 +45,7 @@ _WALL_TIME_STOP = -5
 class _IpoptProblem:
     """cyipopt problem object: the NLP callbacks plus an iteration counter."""
 
-    def __init__(self, nlp):
+    def __init__(self, nlp: NLP) -> None:
         self.iterations = 0
         self.objective = nlp.objective
         self.gradient = nlp.gradient
@@ -54,12 +55,13 @@ class _IpoptProblem:
         self.hessian = nlp.hessian
         self.hessianstructure = nlp.hessianstructure
 
-    def intermediate(self, alg_mod, iter_count, *args):
+    def intermediate(self, alg_mod: int, iter_count: int, *args: object) -> bool:
         self.iterations = int(iter_count)
         return True
 
 
-def solve_ipopt(nlp, x0, options, multipliers, time_budget=None) -> BackendOutput:
+def solve_ipopt(nlp: NLP, x0: np.ndarray, options: dict, multipliers: np.ndarray | None,
+                time_budget: float | None = None) -> BackendOutput:
     """One IPOPT solve of ``nlp`` from ``x0``; ``time_budget`` becomes ``max_wall_time``."""
     try:
         import cyipopt

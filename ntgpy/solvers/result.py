@@ -64,14 +64,15 @@ class KKTResiduals:
         return max(self.stationarity, self.primal_feasibility, self.complementarity)
 
 
-def constraint_violation(cl, cu, g) -> float:
+def constraint_violation(cl: np.ndarray, cu: np.ndarray, g: np.ndarray) -> float:
     """Largest violation of ``cl <= g <= cu`` (0 if none, or if there are no constraints)."""
     if g.size == 0:
         return 0.0
     return float(max(np.max(cl - g, initial=0.0), np.max(g - cu, initial=0.0)))
 
 
-def kkt_residuals(gradient, jt_lam, g, lam, cl, cu) -> KKTResiduals:
+def kkt_residuals(gradient: np.ndarray, jt_lam: np.ndarray, g: np.ndarray, lam: np.ndarray,
+                  cl: np.ndarray, cu: np.ndarray) -> KKTResiduals:
     """KKT residuals of ``min f s.t. cl <= g <= cu`` at a point (see the module docstring).
 
     Parameters
@@ -184,7 +185,7 @@ class SolveResult:
                                 params)
 
     @functools.cached_property
-    def _at_timepts(self):
+    def _at_timepts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         tr = self.trajectory()
         tp = self.problem.timepts
         return tr.states(tp), tr.inputs(tp), tr.outputs(tp)

@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 import scipy.optimize as so
 
+from ..nlp import NLP
+from ..ocp import OptimalControlProblem
 from .result import BackendOutput, time_budget_message
 
 __all__ = ["SCIPY_METHODS", "solve_scipy", "scipy_option_names"]
@@ -128,14 +130,16 @@ def _slsqp_multipliers(res, m, rowsets):
     return lam
 
 
-def solve_scipy(nlp, ocp, x0, method, options, derivatives, time_budget=None) -> BackendOutput:
+def solve_scipy(nlp: NLP, ocp: OptimalControlProblem, x0: np.ndarray, method: str,
+                options: dict, derivatives: str, time_budget: float | None = None
+                ) -> BackendOutput:
     """One :func:`scipy.optimize.minimize` solve; unknown ``options`` raise ``ValueError``."""
     exact = derivatives == "exact"
     if method == "SLSQP":
         cons, rowsets = _slsqp_constraints(nlp, exact)
     else:
         cons, blocks = _trust_constr_constraints(nlp, ocp, x0, exact)
-    kw = {}
+    kw: dict[str, Any] = {}
     if exact:
         kw["jac"] = nlp.gradient
         if method == "trust-constr":
@@ -185,7 +189,7 @@ def solve_scipy(nlp, ocp, x0, method, options, derivatives, time_budget=None) ->
                 mult[rows] = v
     status = int(res.status) if isinstance(res.status, numbers.Integral) else -1
     message = str(res.message)
-    if stopped:
+    if stopped and time_budget is not None:  # only a budget stops the callback
         message = time_budget_message(wall, time_budget, f"scipy {method}")
     return BackendOutput(x=np.asarray(res.x), status=status, ok=bool(res.success) and not stopped,
                          message=message, iterations=int(getattr(res, "nit", 0) or 0),

@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .blocks import (block_diag, block_diagonal_part, eigenvalues_by_real_part,
                      spd_power, split_blocks, symmetric_part)
@@ -67,7 +68,8 @@ class Assumption2Result:
     holds: bool
 
 
-def assumption2(A, B, K, feedback_sign: int = -1) -> Assumption2Result:
+def assumption2(A: ArrayLike, B: ArrayLike, K: ArrayLike,
+                feedback_sign: int = -1) -> Assumption2Result:
     """Assumption 2: each ``A_di`` Hurwitz and ``A_c`` asymptotically stable.
 
     Works on raw arrays (see

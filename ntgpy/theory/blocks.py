@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+from numpy.typing import ArrayLike
 
 from .validation import as_float_array, as_positive_int
 
@@ -31,7 +32,7 @@ __all__ = [
 ]
 
 
-def block_diag(blocks) -> np.ndarray:
+def block_diag(blocks: ArrayLike) -> np.ndarray:
     """Block-diagonal matrix of a stack of blocks.
 
     Parameters
@@ -55,7 +56,7 @@ def block_diag(blocks) -> np.ndarray:
     return scipy.linalg.block_diag(*blocks)
 
 
-def split_blocks(M, n_agents: int) -> np.ndarray:
+def split_blocks(M: ArrayLike, n_agents: int) -> np.ndarray:
     """Blocks ``M_ij`` of an ``(N n, N n)`` matrix, as an array ``(N, N, n, n)``.
 
     Examples
@@ -110,7 +111,7 @@ def spd_power(M: np.ndarray, power: float) -> np.ndarray:
     return (V * w**power) @ V.T
 
 
-def eigenvalues_by_real_part(values) -> np.ndarray:
+def eigenvalues_by_real_part(values: ArrayLike) -> np.ndarray:
     """Complex eigenvalues sorted by decreasing real part, then decreasing imaginary part.
 
     Examples

@@ -42,9 +42,11 @@ True
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 
-from .conditions import condition11, condition12, condition13, evaluate_conditions
+from .conditions import (Condition11, condition11, condition12, condition13,
+                         evaluate_conditions)
 from .specification import CoupledLinearSpec, DesignParameters, require_spec
 from .validation import (as_nonnegative_float, as_positive_float,
                          as_positive_int)
@@ -63,7 +65,7 @@ DEFAULT_R_MAX = 50
 """Largest ``r`` searched by default."""
 
 
-def _smallest_true(predicate, lo: int, hi: int) -> int | None:
+def _smallest_true(predicate: Callable[[int], bool], lo: int, hi: int) -> int | None:
     """Smallest integer in ``[lo, hi]`` where the monotone ``predicate`` is true, or None."""
     if not predicate(hi):
         return None
@@ -122,7 +124,7 @@ def find_certifying_q_r(decay_rate: float, c: float, gamma_k: float,
     if 8.0 * delta > T:
         return None                           # (13): T >= 8 delta fails for every q
 
-    def c11(q, r):
+    def c11(q: int, r: int) -> Condition11:
         return condition11(lam, c, gamma_k, q, r, delta, n_agents)
 
     q_lower = _smallest_true(lambda q: c11(q, 1).lower_holds, 1, q_max)

@@ -179,7 +179,7 @@ class SupEstimate:
     argmax: np.ndarray
 
 
-def _closed_loop_eval(closed_loop, Z):
+def _closed_loop_eval(closed_loop: Callable, Z: np.ndarray) -> np.ndarray:
     out = np.asarray(closed_loop(Z), dtype=float)
     if out.shape != Z.shape:
         raise ValueError(
@@ -188,7 +188,8 @@ def _closed_loop_eval(closed_loop, Z):
     return out
 
 
-def _sup_on_ellipsoid(func, P, epsilon, n_samples, n_starts, seed):
+def _sup_on_ellipsoid(func: Callable, P: np.ndarray, epsilon: float, n_samples: int,
+                      n_starts: int, seed: int | None) -> SupEstimate:
     """Maximise ``func`` (vectorised, points as rows) over ``{z^T P z <= eps^2}``.
 
     Points are ``z = eps L^{-T} s y/|y|`` with ``P = L L^T``, ``s`` in
@@ -207,7 +208,7 @@ def _sup_on_ellipsoid(func, P, epsilon, n_samples, n_starts, seed):
     s[half:] = rng.uniform(1e-6, 1.0, n_samples - half) ** (1.0 / d)
     params = np.column_stack([y, s])
 
-    def points(p):
+    def points(p: np.ndarray) -> np.ndarray:
         yy = p[:, :d]
         ss = np.clip(p[:, d], 1e-6, 1.0)
         w = ss[:, None] * yy / np.linalg.norm(yy, axis=1, keepdims=True)
@@ -221,7 +222,7 @@ def _sup_on_ellipsoid(func, P, epsilon, n_samples, n_starts, seed):
     starts = params[np.argsort(vals)[::-1][:n_starts]]
     eye = np.eye(d + 1)
 
-    def fun_grad(p):
+    def fun_grad(p: np.ndarray) -> tuple[float, np.ndarray]:
         h = 1e-6 * np.maximum(1.0, np.abs(p))
         batch = np.vstack([p, p + h * eye, p - h * eye])
         v = -func(points(batch))
@@ -278,7 +279,7 @@ def remainder_ratio(spec: CoupledLinearSpec, closed_loop: ClosedLoop,
     P = block_diag(lyapunov_matrices(spec))
     A_c = spec.A_c
 
-    def ratio(Z):
+    def ratio(Z: np.ndarray) -> np.ndarray:
         E = _closed_loop_eval(closed_loop, Z) - Z @ A_c.T
         return np.sqrt(np.einsum("ki,ij,kj->k", E, P, E)
                        / np.einsum("ki,ij,kj->k", Z, P, Z))
@@ -311,7 +312,7 @@ def lyapunov_rate(spec: CoupledLinearSpec, closed_loop: ClosedLoop,
         raise TypeError(f"closed_loop must be callable, got {closed_loop!r}")
     P, Qh = block_diag(lyapunov_matrices(spec)), block_diag(q_hat(spec))
 
-    def rate(Z):
+    def rate(Z: np.ndarray) -> np.ndarray:
         G = _closed_loop_eval(closed_loop, Z)
         num = 2.0 * np.einsum("ki,ij,kj->k", Z, P, G) \
             + decay * np.einsum("ki,ij,kj->k", Z, Qh, Z)
@@ -462,7 +463,7 @@ def largest_epsilon_invariant(spec: CoupledLinearSpec, closed_loop: ClosedLoop,
     margin = as_positive_float(margin, "margin")
     lam = decay_rate(spec)
 
-    def passes(eps):
+    def passes(eps: float) -> bool:
         if test == "remainder":
             v = remainder_ratio(spec, closed_loop, eps, n_samples, n_starts,
                                 seed).value

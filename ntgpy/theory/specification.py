@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .blocks import block_diag, block_diagonal_part, split_blocks
 from .validation import (FEEDBACK_SIGNS, LYAPUNOV_READINGS, as_float_array,
@@ -35,7 +36,8 @@ __all__ = [
 ]
 
 
-def validated_linear_data(A, B, K) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def validated_linear_data(A: ArrayLike, B: ArrayLike, K: ArrayLike
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(A, B, K)`` as float arrays with consistent agent-block shapes.
 
     Parameters
@@ -67,7 +69,7 @@ def validated_linear_data(A, B, K) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return A, B, K
 
 
-def closed_loop_matrices(A, B, K, feedback_sign: int = -1
+def closed_loop_matrices(A: ArrayLike, B: ArrayLike, K: ArrayLike, feedback_sign: int = -1
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closed-loop linearisation ``(A_d, A_o, A_c)`` of Assumption 2.
 
@@ -152,7 +154,7 @@ class CoupledLinearSpec:
     feedback_sign: int = -1
     lyapunov: str = "paper"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         n_agents = as_positive_int(self.n_agents, "n_agents")
         check_choice(self.feedback_sign, "feedback_sign", FEEDBACK_SIGNS)
         check_choice(self.lyapunov, "lyapunov", LYAPUNOV_READINGS)
@@ -271,7 +273,7 @@ class DesignParameters:
     epsilon: float
     u_max: float = 1.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "q", as_positive_int(self.q, "q"))
         object.__setattr__(self, "r", as_positive_int(self.r, "r"))
         T = as_positive_float(self.T, "T")
@@ -287,7 +289,7 @@ class DesignParameters:
                            as_positive_float(self.u_max, "u_max"))
 
 
-def require_spec(spec) -> CoupledLinearSpec:
+def require_spec(spec: object) -> CoupledLinearSpec:
     """``spec`` if it is a :class:`CoupledLinearSpec`, else TypeError."""
     if not isinstance(spec, CoupledLinearSpec):
         raise TypeError(

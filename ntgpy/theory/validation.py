@@ -16,8 +16,10 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "FEEDBACK_SIGNS",
@@ -39,7 +41,7 @@ LYAPUNOV_READINGS = ("paper", "transposed")
 """Allowed ``lyapunov`` readings of the Lyapunov equation of Section III."""
 
 
-def as_float_array(value, name: str) -> np.ndarray:
+def as_float_array(value: Any, name: str) -> np.ndarray:
     """``value`` as a finite float array; TypeError/ValueError naming ``name``."""
     try:
         arr = np.array(value, dtype=float)
@@ -51,14 +53,14 @@ def as_float_array(value, name: str) -> np.ndarray:
     return arr
 
 
-def readonly_copy(arr) -> np.ndarray:
+def readonly_copy(arr: ArrayLike) -> np.ndarray:
     """A read-only float copy of ``arr`` (for frozen dataclasses)."""
     arr = np.array(arr, dtype=float, copy=True)
     arr.setflags(write=False)
     return arr
 
 
-def as_positive_int(value, name: str) -> int:
+def as_positive_int(value: Any, name: str) -> int:
     """``value`` as a positive ``int`` (``bool`` is rejected)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(
@@ -69,7 +71,7 @@ def as_positive_int(value, name: str) -> int:
     return int(value)
 
 
-def as_positive_float(value, name: str) -> float:
+def as_positive_float(value: Any, name: str) -> float:
     """``value`` as a positive finite ``float`` (``bool`` is rejected)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(
@@ -81,7 +83,7 @@ def as_positive_float(value, name: str) -> float:
     return value
 
 
-def as_nonnegative_float(value, name: str) -> float:
+def as_nonnegative_float(value: Any, name: str) -> float:
     """``value`` as a real ``float >= 0`` (``bool`` is rejected)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real) \
             or not (float(value) >= 0.0):
@@ -89,14 +91,14 @@ def as_nonnegative_float(value, name: str) -> float:
     return float(value)
 
 
-def check_choice(value, name: str, options: Sequence):
+def check_choice(value: Any, name: str, options: Sequence) -> Any:
     """``value`` if it is one of ``options``, else ValueError."""
     if value not in options:
         raise ValueError(f"{name} must be one of {options!r}, got {value!r}")
     return value
 
 
-def per_agent_stack(value, name: str, n_agents: int,
+def per_agent_stack(value: ArrayLike, name: str, n_agents: int,
                     shape: tuple[int, int]) -> np.ndarray:
     """Per-agent stack of blocks of ``shape``; a single block is broadcast.
 
