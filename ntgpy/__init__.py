@@ -3,13 +3,14 @@
 Layers, bottom-up: :mod:`ntgpy.bspline` (spline spaces); :mod:`ntgpy.codegen`,
 :mod:`ntgpy.flat` (flat systems) and :mod:`ntgpy.trajectory` (one trajectory type);
 :mod:`ntgpy.nlp`, :mod:`ntgpy.ocp` (collocated optimal control problems);
-:mod:`ntgpy.solvers` (IPOPT, scipy); :mod:`ntgpy.results`, :mod:`ntgpy.closed_loop` (one
+:mod:`ntgpy.solvers` (IPOPT, scipy, SQP); :mod:`ntgpy.results`, :mod:`ntgpy.closed_loop` (one
 runner) and :mod:`ntgpy.rhc` (centralized controller); :mod:`ntgpy.distributed` (Dunbar's
 Algorithm 1). Beside them: :mod:`ntgpy.theory`, :mod:`ntgpy.interop`; on top
 :mod:`ntgpy.models`.
 
-Diagnostics go to the loggers under ``"ntgpy"`` (nothing is printed; configure them with
-:mod:`logging`):
+Diagnostics go to the loggers under ``"ntgpy"`` (the package never prints; until the
+application configures :mod:`logging`, records of level WARNING and above reach stderr
+through logging's last-resort handler):
 
 * ``ntgpy.build``: each C compilation and its time (INFO);
 * ``ntgpy.codegen``: the back end of each generated routine (DEBUG), the on-disk cache, and
