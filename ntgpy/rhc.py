@@ -34,7 +34,7 @@ from .closed_loop import ControlSegment, Decision, UpdateRecord
 from .integration import IntegratorOptions, integrate
 from .results import verdict
 from .ocp import OptimalControlProblem
-from .solvers import RealTimeIteration, solve
+from .solvers import RealTimeIteration, resolve_solver, solve
 from .trajectory import SplineTrajectory
 
 __all__ = ["RHCOptions", "CentralizedRHC", "WarmStart", "WARM_START_IPOPT_OPTIONS",
@@ -75,6 +75,8 @@ class RHCOptions:
     Attributes
     ----------
     solver : str or callable
+        ``"auto"`` (default: ``"ipopt"`` when cyipopt is installed, else ``"sqp"`` with a
+        :class:`ntgpy.FallbackWarning`, resolved when :class:`CentralizedRHC` is made),
         ``"ipopt"``, ``"scipy"``, ``"sqp"``, or a callable with :func:`ntgpy.solve`'s
         signature (``solver(problem, guess, *, options, params, bounds, multipliers)``), e.g.
         a wrapper that times or injects failures.
@@ -100,7 +102,7 @@ class RHCOptions:
         Largest KKT residual (∞-norm) accepted from a real-time iteration step.
     """
 
-    solver: str | Callable = "ipopt"
+    solver: str | Callable = "auto"
     method: str | None = None
     solver_options: Mapping | None = None
     time_budget: float | None = None
@@ -110,8 +112,9 @@ class RHCOptions:
     real_time_iteration: bool = False
     rti_kkt_threshold: float = 1e-2
 
-    def __post_init__(self):
-        check_solver(self.solver)
+    def __post_init__(self) -> None:
+        if not (isinstance(self.solver, str) and self.solver == "auto"):
+            check_solver(self.solver)
         object.__setattr__(self, "solver_options", frozen_options(self.solver_options))
         if self.real_time_iteration and self.solver != "sqp":
             raise ValueError(f"real_time_iteration=True needs solver='sqp', got "
@@ -213,6 +216,8 @@ class CentralizedRHC:
                             f"{type(problem).__name__}")
         if not isinstance(options, RHCOptions):
             raise TypeError(f"options must be an RHCOptions, got {type(options).__name__}")
+        if isinstance(options.solver, str) and options.solver == "auto":
+            options = replace(options, solver=resolve_solver("auto"))
         t_lo, t_hi = problem.basis.interval
         T = t_hi - t_lo
         try:

@@ -143,3 +143,14 @@ def test_logger_hierarchy():
     top = logging.getLogger("ntgpy")
     assert all(logging.getLogger(n).parent is top for n in names)
     assert ntgpy.SolveWarning is SolveWarning and issubclass(SolveWarning, UserWarning)
+
+
+def test_controller_resolves_auto_once(monkeypatch):
+    assert RHCOptions().solver == "auto"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert CentralizedRHC(OCP, 0.25).options.solver == "ipopt"
+    monkeypatch.setattr(solvers_module, "ipopt_available", lambda: False)
+    with pytest.warns(FallbackWarning, match="solver='sqp' instead") as rec:
+        ctrl = CentralizedRHC(OCP, 0.25)
+    assert ctrl.options.solver == "sqp" and rec[0].filename == __file__

@@ -40,7 +40,7 @@ from .sqp import SQP_STATUS, SQPOptions, solve_sqp
 
 __all__ = ["SolveResult", "KKTResiduals", "SQPOptions", "SQP_STATUS", "RealTimeIteration",
            "solve", "SOLVERS", "DEFAULT_IPOPT_OPTIONS", "SolveWarning", "FallbackWarning",
-           "ipopt_available"]
+           "ipopt_available", "resolve_solver"]
 
 #: The back ends of :func:`solve` and their methods ("auto" picks "ipopt" or "sqp").
 SOLVERS = {"auto": (None,), "ipopt": (None,), "scipy": SCIPY_METHODS, "sqp": (None,)}
@@ -145,7 +145,11 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
     if not isinstance(warn, bool):
         raise TypeError(f"warn must be True or False, got {warn!r}")
     if solver == "auto":
-        solver = _auto_solver(options, warn)
+        if options and not ipopt_available():
+            raise ImportError(f"solver='auto' was given IPOPT options, but cyipopt is not "
+                              f"installed: {IPOPT_INSTALL_HINT}; or pass solver='sqp' with "
+                              f"SQPOptions")
+        solver = resolve_solver(solver, warn)
     if solver == "scipy":
         method = "SLSQP" if method is None else method
         if method not in SOLVERS["scipy"]:
@@ -224,16 +228,14 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
                        info=dict(out.info))
 
 
-def _auto_solver(options: object, warn: bool) -> str:
-    """``solver="auto"``: IPOPT if cyipopt imports, else SQP (announced by a warning)."""
-    if ipopt_available():
-        return "ipopt"
-    if options:
-        raise ImportError(f"solver='auto' was given IPOPT options, but cyipopt is not "
-                          f"installed: {IPOPT_INSTALL_HINT}; or pass solver='sqp' with "
-                          f"SQPOptions")
+def resolve_solver(solver: str, warn: bool = True) -> str:
+    """``solver`` with ``"auto"`` replaced by ``"ipopt"`` when cyipopt imports, else by
+    ``"sqp"``, announced by a :class:`FallbackWarning` (unless ``warn=False``) and on the
+    logger ``ntgpy.fallback``; any other name is returned as it is."""
+    if solver != "auto" or ipopt_available():
+        return "ipopt" if solver == "auto" else solver
     msg = f"cyipopt is not installed: solving with solver='sqp' instead; {IPOPT_INSTALL_HINT}"
     fallback_log.info(msg)
-    if warn:
+    if warn:  # stacklevel 3: the caller of solve() or of the controller's constructor
         warnings.warn(msg, FallbackWarning, stacklevel=3)
     return "sqp"
