@@ -45,7 +45,8 @@ try:
     import casadi as ca
 except ImportError as exc:  # pragma: no cover - depends on the installation
     raise ImportError("ntgpy.interop.casadi needs the optional dependency casadi: "
-                      "pip install 'ntgpy[bench]' (or casadi>=3.6)") from exc
+                      "pip install 'casadi>=3.6' (from a checkout: pip install '.[bench]')"
+                      ) from exc
 
 from ntgpy.ocp import OptimalControlProblem
 from ntgpy.solvers import DEFAULT_IPOPT_OPTIONS
