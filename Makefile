@@ -20,8 +20,12 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMPS := .make-stamps
 
+# Fig. 4's results are timings: `make bench` regenerates it (and REPORT.md), `make figures` does
+# not, so that re-running the figures leaves the tree clean (timings of Figs. 2-3 go to the
+# git-ignored figures/timing/).
 FIGURE_SCRIPTS = paper/conditions.py paper/fig1_limit_cycle.py paper/fig2_centralized.py \
-                 paper/fig3_distributed.py paper/fig4_timing.py
+                 paper/fig3_distributed.py
+BENCH_FIGURES = paper/fig4_timing.py
 REPORT_SCRIPT = paper/report.py
 BENCH_SCRIPT = bench/run.py
 BENCH_EXTRA = bench/build.py bench/sqp.py bench/long_runs.py
@@ -56,8 +60,9 @@ BENCH_STAMP := $(STAMPS)/bench-$(IPOPT)
 
 help:
 	@echo "make test     set up (idempotent), ruff check, the test suite"
-	@echo "make figures  set up, regenerate figures/ (Figs. 1-4, conditions (11)-(13), REPORT.md)"
-	@echo "make bench    set up (+ casadi), benchmarks: bench/run.py (README table), $(BENCH_EXTRA)"
+	@echo "make figures  set up, regenerate figures/ (Figs. 1-3, conditions (11)-(13), REPORT.md)"
+	@echo "make bench    set up (+ casadi), benchmarks: bench/run.py (README table), $(BENCH_EXTRA),"
+	@echo "              Fig. 4 ($(BENCH_FIGURES)) and REPORT.md"
 	@echo "make study    the coupling-strength x update-period study (paper/coupling_study.py)"
 	@echo "make clean    remove .venv, stamps and caches (keeps figures/)"
 	@echo "IPOPT=wheels|debian chooses the IPOPT route (see README, Set-up)"
@@ -146,7 +151,8 @@ bench: setup
 	@if [ -f $(BENCH_SCRIPT) ]; then \
 	  $(MAKE) --no-print-directory $(BENCH_STAMP) IPOPT=$(IPOPT) && \
 	  echo "== $(PY) $(BENCH_SCRIPT)" && $(PY) $(BENCH_SCRIPT) && $(PY) bench/splice_readme.py && \
-	  for s in $(BENCH_EXTRA); do echo "== $(PY) $$s"; $(PY) "$$s"; done; \
+	  for s in $(BENCH_EXTRA) $(BENCH_FIGURES); do echo "== $(PY) $$s"; $(PY) "$$s"; done; \
+	  echo "== $(PY) $(REPORT_SCRIPT)" && $(PY) $(REPORT_SCRIPT); \
 	else echo "== no benchmarks yet ($(BENCH_SCRIPT) does not exist)"; fi
 
 study: setup

@@ -12,12 +12,13 @@ import sys
 import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
-from _common import figure_path, write_json  # noqa: E402
+from _common import figure_path, save_figure, write_json  # noqa: E402
 
 from ntgpy.closed_loop import closed_loop_cost  # noqa: E402
 from ntgpy.models import chain_rhc as cr  # noqa: E402
 from ntgpy.models import oscillator_chain as oc  # noqa: E402
 from ntgpy.models import chain_linear as cl  # noqa: E402
+from ntgpy.plot import plot_closed_loop  # noqa: E402
 
 N_UPDATES = 67
 
@@ -35,29 +36,25 @@ def closed_loop_json(res, setup=oc.PAPER_CHAIN):
             "n_fallbacks": res.n_fallbacks, "run_wall_s": res.wall_s}
 
 
-def plot_response(data, path, label, title):
-    import matplotlib
-    matplotlib.use("Agg")
+def plot_response(res, path, label, title, setup=oc.PAPER_CHAIN):
+    """The paper's layout: positions θ_i (degrees, fixed points dashed) left, controls right,
+    drawn by :func:`ntgpy.plot.plot_closed_loop`."""
     import matplotlib.pyplot as plt
 
-    t = np.asarray(data["t"])
+    xe = oc.equilibrium(setup.n_agents, setup.params)
+    n = setup.n_agents
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
-    colors = ["C0", "C1", "C2"]
-    for i in range(3):
-        ax1.plot(t, np.rad2deg(data["theta"][i]), color=colors[i],
-                 label=fr"$\theta_{{{i + 1},{label}}}$")
-        ax1.axhline(np.rad2deg(data["theta_e"][i]), color=colors[i], ls="--", lw=0.8)
-        ax2.plot(t, data["u"][i], color=colors[i], label=fr"$u_{{{i + 1},{label}}}$")
+    plot_closed_loop(res, state_map=lambda z: np.rad2deg(z[0::2] + xe[0::2, None]),
+                     state_labels=[fr"$\theta_{{{i + 1},{label}}}$" for i in range(n)],
+                     input_labels=[fr"$u_{{{i + 1},{label}}}$" for i in range(n)],
+                     axes={"states": ax1, "inputs": ax2})
+    for i, line in enumerate(ax1.get_lines()[:n]):
+        ax1.axhline(np.rad2deg(xe[2 * i]), color=line.get_color(), ls="--", lw=0.8)
     ax1.set(xlabel="time (s)", ylabel="angle (deg)", title=f"{title}: positions "
             "(dashed: fixed points)")
-    ax2.axhline(1, color="k", lw=0.6, ls=":")
-    ax2.axhline(-1, color="k", lw=0.6, ls=":")
     ax2.set(xlabel="time (s)", ylabel="torque (rad/s²)", title=f"{title}: controls "
             r"($|u_i| \leq 1$ dotted)")
-    ax1.legend()
-    ax2.legend()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def main():
@@ -77,7 +74,7 @@ def main():
                 :, np.searchsorted(res.time, np.pi)]))),
     )
     write_json("fig2", data)
-    plot_response(data, figure_path("fig2"), "C", "Centralized RHC")
+    plot_response(res, figure_path("fig2"), "C", "Centralized RHC")
     print(f"fig2: {len(res.updates)} updates, "
           f"median solve {data['solve_wall_s_median']*1e3:.1f} ms,"
           f" run {res.wall_s:.2f} s, max|θ−θe| at π = {data['max_abs_theta_error_at_pi']:.4f} rad,"

@@ -26,7 +26,9 @@ SLSQP with finite differences takes seconds per centralized solve, so by default
 the first ``--slsqp-updates`` (10) updates of the closed loop only; ``--full`` runs the whole
 67-update closed loop for both back ends (several minutes). The JSON says which.
 
-Writes ``figures/fig4.png`` and ``figures/fig4.json``.
+Writes ``figures/fig4.png`` and ``figures/fig4.json``. Its results are timings, which differ
+at every run: ``make bench`` runs it, not ``make figures`` (so that a re-run of the figures
+leaves the tree clean). ``plot`` redraws the PNG from the JSON alone.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # before numpy loads BLAS (threadpoolctl pins it again)
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -44,12 +47,14 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
-from _common import figure_path, write_json  # noqa: E402
+from _common import FIGURES, figure_path, save_figure, write_json  # noqa: E402
 from fig2_centralized import N_UPDATES  # noqa: E402
 
 import ntgpy  # noqa: E402
-from ntgpy.distributed import DistributedOptions  # noqa: E402
+from ntgpy.distributed import AgentUpdate, DistributedOptions  # noqa: E402
 from ntgpy.models import chain_rhc as cr  # noqa: E402
+from ntgpy.plot import plot_updates  # noqa: E402
+from ntgpy.results import UpdateRecord  # noqa: E402
 from ntgpy.rhc import RHCOptions  # noqa: E402
 
 PAPER_RATIO = {"min": 43.0, "mean": 50.0, "max": 58.0}
@@ -118,9 +123,26 @@ def summarize(name, cen, dis, run_wall, n_updates, prefix):
     return out
 
 
+def records(d):
+    """A backend's centralized and agent update records, rebuilt from its fig4.json entry (what
+    :func:`ntgpy.plot.plot_updates` draws)."""
+    t = np.asarray(d["update_times"])
+    c = d["centralized"]
+    cen = [UpdateRecord(t=t[k], state=np.zeros(0), success=ok, iterations=it,
+                        solve_cpu_s=cpu, solve_wall_s=wall)
+           for k, (ok, it, cpu, wall) in enumerate(zip(c["success"], c["iterations"],
+                                                        c["cpu_s"], c["wall_s"]))]
+    a = d["agents"]
+    dis = [UpdateRecord(t=t[k], state=np.zeros(0), success=all(oks), agents=tuple(
+               AgentUpdate(cost=np.nan, iterations=it, solve_wall_s=wall, solve_cpu_s=cpu,
+                           status=0, success=ok, fallback=not ok)
+               for ok, it, cpu, wall in zip(oks, its, cpus, walls)))
+           for k, oks, its, cpus, walls in zip(a["update_index"], a["success"],
+                                               a["iterations"], a["cpu_s"], a["wall_s"])]
+    return cen, dis
+
+
 def plot(data, path):
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, len(BACKENDS), figsize=(12, 7), sharex="col",
@@ -128,33 +150,35 @@ def plot(data, path):
     for col, name in enumerate(BACKENDS):
         d = data["backends"][name]
         t = np.asarray(d["update_times"])
+        cen, dis = records(d)
         span = (f"first {d['n_updates']} of {N_UPDATES} updates only (t_k ≤ {t[-1]:.2f} s)"
                 if d["closed_loop"] == "prefix" else f"all {d['n_updates']} updates")
         ax = axes[0, col]
-        ax.plot(t, d["centralized"]["cpu_s"], "k.-", label="CPU time")
-        ax.plot(t, d["centralized"]["wall_s"], color="0.6", ls="--", lw=0.8, label="wall")
-        ax.set(ylabel="centralized solve (s)")
+        plot_updates(cen, clock="cpu", axes={"solve time": ax},
+                     line_kw={"color": "k", "label": "CPU time"})
+        plot_updates(cen, clock="wall", axes={"solve time": ax},
+                     line_kw={"color": "0.6", "ls": "--", "lw": 0.8, "marker": "",
+                              "label": "wall"})
+        ax.set(ylabel="centralized solve (ms)")
         ax.set_title(f"{name}: centralized problem ({d['centralized']['n_variables']} "
                      f"variables)\n{span}", fontsize=10,
                      color="C3" if d["closed_loop"] == "prefix" else "k")
-        ax.legend(fontsize=8)
         ax = axes[1, col]
-        ka = np.asarray(d["agents"]["update_index"])
-        cpu = np.asarray(d["agents"]["cpu_s"])
-        for i in range(cpu.shape[1]):
-            ax.plot(t[ka], cpu[:, i], ".-", color=f"C{i}", label=f"agent {i + 1} (CPU)")
+        plot_updates(dis, clock="cpu", axes={"solve time": ax})
+        for line in ax.get_lines():   # agents 1-based, as in the paper
+            if line.get_gid() == "solve time":
+                line.set_label(f"agent {int(line.get_label().split()[-1]) + 1} (CPU)")
         r = d["ratio_cpu"]
-        ax.set(xlabel="update time t_k (s)", ylabel="agent solve (s)")
+        ax.set(xlabel="update time t_k (s)", ylabel="agent solve (ms)")
         ax.set_title(f"each agent ({d['agents']['n_variables']} variables), in parallel\n"
                      f"centralized / slowest agent (CPU): {r['min']:.1f}–{r['max']:.1f}×, "
                      f"mean {r['mean']:.1f}×\n({span}; paper: 43–58×, mean 50×)",
                      fontsize=9)
-        ax.legend(fontsize=8)
         for a in axes[:, col]:
+            a.legend(fontsize=8)
             a.set_ylim(bottom=0)
     fig.suptitle("Fig. 4: computation time per receding horizon update (BLAS on one thread)")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def main(argv=None):
@@ -163,7 +187,12 @@ def main(argv=None):
                     help=f"run SLSQP-FD over the whole closed loop ({N_UPDATES} updates)")
     ap.add_argument("--slsqp-updates", type=int, default=10,
                     help="updates of the SLSQP-FD prefix (default 10)")
+    ap.add_argument("--replot", action="store_true",
+                    help="redraw figures/fig4.png from figures/fig4.json (no runs)")
     args = ap.parse_args(argv)
+    if args.replot:
+        plot(json.loads((FIGURES / "fig4.json").read_text()), figure_path("fig4"))
+        return
     from threadpoolctl import threadpool_info, threadpool_limits
 
     t_start = time.perf_counter()
@@ -185,7 +214,7 @@ def main(argv=None):
                         for lib in threadpool_info()]
     data["machine"]["loadavg_end"] = os.getloadavg()
     data["script_wall_s"] = time.perf_counter() - t_start
-    write_json("fig4", data)
+    write_json("fig4", data, keep_timing=True)
     plot(data, figure_path("fig4"))
     for name in BACKENDS:
         d = data["backends"][name]

@@ -315,7 +315,13 @@ def section_fig1(d, ctx):
     return out
 
 
-def section_fig2(d, ctx):
+def _fig4_median(f4, part):
+    """IPOPT's median solve wall time of the Fig. 2/3 run from fig4.json (``make bench``): the
+    figure data of ``make figures`` hold no timings."""
+    return get(f4, "backends", "ipopt", part, "wall_s_stats", "median")
+
+
+def section_fig2(d, ctx, f4=None):
     out, ok = _opening("## Fig. 2: centralized receding horizon control", d, "fig2", ctx,
                        ("fig2", "Fig. 2 reproduced"))
     if not ok:
@@ -331,7 +337,8 @@ def section_fig2(d, ctx):
         ["max |u| on the fine grid (bound 1 at the collocation timepts)", "|u_i| ≤ 1",
          fmt(get(d, "max_abs_u_between_timepts"))],
         ["failed solves (fallbacks)", "—", fmt(get(d, "n_fallbacks"))],
-        ["median solve wall time (s)", "—", fmt(get(d, "solve_wall_s_median"))],
+        ["median solve wall time (s), warm updates, BLAS on one thread (fig4.json, "
+         "`make bench`)", "—", fmt(_fig4_median(f4, "centralized"))],
         ["solver", "fmincon, collocation within MATLAB “in the spirit of” NTG",
          fmt(get(d, "solver"))],
     ]
@@ -344,10 +351,12 @@ def section_fig2(d, ctx):
     return out
 
 
-def section_fig3(d, th, ctx):
+def section_fig3(d, th, ctx, f4=None):
     out, ok = _opening("## Fig. 3: distributed receding horizon control (Algorithm 1)", d,
                        "fig3", ctx, ("fig3", "Fig. 3 reproduced"),
-                       ("compare", "centralized vs distributed"))
+                       ("compare", "centralized vs distributed"),
+                       ("fig3_assumed", "agent 2's assumed trajectories of eq. (4) against its "
+                                        "predictions and the closed loop"))
     if ok:
         s = get(d, "summary", default={})
         cD, cC = get(s, "closed_loop_cost_total_D"), get(s, "closed_loop_cost_total_C")
@@ -369,13 +378,16 @@ def section_fig3(d, th, ctx):
             ["the same between the timepts (fine grid): |ū_i| above 1 there; largest |ū_i| "
              f"{fmt(_max_over_agents(d, 'feasible_max_abs_u'))}", "feasible (Theorem 1)",
              fmt(get(d, "max_feasible_violation"))],
-            ["median agent solve wall time (s)", "—", fmt(get(d, "agent_solve_wall_s_median"))],
+            ["median agent solve wall time (s), BLAS on one thread (fig4.json, `make bench`)",
+             "—", fmt(_fig4_median(f4, "agents"))],
         ]
         out += table(["quantity", "paper", "ours (fig3.json)"], rows)
     out += ["", "### With the theory's constants a, b of (9)–(10)", ""]
     if th is None:
         out.append(f"`fig3_theory_ab.json` {NOT_GENERATED}.")
     else:
+        out += [ctx.image("fig3_theory_ab", "the run with the theory's a, b, failed solves "
+                          "marked"), ""]
         rows = [
             ["a, b", "~1e−7", f"{fmt(get(th, 'a'))}, {fmt(get(th, 'b'))}"],
             ["failed agent solves", "“small enough (~1e−7) to cause feasibility problems”",
@@ -835,8 +847,8 @@ def build(directory, base=None):
     lines += section_verdicts(data) + [""]
     lines += section_inputs(problems) + [""]
     lines += section_fig1(data["fig1"], ctx) + [""]
-    lines += section_fig2(data["fig2"], ctx) + [""]
-    lines += section_fig3(data["fig3"], data["fig3_theory_ab"], ctx) + [""]
+    lines += section_fig2(data["fig2"], ctx, data["fig4"]) + [""]
+    lines += section_fig3(data["fig3"], data["fig3_theory_ab"], ctx, data["fig4"]) + [""]
     lines += section_fig4(data["fig4"], ctx) + [""]
     lines += section_conditions(data["conditions"], ctx) + [""]
     lines += section_errata(data["conditions"], data["fig1"], data["fig3_theory_ab"],
