@@ -22,6 +22,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+sys.path.insert(0, str(ROOT / "paper"))
+from _common import save_figure  # noqa: E402
+
 from ntgpy.models import walking_robot as wr  # noqa: E402
 
 from ntgpy.models import walking_robot_linear as wl  # noqa: E402
@@ -76,8 +79,7 @@ def plot(data, path):
     ax.legend(ncol=3, fontsize=9, loc="lower center",
               bbox_to_anchor=(0.5, -0.32))
     ax.grid(alpha=0.3)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    save_figure(fig, path, dpi=130)
 
 
 def main():
