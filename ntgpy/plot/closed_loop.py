@@ -109,7 +109,7 @@ def plot_closed_loop(result: ClosedLoopResult, *, states: Sequence[int] | None =
             (line,) = ax.plot(t, V[r], **{"label": lab, "gid": key[:-1],
                                           "color": f"C{n % 10}", **kw})
             colors.append(line.get_color())
-        for p in (plans[::stride] if stride else ()):
+        for p in (plans[::stride] if stride and t.size else ()):
             if p is None:
                 continue
             p0 = p[0] if isinstance(p, (tuple, list)) else p
