@@ -193,6 +193,23 @@ def test_plot_updates_per_agent_with_the_fallback(distributed_run):
     assert mark.get_label() == "fallback: solver status"
 
 
+def test_plot_closed_loop_of_a_distributed_run_with_recorded_plans(distributed_run):
+    res, rec = distributed_run
+    _, axd = nplot.plot_closed_loop(res, predictions=2, plans=rec.history, updates=False)
+    assert set(axd) == {"states", "inputs"}
+    assert len(_by_gid(axd["states"], "state")) == 6
+    # every 2nd update's plans (updates 0 and 2), all agents' states stacked
+    pred = _by_gid(axd["states"], "prediction")
+    assert len(pred) == 2 * 6
+    t2 = res.updates[2].t
+    tw = pred[6].get_xdata()
+    assert tw[0] == t2
+    np.testing.assert_allclose(pred[6 + 2].get_ydata(), rec.history[2][1].states(tw)[0],
+                               atol=1e-12)
+    (fb,) = _by_gid(axd["inputs"], "fallback")       # agent 1 at update 2
+    assert fb.get_xdata()[0] == t2
+
+
 def test_plan_recorder_keeps_every_agents_plan(distributed_run):
     res, rec = distributed_run
     assert len(rec.history) == len(res.updates) == 4
