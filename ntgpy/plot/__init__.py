@@ -12,9 +12,10 @@ r"""Plots of solutions and closed-loop runs (matplotlib, imported only when a fu
   :math:`\hat z_i(\cdot; t_k)` its neighbours use (eq. (4)), its own prediction
   :math:`z_i^p(\cdot; t_k)` and the closed loop :math:`z_i(t)`, with the gaps per update.
 
-A distributed run's result keeps no plans (they are large for many agents): wrap the
-controller in a :class:`PlanRecorder` to keep them for :func:`plot_assumed` and for the
-predictions of :func:`plot_closed_loop`.
+A distributed run's result keeps no plans (:class:`ntgpy.distributed.DistributedRHC` hands none
+to the runner; N agents' sampled plans per update would grow with N): wrap the controller in a
+:class:`PlanRecorder` to keep them for :func:`plot_assumed` and for the predictions of
+:func:`plot_closed_loop`.
 
 Every function returns ``(figure, axes)``, ``axes`` a dict of the panels by name, so that the
 figure can be restyled; given ``axes=`` (a dict of existing ``Axes`` by panel name), it draws
