@@ -25,15 +25,16 @@ import math
 import numbers
 from dataclasses import dataclass, replace
 from types import MappingProxyType
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .closed_loop import ControlSegment, Decision, UpdateRecord
 from .integration import IntegratorOptions, integrate
 from .results import verdict
 from .ocp import OptimalControlProblem
-from .solvers import RealTimeIteration, solve
+from .solvers import RealTimeIteration, resolve_solver, solve
 from .trajectory import SplineTrajectory
 
 __all__ = ["RHCOptions", "CentralizedRHC", "WarmStart", "WARM_START_IPOPT_OPTIONS",
@@ -50,7 +51,7 @@ WARM_START_IPOPT_OPTIONS = MappingProxyType({"mu_init": 1e-5})
 BUILTIN_SOLVERS = ("ipopt", "scipy", "sqp")
 
 
-def check_solver(solver):
+def check_solver(solver: str | Callable) -> str | Callable:
     """``solver`` if it names a built-in back end or is callable, else a ``ValueError``."""
     if not (solver in BUILTIN_SOLVERS or callable(solver)):
         raise ValueError(f"solver must be one of {BUILTIN_SOLVERS} or a callable with "
@@ -58,7 +59,7 @@ def check_solver(solver):
     return solver
 
 
-def frozen_options(options):
+def frozen_options(options: Mapping | None) -> MappingProxyType | None:
     """Solver options as a read-only mapping (None stays None), else a ``TypeError``."""
     if options is None:
         return None
@@ -74,6 +75,8 @@ class RHCOptions:
     Attributes
     ----------
     solver : str or callable
+        ``"auto"`` (default: ``"ipopt"`` when cyipopt is installed, else ``"sqp"`` with a
+        :class:`ntgpy.FallbackWarning`, resolved when :class:`CentralizedRHC` is made),
         ``"ipopt"``, ``"scipy"``, ``"sqp"``, or a callable with :func:`ntgpy.solve`'s
         signature (``solver(problem, guess, *, options, params, bounds, multipliers)``), e.g.
         a wrapper that times or injects failures.
@@ -99,7 +102,7 @@ class RHCOptions:
         Largest KKT residual (∞-norm) accepted from a real-time iteration step.
     """
 
-    solver: str | Callable = "ipopt"
+    solver: str | Callable = "auto"
     method: str | None = None
     solver_options: Mapping | None = None
     time_budget: float | None = None
@@ -109,8 +112,9 @@ class RHCOptions:
     real_time_iteration: bool = False
     rti_kkt_threshold: float = 1e-2
 
-    def __post_init__(self):
-        check_solver(self.solver)
+    def __post_init__(self) -> None:
+        if not (isinstance(self.solver, str) and self.solver == "auto"):
+            check_solver(self.solver)
         object.__setattr__(self, "solver_options", frozen_options(self.solver_options))
         if self.real_time_iteration and self.solver != "sqp":
             raise ValueError(f"real_time_iteration=True needs solver='sqp', got "
@@ -137,8 +141,10 @@ class WarmStart:
     is least squares at the collocation timepts (a fixed pseudo-inverse, computed once).
     """
 
-    def __init__(self, problem, model=None, terminal_controller=None, output_map=None,
-                 integrator=IntegratorOptions()):
+    def __init__(self, problem: OptimalControlProblem, model: Callable | None = None,
+                 terminal_controller: Callable | None = None,
+                 output_map: Callable | None = None,
+                 integrator: IntegratorOptions = IntegratorOptions()) -> None:
         self.problem = problem
         self.model = model
         self.kappa = terminal_controller
@@ -202,12 +208,16 @@ class CentralizedRHC:
     def __init__(self, problem: OptimalControlProblem, period: float, *,
                  options: RHCOptions = RHCOptions(), terminal_controller: Callable | None = None,
                  model: Callable | None = None, output_map: Callable | None = None,
-                 initial_guess=None, input_bounds=None, params: Callable | None = None):
+                 initial_guess: ArrayLike | Callable | str | None = None,
+                 input_bounds: tuple[ArrayLike, ArrayLike] | None = None,
+                 params: Callable | None = None) -> None:
         if not isinstance(problem, OptimalControlProblem):
             raise TypeError(f"problem must be an OptimalControlProblem, got "
                             f"{type(problem).__name__}")
         if not isinstance(options, RHCOptions):
             raise TypeError(f"options must be an RHCOptions, got {type(options).__name__}")
+        if isinstance(options.solver, str) and options.solver == "auto":
+            options = replace(options, solver=resolve_solver("auto"))
         t_lo, t_hi = problem.basis.interval
         T = t_hi - t_lo
         try:
@@ -236,7 +246,7 @@ class CentralizedRHC:
         self._shift = WarmStart(problem, model, terminal_controller, output_map)
         self._last = None
         self._mult = None
-        self._t_prev = None
+        self._t_prev: float | None = None
         self._rti = None
 
     def _initial_guess(self, g):
@@ -260,7 +270,7 @@ class CentralizedRHC:
         return c
 
     # -- the Controller protocol ---------------------------------------------------------------
-    def start(self, t0, x0):
+    def start(self, t0: float, x0: np.ndarray) -> None:
         self._last, self._mult, self._t_prev, self._rti = None, None, None, None
 
     def __getstate__(self):
@@ -312,11 +322,12 @@ class CentralizedRHC:
         if o.solver == "sqp" and self._mult is not None:
             kw["multipliers"] = self._mult  # SQP's Hessian and DAQP's active set
         builtin = o.solver in BUILTIN_SOLVERS
-        if builtin:  # the back end is told its budget (IPOPT max_wall_time, ...)
-            kw.update(solver=o.solver, method=o.method, time_budget=o.time_budget)
+        if builtin:  # the back end is told its budget (IPOPT max_wall_time, ...); a failed
+            # solve is reported by the run (a fallback), not by a warning of its own
+            kw.update(solver=o.solver, method=o.method, time_budget=o.time_budget, warn=False)
         return (solve if builtin else o.solver)(self.problem, guess, **kw), 0.0
 
-    def update(self, t, x):
+    def update(self, t: float, x: np.ndarray) -> Decision:
         o = self.options
         wparams = self._window_params(t)
         res, prep = self._solve(t, x)
@@ -334,10 +345,10 @@ class CentralizedRHC:
                                t + self.period)[:, 0], **info)
         return Decision(self._segment(pred), rec, pred, memo=(pred, res.multipliers))
 
-    def fallback(self, t, x, reason, message):
+    def fallback(self, t: float, x: np.ndarray, reason: str | None, message: str) -> Decision:
         last = self._last
-        rec = dict(t=t, state=x, success=False, fallback=True, fallback_reason=reason,
-                   message=message)
+        rec: dict[str, Any] = dict(t=t, state=x, success=False, fallback=True,
+                                   fallback_reason=reason, message=message)
         if last is not None and last.t_end > t:
             return Decision(self._segment(last), UpdateRecord(**rec), last)
         fb = self.safe_feedback()
@@ -349,7 +360,7 @@ class CentralizedRHC:
                               "the admissible input nearest zero"
         return Decision(ControlSegment(feedback=fb, switch_time=-math.inf), UpdateRecord(**rec))
 
-    def accept(self, decision):
+    def accept(self, decision: Decision) -> None:
         self._t_prev = decision.record.t
         if decision.memo is not None:
             self._last, self._mult = decision.memo
@@ -365,7 +376,7 @@ class CentralizedRHC:
                 logger.warning("real-time iteration not prepared (%s): a full solve next", exc)
                 self._rti = None
 
-    def safe_feedback(self):
+    def safe_feedback(self) -> Callable | None:
         return self.terminal_controller
 
     def _segment(self, pred):
@@ -380,7 +391,7 @@ def _kkt(res):
     return float(kkt.max()) if kkt is not None else math.nan
 
 
-def input_bounds_of(problem: OptimalControlProblem):
+def input_bounds_of(problem: OptimalControlProblem) -> tuple[np.ndarray, np.ndarray] | None:
     """``(lb, ub)`` of the problem's trajectory constraint that is exactly its inputs
     ``(u_0, ..., u_{m-1})`` with the same bounds at every timept, or None."""
     f = next(f for f in problem.functions if f.location == "trajectory")
