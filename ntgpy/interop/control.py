@@ -38,7 +38,6 @@ everything is importable from here.
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -286,10 +285,11 @@ def _arguments(kwargs, values):
             if values.get(name) is not None and not np.array_equal(values[name], 0):
                 raise TypeError(f"{name} given twice (also as {alias})")
             values[name] = kwargs.pop(alias)
-    solver = {"solver": kwargs.pop("solver", "ipopt"), "options": kwargs.pop("options", None)}
+    solver = {"solver": kwargs.pop("solver", "auto"), "options": kwargs.pop("options", None),
+              "warn": kwargs.pop("warn", True)}
     if "minimize_method" in kwargs or "minimize_options" in kwargs:  # scipy, as python-control
-        solver = {"solver": "scipy", "method": kwargs.pop("minimize_method", None),
-                  "options": kwargs.pop("minimize_options", None)}
+        solver.update(solver="scipy", method=kwargs.pop("minimize_method", None),
+                      options=kwargs.pop("minimize_options", None))
     if kwargs:
         raise TypeError(f"unrecognized keywords: {sorted(kwargs)}")
     return values, solver
@@ -344,11 +344,8 @@ def _solve(problem, flags, initial_guess, solver, csys, params):
                              f"({problem.system.noutputs}, {problem.timepts.size}), or "
                              f"coefficients ({problem.nvars},), got {g.shape}")
         guess = g
-    res = solve(problem, guess, **solver)
-    if not res.success:
-        warnings.warn(f"unable to solve optimal control problem\nntgpy: {res.message!r}",
-                      UserWarning, stacklevel=3)
-    return SystemTrajectory(problem, res, csys, params)
+    # a failed solve warns (ntgpy.solve's SolveWarning, as python-control warns) unless warn=False
+    return SystemTrajectory(problem, solve(problem, guess, **solver), csys, params)
 
 
 def point_to_point(sys: Any, timepts: ArrayLike, initial_state: ArrayLike = 0,
@@ -393,7 +390,7 @@ def point_to_point(sys: Any, timepts: ArrayLike, initial_state: ArrayLike = 0,
     cost_sum : {"trapezoid", "control"}
         ``"control"``: python-control's sum and constraint points (module doc).
     **kwargs
-        ``solver``, ``options`` (:func:`ntgpy.solve`), or python-control's
+        ``solver``, ``options``, ``warn`` (:func:`ntgpy.solve`), or python-control's
         ``minimize_method``/``minimize_options`` (then scipy solves).
 
     Returns

@@ -24,7 +24,21 @@ from ..ocp import OptimalControlProblem
 from ..trajectory import SplineTrajectory
 
 __all__ = ["SolveResult", "KKTResiduals", "BackendOutput", "kkt_residuals",
-           "constraint_violation", "time_budget_message"]
+           "constraint_violation", "time_budget_message", "SolveWarning", "FallbackWarning"]
+
+
+class SolveWarning(UserWarning):
+    """A solve that did not succeed (``SolveResult.success`` is False).
+
+    Issued by :func:`ntgpy.solve` unless ``warn=False``, as python-control's
+    ``solve_ocp`` warns "unable to solve optimal control problem"; silence it with
+    ``warnings.filterwarnings("ignore", category=ntgpy.SolveWarning)``.
+    """
+
+
+class FallbackWarning(UserWarning):
+    """Something fell back: ``solver="auto"`` used SQP for want of cyipopt, or updates of a
+    receding horizon run applied a fallback control instead of a verified plan."""
 
 
 @dataclass(frozen=True)
@@ -50,14 +64,15 @@ class KKTResiduals:
         return max(self.stationarity, self.primal_feasibility, self.complementarity)
 
 
-def constraint_violation(cl, cu, g) -> float:
+def constraint_violation(cl: np.ndarray, cu: np.ndarray, g: np.ndarray) -> float:
     """Largest violation of ``cl <= g <= cu`` (0 if none, or if there are no constraints)."""
     if g.size == 0:
         return 0.0
     return float(max(np.max(cl - g, initial=0.0), np.max(g - cu, initial=0.0)))
 
 
-def kkt_residuals(gradient, jt_lam, g, lam, cl, cu) -> KKTResiduals:
+def kkt_residuals(gradient: np.ndarray, jt_lam: np.ndarray, g: np.ndarray, lam: np.ndarray,
+                  cl: np.ndarray, cu: np.ndarray) -> KKTResiduals:
     """KKT residuals of ``min f s.t. cl <= g <= cu`` at a point (see the module docstring).
 
     Parameters
@@ -170,7 +185,7 @@ class SolveResult:
                                 params)
 
     @functools.cached_property
-    def _at_timepts(self):
+    def _at_timepts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         tr = self.trajectory()
         tp = self.problem.timepts
         return tr.states(tp), tr.inputs(tp), tr.outputs(tp)

@@ -368,3 +368,17 @@ def test_numpy_names_are_rebound_for_the_traced_call_only():
     assert list(traced) == [sympy.atan2(a, b), sympy.Abs(a) + sympy.sqrt(b)]
     assert numpy_map(np.array([1.0, 4.0])).dtype == float      # the function is untouched
     assert np.empty(1).dtype == float and arctan2 is np.arctan2  # and so is its module
+
+
+def test_a_failed_solve_warns_as_python_control_does():
+    # v = 10 m/s at both ends (forward of u0, uf) but 11 <= v <= 12 asked at every timept,
+    # the ends included (the trapezoid convention): infeasible
+    bad = [nfs.input_range_constraint(CAR_SYMPY, [11, -0.1], [12, 0.1])]
+    args = (CAR_SYMPY, TIMEPTS, X0, U0, XF, UF)
+    kw = dict(cost=COST3, constraints=bad, basis=nfs.BSplineFamily([0, 2, 4], 6))
+    with pytest.warns(ntgpy.SolveWarning, match="unable to solve"):
+        traj = nfs.point_to_point(*args, **kw)
+    assert not traj.success
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert not nfs.point_to_point(*args, warn=False, **kw).success
