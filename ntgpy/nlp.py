@@ -20,43 +20,43 @@ blocks, the bounds and the parameter values, and calls :class:`NLP`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import scipy.sparse as sp
 
-from .flat import PointwiseMap
+from .bspline import BSplineBasis, BSplineProduct, flag_collocation
+from .flat import FlatSystem, PointwiseMap
 
 __all__ = ["CollocationBlock", "Transcription", "NLP", "flag_collocation_matrix"]
 
 
-def flag_collocation_matrix(basis, system, times):
+def flag_collocation_matrix(basis: BSplineBasis | BSplineProduct, system: FlatSystem,
+                            times: np.ndarray | list) -> sp.csr_array:
     """Matrix ``M`` mapping stacked coefficients to the flag at ``times``.
 
     Row ``v * T + t`` of ``M @ c`` is flag entry ``v`` (``system.flag_index[v] = (j, d)``: the
     ``d``-th derivative of flat output ``j``) at ``times[t]``: the block ``(v, j)`` of ``M`` is
-    ``basis.collocation(times, d)``, every other block is zero.
+    ``bases[j].collocation(times, d)`` (``bases = basis.output_bases(noutputs)``), every
+    other block is zero.
 
     Parameters
     ----------
-    basis : BSplineBasis
+    basis : BSplineBasis or BSplineProduct
+        One space shared by every flat output, or one per output.
     system : FlatSystem
     times : array_like (T,)
 
     Returns
     -------
-    scipy.sparse.csr_array, shape (nflag * T, noutputs * basis.ncoef)
+    scipy.sparse.csr_array, shape (nflag * T, sum of the outputs' ncoef)
+
+    Notes
+    -----
+    Built in ``O(nnz)``, from the nonzero blocks alone (:func:`ntgpy.bspline.flag_collocation`).
     """
-    times = np.asarray(times, dtype=float)
-    T, nc = times.size, basis.ncoef
-    by_deriv = {}
-    blocks = []
-    for j, d in system.flag_index:
-        if d not in by_deriv:
-            by_deriv[d] = sp.csr_array(basis.collocation(times, d))
-        row = [sp.csr_array((T, nc))] * system.noutputs
-        row[j] = by_deriv[d]
-        blocks.append(row)
-    return sp.csr_array(sp.block_array(blocks, format="csr"))
+    noutputs = cast(int, system.noutputs)     # an int once the FlatSystem is built
+    return flag_collocation(basis, system.flag_index, np.asarray(times, dtype=float), noutputs)
 
 
 @dataclass(frozen=True, eq=False)

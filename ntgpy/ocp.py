@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy
 
-from .bspline import BSplineBasis
+from .bspline import BSplineBasis, BSplineProduct, fit_outputs, output_slices
 from .flat import FlatSystem, PointwiseMap, as_expressions, symbolic_call_error
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
 
@@ -86,17 +86,24 @@ def trapezoid_weights(timepts):
 
 
 def quadrature_weights(timepts, rule="trapezoid"):
-    """Weights of a quadrature rule on ``timepts``: ``"trapezoid"`` or ``"simpson"``.
+    """Weights of a quadrature rule on ``timepts``: ``"trapezoid"``, ``"simpson"`` or given.
 
     The trapezoid rule is NTG's and the paper's. Simpson's rule (``scipy.integrate.simpson``,
     which is linear in the integrand, applied to unit vectors) is exact for cubics on pairs
     of intervals; it is offered for problems whose integrand the trapezoid rule would bias.
+    An array of ``len(timepts)`` weights is used as given (:mod:`ntgpy.interop.control`).
 
     Examples
     --------
     >>> quadrature_weights([0.0, 0.5, 1.0], "simpson")
     array([0.16666667, 0.66666667, 0.16666667])
     """
+    if not isinstance(rule, str):
+        w = np.array(rule, dtype=float)
+        if w.shape != np.shape(timepts) or not np.all(np.isfinite(w)):
+            raise ValueError(f"quadrature weights must be {np.size(timepts)} finite numbers "
+                             f"(one per timept), got {np.array2string(w, threshold=8)}")
+        return w
     if rule == "trapezoid":
         return trapezoid_weights(timepts)
     if rule == "simpson":
@@ -201,8 +208,8 @@ class OptimalControlProblem:
     Parameters
     ----------
     system : FlatSystem
-    basis : BSplineBasis
-        Spline space of every flat output; its interval is the horizon ``[t0, t0 + T]``.
+    basis : BSplineBasis or BSplineProduct
+        Spline space of every flat output, or one per output; its interval is the horizon.
     timepts : array_like
         Collocation timepts in the basis interval, increasing, at least 2. The integral cost is
         the trapezoid rule over them, trajectory constraints hold at each of them.
@@ -210,8 +217,8 @@ class OptimalControlProblem:
         ``L(x, u, p)`` returning one expression.
     initial, trajectory, final : sequence of Constraint
         Constraints at ``t0``, at every timept, and at ``t0 + T``.
-    quadrature : {"trapezoid", "simpson"}
-        Rule for the integral cost over the timepts (NTG and the paper: trapezoid).
+    quadrature : {"trapezoid", "simpson"} or array_like (len(timepts),)
+        Rule for the integral cost over the timepts (NTG and the paper: trapezoid) or weights.
 
     Attributes
     ----------
@@ -221,6 +228,8 @@ class OptimalControlProblem:
         Quadrature weights of the integral cost.
     nvars, ncons : int
         Numbers of NLP variables (stacked coefficients) and constraint rows.
+    coef_slices : tuple of slice
+        Flat output ``j``'s coefficients in the stacked vector.
     constraints : tuple of TranscribedConstraint
         In row order.
     transcription : ntgpy.nlp.Transcription
@@ -232,7 +241,7 @@ class OptimalControlProblem:
     Notes
     -----
     The decision variables are the coefficients of all flat outputs stacked,
-    ``c = (c_0, ..., c_{noutputs-1})``, each of length ``basis.ncoef``. For the paper's
+    ``c = (c_0, ..., c_{noutputs-1})`` (:attr:`coef_slices`). For the paper's
     centralized problem (three angles, 8 intervals, degree 5, C²) that is 81 variables; for
     each agent of the distributed problem, 27.
 
@@ -254,14 +263,16 @@ class OptimalControlProblem:
     def __init__(self, system, basis, timepts, integral_cost=None, terminal_cost=None,
                  initial_cost=None, initial=(), trajectory=(), final=(), quadrature="trapezoid"):
         if not isinstance(system, FlatSystem):
-            raise TypeError(f"system must be a FlatSystem, got {type(system).__name__}")
-        if not isinstance(basis, BSplineBasis):
-            raise TypeError(f"basis must be a BSplineBasis, got {type(basis).__name__}")
-        if max(system.nderivs) > basis.degree:
-            raise ValueError(
-                f"the flat system reads derivative {max(system.nderivs)} of its outputs, but a "
-                f"spline of degree={basis.degree} has only derivatives up to {basis.degree}; "
-                f"use a basis of degree >= {max(system.nderivs)}")
+            kind = f"{type(system).__module__}.{type(system).__qualname__}"
+            raise TypeError(f"system must be a FlatSystem (ntgpy.FlatSystem), got {kind}" + (
+                "; convert it by ntgpy.interop.control.flat_system" * kind.startswith("control")))
+        if not isinstance(basis, (BSplineBasis, BSplineProduct)):
+            raise TypeError(f"basis must be a BSplineBasis or a BSplineProduct, got "
+                            f"{type(basis).__name__}")
+        try:
+            basis.output_bases(system.noutputs, system.nderivs)
+        except ValueError as exc:
+            raise ValueError(f"basis: {exc}") from None
         tp = np.asarray(timepts, dtype=float)
         if tp.ndim != 1 or tp.size < 2:
             raise ValueError(f"timepts must be a 1-D array of at least 2 points, got shape "
@@ -278,7 +289,8 @@ class OptimalControlProblem:
         self.timepts = tp
         self.quadrature = quadrature
         self.weights = quadrature_weights(tp, quadrature)
-        self.nvars = system.noutputs * basis.ncoef
+        self.coef_slices = output_slices(basis, system.noutputs)
+        self.nvars = self.coef_slices[-1].stop
         times = {"initial": np.array([t0]), "trajectory": tp, "final": np.array([t1])}
         costs = {"initial": initial_cost, "trajectory": integral_cost, "final": terminal_cost}
         cons = {"initial": initial, "trajectory": trajectory, "final": final}
@@ -459,8 +471,8 @@ class OptimalControlProblem:
     def flag(self, coefs, times):
         """Flag ``(nflag, len(times))`` of the splines with stacked ``coefs`` at ``times``."""
         c = self._check_coefs(coefs)
-        nc = self.basis.ncoef
-        return np.array([self.basis.collocation(times, d) @ c[j * nc:(j + 1) * nc]
+        bases = self.basis.output_bases(self.system.noutputs)
+        return np.array([bases[j].collocation(times, d) @ c[self.coef_slices[j]]
                          for j, d in self.system.flag_index])
 
     def _check_coefs(self, coefs):
@@ -478,7 +490,7 @@ class OptimalControlProblem:
         if Y.shape != (self.system.noutputs, np.size(times)):
             raise ValueError(f"outputs must have shape ({self.system.noutputs}, {np.size(times)}),"
                              f" got {Y.shape}")
-        return np.asarray(self.basis.fit(times, Y.T, minimum_norm=True)).T.ravel()
+        return fit_outputs(self.basis, times, Y)
 
     def __repr__(self):
         return (f"OptimalControlProblem(system={self.system.name!r}, nvars={self.nvars}, "
