@@ -9,7 +9,8 @@ first and the last two are set at every update):
     z_i^p(t_k; t_k) = z_i(t_k), the initial condition.
 ``"u"``
     lb ≤ u_i ≤ ub at every timept (U of Assumption 1), when the agent has input bounds.
-the agent's own constraints, by their names;
+the agent's own constraints
+    by their names;
 ``"deviation"``
     ‖z_i^p(t)‖²_{P_i} ≤ ‖z̄_i(t)‖²_{P_i} + a at every timept: constraint (9).
 ``"consistency"``

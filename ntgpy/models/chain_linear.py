@@ -27,7 +27,7 @@ __all__ = ["Linearization", "linearization", "gains", "chain_spec", "ChainData",
 
 class Linearization(wl.Linearization):
     """A = ∂f/∂z (2N x 2N) and B = ∂f/∂u (2N x N) at (z, u) = (0, 0), agent-major
-    (Section II); :class:`ntgpy.models.walking_robot.Linearization` for N agents."""
+    (Section II); :class:`ntgpy.models.walking_robot_linear.Linearization` for N agents."""
 
     @property
     def B_blocks(self):
