@@ -1,4 +1,4 @@
-# ntgpy: `make test`, `make figures`, `make bench`, `make study`, `make clean`.
+# ntgpy: `make test`, `make figures`, `make docs`, `make bench`, `make study`, `make clean`.
 #
 # Each target first brings this machine up to date (idempotently; see `setup`):
 #   - the Debian packages of the chosen IPOPT route, if it needs any and they are missing,
@@ -6,7 +6,7 @@
 #   - `pip install -e .[dev,<ipopt extra>]`, re-run only when pyproject.toml changes,
 #     the venv is recreated or the route changes (stamp files in .make-stamps/).
 #
-# IPOPT route (see README, "Set-up"):
+# IPOPT route (see docs/developers.md, "IPOPT: two routes"):
 #   make test                 # default: wheels on x86_64, debian elsewhere
 #   make test IPOPT=wheels    # pip only: cyipopt-wheels (bundles Ipopt 3.14.11, MUMPS, OpenBLAS)
 #   make test IPOPT=debian    # apt: coinor-libipopt-dev & co (Ipopt 3.11.9), cyipopt built from source
@@ -51,16 +51,20 @@ endif
 
 STAMP := $(STAMPS)/venv-$(IPOPT)
 BENCH_STAMP := $(STAMPS)/bench-$(IPOPT)
+DOCS_STAMP := $(STAMPS)/docs-$(IPOPT)
+# -E: a fresh environment, so every page's warnings are reported on every run
+SPHINX_FLAGS := -E -W --keep-going -n -q
 
-.PHONY: help setup _setup system-packages test figures bench study clean
+.PHONY: help setup _setup system-packages test figures docs bench study clean
 
 help:
 	@echo "make test     set up (idempotent), ruff check, the test suite"
 	@echo "make figures  set up, regenerate figures/ (Figs. 1-4, conditions (11)-(13), REPORT.md)"
-	@echo "make bench    set up (+ casadi), benchmarks: bench/run.py (README table), $(BENCH_EXTRA)"
+	@echo "make docs     set up (+ sphinx), build docs/ into docs/_build/html, run its code; warnings fail"
+	@echo "make bench    set up (+ casadi), benchmarks: bench/run.py (performance section of docs/developers.md), $(BENCH_EXTRA)"
 	@echo "make study    the coupling-strength x update-period study (paper/coupling_study.py)"
 	@echo "make clean    remove .venv, stamps and caches (keeps figures/)"
-	@echo "IPOPT=wheels|debian chooses the IPOPT route (see README, Set-up)"
+	@echo "IPOPT=wheels|debian chooses the IPOPT route (see docs/developers.md)"
 
 # ---- setup (internal) ----------------------------------------------------------------------
 # Serialised with flock: several people share this tree and its .venv.
@@ -114,7 +118,7 @@ $(VENV)/pyvenv.cfg:
 
 # Both distributions install the same `cyipopt` package: remove the other route's first.
 $(STAMP): pyproject.toml $(VENV)/pyvenv.cfg
-	@rm -f $(STAMPS)/venv-* $(STAMPS)/bench-*
+	@rm -f $(STAMPS)/venv-* $(STAMPS)/bench-* $(STAMPS)/docs-*
 	@if $(PY) -m pip show -q $(IPOPT_OTHER_DIST) >/dev/null 2>&1; then \
 	  echo "== switching IPOPT route: removing $(IPOPT_OTHER_DIST)"; \
 	  $(PY) -m pip uninstall -y -q $(IPOPT_OTHER_DIST); \
@@ -127,6 +131,10 @@ $(STAMP): pyproject.toml $(VENV)/pyvenv.cfg
 
 $(BENCH_STAMP): $(STAMP)
 	$(PY) -m pip install --progress-bar off -e '.[dev,bench,$(IPOPT_EXTRA)]'
+	@touch $@
+
+$(DOCS_STAMP): $(STAMP)
+	$(PY) -m pip install --progress-bar off -e '.[dev,docs,$(IPOPT_EXTRA)]'
 	@touch $@
 
 # ---- user targets --------------------------------------------------------------------------
@@ -142,10 +150,17 @@ figures: setup
 	@if [ -f $(REPORT_SCRIPT) ]; then echo "== $(PY) $(REPORT_SCRIPT)"; $(PY) $(REPORT_SCRIPT); \
 	else echo "== skipping $(REPORT_SCRIPT) (does not exist yet)"; fi
 
+# the HTML site, then the code blocks of its pages (sphinx's doctest builder); see docs/developers.md
+docs: setup
+	@$(MAKE) --no-print-directory $(DOCS_STAMP) IPOPT=$(IPOPT)
+	$(PY) -m sphinx $(SPHINX_FLAGS) -b html docs docs/_build/html
+	$(PY) -m sphinx $(SPHINX_FLAGS) -b doctest docs docs/_build/doctest
+	@echo "== docs/_build/html/index.html"
+
 bench: setup
 	@if [ -f $(BENCH_SCRIPT) ]; then \
 	  $(MAKE) --no-print-directory $(BENCH_STAMP) IPOPT=$(IPOPT) && \
-	  echo "== $(PY) $(BENCH_SCRIPT)" && $(PY) $(BENCH_SCRIPT) && $(PY) bench/splice_readme.py && \
+	  echo "== $(PY) $(BENCH_SCRIPT)" && $(PY) $(BENCH_SCRIPT) && \
 	  for s in $(BENCH_EXTRA); do echo "== $(PY) $$s"; $(PY) "$$s"; done; \
 	else echo "== no benchmarks yet ($(BENCH_SCRIPT) does not exist)"; fi
 

@@ -41,8 +41,9 @@ process that builds and runs the centralized problem (spawned per N, so that its
 build, ~1 GB at N = 100, is not charged to the engine's distributed updates). Each process's
 cache of built local problems is cleared after each N.
 
-Writes ``bench/results.json``, ``bench/README_performance.md`` (the README's "Performance"
-section, generated, never hand-typed) and ``figures/scaling.png``; prints a table.
+Writes ``bench/results.json``, ``bench/README_performance.md`` (the "Performance" section of
+docs/developers.md, which includes it: generated, never hand-typed) and ``figures/scaling.png``;
+prints a table.
 
 Centralized problem: built and timed for increasing N while the last warm solve and the
 predicted next one (power law through the last two N) stay under 60 s and the predicted build
@@ -1031,7 +1032,7 @@ def main(argv=None):
 
 
 def report(results):
-    """Plot, README section and the printed tables, from a results dict."""
+    """Plot, performance section and the printed tables, from a results dict."""
     FIGURES.mkdir(parents=True, exist_ok=True)
     plot_scaling(results, FIGURES / "scaling.png")
     write_readme(results, BENCH / "README_performance.md")
