@@ -60,7 +60,7 @@ nitpick_ignore_regex = [
               r"control|cyipopt|concurrent|collections|typing|pathlib|os|logging|ctypes|"
               r"threading|multiprocessing|numbers|types|enum|dataclasses|io)(\..*)?"),
     ("py:.*", r"(ArrayLike|NDArray|Callable|Sequence|Mapping|Iterable|Iterator|Path|"
-              r"Executor|Future|Logger|Number|Real|Integral|ndarray|array_like)"),
+              r"Executor|Future|Logger|Number|Real|Integral|ndarray|array_like|Axes|Figure)"),
 ]
 # References in docstrings of files that other parts of the project own, to names that are
 # not described (no such method; an instance attribute without a description; a name in
@@ -71,6 +71,12 @@ nitpick_ignore = [
     ("py:attr", "OptimalControlProblem.state_symbols"),  # ntgpy/ocp.py
     ("py:data", "ntgpy.models.walking_robot.PAPER"),     # ntgpy/models/oscillator_chain.py
     ("py:attr", "PointwiseMap.jac_fun"),                 # ntgpy/nlp.py
+    # on the branches of this session's other work, seen in a trial merge of all of them:
+    ("py:class", "ntgpy.flat.CoupledFlatSystem"),        # codegen/stacked.py, models/chain_*.py
+    ("py:func", "drift"),                                # ntgpy/models/chain_systems.py
+    ("py:data", "FALLBACK_STYLE"),                       # ntgpy/plot.py
+    ("py:attr", "PlanRecorder.history"),                 # ntgpy/plot.py
+    ("py:attr", "history"),                              # ntgpy/plot.py
 ]
 
 

@@ -27,7 +27,7 @@ from docutils import nodes
 SECTIONS = [
     ("Layer 1: splines", ["ntgpy.bspline"]),
     ("Layer 2: flat systems, generated code, trajectories",
-     ["ntgpy.flat", "ntgpy.codegen", "ntgpy.trajectory"]),
+     ["ntgpy.flat", "ntgpy.coupled", "ntgpy.codegen", "ntgpy.trajectory"]),
     ("Layer 3: optimal control problems", ["ntgpy.ocp", "ntgpy.nlp"]),
     ("Layer 4: solvers", ["ntgpy.solvers"]),
     ("Layer 5: closed loops and receding horizon control",
@@ -54,10 +54,31 @@ def _title(text: str, char: str) -> str:
     return f"{text}\n{char * len(text)}\n"
 
 
-def module_page(name: str) -> str:
-    """The rst page of one public module (or package, with its modules' docstrings)."""
+def _reexported(name: str, described: set[str]) -> list[str]:
+    """Names in ``name.__all__`` defined in another described module (described there)."""
+    module = importlib.import_module(name)
+    out = []
+    for attr in getattr(module, "__all__", ()):
+        obj = getattr(module, attr, None)
+        if not (inspect.isclass(obj) or inspect.isroutine(obj)):
+            continue                      # data: its home cannot be told from the value
+        home = obj.__module__
+        if home != name and any(home == d or (d in PACKAGES and home.startswith(d + "."))
+                                for d in described):
+            out.append(attr)
+    return out
+
+
+def module_page(name: str, described: set[str]) -> str:
+    """The rst page of one public module (or package, with its modules' other names)."""
     lines = [_title(f"``{name}``", "="), f".. automodule:: {name}", "   :members:",
-             "   :show-inheritance:", ""]
+             "   :show-inheritance:"]
+    again = [] if name in PACKAGES else _reexported(name, described)
+    if again:
+        lines += [f"   :exclude-members: {', '.join(again)}", "",
+                  "Also exported here, and described where they are defined: "
+                  + ", ".join(f":py:obj:`{name}.{a}`" for a in again) + "."]
+    lines.append("")
     if name in PACKAGES:
         package = importlib.import_module(name)
         subs = sorted(m.name for m in pkgutil.iter_modules(package.__path__))
@@ -94,7 +115,8 @@ def write_pages(app) -> None:
     sections = [(t, [m for m in mods if _exists(m)]) for t, mods in SECTIONS]
     sections = [(t, mods) for t, mods in sections if mods]
     pages = {"index": index_page(sections)}
-    pages.update({m: module_page(m) for _, mods in sections for m in mods})
+    described = {m for _, mods in sections for m in mods}
+    pages.update({m: module_page(m, described) for m in described})
     for stale in set(p.stem for p in out.glob("*.rst")) - set(pages):
         (out / f"{stale}.rst").unlink()
     for stem, text in pages.items():
