@@ -52,8 +52,7 @@ endif
 STAMP := $(STAMPS)/venv-$(IPOPT)
 BENCH_STAMP := $(STAMPS)/bench-$(IPOPT)
 DOCS_STAMP := $(STAMPS)/docs-$(IPOPT)
-# -E: a fresh environment, so every page's warnings are reported on every run
-SPHINX_FLAGS := -E -W --keep-going -n -q
+SPHINX_FLAGS := -W --keep-going -n -q -d docs/_build/doctrees
 
 .PHONY: help setup _setup system-packages test figures docs bench study clean
 
@@ -150,10 +149,11 @@ figures: setup
 	@if [ -f $(REPORT_SCRIPT) ]; then echo "== $(PY) $(REPORT_SCRIPT)"; $(PY) $(REPORT_SCRIPT); \
 	else echo "== skipping $(REPORT_SCRIPT) (does not exist yet)"; fi
 
-# the HTML site, then the code blocks of its pages (sphinx's doctest builder); see docs/developers.md
+# the HTML site from a fresh environment (-E: every page's warnings on every run), then the
+# code blocks of its pages (sphinx's doctest builder, on the same doctrees); docs/developers.md
 docs: setup
 	@$(MAKE) --no-print-directory $(DOCS_STAMP) IPOPT=$(IPOPT)
-	$(PY) -m sphinx $(SPHINX_FLAGS) -b html docs docs/_build/html
+	$(PY) -m sphinx $(SPHINX_FLAGS) -E -b html docs docs/_build/html
 	$(PY) -m sphinx $(SPHINX_FLAGS) -b doctest docs docs/_build/doctest
 	@echo "== docs/_build/html/index.html"
 
@@ -170,5 +170,6 @@ study: setup
 
 # Removes the venv, stamps and caches; keeps figures/ (the scripts' committed outputs).
 clean:
-	rm -rf $(VENV) $(STAMPS) build dist *.egg-info .pytest_cache .hypothesis dask-worker-space
+	rm -rf $(VENV) $(STAMPS) build dist *.egg-info .pytest_cache .hypothesis dask-worker-space \
+	  docs/_build docs/api docs/gallery
 	find . -path ./.git -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +

@@ -89,6 +89,8 @@ def build_gallery(app) -> None:
     """builder-inited: run the examples, write ``docs/gallery/*.rst``."""
     root = Path(app.srcdir).parent
     outdir = Path(app.srcdir) / "gallery"
+    if app.builder.format != "html" and (outdir / "index.rst").exists():
+        return          # e.g. the doctest builder after the HTML one: the scripts just ran
     outdir.mkdir(exist_ok=True)
     scripts = sorted((root / "examples").glob("*.py"))
     rows = []
