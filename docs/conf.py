@@ -77,7 +77,13 @@ nitpick_ignore = [
     ("py:data", "FALLBACK_STYLE"),                       # ntgpy/plot.py
     ("py:attr", "PlanRecorder.history"),                 # ntgpy/plot.py
     ("py:attr", "history"),                              # ntgpy/plot.py
+    # a public method of a private base class (ntgpy/bspline.py's _OutputSpaces), which
+    # autodoc does not show on the public subclasses; referenced by ntgpy/nlp.py
+    ("py:meth", "ntgpy.bspline.BSplineBasis.flag_collocation"),
 ]
+# Private names are not described (by design); they reach the pages only through base classes
+# and type hints, never through a reference a docstring makes on purpose.
+nitpick_ignore_regex.append(("py:.*", r"ntgpy(\.\w+)*\._\w+"))
 
 
 def drop_absent_pages(app, docname, source):
