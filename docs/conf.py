@@ -30,10 +30,6 @@ source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 exclude_patterns = ["_build"]
 root_doc = "index"
 
-# the files of the repository included by these pages may link to each other as on GitHub
-myst_heading_anchors = 3
-myst_enable_extensions = ["dollarmath"]
-
 # docstrings' own doctests are run by the test suite; here only the pages' testcode blocks
 doctest_test_doctest_blocks = ""
 
@@ -50,7 +46,6 @@ numpydoc_attributes_as_param_list = False
 html_theme = "alabaster"              # Sphinx's own theme: no extra dependency
 html_theme_options = {"description": "NTG-style optimal control and distributed RHC",
                       "fixed_sidebar": True}
-html_static_path = []
 
 nitpicky = True
 nitpick_ignore_regex = [
@@ -61,6 +56,9 @@ nitpick_ignore_regex = [
               r"threading|multiprocessing|numbers|types|enum|dataclasses|io)(\..*)?"),
     ("py:.*", r"(ArrayLike|NDArray|Callable|Sequence|Mapping|Iterable|Iterator|Path|"
               r"Executor|Future|Logger|Number|Real|Integral|ndarray|array_like|Axes|Figure)"),
+    # Private names are not described (by design); they reach the pages only through base
+    # classes and type hints, never through a reference a docstring makes on purpose.
+    ("py:.*", r"ntgpy(\.\w+)*\._\w+"),
 ]
 # References in docstrings of files that other parts of the project own, to names that are
 # not described (no such method; an instance attribute without a description; a name in
@@ -81,9 +79,6 @@ nitpick_ignore = [
     # autodoc does not show on the public subclasses; referenced by ntgpy/nlp.py
     ("py:meth", "ntgpy.bspline.BSplineBasis.flag_collocation"),
 ]
-# Private names are not described (by design); they reach the pages only through base classes
-# and type hints, never through a reference a docstring makes on purpose.
-nitpick_ignore_regex.append(("py:.*", r"ntgpy(\.\w+)*\._\w+"))
 
 
 def drop_absent_pages(app, docname, source):
