@@ -68,6 +68,13 @@ class _IntegrationAbort(RuntimeError):
     pass
 
 
+def _finite(a):
+    """Whether every entry of ``a`` is finite: a sum is finite iff every term is, unless it
+    overflows (numpy then warns, and the entries are checked one by one). One reduction
+    instead of two, on every right-hand-side call."""
+    return math.isfinite(a.sum()) or bool(np.all(np.isfinite(a)))
+
+
 def integrate(plant, t_span, x0, control, options=IntegratorOptions(), t_eval=None):
     """Integrate ``ẋ = plant(t, x, control(t, x))`` over ``t_span`` (eq. (5)), guarded.
 
@@ -87,10 +94,10 @@ def integrate(plant, t_span, x0, control, options=IntegratorOptions(), t_eval=No
         if count[0] > cap:
             raise _IntegrationAbort(f"more than max_evaluations={cap} right-hand-side "
                                     f"evaluations on {t_span}")
-        if not np.all(np.isfinite(x)):
+        if not _finite(x):
             raise _IntegrationAbort(f"the state became non-finite at t={t:.6g}")
-        dx = plant(t, x, control(t, x))
-        if not np.all(np.isfinite(dx)):
+        dx = np.asarray(plant(t, x, control(t, x)), dtype=float)
+        if not _finite(dx):
             raise _IntegrationAbort(f"the plant returned non-finite values at t={t:.6g}")
         return dx
 

@@ -201,3 +201,21 @@ def test_distributed_run_n5_completes():
     assert len(res.updates[1].agents) == 5 and res.n_fallbacks == 0
     # state at t = 0 is the chain's initial condition
     np.testing.assert_allclose(res.states[:, 0], s.z0(), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("n, coupling, cross", [(2, 1.0, False), (3, 1.0, False),
+                                                (5, 2.5, True), (8, 0.0, False),
+                                                (9, 0.7, False), (60, 1.3, True)])
+def test_plant_one_state_equals_the_vectorised_plant_bit_for_bit(n, coupling, cross):
+    # solve_ivp asks for one state at a time: small chains evaluate it on Python floats
+    # (_Plant._eval_column) with the vectorised plant's operations in its order, so the
+    # numbers are identical (tolerance 0), with and without an input; n = 60 is vectorised
+    s = oc.ChainSetup(n, coupling=coupling, cross_coupling_only=cross)
+    plant = oc.plant_z(s)
+    rng = np.random.default_rng(n)
+    Z, U = 0.5 * rng.normal(size=(2 * n, 6)), rng.normal(size=(n, 6))
+    batch, free = plant(0.0, Z, U), plant(0.0, Z)
+    for k in range(Z.shape[1]):
+        np.testing.assert_array_equal(plant(0.0, Z[:, k], U[:, k]), batch[:, k])
+        np.testing.assert_array_equal(plant(0.0, Z[:, k]), free[:, k])
+        np.testing.assert_array_equal(plant(0.0, list(Z[:, k]), lambda t: U[:, k]), batch[:, k])
