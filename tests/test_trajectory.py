@@ -77,3 +77,20 @@ def test_bad_input():
         SplineTrajectory(tr.system, tr.basis, np.full(4, np.nan))
     with pytest.raises(TypeError, match="system must be a FlatSystem"):
         SplineTrajectory("sys", tr.basis, np.zeros(4))
+
+
+def test_cubic_hermite_is_scipys_cubic_hermite_spline_bit_for_bit():
+    # the same coefficients by the same operations: identical values and derivatives
+    # (tolerance 0), inside, at the samples and extrapolated
+    from scipy.interpolate import CubicHermiteSpline
+
+    from ntgpy.trajectory import cubic_hermite
+
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.01, 0.2, 40))
+    x, xd = rng.normal(size=(3, 40)), rng.normal(size=(3, 40))
+    ours, ref = cubic_hermite(t, x, xd), CubicHermiteSpline(t, x, xd, axis=1)
+    q = np.concatenate([t, 0.5 * (t[1:] + t[:-1]), [t[0] - 0.1, t[-1] + 0.3]])
+    for nu in (0, 1, 2, 3):
+        np.testing.assert_array_equal(ours(q, nu), ref(q, nu))
+    assert ours(q).shape == (3, q.size)

@@ -131,22 +131,22 @@ def feasible_trajectory(agent, rk4, neighbours, z_now, t_now, prev_plan, assumed
         with ``x`` = z̄_i, ``xdot`` = ż̄_i and ``u`` = ū_i.
     """
     tau = prev_plan.tau
-    Uprev = prev_plan.input_interpolant
     switch = prev_plan.t_end
     K = agent.terminal.K
     tg = t_now + tau
     tm = 0.5 * (tg[:-1] + tg[1:])
-    Og = neighbour_states(assumed, neighbours, tg)
-    Om = neighbour_states(assumed, neighbours, tm)
-    head_g = tg <= switch + 1e-9
-    head_m = tm <= switch + 1e-9
-    Ug = np.zeros((K.shape[0], tg.size))
-    Um = np.zeros((K.shape[0], tm.size))
-    Ug[:, head_g] = Uprev(tg[head_g])
-    Um[:, head_m] = Uprev(tm[head_m])
+    N = tg.size
+    # grid points and midpoints in one evaluation of each interpolant
+    tgm = np.concatenate((tg, tm))
+    Ogm = neighbour_states(assumed, neighbours, tgm)
+    Og, Om = np.ascontiguousarray(Ogm[:, :N]), np.ascontiguousarray(Ogm[:, N:])
+    head_gm = tgm <= switch + 1e-9
+    Ugm = np.zeros((K.shape[0], tgm.size))
+    Ugm[:, head_gm] = prev_plan.input_interpolant(tgm[head_gm])
+    Ug, Um = np.ascontiguousarray(Ugm[:, :N]), np.ascontiguousarray(Ugm[:, N:])
+    head_g, head_m = head_gm[:N], np.ascontiguousarray(head_gm[N:])
     if rk4 is not None:
-        Z = rk4(np.asarray(z_now, dtype=float), tg, np.ascontiguousarray(Og),
-                np.ascontiguousarray(Om), Ug, Um, np.ascontiguousarray(head_m))
+        Z = rk4(np.asarray(z_now, dtype=float), tg, Og, Om, Ug, Um, head_m)
     else:
         Z = rk4_fixed_grid(agent.dynamics_value, K, z_now, tg, Og, Om, Ug, Um, head_m)
     U = np.where(head_g, Ug, -K @ Z)
