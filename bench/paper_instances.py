@@ -117,17 +117,3 @@ def closed_loop(kind, solver=None, initial=None):
 def initial_plan():
     """The t_0 centralized solve of Algorithm 1 (IPOPT), shared by the Fig. 3 loops."""
     return cr.initial_solve()
-
-
-def theory_ab_failures(solver=None, initial=None):
-    """Fig. 3 with the theory's tiny a, b of constraints (9)-(10): (failed agent solves,
-    agent solves, status counts), IPOPT (``solver=None``) or a solver callable."""
-    a, b = cr.theory_constraint_constants()
-    opts = dict(deviation_bound=a, consistency_bound=b)
-    if solver is not None:
-        opts["solver"] = solver
-    res = cr.run_distributed(n_updates=67, initial=initial, options=DistributedOptions(**opts))
-    recs = [r for u in res.updates if u.kind == "solve" for r in u.agents]
-    status, counts = np.unique([r.status for r in recs], return_counts=True)
-    return (sum(not r.success for r in recs), len(recs),
-            {str(s): int(c) for s, c in zip(status, counts)})

@@ -8,10 +8,12 @@ feedback), each from the same guess and multipliers; min of ``--repeat`` per ins
 medians over instances; BLAS pinned to one thread. Then the Fig. 2 and Fig. 3 closed loops
 with IPOPT (the figures'),
 converged SQP and RTI: largest |θ| difference to IPOPT's, closed-loop costs, run wall time;
-and the Fig. 3 run with the theory's tiny a, b (failed agent solves, IPOPT and SQP).
-Writes ``bench/sqp.json``.
+the Fig. 3 run with the theory's tiny a, b (failed agent solves and the closed loop, IPOPT
+and SQP); and the whole Fig. 3 run (67 updates, three agents, plant included) with
+``DistributedOptions(solver="sqp")`` beside IPOPT's, ``--runs`` of each interleaved (medians,
+ratio), with a cProfile of one SQP run (where its time goes). Writes ``bench/sqp.json``.
 
-    python bench/sqp.py [--repeat 3] [--updates 67]
+    python bench/sqp.py [--repeat 3] [--updates 67] [--runs 5]
 """
 
 from __future__ import annotations
@@ -22,7 +24,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # before numpy loads BLAS (threadpoolctl pins it again)
 
 import argparse  # noqa: E402
+import cProfile  # noqa: E402
 import json  # noqa: E402
+import pstats  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -32,13 +36,18 @@ from threadpoolctl import threadpool_limits  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ntgpy  # noqa: E402
+from ntgpy.closed_loop import closed_loop_cost  # noqa: E402
+from ntgpy.distributed import DistributedOptions  # noqa: E402
+from ntgpy.models import chain_linear as cl  # noqa: E402
+from ntgpy.models import chain_rhc as cr  # noqa: E402
+from ntgpy.models import oscillator_chain as oc  # noqa: E402
 from ntgpy.rhc import WARM_START_IPOPT_OPTIONS  # noqa: E402
 from ntgpy.solvers import RealTimeIteration, SQPOptions  # noqa: E402
-from paper_instances import (SQPSolver, capture, closed_loop, initial_plan,  # noqa: E402
-                             theory_ab_failures)
+from paper_instances import SQPSolver, capture, closed_loop, initial_plan  # noqa: E402
 
 TARGETS = {"agent": {"sqp_ms": 1.0, "speedup": 15.0, "rti_ms": 0.5},
-           "centralized": {"sqp_ms": 5.0, "speedup": 6.0}}
+           "centralized": {"sqp_ms": 5.0, "speedup": 6.0},
+           "fig3_run_s": 1.0, "closed_loop_theta_rad": 1e-6, "rti_cost_rel": 1e-3}
 RTI = SQPOptions(fixed_iterations=1)
 
 
@@ -155,12 +164,112 @@ def closed_loops():
             (row["rti"]["closed_loop_cost"] - row["sqp"]["closed_loop_cost"]) / \
             row["sqp"]["closed_loop_cost"]
         out[kind] = row
+    for kind in ("centralized", "distributed"):
+        row = out[kind]
+        row["targets"] = {
+            "sqp_theta_rad": TARGETS["closed_loop_theta_rad"],
+            "sqp_theta_met": row["sqp"]["max_abs_theta_diff_vs_ipopt_rad"]
+            <= TARGETS["closed_loop_theta_rad"],
+            "rti_cost_rel": TARGETS["rti_cost_rel"],
+            "rti_cost_met": abs(row["rti"]["cost_rel_diff_vs_converged_sqp"])
+            <= TARGETS["rti_cost_rel"]}
     # the theory's tiny a, b of (9)-(10): IPOPT finds many agent problems infeasible
-    out["theory_ab"] = {}
-    for name, solver in (("ipopt", None), ("sqp", SQPSolver())):
-        failed, total, status = theory_ab_failures(solver, init)
-        out["theory_ab"][name] = {"failed_agent_solves": failed, "agent_solves": total,
-                                  "status_counts": status}
+    out["theory_ab"] = theory_ab(init)
+    return out
+
+
+def _fig3(initial, solver, **options):
+    """One Fig. 3 run (the paper's Algorithm 1 from the t_0 plan ``initial``)."""
+    t0 = time.perf_counter()
+    res = cr.run_distributed(n_updates=67, initial=initial,
+                             options=DistributedOptions(solver=solver, **options))
+    return res, time.perf_counter() - t0
+
+
+def _theta_cost(res):
+    z, u = np.asarray(res.states), np.asarray(res.inputs)
+    cost = closed_loop_cost(res.time, cr.stage_costs(z, u, cl.chain_data(oc.PAPER_CHAIN)))
+    return z[0::2], float(np.sum(cost))
+
+
+def theory_ab(init):
+    """Fig. 3 with the theory's a, b of (9)-(10), IPOPT and the built-in ``solver="sqp"``:
+    failed agent solves (status counts) and the closed loops side by side."""
+    a, b = cr.theory_constraint_constants()
+    out, theta = {"a": a, "b": b}, {}
+    for name in ("ipopt", "sqp"):
+        res, call = _fig3(init, name, deviation_bound=a, consistency_bound=b)
+        recs = [r for u in res.updates if u.kind == "solve" for r in u.agents]
+        status, counts = np.unique([r.status for r in recs], return_counts=True)
+        theta[name], cost = _theta_cost(res)
+        out[name] = {"failed_agent_solves": sum(not r.success for r in recs),
+                     "agent_solves": len(recs),
+                     "failed_by_agent": [sum(not u.agents[i].success for u in res.updates
+                                             if u.kind == "solve") for i in range(3)],
+                     "status_counts": {str(k): int(c) for k, c in zip(status, counts)},
+                     "closed_loop_cost": cost, "n_fallbacks": int(res.n_fallbacks),
+                     "run_wall_s": float(res.wall_s)}
+    out["sqp"]["max_abs_theta_diff_vs_ipopt_rad"] = float(np.max(np.abs(theta["sqp"]
+                                                                        - theta["ipopt"])))
+    out["sqp"]["cost_rel_diff_vs_ipopt"] = (out["sqp"]["closed_loop_cost"]
+                                            - out["ipopt"]["closed_loop_cost"]) \
+        / out["ipopt"]["closed_loop_cost"]
+    return out
+
+
+#: what the profile of a Fig. 3 run reports: (label, function name, file suffix)
+_PROFILED = (("plant integration (ntgpy.integration.integrate)", "integrate", "integration.py"),
+             ("  plant right-hand side", "__call__", "oscillator_chain.py"),
+             ("agent updates (Algorithm 1 step 2, agent_step)", "agent_step", "update.py"),
+             ("  solve (NLP set-up, SQP, result)", "solve", "solvers/__init__.py"),
+             ("    SQP back end", "solve_sqp", "sqp.py"),
+             ("    per-solve NLP set-up (problem.nlp)", "nlp", "ocp.py"),
+             ("  feasible pair, eqs. (6)-(7)", "feasible_trajectory", "exchange.py"),
+             ("  warm start fit", "coefs_from_flat_outputs", "ocp.py"),
+             ("  prediction sampled", "sample", "trajectory.py"),
+             ("assumed trajectories, eq. (4)", "assumed_trajectory", "exchange.py"),
+             ("interpolant constructions (cubic Hermite)", "cubic_hermite", "trajectory.py"),
+             ("interpolant constructions (make_interp_spline)", "make_interp_spline",
+              "_bsplines.py"))
+
+
+def fig3_runs(init, runs):
+    """The whole Fig. 3 run, IPOPT and SQP interleaved ``runs`` times after one warm-up
+    each: the closed loop's own wall time (``ClosedLoopResult.wall_s``, what the target is
+    on) and the call's (with building the controller); then a cProfile of one SQP run."""
+    rows = {"ipopt": [], "sqp": []}
+    for name in rows:
+        _fig3(init, name)
+    for _ in range(runs):
+        for name in rows:
+            res, call = _fig3(init, name)
+            rows[name].append((float(res.wall_s), call))
+    out = {"runs": runs}
+    for name, r in rows.items():
+        w = np.array(r)
+        out[name] = {"median_run_wall_s": float(np.median(w[:, 0])),
+                     "min_run_wall_s": float(np.min(w[:, 0])),
+                     "median_call_wall_s": float(np.median(w[:, 1])),
+                     "run_wall_s": w[:, 0].tolist()}
+    out["ratio_ipopt_over_sqp"] = out["ipopt"]["median_run_wall_s"] / \
+        out["sqp"]["median_run_wall_s"]
+    out["target_s"] = TARGETS["fig3_run_s"]
+    out["target_met"] = out["sqp"]["median_run_wall_s"] <= TARGETS["fig3_run_s"]
+    prof = cProfile.Profile()
+    prof.enable()
+    _fig3(init, "sqp")
+    prof.disable()
+    st = pstats.Stats(prof).stats
+    total = max(v[3] for v in st.values())
+    where = {"total_s": total, "note": "cProfile cumulative seconds of one SQP run (the "
+             "profiler inflates Python-heavy parts)"}
+    for label, fn, suffix in _PROFILED:
+        hits = [(v[0], v[3]) for (f, _, name), v in st.items()
+                if name == fn and f.endswith(suffix)]
+        if hits:
+            where[label] = {"calls": int(sum(h[0] for h in hits)),
+                            "cumulative_s": float(sum(h[1] for h in hits))}
+    out["sqp_profile"] = where
     return out
 
 
@@ -168,6 +277,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--updates", type=int, default=67)
+    ap.add_argument("--runs", type=int, default=5, help="whole Fig. 3 runs of each back end")
     ap.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
     a = ap.parse_args(argv)
     load0 = os.getloadavg()
@@ -178,14 +288,17 @@ def main(argv=None):
         rows = {"centralized": [run_instance(i, a.repeat) for i in cen],
                 "agent": [run_instance(i, a.repeat) for i in agents]}
         loops = closed_loops()
+        load1 = os.getloadavg()
+        fig3 = fig3_runs(initial_plan(), a.runs)
     out = {"description": __doc__.splitlines()[0], "repeat": a.repeat, "updates": a.updates,
            "capture_s": t_capture, "load_avg_start": load0,
            "ncpu": os.cpu_count(),
            "results": {k: summarise(v, k) for k, v in rows.items()}}
     out["closed_loops"] = loops
+    out["fig3_run"] = {**fig3, "load_avg_start": load1, "load_avg_end": os.getloadavg()}
     out["load_avg_end"] = os.getloadavg()
     Path(a.out).write_text(json.dumps(out, indent=1))
-    print(json.dumps({k: out[k] for k in ("results", "closed_loops")}, indent=1))
+    print(json.dumps({k: out[k] for k in ("results", "closed_loops", "fig3_run")}, indent=1))
 
 
 if __name__ == "__main__":
