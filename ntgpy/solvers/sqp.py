@@ -171,12 +171,14 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
             status = -6
             break
         if fixed is None:
-            r = kkt_residuals(grad, J.T @ lam, g, lam, cl, cu)
-            if r.stationarity <= o.tol and r.primal_feasibility <= o.constraint_tol \
-                    and r.complementarity <= o.tol:
-                status = 0
-                detail = f" after {k} iterations"
-                break
+            jt_lam = J.T @ lam
+            # stationarity first (two operations); the other residuals only when it holds
+            if float(np.max(np.abs(grad + jt_lam), initial=0.0)) <= o.tol:
+                r = kkt_residuals(grad, jt_lam, g, lam, cl, cu)
+                if r.primal_feasibility <= o.constraint_tol and r.complementarity <= o.tol:
+                    status = 0
+                    detail = f" after {k} iterations"
+                    break
         if fixed is None and k >= o.max_iterations:
             break
         if time.perf_counter() > deadline:
