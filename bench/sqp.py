@@ -237,14 +237,17 @@ def fig3_runs(init, runs):
     """The whole Fig. 3 run, IPOPT and SQP interleaved ``runs`` times after one warm-up
     each: the closed loop's own wall time (``ClosedLoopResult.wall_s``, what the target is
     on) and the call's (with building the controller); then a cProfile of one SQP run."""
-    rows = {"ipopt": [], "sqp": []}
+    rows, last = {"ipopt": [], "sqp": []}, {}
     for name in rows:
         _fig3(init, name)
     for _ in range(runs):
         for name in rows:
-            res, call = _fig3(init, name)
-            rows[name].append((float(res.wall_s), call))
-    out = {"runs": runs}
+            last[name], call = _fig3(init, name)
+            rows[name].append((float(last[name].wall_s), call))
+    th = {name: _theta_cost(res)[0] for name, res in last.items()}
+    out = {"runs": runs,
+           "max_abs_theta_diff_sqp_vs_ipopt_rad": float(np.max(np.abs(th["sqp"] - th["ipopt"]))),
+           "sqp_fallbacks": int(last["sqp"].n_fallbacks)}
     for name, r in rows.items():
         w = np.array(r)
         out[name] = {"median_run_wall_s": float(np.median(w[:, 0])),
