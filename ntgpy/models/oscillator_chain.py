@@ -364,7 +364,10 @@ def from_z(z, params=STANCE):
 
 
 class _Plant:
-    """ẋ = (θ̇, f(θ, θ̇) + u), vectorised over the N agents (and columns); picklable."""
+    """ẋ = (θ̇, f(θ, θ̇) + u), vectorised over the N agents (and columns); picklable.
+
+    One state of a chain of at most ``_SCALAR_MAX_N`` agents (each call of ``solve_ivp``) is
+    evaluated on Python floats with the same numbers (:meth:`_eval_column`)."""
 
     def __init__(self, n, params, coupling, error_coords, cross_only=False):
         self.n, self.params, self.coupling = n, params, float(coupling)
