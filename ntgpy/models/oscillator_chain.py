@@ -416,7 +416,9 @@ class _Plant:
             f.append(fj)
         out = np.empty(2 * n)
         out[0::2] = x[1::2]
-        out[1::2] = f if u is None else np.add(f, np.asarray(u, dtype=float).reshape(n))
+        if u is not None:
+            f = [fj + uj for fj, uj in zip(f, np.asarray(u, dtype=float).reshape(n).tolist())]
+        out[1::2] = f
         return out
 
     def _eval(self, x, u):
