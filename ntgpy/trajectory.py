@@ -35,7 +35,7 @@ from typing import Callable, Protocol, runtime_checkable
 import numpy as np
 from scipy.interpolate import BSpline, PPoly, make_interp_spline
 
-from .bspline import BSplineBasis
+from .bspline import BSplineBasis, BSplineProduct, output_slices
 from .flat import FlatSystem
 
 __all__ = ["Trajectory", "SplineTrajectory", "SampledTrajectory", "cubic_hermite"]
@@ -84,10 +84,10 @@ class SplineTrajectory:
     Parameters
     ----------
     system : FlatSystem
-    basis : BSplineBasis
-        The spline space of every flat output; its interval ``[t0, t1]`` is the window in
-        *local* time.
-    coefs : ndarray (noutputs * ncoef,)
+    basis : BSplineBasis or BSplineProduct
+        The spline space of every flat output (or one per output); its interval ``[t0, t1]``
+        is the window in *local* time.
+    coefs : ndarray (basis.ncoef * noutputs,) or (BSplineProduct.ncoef,)
         Stacked coefficients (output-major), as the NLP's decision variables.
     t_start : float
         Global time of the window's start (local time ``t0``).
@@ -106,7 +106,7 @@ class SplineTrajectory:
     """
 
     system: FlatSystem
-    basis: BSplineBasis
+    basis: BSplineBasis | BSplineProduct
     coefs: np.ndarray
     t_start: float = 0.0
     params: Callable | None = field(default=None, repr=False)
@@ -114,12 +114,14 @@ class SplineTrajectory:
     def __post_init__(self):
         if not isinstance(self.system, FlatSystem):
             raise TypeError(f"system must be a FlatSystem, got {type(self.system).__name__}")
-        if not isinstance(self.basis, BSplineBasis):
-            raise TypeError(f"basis must be a BSplineBasis, got {type(self.basis).__name__}")
+        if not isinstance(self.basis, (BSplineBasis, BSplineProduct)):
+            raise TypeError(f"basis must be a BSplineBasis or BSplineProduct, got "
+                            f"{type(self.basis).__name__}")
         c = np.asarray(self.coefs, dtype=float)
-        n = self.system.noutputs * self.basis.ncoef
+        n = sum(b.ncoef for b in self.basis.output_bases(self.system.noutputs))
         if c.shape != (n,):
-            raise ValueError(f"coefs must have shape ({n},) (noutputs * ncoef), got {c.shape}")
+            raise ValueError(f"coefs must have shape ({n},) (the basis's coefficients of every "
+                             f"flat output), got {c.shape}")
         if not np.all(np.isfinite(c)):
             raise ValueError("coefs must be finite")
         object.__setattr__(self, "coefs", c)
@@ -136,9 +138,24 @@ class SplineTrajectory:
     @cached_property
     def _spline(self):
         b = self.basis
+        if isinstance(b, BSplineProduct):  # one space per output: ``_splines`` instead
+            return None
         C = self.coefs.reshape(self.system.noutputs, b.ncoef).T
         return BSpline.construct_fast(b.knots, np.ascontiguousarray(C), b.degree,
                                       extrapolate=False)
+
+    @cached_property
+    def _splines(self):
+        # per-output splines of a BSplineProduct (a shared basis uses the one vector spline)
+        slices = output_slices(self.basis, self.system.noutputs)
+        return tuple(BSpline.construct_fast(b.knots, self.coefs[s], b.degree, extrapolate=False)
+                     for b, s in zip(self.basis.output_bases(self.system.noutputs), slices))
+
+    def _output_values(self, tau, d):
+        # (len(tau), noutputs): every output's d-th derivative
+        if self._spline is not None:
+            return self._spline(tau, nu=d)
+        return np.column_stack([spl(tau, nu=d) for spl in self._splines])
 
     def local_time(self, t) -> np.ndarray:
         """Local (basis) time of global times ``t``, clipped to the window."""
@@ -152,15 +169,17 @@ class SplineTrajectory:
     def _flag_local(self, tau):
         # every derivative straight from the one spline (de Boor with nu = d): no derivative
         # spline is built per trajectory
-        spl = self._spline
-        vals = {d: spl(tau, nu=d) for d in sorted({d for _, d in self.system.flag_index})}
+        vals = {d: self._output_values(tau, d)
+                for d in sorted({d for _, d in self.system.flag_index})}
         return np.array([vals[d][:, j] for j, d in self.system.flag_index])
 
     def outputs(self, t, deriv: int = 0) -> np.ndarray:
         """Flat outputs (or their ``deriv``-th derivatives) ``(noutputs, len(t))``."""
         tau = self.local_time(t)
-        if deriv == 0:
+        if deriv == 0 and self._spline is not None:
             return self._spline(tau).T
+        if isinstance(self.basis, BSplineProduct):
+            return self._output_values(tau, deriv).T
         C = self.coefs.reshape(self.system.noutputs, self.basis.ncoef)
         return (self.basis.collocation(tau, deriv) @ C.T).T
 

@@ -94,3 +94,23 @@ def test_cubic_hermite_is_scipys_cubic_hermite_spline_bit_for_bit():
     for nu in (0, 1, 2, 3):
         np.testing.assert_array_equal(ours(q, nu), ref(q, nu))
     assert ours(q).shape == (3, q.size)
+
+
+def test_spline_trajectory_per_output_spaces():
+    """A BSplineProduct trajectory (degree 5 and 3) equals each output's own spline evaluation
+    exactly (tolerance 0: the same de Boor evaluation on the same coefficients)."""
+    from ntgpy.bspline import BSplineProduct, uniform_breakpoints
+
+    fs = FlatSystem(noutputs=2, nderivs=[1, 2], states=lambda y, p: [y[0][0], y[1][0]],
+                    inputs=lambda y, p: [y[0][1] + y[1][2]])
+    prod = BSplineProduct.from_values(uniform_breakpoints(0, 2, 4), [5, 3], [2, 1])
+    c = np.random.default_rng(0).normal(size=prod.ncoef)
+    tr = SplineTrajectory(fs, prod, c, t_start=1.0)
+    t = np.linspace(1, 3, 7)
+    y = [prod[j].evaluate(c[prod.coef_slices[j]], t - 1) for j in range(2)]
+    np.testing.assert_array_equal(tr.states(t), np.vstack(y))
+    u = (prod[0].evaluate(c[prod.coef_slices[0]], t - 1, 1)
+         + prod[1].evaluate(c[prod.coef_slices[1]], t - 1, 2))
+    np.testing.assert_allclose(tr.inputs(t)[0], u, rtol=0, atol=1e-14)  # one addition
+    with pytest.raises(ValueError, match="coefs must have shape"):
+        SplineTrajectory(fs, prod, c[:-1])
