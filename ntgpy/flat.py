@@ -39,8 +39,9 @@ import sympy
 
 from .codegen.backend import resolve_codegen
 from .codegen.pointwise import pointwise_routines
+from .codegen.stacked import StackedGroup, StackedMap
 
-__all__ = ["FlatSystem", "PointwiseMap", "as_expressions", "flag_symbols", "parameter_symbols"]
+__all__ = ["CoupledFlatSystem", "FlatSystem", "PointwiseMap", "as_expressions", "flag_symbols", "parameter_symbols"]
 
 
 def as_expressions(name, value):
@@ -472,3 +473,197 @@ def _default_names(prefix, n_or_names):
 
 def _is_expression_sequence(value):
     return isinstance(value, (sympy.Basic, sympy.MatrixBase, np.ndarray, list, tuple))
+
+
+@dataclass(frozen=True, eq=False)
+class CoupledFlatSystem:
+    """N coupled agents of a few types as one flat system (a centralized problem's system).
+
+    Each agent is an instance of one of ``types``: a :class:`FlatSystem` whose flat outputs are
+    the agent's own ``own_outputs`` outputs followed by its neighbours' own outputs (in the
+    order of ``neighbours[a]``), and whose states and inputs are the agent's own. So a type's
+    maps read its neighbours' flag entries as flag, as the dynamics of coupled agents do
+    (Dunbar, CDC 2006, eq. (1): ż_i = f_i(z_i, z_{-i}, u_i)). The coupled system's flat outputs,
+    states and inputs are the agents' own, agent after agent.
+
+    Its maps are a :class:`ntgpy.codegen.stacked.StackedMap`: the generated code of each
+    *type* (one build per type, cached), evaluated across all agents of the type with their
+    neighbours' flag entries gathered by index; so building grows with the number of types
+    and evaluating linearly with N. :class:`ntgpy.ocp.OptimalControlProblem` builds the
+    centralized problem on it with costs summed over agents (Σ_i J_i) and constraints per
+    agent.
+
+    Parameters
+    ----------
+    types : sequence of FlatSystem
+    agent_types : sequence of int
+        The type (index into ``types``) of each agent.
+    neighbours : sequence of sequence of int
+        Each agent's neighbours (agent indices, distinct, not the agent itself).
+    own_outputs : int or sequence of int
+        Own flat outputs of each type (the first ones of its system); default 1.
+    nparams : int
+        Parameters of the coupled system (rows of ``P``).
+    param_index : sequence of sequence of int, optional
+        Per agent, the coupled system's parameter read as each parameter of its type.
+        Default: a type's parameter k is the coupled system's parameter k.
+    name : str
+
+    Attributes
+    ----------
+    noutputs, nstates, ninputs, nflag, nparams : int
+    nderivs : tuple of int
+        Per global flat output (its type's).
+    flag, flag_variables, param_symbols :
+        As :class:`FlatSystem`'s, global.
+    members : tuple of ndarray
+        The agents of each type.
+    variable_index, parameter_index : tuple of ndarray (n_τ, ·)
+        Per type: the global flag row of each member's local flag variable, the global
+        parameter of each member's local parameter.
+    state_offsets, input_offsets : ndarray (N,)
+        First global state and input of each agent.
+    maps : StackedMap
+        The states followed by the inputs, with exact derivatives in the flag.
+
+    Examples
+    --------
+    Two masses, ÿ_a = u_a + (y_b − y_a) (a spring between them):
+
+    >>> mass = FlatSystem(states=lambda y, p: [y[0][0], y[0][1]],
+    ...                   inputs=lambda y, p: [y[0][2] - (y[1][0] - y[0][0])],
+    ...                   nderivs=(2, 0))
+    >>> pair = CoupledFlatSystem([mass], [0, 0], [[1], [0]])
+    >>> pair.noutputs, pair.nstates, pair.ninputs
+    (2, 4, 2)
+    >>> F = np.array([[1.0], [0.0], [0.0], [3.0], [0.0], [0.0]])   # y_0 = 1, y_1 = 3
+    >>> pair.inputs_from_flag(F).ravel().tolist()
+    [-2.0, 2.0]
+    """
+
+    types: tuple
+    agent_types: tuple
+    neighbours: tuple
+    own_outputs: object = 1
+    nparams: int = 0
+    param_index: tuple | None = None
+    name: str = "coupled"
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        types = tuple(self.types)
+        if not types or not all(isinstance(t, FlatSystem) for t in types):
+            raise TypeError(f"types must be a non-empty sequence of FlatSystem, got {types!r}")
+        kinds = tuple(int(k) for k in self.agent_types)
+        n = len(kinds)
+        if n < 1 or min(kinds) < 0 or max(kinds) >= len(types):
+            raise ValueError(f"agent_types must be type indices 0..{len(types) - 1}, got "
+                             f"{kinds[:20]}")
+        own = (tuple(self.own_outputs) if np.ndim(self.own_outputs)
+               else (int(self.own_outputs),) * len(types))
+        if len(own) != len(types) or any(not 1 <= o <= t.noutputs for o, t in zip(own, types)):
+            raise ValueError(f"own_outputs must be, per type, between 1 and its noutputs, "
+                             f"got {own}")
+        nbrs = tuple(tuple(int(b) for b in nb) for nb in self.neighbours)
+        if len(nbrs) != n:
+            raise ValueError(f"neighbours must have one entry per agent ({n}), got {len(nbrs)}")
+        if isinstance(self.nparams, bool) or not isinstance(self.nparams, numbers.Integral) \
+                or self.nparams < 0:
+            raise ValueError(f"nparams must be a non-negative integer, got {self.nparams!r}")
+        # global flat outputs, agent after agent: agent a's own outputs
+        nd = [types[k].nderivs[:own[k]] for k in kinds]
+        out_off = np.concatenate([[0], np.cumsum([len(d) for d in nd])])
+        nderivs = tuple(r for d in nd for r in d)
+        var_off = np.concatenate([[0], np.cumsum([r + 1 for r in nderivs])])
+        pidx = self.param_index
+        if pidx is not None and len(pidx) != n:
+            raise ValueError(f"param_index must have one entry per agent ({n}), got {len(pidx)}")
+        rows_v, rows_p = [[] for _ in types], [[] for _ in types]
+        for a, (k, nb) in enumerate(zip(kinds, nbrs)):
+            t = types[k]
+            if a in nb or len(set(nb)) != len(nb) or any(not 0 <= b < n for b in nb):
+                raise ValueError(f"neighbours[{a}] must be distinct agents other than {a}, "
+                                 f"got {nb}")
+            slots = [(a, j) for j in range(own[k])] + [
+                (b, j) for b in nb for j in range(own[kinds[b]])]
+            if len(slots) != t.noutputs:
+                raise ValueError(f"agent {a}: its type {k} has {t.noutputs} flat outputs, its "
+                                 f"own {own[k]} and its neighbours' {len(slots) - own[k]}")
+            row = []
+            for (b, j), r in zip(slots, t.nderivs):
+                if r > types[kinds[b]].nderivs[j]:
+                    raise ValueError(f"agent {a} reads derivative {r} of agent {b}'s output "
+                                     f"{j}, which has derivatives up to "
+                                     f"{types[kinds[b]].nderivs[j]}")
+                row.extend(var_off[out_off[b] + j] + np.arange(r + 1))
+            rows_v[k].append(row)
+            p = range(t.nparams) if pidx is None else tuple(pidx[a])
+            if len(p) != t.nparams or any(not 0 <= q < self.nparams for q in p):
+                raise ValueError(f"agent {a}: its type reads {t.nparams} parameter(s); "
+                                 f"param_index must give as many of 0..{self.nparams - 1}, "
+                                 f"got {tuple(p)}")
+            rows_p[k].append(list(p))
+        members = tuple(np.flatnonzero(np.array(kinds) == k) for k in range(len(types)))
+        vidx = tuple(np.array(r, dtype=np.intp).reshape(len(r), t.nflag)
+                     for r, t in zip(rows_v, types))
+        pind = tuple(np.array(r, dtype=np.intp).reshape(len(r), t.nparams)
+                     for r, t in zip(rows_p, types))
+        st_off = np.concatenate([[0], np.cumsum([types[k].nstates for k in kinds])])
+        in_off = np.concatenate([[0], np.cumsum([types[k].ninputs for k in kinds])])
+        for f, v in (("types", types), ("agent_types", kinds), ("neighbours", nbrs),
+                     ("own_outputs", own), ("nparams", int(self.nparams)),
+                     ("nderivs", nderivs), ("noutputs", len(nderivs)), ("members", members),
+                     ("variable_index", vidx), ("parameter_index", pind),
+                     ("state_offsets", st_off[:-1]), ("input_offsets", in_off[:-1]),
+                     ("nstates", int(st_off[-1])), ("ninputs", int(in_off[-1])),
+                     ("flag", tuple(flag_symbols(nderivs))),
+                     ("param_symbols", parameter_symbols(self.nparams))):
+            set_(self, f, v)
+        set_(self, "flag_variables", tuple(s for o in self.flag for s in o))
+        groups = []
+        for k, t in enumerate(types):
+            m = members[k]
+            if m.size:
+                fi = np.hstack([st_off[m][:, None] + np.arange(t.nstates),
+                                st_off[-1] + in_off[m][:, None] + np.arange(t.ninputs)])
+                groups.append(StackedGroup(t.maps, vidx[k], pind[k], fi))
+        set_(self, "maps", StackedMap(groups, self.flag_variables, self.param_symbols,
+                                      self.nstates + self.ninputs))
+
+    nflag = property(lambda self: len(self.flag_variables))
+    backend = property(lambda self: self.maps.backend)
+    flag_index = FlatSystem.flag_index
+    states_from_flag = FlatSystem.states_from_flag
+    inputs_from_flag = FlatSystem.inputs_from_flag
+
+    def member(self, a):
+        """``(type, position)`` of agent ``a``: its row in ``members``, ``variable_index`` and
+        ``parameter_index`` of its type."""
+        k = self.agent_types[a]
+        return k, int(np.searchsorted(self.members[k], a))
+
+    def _global_exprs(self, attr):
+        out = []
+        for a, k in enumerate(self.agent_types):
+            t, i = self.types[k], self.member(a)[1]
+            sub = dict(zip(t.flag_variables,
+                           [self.flag_variables[v] for v in self.variable_index[k][i]]))
+            sub.update(zip(t.param_symbols,
+                           [self.param_symbols[q] for q in self.parameter_index[k][i]]))
+            out.extend(e.xreplace(sub) for e in getattr(t, attr))
+        return tuple(out)
+
+    @property
+    def state_exprs(self):
+        """The states as expressions of the global flag (built on each call: O(N) SymPy)."""
+        return self._global_exprs("states")
+
+    @property
+    def input_exprs(self):
+        """The inputs as expressions of the global flag (built on each call: O(N) SymPy)."""
+        return self._global_exprs("inputs")
+
+    def __repr__(self):
+        return (f"CoupledFlatSystem(name={self.name!r}, agents={len(self.agent_types)}, "
+                f"types={len(self.types)}, noutputs={self.noutputs}, nstates={self.nstates}, "
+                f"ninputs={self.ninputs}, nparams={self.nparams})")
