@@ -475,8 +475,7 @@ def _is_expression_sequence(value):
     return isinstance(value, (sympy.Basic, sympy.MatrixBase, np.ndarray, list, tuple))
 
 
-@dataclass(frozen=True, eq=False)
-class CoupledFlatSystem:
+class CoupledFlatSystem(FlatSystem):
     """N coupled agents of a few types as one flat system (a centralized problem's system).
 
     Each agent is an instance of one of ``types``: a :class:`FlatSystem` whose flat outputs are
@@ -491,7 +490,9 @@ class CoupledFlatSystem:
     neighbours' flag entries gathered by index; so building grows with the number of types
     and evaluating linearly with N. :class:`ntgpy.ocp.OptimalControlProblem` builds the
     centralized problem on it with costs summed over agents (Σ_i J_i) and constraints per
-    agent.
+    agent. A :class:`FlatSystem` of the global flag (its ``states`` and ``inputs`` are built
+    on request, O(N) SymPy); it is not a dataclass of its own, so ``dataclasses.replace``
+    does not apply.
 
     Parameters
     ----------
@@ -541,41 +542,34 @@ class CoupledFlatSystem:
     [-2.0, 2.0]
     """
 
-    types: tuple
-    agent_types: tuple
-    neighbours: tuple
-    own_outputs: object = 1
-    nparams: int = 0
-    param_index: tuple | None = None
-    name: str = "coupled"
-
-    def __post_init__(self):
+    def __init__(self, types, agent_types, neighbours, own_outputs=1, nparams=0,
+                 param_index=None, name="coupled"):
         set_ = object.__setattr__
-        types = tuple(self.types)
+        set_(self, "name", str(name))
+        set_(self, "codegen", None)
+        types = tuple(types)
         if not types or not all(isinstance(t, FlatSystem) for t in types):
             raise TypeError(f"types must be a non-empty sequence of FlatSystem, got {types!r}")
-        kinds = tuple(int(k) for k in self.agent_types)
+        kinds = tuple(int(k) for k in agent_types)
         n = len(kinds)
         if n < 1 or min(kinds) < 0 or max(kinds) >= len(types):
             raise ValueError(f"agent_types must be type indices 0..{len(types) - 1}, got "
                              f"{kinds[:20]}")
-        own = (tuple(self.own_outputs) if np.ndim(self.own_outputs)
-               else (int(self.own_outputs),) * len(types))
+        own = (tuple(own_outputs) if np.ndim(own_outputs) else (int(own_outputs),) * len(types))
         if len(own) != len(types) or any(not 1 <= o <= t.noutputs for o, t in zip(own, types)):
             raise ValueError(f"own_outputs must be, per type, between 1 and its noutputs, "
                              f"got {own}")
-        nbrs = tuple(tuple(int(b) for b in nb) for nb in self.neighbours)
+        nbrs = tuple(tuple(int(b) for b in nb) for nb in neighbours)
         if len(nbrs) != n:
             raise ValueError(f"neighbours must have one entry per agent ({n}), got {len(nbrs)}")
-        if isinstance(self.nparams, bool) or not isinstance(self.nparams, numbers.Integral) \
-                or self.nparams < 0:
-            raise ValueError(f"nparams must be a non-negative integer, got {self.nparams!r}")
+        if isinstance(nparams, bool) or not isinstance(nparams, numbers.Integral) or nparams < 0:
+            raise ValueError(f"nparams must be a non-negative integer, got {nparams!r}")
         # global flat outputs, agent after agent: agent a's own outputs
         nd = [types[k].nderivs[:own[k]] for k in kinds]
         out_off = np.concatenate([[0], np.cumsum([len(d) for d in nd])])
         nderivs = tuple(r for d in nd for r in d)
         var_off = np.concatenate([[0], np.cumsum([r + 1 for r in nderivs])])
-        pidx = self.param_index
+        pidx = param_index
         if pidx is not None and len(pidx) != n:
             raise ValueError(f"param_index must have one entry per agent ({n}), got {len(pidx)}")
         rows_v, rows_p = [[] for _ in types], [[] for _ in types]
@@ -598,9 +592,9 @@ class CoupledFlatSystem:
                 row.extend(var_off[out_off[b] + j] + np.arange(r + 1))
             rows_v[k].append(row)
             p = range(t.nparams) if pidx is None else tuple(pidx[a])
-            if len(p) != t.nparams or any(not 0 <= q < self.nparams for q in p):
+            if len(p) != t.nparams or any(not 0 <= q < nparams for q in p):
                 raise ValueError(f"agent {a}: its type reads {t.nparams} parameter(s); "
-                                 f"param_index must give as many of 0..{self.nparams - 1}, "
+                                 f"param_index must give as many of 0..{nparams - 1}, "
                                  f"got {tuple(p)}")
             rows_p[k].append(list(p))
         members = tuple(np.flatnonzero(np.array(kinds) == k) for k in range(len(types)))
@@ -611,15 +605,20 @@ class CoupledFlatSystem:
         st_off = np.concatenate([[0], np.cumsum([types[k].nstates for k in kinds])])
         in_off = np.concatenate([[0], np.cumsum([types[k].ninputs for k in kinds])])
         for f, v in (("types", types), ("agent_types", kinds), ("neighbours", nbrs),
-                     ("own_outputs", own), ("nparams", int(self.nparams)),
+                     ("own_outputs", own), ("nparams", int(nparams)),
                      ("nderivs", nderivs), ("noutputs", len(nderivs)), ("members", members),
                      ("variable_index", vidx), ("parameter_index", pind),
                      ("state_offsets", st_off[:-1]), ("input_offsets", in_off[:-1]),
-                     ("nstates", int(st_off[-1])), ("ninputs", int(in_off[-1])),
+                     ("_counts", (int(st_off[-1]), int(in_off[-1]))),
                      ("flag", tuple(flag_symbols(nderivs))),
-                     ("param_symbols", parameter_symbols(self.nparams))):
+                     ("param_symbols", parameter_symbols(int(nparams)))):
             set_(self, f, v)
         set_(self, "flag_variables", tuple(s for o in self.flag for s in o))
+        for attr, cnt, prefix in (("state_names", self.nstates, "x"),
+                                  ("input_names", self.ninputs, "u"),
+                                  ("output_names", self.noutputs, "y"),
+                                  ("param_names", self.nparams, "p")):
+            set_(self, attr, _default_names(prefix, cnt))
         groups = []
         for k, t in enumerate(types):
             m = members[k]
@@ -630,11 +629,10 @@ class CoupledFlatSystem:
         set_(self, "maps", StackedMap(groups, self.flag_variables, self.param_symbols,
                                       self.nstates + self.ninputs))
 
-    nflag = property(lambda self: len(self.flag_variables))
-    backend = property(lambda self: self.maps.backend)
-    flag_index = FlatSystem.flag_index
-    states_from_flag = FlatSystem.states_from_flag
-    inputs_from_flag = FlatSystem.inputs_from_flag
+    nstates = property(lambda self: self._counts[0])
+    ninputs = property(lambda self: self._counts[1])
+    states = property(lambda self: self.state_exprs, doc="The states' expressions (O(N) SymPy).")
+    inputs = property(lambda self: self.input_exprs, doc="The inputs' expressions (O(N) SymPy).")
 
     def member(self, a):
         """``(type, position)`` of agent ``a``: its row in ``members``, ``variable_index`` and
@@ -667,3 +665,4 @@ class CoupledFlatSystem:
         return (f"CoupledFlatSystem(name={self.name!r}, agents={len(self.agent_types)}, "
                 f"types={len(self.types)}, noutputs={self.noutputs}, nstates={self.nstates}, "
                 f"ninputs={self.ninputs}, nparams={self.nparams})")
+

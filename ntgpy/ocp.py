@@ -30,6 +30,8 @@ import sympy
 from .bspline import BSplineBasis
 from .flat import FlatSystem, PointwiseMap, as_expressions, symbolic_call_error
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
+from .codegen.stacked import StackedGroup, StackedMap  # noqa: I001 (coupled systems)
+from .flat import CoupledFlatSystem
 
 __all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
            "trapezoid_weights", "quadrature_weights"]
@@ -289,20 +291,15 @@ class OptimalControlProblem:
         blocks, records, functions, row = [], [], [], 0
         for loc in LOCATIONS:
             T = times[loc].size
-            exprs, cost = self._cost_expressions(loc, costs[loc])
-            has_cost = bool(exprs)
             first_row = row
-            placed, plain = [], []  # (name, functions, rows, lb, ub); expressions in x, u, p
-            for k, c in enumerate(cons[loc]):
-                name, ge, gs = self._constraint_expressions(loc, k, c, records, placed)
-                lb, ub = _bounds(name, c.lb, c.ub, len(ge), T)
-                placed.append((name, slice(len(exprs), len(exprs) + len(ge)),
-                               slice(row, row + len(ge) * T), lb, ub))
-                exprs.extend(ge)
-                plain.extend(gs)
-                row += len(ge) * T
-            functions.append(LocationFunctions(loc, cost[0] if cost else None, tuple(plain)))
-            fun = PointwiseMap(exprs, system.flag_variables, system.param_symbols)
+            if isinstance(system, CoupledFlatSystem):
+                fun, has_cost, cost, placed, plain = self._coupled_location(
+                    loc, costs[loc], cons[loc], T, row, records)
+            else:
+                fun, has_cost, cost, placed, plain = self._location(
+                    loc, costs[loc], cons[loc], T, row, records)
+            row = placed[-1][2].stop if placed else row
+            functions.append(LocationFunctions(loc, cost, tuple(plain)))
             blocks.append(CollocationBlock(
                 name=loc, times=times[loc], flag_matrix=flag_collocation_matrix(basis, system,
                                                                                 times[loc]),
@@ -318,12 +315,103 @@ class OptimalControlProblem:
         self.transcription = Transcription.build(blocks, self.nvars)
         self.ncons = self.transcription.ncons
 
-    def _expressions(self, label, fun):
-        """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u."""
+    def _location(self, loc, cost_fn, constraints, T, row, records):
+        """The map of one location, whether it has a cost, the cost and the constraints as
+        the user wrote them, and the placed constraints ``(name, functions, rows, lb, ub)``."""
+        exprs, cost = self._cost_expressions(loc, cost_fn)
+        placed, plain = [], []  # expressions in x, u, p
+        for k, c in enumerate(constraints):
+            name, ge, gs = self._constraint_expressions(loc, k, c, records, placed)
+            lb, ub = _bounds(name, c.lb, c.ub, len(ge), T)
+            placed.append((name, slice(len(exprs), len(exprs) + len(ge)),
+                           slice(row, row + len(ge) * T), lb, ub))
+            exprs.extend(ge)
+            plain.extend(gs)
+            row += len(ge) * T
         s = self.system
+        return (PointwiseMap(exprs, s.flag_variables, s.param_symbols), bool(cost),
+                cost[0] if cost else None, placed, plain)
+
+    def _coupled_location(self, loc, cost_fn, constraints, T, row, records):
+        """:meth:`_location` of a :class:`CoupledFlatSystem`: each type's cost and
+        constraints on its own states and inputs (one map per type, a
+        :class:`~ntgpy.codegen.stacked.StackedMap` across agents); the cost is the sum over
+        agents, a constraint's rows agent after agent."""
+        s = self.system
+        ntypes, n = len(s.types), len(s.agent_types)
+        costs = _per_type(f"the {loc} cost", cost_fn, ntypes, optional=True)
+        local = [[] for _ in range(ntypes)]     # per type: its map's expressions
+        plain = [[] for _ in range(ntypes)]     # per type: [cost or None, per constraint]
+        symbols = [_local_symbols(t) for t in s.types]
+        for k, t in enumerate(s.types):
+            if costs[k] is not None:
+                on_flag, pl = self._cost_expressions(loc, costs[k], t, symbols[k])
+                local[k].append(on_flag[0])
+                plain[k].append(pl[0])
+            else:
+                plain[k].append(None)
+        has_cost = any(c is not None for c in costs)
+        nf = int(has_cost)
+        placed, counts = [], []
+        for c_k, c in enumerate(constraints):
+            if not isinstance(c, Constraint):
+                raise TypeError(f"{loc} constraints must be Constraint objects, got {c!r}")
+            funs = _per_type(f"Constraint.fun ({loc} constraint {c_k})", c.fun, ntypes)
+            for k, t in enumerate(s.types):
+                cc = Constraint(funs[k], c.lb, c.ub, c.name)
+                name, ge, gs = self._constraint_expressions(loc, c_k, cc, records, placed,
+                                                            t, symbols[k])
+                local[k].extend(ge)
+                plain[k].append(gs)
+            per_agent = np.array([len(plain[k][-1]) for k in s.agent_types])
+            counts.append(per_agent)
+            total = int(per_agent.sum())
+            lb, ub = _bounds(name, c.lb, c.ub, total, T)
+            placed.append((name, slice(nf, nf + total), slice(row, row + total * T), lb, ub))
+            nf += total
+            row += total * T
+        groups = []
+        for k, t in enumerate(s.types):
+            m = s.members[k]
+            if not m.size:
+                continue
+            cols = [np.zeros((m.size, 1), np.intp)] if costs[k] is not None else []
+            for (_, fs, *_), cnt in zip(placed, counts):
+                first = fs.start + np.concatenate([[0], np.cumsum(cnt)])[m]
+                cols.append(first[:, None] + np.arange(cnt[m[0]]))
+            fi = np.hstack(cols) if cols else np.zeros((m.size, 0), np.intp)
+            groups.append(StackedGroup(PointwiseMap(local[k], t.flag_variables,
+                                                    t.param_symbols),
+                                       s.variable_index[k], s.parameter_index[k], fi))
+        fun = StackedMap(groups, s.flag_variables, s.param_symbols, nf)
+        # the costs and constraints as written, in the global symbols (exporters, RHC)
+        subs = [self._agent_substitution(a, symbols[k]) for a, k in enumerate(s.agent_types)]
+        cost = (sympy.Add(*[plain[k][0].xreplace(subs[a]) for a, k in enumerate(s.agent_types)
+                            if plain[k][0] is not None]) if has_cost else None)
+        cons = [e.xreplace(subs[a]) for c_k in range(len(constraints))
+                for a, k in enumerate(s.agent_types) for e in plain[k][1 + c_k]]
+        return fun, has_cost, cost, placed, cons
+
+    def _agent_substitution(self, a, symbols):
+        """Agent ``a``'s type's plain symbols (x, u, p) -> the global ones."""
+        s = self.system
+        k, i = s.member(a)
+        x, u, _ = symbols
+        s0, u0 = s.state_offsets[a], s.input_offsets[a]
+        sub = dict(zip(x, self.state_symbols[s0:s0 + len(x)]))
+        sub.update(zip(u, self.input_symbols[u0:u0 + len(u)]))
+        sub.update(zip(s.types[k].param_symbols,
+                       [s.param_symbols[q] for q in s.parameter_index[k][i]]))
+        return sub
+
+    def _expressions(self, label, fun, system=None, symbols=None):
+        """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u
+        (``system``, ``symbols``: an agent type's and its plain ``(x, u, p)``)."""
+        s = self.system if system is None else system
+        xs, us = (self.state_symbols, self.input_symbols) if symbols is None else symbols[:2]
         try:
             on_flag = fun(s.state_exprs, s.input_exprs, s.param_symbols)
-            plain = fun(self.state_symbols, self.input_symbols, s.param_symbols)
+            plain = fun(xs, us, s.param_symbols)
         except (TypeError, AttributeError) as exc:
             raise symbolic_call_error(f"{label} (x, u, p)", exc) from None
         on_flag, plain = as_expressions(label, on_flag), as_expressions(label, plain)
@@ -332,19 +420,19 @@ class OptimalControlProblem:
                              f"{len(plain)} on plain symbols")
         return on_flag, plain
 
-    def _cost_expressions(self, loc, cost):
+    def _cost_expressions(self, loc, cost, system=None, symbols=None):
         """``[expression]`` of the cost at ``loc`` on the flag and on x, u (``[]`` without)."""
         if cost is None:
             return [], []
         if not callable(cost):
             raise TypeError(f"the {loc} cost must be a callable (x, u, p) -> expression, got "
                             f"{cost!r}")
-        ce, cs = self._expressions(f"{loc} cost", cost)
+        ce, cs = self._expressions(f"{loc} cost", cost, system, symbols)
         if len(ce) != 1:
             raise ValueError(f"the {loc} cost must return one expression, got {len(ce)}")
         return ce, cs
 
-    def _constraint_expressions(self, loc, k, c, records, placed):
+    def _constraint_expressions(self, loc, k, c, records, placed, system=None, symbols=None):
         """Name and expressions (on the flag, on x, u) of constraint ``c``, the ``k``-th at
         ``loc``."""
         if not isinstance(c, Constraint):
@@ -354,7 +442,7 @@ class OptimalControlProblem:
         name = c.name if c.name is not None else f"{loc}[{k}]"
         if name in {r.name for r in records} | {p[0] for p in placed}:
             raise ValueError(f"duplicate constraint name {name!r}")
-        return (name, *self._expressions(f"constraint {name!r}", c.fun))
+        return (name, *self._expressions(f"constraint {name!r}", c.fun, system, symbols))
 
     # ----------------------------------------------------------------------------------------
     @property
@@ -484,3 +572,23 @@ class OptimalControlProblem:
         return (f"OptimalControlProblem(system={self.system.name!r}, nvars={self.nvars}, "
                 f"ncons={self.ncons}, timepts={self.timepts.size}, "
                 f"constraints={self.constraint_names})")
+
+
+def _local_symbols(system):
+    """Plain symbols ``(x, u, p)`` of an agent type's states, inputs and parameters."""
+    return (tuple(sympy.Symbol(f"x_{k}", real=True) for k in range(system.nstates)),
+            tuple(sympy.Symbol(f"u_{k}", real=True) for k in range(system.ninputs)),
+            system.param_symbols)
+
+
+def _per_type(label, value, ntypes, optional=False):
+    """One callable per agent type: ``value`` for all, or a sequence of ``ntypes``."""
+    if value is None and optional:
+        return [None] * ntypes
+    if callable(value):
+        return [value] * ntypes
+    if isinstance(value, (list, tuple)) and len(value) == ntypes and all(
+            callable(v) or (optional and v is None) for v in value):
+        return list(value)
+    raise TypeError(f"{label} of a CoupledFlatSystem must be a callable (x, u, p) or a "
+                    f"sequence of {ntypes} (one per agent type), got {value!r}")

@@ -92,6 +92,10 @@ def input_bounds(setup):
 def centralized_problem(setup=oc.PAPER_CHAIN, collocation=PAPER_COLLOCATION, data=None):
     """Minimise Σ_i J_i over the 27 N coefficients (Section V's centralized problem).
 
+    On :func:`ntgpy.models.chain_systems.centralized_system` (a
+    :class:`ntgpy.flat.CoupledFlatSystem`): J_i is written once per agent type, its code
+    generated once per type and evaluated across the agents of the type.
+
     Constraints: ``"x0"`` (initial state, bounds set per update), ``"u"`` (|u_i| ≤ u_max at
     every timept) and ``"terminal"`` (‖z_i(T)‖²_{P_i} ≤ (ε/(2√N_a))², Ω_i(ε/2), eq. (8)). With
     N = 3 this is the paper's 81-variable problem.
@@ -100,21 +104,25 @@ def centralized_problem(setup=oc.PAPER_CHAIN, collocation=PAPER_COLLOCATION, dat
     d = cl.chain_data(s) if data is None else data
     n = s.n_agents
     sys_ = cs.centralized_system(s)
-    Q, R, P = d.Q, d.R, d.P
+    Q, R = d.Q, d.R
     r2 = d.terminal_radius**2
+    P = []   # P_i of each agent type
+    for k, m in enumerate(sys_.members):
+        if not all(np.array_equal(d.P[i], d.P[m[0]]) for i in m):
+            raise ValueError(f"data.P must be equal for the agents of one type, differs among "
+                             f"agents {m.tolist()}")
+        P.append(np.asarray(d.P[m[0]]))
 
-    def stage(x, u, p):
-        return sum(_quad2(x[2 * i:2 * i + 2], Q) + R * u[i]**2 for i in range(n))
+    def stage(x, u, p):   # J_i's integrand; the problem's cost is the sum over agents
+        return _quad2(x, Q) + R * u[0]**2
 
-    def terminal(x, u, p):
-        return sum(_quad2(x[2 * i:2 * i + 2], P[i]) for i in range(n))
-
+    terminal = [lambda x, u, p, Pk=Pk: _quad2(x, Pk) for Pk in P]
     return OptimalControlProblem(
         sys_, collocation.basis(), collocation.timepts(),
         integral_cost=stage, terminal_cost=terminal,
         initial=[Constraint.equality(lambda x, u, p: list(x), np.zeros(2 * n), name="x0")],
         trajectory=[Constraint(lambda x, u, p: list(u), -d.u_max, d.u_max, name="u")],
-        final=[Constraint(lambda x, u, p: [_quad2(x[2 * i:2 * i + 2], P[i]) for i in range(n)],
+        final=[Constraint([lambda x, u, p, Pk=Pk: [_quad2(x, Pk)] for Pk in P],
                           -np.inf, r2, name="terminal")])
 
 

@@ -11,39 +11,70 @@ from __future__ import annotations
 
 import numpy as np
 
-from ntgpy.flat import FlatSystem
+from ntgpy.flat import CoupledFlatSystem, FlatSystem
 
 from . import walking_robot as wr
 from .chain_linear import gains
-from .oscillator_chain import (STANCE, AgentType, check_coupling_mode, check_setup, drift,
-                               equilibrium, hip_drift, knee_drift, knee_parameters)
+from .oscillator_chain import (STANCE, AgentType, agent_types, check_coupling_mode,
+                               check_setup, coupling_graph, equilibrium, hip_drift, knee_drift,
+                               knee_parameters)
 
-__all__ = ["centralized_system", "terminal_controller", "output_map", "agent_system",
+__all__ = ["centralized_system", "centralized_types", "coupled_type_system", "terminal_controller", "output_map", "agent_system",
            "AgentDynamics", "type_offset"]
 
 
 def centralized_system(setup):
     """The N oscillators as one flat system: outputs θ_0..θ_{N−1}, states z, inputs u.
 
-    u_i = θ̈_i − f_i(θ, θ̇) by flatness (Section V), z agent-major.
+    u_i = θ̈_i − f_i(θ, θ̇) by flatness (Section V), z agent-major. A
+    :class:`ntgpy.flat.CoupledFlatSystem` of the agent types (:func:`coupled_type_system`),
+    so its maps are generated once per type (at most five, whatever N is); the
+    ``agent_types`` of the result index ``types``, in :func:`centralized_types` order.
     """
     s = check_setup(setup)
-    n = s.n_agents
-    xe = equilibrium(n, s.params)
+    types, kinds = centralized_types(s)
+    g = coupling_graph(s.n_agents, s.params, s.coupling)
+    nbrs = [tuple(j for j in up if j != i) for i, up in enumerate(g.upstream)]
+    return CoupledFlatSystem(
+        [coupled_type_system(t, s.params, s.coupling, s.cross_coupling_only) for t in types],
+        kinds, nbrs, name=f"oscillator chain N={s.n_agents} (centralized)")
 
-    def states(y, p):
-        return [y[i][0] - xe[2 * i] if d == 0 else y[i][1] for i in range(n) for d in (0, 1)]
 
-    def inputs(y, p):
-        f = drift([y[i][0] for i in range(n)], [y[i][1] for i in range(n)], s.params,
-                  s.coupling, s.cross_coupling_only)
-        return [y[i][2] - f[i] for i in range(n)]
+def centralized_types(setup):
+    """The distinct :class:`AgentType` of the chain (first appearance order) and the index of
+    each agent's."""
+    at = agent_types(check_setup(setup))
+    types = list(dict.fromkeys(at))
+    index = {t: k for k, t in enumerate(types)}
+    return types, [index[t] for t in at]
 
-    return FlatSystem(states=states, inputs=inputs, nderivs=2, noutputs=n,
-                      name=f"oscillator chain N={n} (centralized)",
-                      state_names=tuple(f"{v}{i}" for i in range(n) for v in ("z", "dtheta")),
-                      input_names=tuple(f"u{i}" for i in range(n)),
-                      output_names=tuple(f"theta{i}" for i in range(n)))
+
+def coupled_type_system(atype, params=STANCE, coupling=1.0, cross_coupling_only=False):
+    """One agent type of the centralized system: outputs θ_i then its upstream neighbours'
+    angles (hip first if read, then the knee neighbours in increasing index; flag up to θ̇),
+    states z_i, input u_i = θ̈_i − f_i (the operations of :func:`drift`, in its order)."""
+    if not isinstance(atype, AgentType):
+        raise TypeError(f"atype must be an AgentType, got {type(atype).__name__}")
+    te, p = (0.0, None) if atype.kind == "hip" else knee_parameters(
+        1 if atype.kind == "odd" else 2, params)
+    k = wr.check_coupling(coupling)
+    cross_only = check_coupling_mode(cross_coupling_only, k)
+
+    def inputs(y, pr):
+        th, w, acc = y[0]
+        if atype.kind == "hip":
+            return [acc - hip_drift(th, w)]
+        off = 2 if atype.reads_hip else 1
+        th1, w1 = (y[1][0], y[1][1]) if atype.reads_hip else (None, None)
+        wn = [y[off + m][1] for m in range(atype.n_knee_neighbours)]
+        return [acc - knee_drift(th, w, te, p, th1, w1, wn, k, cross_only)]
+
+    return FlatSystem(states=lambda y, pr: [y[0][0] - te, y[0][1]], inputs=inputs,
+                      nderivs=(2,) + (1,) * atype.n_others,
+                      name=f"chain {atype.kind} (hip={int(atype.reads_hip)}, "
+                           f"nbrs={atype.n_knee_neighbours}), centralized",
+                      state_names=("z", "dtheta"), input_names=("u",), output_names=(
+                          "theta",) + tuple(f"theta_nbr{m}" for m in range(atype.n_others)))
 
 
 class _TerminalController:
