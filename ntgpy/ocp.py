@@ -30,8 +30,8 @@ import sympy
 from .bspline import BSplineBasis
 from .flat import FlatSystem, PointwiseMap, as_expressions, symbolic_call_error
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
-from .codegen.stacked import StackedGroup, StackedMap  # noqa: I001 (coupled systems)
-from .flat import CoupledFlatSystem
+from .coupled import (CoupledFlatSystem, global_expressions, local_symbols, location_map,
+                      per_type)
 
 __all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
            "trapezoid_weights", "quadrature_weights"]
@@ -333,76 +333,41 @@ class OptimalControlProblem:
                 cost[0] if cost else None, placed, plain)
 
     def _coupled_location(self, loc, cost_fn, constraints, T, row, records):
-        """:meth:`_location` of a :class:`CoupledFlatSystem`: each type's cost and
-        constraints on its own states and inputs (one map per type, a
-        :class:`~ntgpy.codegen.stacked.StackedMap` across agents); the cost is the sum over
-        agents, a constraint's rows agent after agent."""
-        s = self.system
-        ntypes, n = len(s.types), len(s.agent_types)
-        costs = _per_type(f"the {loc} cost", cost_fn, ntypes, optional=True)
-        local = [[] for _ in range(ntypes)]     # per type: its map's expressions
-        plain = [[] for _ in range(ntypes)]     # per type: [cost or None, per constraint]
-        symbols = [_local_symbols(t) for t in s.types]
+        """:meth:`_location` of a :class:`CoupledFlatSystem`: each type's cost and constraints
+        on its own states and inputs, one map per type (:func:`~ntgpy.coupled.location_map`);
+        the cost the sum over agents, a constraint's rows agent after agent."""
+        s, ntypes = self.system, len(self.system.types)
+        costs = per_type(f"the {loc} cost", cost_fn, ntypes, optional=True)
+        symbols = [local_symbols(t) for t in s.types]
+        local, plain = [[] for _ in s.types], [[] for _ in s.types]  # per type: exprs on flag, x u
         for k, t in enumerate(s.types):
-            if costs[k] is not None:
-                on_flag, pl = self._cost_expressions(loc, costs[k], t, symbols[k])
-                local[k].append(on_flag[0])
-                plain[k].append(pl[0])
-            else:
-                plain[k].append(None)
-        has_cost = any(c is not None for c in costs)
-        nf = int(has_cost)
+            ce, cs = (self._cost_expressions(loc, costs[k], t, symbols[k]) if costs[k]
+                      else ([], []))
+            local[k].extend(ce)
+            plain[k].append(cs[0] if cs else None)
+        nf = int(any(c is not None for c in costs))
         placed, counts = [], []
         for c_k, c in enumerate(constraints):
             if not isinstance(c, Constraint):
                 raise TypeError(f"{loc} constraints must be Constraint objects, got {c!r}")
-            funs = _per_type(f"Constraint.fun ({loc} constraint {c_k})", c.fun, ntypes)
+            funs = per_type(f"Constraint.fun ({loc} constraint {c_k})", c.fun, ntypes)
             for k, t in enumerate(s.types):
-                cc = Constraint(funs[k], c.lb, c.ub, c.name)
-                name, ge, gs = self._constraint_expressions(loc, c_k, cc, records, placed,
-                                                            t, symbols[k])
+                name, ge, gs = self._constraint_expressions(
+                    loc, c_k, Constraint(funs[k], c.lb, c.ub, c.name), records, placed, t,
+                    symbols[k])
                 local[k].extend(ge)
                 plain[k].append(gs)
-            per_agent = np.array([len(plain[k][-1]) for k in s.agent_types])
-            counts.append(per_agent)
-            total = int(per_agent.sum())
-            lb, ub = _bounds(name, c.lb, c.ub, total, T)
-            placed.append((name, slice(nf, nf + total), slice(row, row + total * T), lb, ub))
-            nf += total
-            row += total * T
-        groups = []
-        for k, t in enumerate(s.types):
-            m = s.members[k]
-            if not m.size:
-                continue
-            cols = [np.zeros((m.size, 1), np.intp)] if costs[k] is not None else []
-            for (_, fs, *_), cnt in zip(placed, counts):
-                first = fs.start + np.concatenate([[0], np.cumsum(cnt)])[m]
-                cols.append(first[:, None] + np.arange(cnt[m[0]]))
-            fi = np.hstack(cols) if cols else np.zeros((m.size, 0), np.intp)
-            groups.append(StackedGroup(PointwiseMap(local[k], t.flag_variables,
-                                                    t.param_symbols),
-                                       s.variable_index[k], s.parameter_index[k], fi))
-        fun = StackedMap(groups, s.flag_variables, s.param_symbols, nf)
-        # the costs and constraints as written, in the global symbols (exporters, RHC)
-        subs = [self._agent_substitution(a, symbols[k]) for a, k in enumerate(s.agent_types)]
-        cost = (sympy.Add(*[plain[k][0].xreplace(subs[a]) for a, k in enumerate(s.agent_types)
-                            if plain[k][0] is not None]) if has_cost else None)
-        cons = [e.xreplace(subs[a]) for c_k in range(len(constraints))
-                for a, k in enumerate(s.agent_types) for e in plain[k][1 + c_k]]
-        return fun, has_cost, cost, placed, cons
-
-    def _agent_substitution(self, a, symbols):
-        """Agent ``a``'s type's plain symbols (x, u, p) -> the global ones."""
-        s = self.system
-        k, i = s.member(a)
-        x, u, _ = symbols
-        s0, u0 = s.state_offsets[a], s.input_offsets[a]
-        sub = dict(zip(x, self.state_symbols[s0:s0 + len(x)]))
-        sub.update(zip(u, self.input_symbols[u0:u0 + len(u)]))
-        sub.update(zip(s.types[k].param_symbols,
-                       [s.param_symbols[q] for q in s.parameter_index[k][i]]))
-        return sub
+            counts.append(np.array([len(plain[k][-1]) for k in s.agent_types]))
+            total = int(counts[-1].sum())
+            placed.append((name, slice(nf, nf + total), slice(row, row + total * T),
+                           *_bounds(name, c.lb, c.ub, total, T)))
+            nf, row = nf + total, row + total * T
+        maps = [PointwiseMap(e, t.flag_variables, t.param_symbols) if m.size else None
+                for e, t, m in zip(local, s.types, s.members)]
+        fun = location_map(s, maps, [c is not None for c in costs], counts)
+        cost, cons = global_expressions(s, symbols, plain, self.state_symbols,
+                                        self.input_symbols)
+        return fun, cost is not None, cost, placed, cons
 
     def _expressions(self, label, fun, system=None, symbols=None):
         """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u
@@ -573,22 +538,3 @@ class OptimalControlProblem:
                 f"ncons={self.ncons}, timepts={self.timepts.size}, "
                 f"constraints={self.constraint_names})")
 
-
-def _local_symbols(system):
-    """Plain symbols ``(x, u, p)`` of an agent type's states, inputs and parameters."""
-    return (tuple(sympy.Symbol(f"x_{k}", real=True) for k in range(system.nstates)),
-            tuple(sympy.Symbol(f"u_{k}", real=True) for k in range(system.ninputs)),
-            system.param_symbols)
-
-
-def _per_type(label, value, ntypes, optional=False):
-    """One callable per agent type: ``value`` for all, or a sequence of ``ntypes``."""
-    if value is None and optional:
-        return [None] * ntypes
-    if callable(value):
-        return [value] * ntypes
-    if isinstance(value, (list, tuple)) and len(value) == ntypes and all(
-            callable(v) or (optional and v is None) for v in value):
-        return list(value)
-    raise TypeError(f"{label} of a CoupledFlatSystem must be a callable (x, u, p) or a "
-                    f"sequence of {ntypes} (one per agent type), got {value!r}")

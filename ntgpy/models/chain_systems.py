@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ntgpy.flat import CoupledFlatSystem, FlatSystem
+from ntgpy.coupled import CoupledFlatSystem
+from ntgpy.flat import FlatSystem
 
 from . import walking_robot as wr
 from .chain_linear import gains
@@ -19,8 +20,8 @@ from .oscillator_chain import (STANCE, AgentType, agent_types, check_coupling_mo
                                check_setup, coupling_graph, equilibrium, hip_drift, knee_drift,
                                knee_parameters)
 
-__all__ = ["centralized_system", "centralized_types", "coupled_type_system", "terminal_controller", "output_map", "agent_system",
-           "AgentDynamics", "type_offset"]
+__all__ = ["centralized_system", "centralized_types", "coupled_type_system",
+           "terminal_controller", "output_map", "agent_system", "AgentDynamics", "type_offset"]
 
 
 def centralized_system(setup):
