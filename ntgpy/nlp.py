@@ -242,10 +242,10 @@ def _assemble(blocks, n):
     """The sparse matrices of :class:`Transcription` (see its Notes for the maths)."""
     jrows, jcols, jq, jvals = [], [], [], []     # constraint Jacobian
     gcols, gq, gvals = [], [], []                # objective gradient
-    hr, hc, hq, hv = [], [], [], []              # Hessian lower triangle, per variable pair
+    hr, hk, hq, hv = [], [], [], []              # Hessian lower triangle, per variable pair
     hmult, rrow, rw = [], [], []                 # per pointwise second derivative
     flag_slices, jslices, hslices = [], [], []
-    qj = qh = qp = off = 0
+    qj = qh = qp = off = nk = 0
     for b in blocks:
         T, m, w = b.npoints, b.functions, b.cost_weights
         flag_slices.append(slice(off, off + b.flag_matrix.shape[0]))
@@ -278,21 +278,9 @@ def _assemble(blocks, n):
         pairs, pidx = np.unique(np.stack([m.hess_var, m.hess_var2]).reshape(2, -1), axis=1,
                                 return_inverse=True)
         pidx = np.asarray(pidx).ravel()
-        for k, (v, v2) in enumerate(pairs.T):
-            s1 = slice(starts[v], starts[v + 1])
-            s2 = slice(starts[v2], starts[v2 + 1])
-            t1, c1, a1 = mt[s1], mcol[s1], mval[s1]
-            t2, c2, a2 = mt[s2], mcol[s2], mval[s2]
-            i1, i2 = _same_time_pairs(t1, t2)
-            t, ca, cb = t1[i1], c1[i1], c2[i2]
-            val = a1[i1] * a2[i2]
-            if v == v2:
-                keep = ca >= cb
-                t, ca, cb, val = t[keep], ca[keep], cb[keep], val[keep]
-            else:
-                val = np.where(ca == cb, 2.0 * val, val)
-            hr.append(np.maximum(ca, cb)); hc.append(np.minimum(ca, cb))  # noqa: E702
-            hq.append(qp + k * T + t); hv.append(val)  # noqa: E702
+        ek, q, val, keys = _pair_products(mt, mcol, mval, starts, pairs, T, n, nk)
+        hr += ek; hq += [qp + x for x in q]; hv += val; hk += keys  # noqa: E702
+        nk += sum(x.size for x in keys)
         if nh:
             ff = np.repeat(m.hess_fun, T)
             tt = np.tile(np.arange(T), nh)
@@ -313,10 +301,10 @@ def _assemble(blocks, n):
     jac_rows, jac_cols = np.divmod(ukey, n)
     A_jac = sp.csr_array((cat(jvals), (e, jq)), shape=(ukey.size, qj))
     A_grad = sp.csr_array((cat(gvals), (cat(gcols, np.intp), cat(gq, np.intp))), shape=(n, qj))
-    hr, hc, hq = cat(hr, np.intp), cat(hc, np.intp), cat(hq, np.intp)
-    ukey, e = np.unique(hr * n + hc, return_inverse=True)
+    ukey, e = np.unique(cat(hk, np.intp), return_inverse=True)
+    e = np.asarray(e, dtype=np.intp).ravel()[cat(hr, np.intp)]
     hess_rows, hess_cols = np.divmod(ukey, n)
-    B = sp.csr_array((cat(hv), (e, hq)), shape=(ukey.size, qp))
+    B = sp.csc_array((cat(hv), (e, cat(hq, np.intp))), shape=(ukey.size, qp))
     R = sp.csr_array((cat(rw), (cat(rrow, np.intp), np.arange(qh))), shape=(qp, qh))
     mult = cat(hmult, np.intp)
     mult = np.where(mult < 0, ncons, mult)
@@ -330,6 +318,58 @@ def _assemble(blocks, n):
         hessian_rows=_readonly(hess_rows), hessian_cols=_readonly(hess_cols),
         hessian_products=_readonly(B, sp.csc_array), hessian_pair_sum=_readonly(R),
         hessian_multiplier_index=_readonly(mult))
+
+
+def _pair_products(mt, mcol, mval, starts, pairs, T, n, key0):
+    """The entries of :math:`B` of one block's distinct variable pairs ``(v, w)``.
+
+    :math:`M_{vT+t,a} M_{wT+t,b}` for the flag rows of ``v`` and ``w`` at each time (lower
+    triangle; doubled on the diagonal for ``v != w``), computed once per *class* of pairs
+    whose rows are the same up to a column shift (one derivative of outputs with one basis:
+    every agent's) and vectorised over the class, so the work in Python grows with the
+    classes, not the pairs. Returns, per entry, the index (from ``key0``) of its Hessian key
+    ``r n + c`` in ``keys``, its column ``k T + t`` and value, and the keys.
+    """
+    sig, col0, span, cls = {}, [], [], []
+    for v in range(len(starts) - 1):
+        s = slice(starts[v], starts[v + 1])
+        col0.append(int(mcol[s].min()) if s.stop > s.start else 0)
+        span.append(int(mcol[s].max(initial=col0[-1])) - col0[-1])
+        cls.append(sig.setdefault((mt[s].tobytes(), (mcol[s] - col0[-1]).tobytes(),
+                                   mval[s].tobytes()), len(sig)))
+    col0 = np.array(col0, dtype=np.intp)
+    groups = {}
+    for k, (v, w) in enumerate(pairs.T):
+        d = col0[w] - col0[v]   # column blocks apart (1: w's above, -1: below) or overlapping
+        rel = 1 if d > span[v] else -1 if -d > span[w] else int(d)
+        groups.setdefault((cls[v], cls[w], v == w, rel if abs(rel) == 1 else ("near", rel)),
+                          []).append(k)
+    ek, q, val, keys, nkeys = [], [], [], [], key0
+    for (_, _, diag, rel), ks in groups.items():
+        ks = np.array(ks)
+        v, w = pairs[0, ks[0]], pairs[1, ks[0]]
+        s1, s2 = slice(starts[v], starts[v + 1]), slice(starts[w], starts[w + 1])
+        t1, c1, a1, t2, c2, a2 = mt[s1], mcol[s1], mval[s1], mt[s2], mcol[s2], mval[s2]
+        i1, i2 = _same_time_pairs(t1, t2)
+        t, ca, cb, x = t1[i1], c1[i1], c2[i2], a1[i1] * a2[i2]
+        if diag:
+            keep = ca >= cb
+            t, ca, cb, x = t[keep], ca[keep], cb[keep], x[keep]
+        else:
+            x = np.where(ca == cb, 2.0 * x, x)
+        # the class's entries, shifted by each pair's column bases
+        r, c = (pairs[1], pairs[0]) if rel == 1 else (pairs[0], pairs[1]) if rel == -1 \
+            else (pairs[0], pairs[0])
+        br, bc = col0[r[ks]], col0[c[ks]]
+        (ur, uc), li = np.unique(np.stack([np.maximum(ca, cb) - br[0],
+                                           np.minimum(ca, cb) - bc[0]]), axis=1,
+                                 return_inverse=True)
+        ek.append((nkeys + np.arange(ks.size)[:, None] * ur.size + np.ravel(li)).ravel())
+        keys.append(((br[:, None] + ur) * n + bc[:, None] + uc).ravel())
+        nkeys += keys[-1].size
+        q.append((ks[:, None] * T + t).ravel())
+        val.append(np.tile(x, ks.size))
+    return ek, q, val, keys
 
 
 def _same_time_pairs(t1, t2):
