@@ -13,12 +13,15 @@ with N.
 from __future__ import annotations
 
 import numbers
+import os
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 
 import numpy as np
 import sympy
 
 from .codegen.stacked import StackedGroup, StackedMap
-from .flat import FlatSystem, flag_symbols, parameter_symbols
+from .flat import FlatSystem, PointwiseMap, flag_symbols, parameter_symbols
 
 __all__ = ["CoupledFlatSystem", "global_expressions", "local_symbols", "location_map",
            "per_type"]
@@ -216,27 +219,35 @@ class CoupledFlatSystem(FlatSystem):
                 f"ninputs={self.ninputs}, nparams={self.nparams})")
 
 
-def location_map(system, local, has_cost, counts):
-    """The :class:`StackedMap` of one location of a problem on a coupled system.
+def location_map(system, local, has_cost, counts, symbols, plain, states, inputs):
+    """The :class:`StackedMap` of one location of a problem on a coupled system, and a
+    callable giving its cost and constraints in the global symbols (:func:`global_expressions`,
+    O(N) SymPy: left to when they are read).
 
     Parameters
     ----------
     system : CoupledFlatSystem
-    local : sequence of PointwiseMap
+    local : sequence of list of sympy.Expr
         Per type: its cost (when ``has_cost[k]``), then its constraints' functions, on its
-        own flag.
+        own flag. One :class:`~ntgpy.flat.PointwiseMap` per type, built side by side (the
+        compiler runs release the GIL).
     has_cost : sequence of bool
         Per type.
     counts : sequence of ndarray (N,)
         Per constraint: its functions of each agent.
+    symbols, plain, states, inputs :
+        As :func:`global_expressions`.
 
     Returns
     -------
-    StackedMap
-        Function 0 the cost, the sum over agents (when any type has one), then each
+    StackedMap, callable
+        Function 0 is the cost, the sum over agents (when any type has one), then each
         constraint's functions agent after agent.
     """
     s = system
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        maps = list(pool.map(lambda e, t, m: PointwiseMap(e, t.flag_variables, t.param_symbols)
+                             if m.size else None, local, s.types, s.members))
     nf0 = int(any(has_cost))
     starts = nf0 + np.concatenate([[0], np.cumsum([int(c.sum()) for c in counts])])
     groups = []
@@ -248,8 +259,9 @@ def location_map(system, local, has_cost, counts):
             at = first + np.concatenate([[0], np.cumsum(cnt)])[m]
             cols.append(at[:, None] + np.arange(cnt[m[0]]))
         fi = np.hstack(cols) if cols else np.zeros((m.size, 0), np.intp)
-        groups.append(StackedGroup(local[k], s.variable_index[k], s.parameter_index[k], fi))
-    return StackedMap(groups, s.flag_variables, s.param_symbols, int(starts[-1]))
+        groups.append(StackedGroup(maps[k], s.variable_index[k], s.parameter_index[k], fi))
+    return (StackedMap(groups, s.flag_variables, s.param_symbols, int(starts[-1])),
+            partial(global_expressions, s, symbols, plain, states, inputs))
 
 
 def local_symbols(system):
@@ -292,4 +304,4 @@ def global_expressions(system, symbols, plain, states, inputs):
             terms.append(plain[k][0].xreplace(sub))
         for c, exprs in zip(cons, plain[k][1:]):
             c.extend(e.xreplace(sub) for e in exprs)
-    return (sympy.Add(*terms) if terms else None), [e for c in cons for e in c]
+    return (sympy.Add(*terms) if terms else None), tuple(e for c in cons for e in c)

@@ -22,7 +22,7 @@ constraint rows (:class:`TranscribedConstraint`). The sparse chain rule to the c
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import sympy
@@ -30,8 +30,7 @@ import sympy
 from .bspline import BSplineBasis
 from .flat import FlatSystem, PointwiseMap, as_expressions, symbolic_call_error
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
-from .coupled import (CoupledFlatSystem, global_expressions, local_symbols, location_map,
-                      per_type)
+from .coupled import CoupledFlatSystem, local_symbols, location_map, per_type
 
 __all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
            "trapezoid_weights", "quadrature_weights"]
@@ -299,7 +298,8 @@ class OptimalControlProblem:
                 fun, has_cost, cost, placed, plain = self._location(
                     loc, costs[loc], cons[loc], T, row, records)
             row = placed[-1][2].stop if placed else row
-            functions.append(LocationFunctions(loc, cost, tuple(plain)))
+            functions.append((loc, plain) if callable(plain)
+                             else LocationFunctions(loc, cost, tuple(plain)))
             blocks.append(CollocationBlock(
                 name=loc, times=times[loc], flag_matrix=flag_collocation_matrix(basis, system,
                                                                                 times[loc]),
@@ -309,15 +309,14 @@ class OptimalControlProblem:
             for name, fs, rows, lb, ub in placed:
                 linear = bool(np.all(fun.linear[fs]) and not np.any(fun.reads_params[fs]))
                 records.append(TranscribedConstraint(name, loc, rows, fs, T, lb, ub, linear))
-        self.functions = tuple(functions)
+        self._functions = tuple(functions)
         self.constraints = tuple(records)
         self._by_name = {c.name: c for c in records}
         self.transcription = Transcription.build(blocks, self.nvars)
         self.ncons = self.transcription.ncons
 
     def _location(self, loc, cost_fn, constraints, T, row, records):
-        """The map of one location, whether it has a cost, the cost and the constraints as
-        the user wrote them, and the placed constraints ``(name, functions, rows, lb, ub)``."""
+        """Map, has-cost, cost and constraints as written, placed constraints of a location."""
         exprs, cost = self._cost_expressions(loc, cost_fn)
         placed, plain = [], []  # expressions in x, u, p
         for k, c in enumerate(constraints):
@@ -339,22 +338,19 @@ class OptimalControlProblem:
         s, ntypes = self.system, len(self.system.types)
         costs = per_type(f"the {loc} cost", cost_fn, ntypes, optional=True)
         symbols = [local_symbols(t) for t in s.types]
-        local, plain = [[] for _ in s.types], [[] for _ in s.types]  # per type: exprs on flag, x u
+        local, plain = [], []  # per type: expressions on its flag; cost and constraints in x, u
         for k, t in enumerate(s.types):
-            ce, cs = (self._cost_expressions(loc, costs[k], t, symbols[k]) if costs[k]
-                      else ([], []))
-            local[k].extend(ce)
-            plain[k].append(cs[0] if cs else None)
-        nf = int(any(c is not None for c in costs))
+            ce, cs = self._cost_expressions(loc, costs[k], t, symbols[k])
+            local.append(ce)
+            plain.append([cs[0] if cs else None])
+        nf = nf0 = int(any(c is not None for c in costs))
         placed, counts = [], []
         for c_k, c in enumerate(constraints):
-            if not isinstance(c, Constraint):
-                raise TypeError(f"{loc} constraints must be Constraint objects, got {c!r}")
-            funs = per_type(f"Constraint.fun ({loc} constraint {c_k})", c.fun, ntypes)
+            funs = per_type(f"{loc} constraint {c_k}", getattr(c, "fun", c), ntypes)
             for k, t in enumerate(s.types):
                 name, ge, gs = self._constraint_expressions(
-                    loc, c_k, Constraint(funs[k], c.lb, c.ub, c.name), records, placed, t,
-                    symbols[k])
+                    loc, c_k, replace(c, fun=funs[k]) if isinstance(c, Constraint) else c,
+                    records, placed, t, symbols[k])
                 local[k].extend(ge)
                 plain[k].append(gs)
             counts.append(np.array([len(plain[k][-1]) for k in s.agent_types]))
@@ -362,12 +358,9 @@ class OptimalControlProblem:
             placed.append((name, slice(nf, nf + total), slice(row, row + total * T),
                            *_bounds(name, c.lb, c.ub, total, T)))
             nf, row = nf + total, row + total * T
-        maps = [PointwiseMap(e, t.flag_variables, t.param_symbols) if m.size else None
-                for e, t, m in zip(local, s.types, s.members)]
-        fun = location_map(s, maps, [c is not None for c in costs], counts)
-        cost, cons = global_expressions(s, symbols, plain, self.state_symbols,
-                                        self.input_symbols)
-        return fun, cost is not None, cost, placed, cons
+        fun, lazy = location_map(s, local, [c is not None for c in costs], counts, symbols, plain,
+                                 self.state_symbols, self.input_symbols)
+        return fun, nf0 > 0, None, placed, lazy
 
     def _expressions(self, label, fun, system=None, symbols=None):
         """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u
@@ -408,6 +401,16 @@ class OptimalControlProblem:
         if name in {r.name for r in records} | {p[0] for p in placed}:
             raise ValueError(f"duplicate constraint name {name!r}")
         return (name, *self._expressions(f"constraint {name!r}", c.fun, system, symbols))
+
+    @property
+    def functions(self):
+        """The costs and constraints per location as written (:class:`LocationFunctions`); on a
+        :class:`CoupledFlatSystem` built on first access (O(N) SymPy)."""
+        if not all(isinstance(f, LocationFunctions) for f in self._functions):
+            self._functions = tuple(f if isinstance(f, LocationFunctions) else
+                                    LocationFunctions(f[0], *f[1]())
+                                    for f in self._functions)
+        return self._functions
 
     # ----------------------------------------------------------------------------------------
     @property
@@ -537,4 +540,5 @@ class OptimalControlProblem:
         return (f"OptimalControlProblem(system={self.system.name!r}, nvars={self.nvars}, "
                 f"ncons={self.ncons}, timepts={self.timepts.size}, "
                 f"constraints={self.constraint_names})")
+
 

@@ -9,6 +9,9 @@ laws u_i = −K_i z_i (:func:`terminal_controller`) and the flat outputs from th
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from ntgpy.coupled import CoupledFlatSystem
@@ -33,18 +36,20 @@ def centralized_system(setup):
     ``agent_types`` of the result index ``types``, in :func:`centralized_types` order.
     """
     s = check_setup(setup)
-    types, kinds = centralized_types(s)
     g = coupling_graph(s.n_agents, s.params, s.coupling)
+    types, kinds = centralized_types(s, g)
     nbrs = [tuple(j for j in up if j != i) for i, up in enumerate(g.upstream)]
-    return CoupledFlatSystem(
-        [coupled_type_system(t, s.params, s.coupling, s.cross_coupling_only) for t in types],
-        kinds, nbrs, name=f"oscillator chain N={s.n_agents} (centralized)")
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # compiled side by side
+        systems = list(pool.map(lambda t: coupled_type_system(
+            t, s.params, s.coupling, s.cross_coupling_only), types))
+    return CoupledFlatSystem(systems, kinds, nbrs,
+                             name=f"oscillator chain N={s.n_agents} (centralized)")
 
 
-def centralized_types(setup):
+def centralized_types(setup, graph=None):
     """The distinct :class:`AgentType` of the chain (first appearance order) and the index of
-    each agent's."""
-    at = agent_types(check_setup(setup))
+    each agent's (``graph``: the chain's :func:`coupling_graph`, computed if not given)."""
+    at = agent_types(check_setup(setup), graph)
     types = list(dict.fromkeys(at))
     index = {t: k for k, t in enumerate(types)}
     return types, [index[t] for t in at]
