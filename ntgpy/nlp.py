@@ -293,7 +293,7 @@ def _assemble(blocks, n):
         qp += pairs.shape[1] * T
 
     def cat(parts, dt=float):
-        return np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt)
+        return np.concatenate(parts).astype(dt, copy=False) if parts else np.zeros(0, dt)
 
     ncons = sum(b.nrows for b in blocks)
     jrows, jcols, jq = cat(jrows, np.intp), cat(jcols, np.intp), cat(jq, np.intp)
