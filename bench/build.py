@@ -44,7 +44,9 @@ sys.path.insert(0, HERE)
 # The tree measured: this one, or another (``--baseline``, e.g. the main branch, side by side).
 sys.path.insert(0, os.environ.get("NTGPY_BENCH_ROOT", ROOT))
 
-CHAIN_N = (3, 10, 30, 100)
+CHAIN_N = (3, 10, 30, 100, 300, 1000)
+#: largest chain N built by CasADi too (its N = 100 build took 42 s, N = 30 12 s)
+CASADI_MAX_N = 30
 
 
 # -- the problems (the model call sites, in one place) ------------------------------------------
@@ -91,44 +93,138 @@ def problem_builders():
 
 # -- one build, in this (child) process ------------------------------------------------------
 def _engine_timer():
-    """Wrap FlatSystem and OptimalControlProblem construction; the accumulated seconds."""
+    """Wrap FlatSystem, CoupledFlatSystem and OptimalControlProblem construction (the
+    accumulated seconds, ``acc[0]``) and ``flag_collocation_matrix`` (``acc[1]``)."""
     import ntgpy.flat as flat
     import ntgpy.ocp as ocp
 
-    acc, depth = [0.0], [0]
+    try:
+        import ntgpy.coupled as coupled
+    except ImportError:   # an older tree (--baseline): no coupled systems
+        coupled = None
 
-    def wrap(fn):
+    acc, depth = [0.0, 0.0], [0]
+
+    def wrap(fn, slot=0):
         def timed(*a, **k):
-            depth[0] += 1
+            depth[0] += slot == 0
             t = time.perf_counter()
             try:
                 return fn(*a, **k)
             finally:
-                depth[0] -= 1
-                if depth[0] == 0:
-                    acc[0] += time.perf_counter() - t
+                depth[0] -= slot == 0
+                if depth[0] == 0 or slot:
+                    acc[slot] += time.perf_counter() - t
         return timed
 
     flat.FlatSystem.__post_init__ = wrap(flat.FlatSystem.__post_init__)
+    if coupled is not None:
+        coupled.CoupledFlatSystem.__init__ = wrap(coupled.CoupledFlatSystem.__init__)
     ocp.OptimalControlProblem.__init__ = wrap(ocp.OptimalControlProblem.__init__)
+    ocp.flag_collocation_matrix = wrap(ocp.flag_collocation_matrix, 1)
     return acc
 
 
-def child(name, casadi):
+def flag_matrix_onnz(basis, system, times):
+    """Stand-in for ``ntgpy.nlp.flag_collocation_matrix`` built from its nonzero blocks alone
+    (O(nnz); the engine's builds noutputs**2 blocks, being rewritten in O(nnz) by another
+    change): the identical matrix (checked against the engine's at start), for N = 1000."""
+    import scipy.sparse as sp
+
+    times = np.asarray(times, dtype=float)
+    nc, cache, data, indices, counts = basis.ncoef, {}, [], [], []
+    for j, d in system.flag_index:
+        if d not in cache:
+            cache[d] = sp.csr_array(basis.collocation(times, d))
+            cache[d].sort_indices()
+        data.append(cache[d].data)
+        indices.append(cache[d].indices + j * nc)
+        counts.append(np.diff(cache[d].indptr))
+    indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
+    return sp.csr_array((np.concatenate(data), np.concatenate(indices), indptr),
+                        shape=(len(counts) * times.size, system.noutputs * nc))
+
+
+def _use_flag_matrix_stand_in():
+    import ntgpy.ocp as ocp
+    from ntgpy.models import chain_rhc as cr
+
+    p = cr.centralized_problem()
+    for b in p.transcription.blocks:
+        M = flag_matrix_onnz(p.basis, p.system, b.times)
+        assert (M != b.flag_matrix).nnz == 0 and M.shape == b.flag_matrix.shape
+    ocp.flag_collocation_matrix = flag_matrix_onnz
+
+
+def callback_time(problem, repeats=5, points=5):
+    """Objective, constraints, gradient, Jacobian and Hessian at a new point (one IPOPT
+    iteration's callbacks), seconds: median over repeats of the mean over points."""
+    params = (np.zeros((problem.system.nparams, problem.timepts.size))
+              if problem.system.nparams else None)
+    nlp = problem.nlp(params=params)
+    rng = np.random.default_rng(0)
+    lam = rng.normal(size=nlp.m)
+    walls = []
+    for _ in range(repeats):
+        X = 0.01 * rng.normal(size=(points, nlp.n))
+        t = time.perf_counter()
+        for x in X:
+            nlp.objective(x)
+            nlp.constraints(x)
+            nlp.gradient(x)
+            nlp.jacobian(x)
+            nlp.hessian(x, lam, 1.0)
+        walls.append((time.perf_counter() - t) / points)
+    return float(np.median(walls))
+
+
+def child(name, casadi, stand_in=False, callbacks=False):
+    if stand_in:
+        _use_flag_matrix_stand_in()
     acc = _engine_timer()
     build = problem_builders()[name]
     t = time.perf_counter()
     problem = build()
     total = time.perf_counter() - t
     maps = [b.functions for b in problem.transcription.blocks]
-    out = {"total_s": total, "engine_s": acc[0],
+    out = {"total_s": total, "engine_s": acc[0], "flag_matrix_s": acc[1],
+           "flag_matrix": "stand-in O(nnz)" if stand_in else "engine",
            "backend": getattr(problem.system, "backend", None),
            "cached": all(getattr(m, "cached", False) for m in maps), "nvars": problem.nvars,
-           "ncons": problem.ncons}
+           "ncons": problem.ncons, "maxrss_mb": _maxrss_mb()}
+    if callbacks:
+        out["callbacks_s"] = callback_time(problem)
     if casadi:
         t = time.perf_counter()
         casadi_nlp(problem)
         out["casadi_s"] = time.perf_counter() - t
+    print(json.dumps(out))
+
+
+def solve_child(n, agent_updates):
+    """One IPOPT solve of the chain's centralized problem at N (Assumption 4's solve at t_0)
+    and the agents' solves of a short distributed run from it, side by side."""
+    from ntgpy.models import chain_rhc as cr
+    from ntgpy.models import oscillator_chain as oc
+
+    if n >= 1000:
+        _use_flag_matrix_stand_in()
+    s = oc.ChainSetup(n)
+    t = time.perf_counter()
+    problem = cr.centralized_problem(s)
+    build = time.perf_counter() - t
+    res = cr.initial_solve(s, problem=problem)
+    out = {"N": n, "build_s": build, "centralized_solve_wall_s": res.solve_wall_s,
+           "centralized_iterations": res.iterations, "centralized_success": res.success}
+    t = time.perf_counter()
+    run = cr.run_distributed(s, n_updates=agent_updates, initial=res)
+    walls = [a.solve_wall_s for up in run.updates for a in up.agents
+             if getattr(a, "solve_wall_s", None) is not None]
+    out.update(distributed_run_s=time.perf_counter() - t, agent_solves=len(walls),
+               agent_solve_wall_s_median=float(np.median(walls)) if walls else None)
+    if walls:
+        out["ratio_centralized_to_agent"] = res.solve_wall_s / out["agent_solve_wall_s_median"]
+    out["maxrss_mb"] = _maxrss_mb()
     print(json.dumps(out))
 
 
@@ -143,13 +239,14 @@ def casadi_nlp(problem):
     c = ca.SX.sym("c", problem.nvars)
     P = ca.SX.sym("p", s.nparams, problem.timepts.size)
     J, g = 0, []
-    for loc in problem.transcription.blocks:
+    for i, loc in enumerate(problem.transcription.blocks):
         m, T = loc.functions, loc.times.size
-        if not m.exprs:
+        exprs = _block_expressions(problem, i)
+        if not exprs:
             continue
         v = ca.SX.sym("v", len(m.variables))
         q = ca.SX.sym("q", len(m.params))
-        f = sympy.lambdify([list(m.variables), list(m.params)], list(m.exprs), [funcs])
+        f = sympy.lambdify([list(m.variables), list(m.params)], exprs, [funcs])
         fn = ca.Function("g", [v, q], [ca.vertcat(*f(ca.vertsplit(v), ca.vertsplit(q)))])
         M = loc.flag_matrix.tocoo()
         Mc = ca.DM(ca.Sparsity.triplet(M.shape[0], M.shape[1], M.row.tolist(), M.col.tolist()),
@@ -165,6 +262,25 @@ def casadi_nlp(problem):
             g.append(ca.reshape(G[row0:, :].T, -1, 1))
     ca.nlpsol("s", "ipopt", {"x": c, "p": ca.vec(P), "f": J, "g": ca.vertcat(*g)},
               {"ipopt.print_level": 0, "print_time": 0})
+
+
+def _block_expressions(problem, i):
+    """Block ``i``'s functions as expressions of the flag (a coupled system's blocks hold
+    stacked per-type maps: composed here from the problem's functions as written)."""
+    m = problem.transcription.blocks[i].functions
+    if hasattr(m, "exprs"):
+        return list(m.exprs)
+    s, lf = problem.system, problem.functions[i]
+    sub = dict(zip(problem.state_symbols, s.state_exprs))
+    sub.update(zip(problem.input_symbols, s.input_exprs))
+    return [e.xreplace(sub) for e in ([lf.cost] if lf.cost is not None else [])
+            + list(lf.constraints)]
+
+
+def _maxrss_mb():
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 # -- symbolic engines side by side ---------------------------------------------------------------
@@ -230,12 +346,16 @@ def symbolic_comparison():
 
 
 # -- driver ---------------------------------------------------------------------------------------
-def _spawn(name, cache, casadi, root=ROOT):
-    env = dict(os.environ, NTGPY_CACHE_DIR=cache, PYTHONPATH=root, NTGPY_BENCH_ROOT=root,
+def _spawn(name, cache, casadi, root=ROOT, stand_in=False, callbacks=False, args=()):
+    # a cold build: an empty cache directory (the cache honours XDG_CACHE_HOME)
+    env = dict(os.environ, XDG_CACHE_HOME=cache, PYTHONPATH=root, NTGPY_BENCH_ROOT=root,
                OPENBLAS_NUM_THREADS="1")
     env.pop("NTGPY_CODEGEN", None)
-    res = subprocess.run([sys.executable, __file__, "--child", name]
-                         + (["--casadi"] if casadi else []),
+    env.pop("NTGPY_CACHE_DIR", None)
+    res = subprocess.run([sys.executable, __file__, "--child", name, *args]
+                         + (["--casadi"] if casadi else [])
+                         + (["--stand-in"] if stand_in else [])
+                         + (["--callbacks"] if callbacks else []),
                          capture_output=True, text=True, env=env, check=False, timeout=900)
     if res.returncode != 0:
         raise RuntimeError(f"{name}: {res.stderr[-2000:]}")
@@ -258,12 +378,27 @@ def main():
                     help="rerun the symbolic comparison into the existing output file")
     ap.add_argument("--child")
     ap.add_argument("--casadi", action="store_true")
+    ap.add_argument("--stand-in", action="store_true")
+    ap.add_argument("--callbacks", action="store_true")
+    ap.add_argument("--stand-in-from", type=int, default=1000,
+                    help="chain N from which the flag matrix is the bench's O(nnz) stand-in "
+                         "(the engine's builds noutputs**2 blocks: minutes at N = 1000)")
+    ap.add_argument("--solve-n", type=int, default=1000,
+                    help="N of the centralized IPOPT solve beside the agents' (0: none)")
+    ap.add_argument("--agent-updates", type=int, default=2)
+    ap.add_argument("--solve-child", type=int)
     ap.add_argument("--output", default=os.path.join(HERE, "build.json"))
     ap.add_argument("--baseline", help="another ntgpy tree to measure beside this one, one "
                                        "cold and one warm run per problem (e.g. /work/main)")
+    ap.add_argument("--baseline-max-n", type=int, default=100,
+                    help="largest chain N built on the baseline tree (its N = 100 takes "
+                         "~15 s cold, N = 300 minutes)")
     args = ap.parse_args()
     if args.child:
-        child(args.child, args.casadi)
+        child(args.child, args.casadi, args.stand_in, args.callbacks)
+        return
+    if args.solve_child:
+        solve_child(args.solve_child, args.agent_updates)
         return
     import importlib.util
 
@@ -280,31 +415,46 @@ def main():
     record = {"machine": {"python": platform.python_version(), "platform": platform.platform(),
                           "cpus": os.cpu_count()},
               "load_before": os.getloadavg(), "repeats": args.repeats,
-              "targets": {"warm_s": 0.020, "cold_s": 1.0}, "builds": {}}
+              "targets": {"warm_s": 0.020, "cold_s": 1.0, "chain_N100_cold_s": 3.0,
+                          "chain_N1000_cold_s": 30.0, "callbacks_N1000_over_10x_N100": 1.2},
+              "builds": {}}
     names = args.only or list(problem_builders())
     for name in names:
         cold, warm = [], []
         large = name.startswith("chain_N") and int(name[7:]) >= 30
         repeats = args.repeats_large if large else args.repeats
+        chain_n = int(name[7:]) if name.startswith("chain_N") else None
+        stand_in = chain_n is not None and chain_n >= args.stand_in_from
+        casadi = have_casadi and (chain_n is None or chain_n <= CASADI_MAX_N)
         for _ in range(repeats):
             with tempfile.TemporaryDirectory(prefix="ntgpy-build-") as cache:
-                cold.append(_spawn(name, cache, casadi=have_casadi))
-                warm.append(_spawn(name, cache, casadi=False))
+                cold.append(_spawn(name, cache, casadi=casadi, stand_in=stand_in))
+                warm.append(_spawn(name, cache, casadi=False, stand_in=stand_in,
+                                   callbacks=chain_n is not None))
         assert not any(r["cached"] for r in cold) and all(r["cached"] for r in warm)
         rec = {"nvars": cold[0]["nvars"], "ncons": cold[0]["ncons"], "repeats": repeats,
                "backend": warm[0]["backend"],
-               "cold": {k: _median(cold, k) for k in ("total_s", "engine_s")},
-               "warm": {k: _median(warm, k) for k in ("total_s", "engine_s")},
+               "flag_matrix": cold[0]["flag_matrix"],
+               "cold": {k: _median(cold, k) for k in ("total_s", "engine_s", "flag_matrix_s")},
+               "warm": {k: _median(warm, k) for k in ("total_s", "engine_s", "flag_matrix_s")},
+               "maxrss_mb": max(r["maxrss_mb"] for r in cold + warm),
                "cold_runs_engine_s": [r["engine_s"] for r in cold],
                "warm_runs_engine_s": [r["engine_s"] for r in warm]}
         rec["cold_over_warm_engine"] = rec["cold"]["engine_s"] / rec["warm"]["engine_s"]
-        if have_casadi:
+        for c in ("cold", "warm"):   # what ntgpy's own build costs besides the flag matrix
+            rec[c]["engine_excl_flag_matrix_s"] = (rec[c]["engine_s"]
+                                                   - rec[c]["flag_matrix_s"])
+        if chain_n is not None:
+            rec["callbacks_s"] = _median(warm, "callbacks_s")
+        if casadi:
             rec["casadi_build_s"] = _median(cold, "casadi_s")
             rec["cold_engine_over_casadi"] = rec["cold"]["engine_s"] / rec["casadi_build_s"]
-        if args.baseline:
+        if args.baseline and (chain_n is None or chain_n <= args.baseline_max_n):
             with tempfile.TemporaryDirectory(prefix="ntgpy-build-") as cache:
-                b_cold = _spawn(name, cache, casadi=False, root=args.baseline)
-                b_warm = _spawn(name, cache, casadi=False, root=args.baseline)
+                b_cold = _spawn(name, cache, casadi=False, root=args.baseline,
+                                stand_in=stand_in)
+                b_warm = _spawn(name, cache, casadi=False, root=args.baseline,
+                                stand_in=stand_in)
             rec["baseline"] = {"tree": args.baseline, "cold_engine_s": b_cold["engine_s"],
                                "warm_engine_s": b_warm["engine_s"],
                                "cold_speedup": b_cold["engine_s"] / rec["cold"]["engine_s"],
@@ -317,6 +467,26 @@ def main():
               f"{rec['warm']['engine_s']*1e3:.1f} ms engine ({rec['warm']['total_s']*1e3:.1f} "
               f"ms total)" + (f", casadi {rec['casadi_build_s']*1e3:.0f} ms" if have_casadi
                               else ""), flush=True)
+    chain = {int(k[7:]): v for k, v in record["builds"].items() if k.startswith("chain_N")}
+    if 100 in chain and 1000 in chain:
+        record["callbacks_N1000_over_10x_N100"] = (chain[1000]["callbacks_s"]
+                                                  / (10 * chain[100]["callbacks_s"]))
+        print(f"callbacks per iteration: N=100 {chain[100]['callbacks_s']*1e3:.1f} ms, N=1000 "
+              f"{chain[1000]['callbacks_s']*1e3:.1f} ms (ratio to 10x N=100: "
+              f"{record['callbacks_N1000_over_10x_N100']:.2f})", flush=True)
+    if args.solve_n:
+        with tempfile.TemporaryDirectory(prefix="ntgpy-build-") as cache:
+            env = dict(os.environ, XDG_CACHE_HOME=cache, PYTHONPATH=ROOT,
+                       OPENBLAS_NUM_THREADS="1")
+            env.pop("NTGPY_CACHE_DIR", None)
+            res = subprocess.run([sys.executable, __file__, "--solve-child", str(args.solve_n),
+                                  "--agent-updates", str(args.agent_updates)],
+                                 capture_output=True, text=True, env=env, check=False,
+                                 timeout=900)
+        if res.returncode != 0:
+            raise RuntimeError(f"solve at N={args.solve_n}: {res.stderr[-2000:]}")
+        record["solve"] = json.loads(res.stdout.strip().splitlines()[-1])
+        print(f"solve N={args.solve_n}: {record['solve']}", flush=True)
     if not args.no_symbolic and have_casadi:
         record["symbolic"] = symbolic_comparison()
     record["load_after"] = os.getloadavg()
