@@ -6,12 +6,23 @@ Records, in ``bench/build.json``:
   calls it) in a *new process*, cold (empty cache directory) and warm (the cache of a previous
   cold build), median of ``--repeats`` runs each: ``total_s`` (the model's call, including
   the model's own SymPy work, e.g. the paper's linearisation) and ``engine_s`` (time inside
-  ``FlatSystem`` and ``OptimalControlProblem`` construction, what ntgpy controls). Problems:
+  ``FlatSystem``, ``CoupledFlatSystem`` and ``OptimalControlProblem`` construction, what
+  ntgpy controls). Problems:
   the paper's agent problem (Problem 1 of agent 0) and centralized problem, the kinematic car
   lane change, the planar VTOL (4th derivatives), the car with trailer (nested atan/atan2),
-  the chain's centralized problem at N = 3, 10, 30, 100. Beside each: CasADi's build of the
-  identical NLP (the same maps, collocation matrices and rows, as SX, through ``nlpsol``
-  construction, which forms IPOPT's derivative functions), median of the same repeats.
+  the chain's centralized problem at N = 3, 10, 30, 100, 300, 1000 (a
+  :class:`ntgpy.coupled.CoupledFlatSystem`: code per agent type). Beside each (the chain up
+  to ``CASADI_MAX_N``): CasADi's build of the identical NLP (the same maps, collocation
+  matrices and rows, as SX, through ``nlpsol`` construction, which forms IPOPT's derivative
+  functions), median of the same repeats. ``flag_matrix_s``: the part spent in
+  ``flag_collocation_matrix`` (O(noutputs²) in the engine at this commit, being rewritten;
+  from ``--stand-in-from`` N on, 1000, an O(nnz) stand-in builds the identical matrix,
+  checked) and ``engine_excl_flag_matrix_s`` the rest. For the chain, ``callbacks_s``: one
+  IPOPT iteration's callbacks (objective, constraints, gradient, Jacobian, Hessian at a new
+  point) and ``callbacks_N1000_over_10x_N100`` (target <= 1.2: linear in N).
+* ``solve``: one IPOPT solve of the chain's centralized problem at ``--solve-n`` (Assumption
+  4's solve at t_0) and the agents' Problem 1 solves of a short distributed run from it,
+  ``ratio_centralized_to_agent`` (centralized solve over the median agent solve).
 * ``symbolic``: on the same maps, the symbolic work of a cache miss side by side: SymPy
   ``diff`` + ``cse`` of the four routines (ntgpy before this change), symengine
   (:class:`ntgpy.codegen.symbolic.SymbolicMap`: ``diff``, ``cse`` of the two routines, the
@@ -20,7 +31,9 @@ Records, in ``bench/build.json``:
   agree. One run each.
 * the machine load (``os.getloadavg``) before and after.
 
-Targets (issue 13): warm rebuild <= 20 ms, cold build of any of these <= 1 s.
+Targets (issue 13): warm rebuild <= 20 ms, cold build of any of these <= 1 s; the chain at
+N = 100 cold <= 3 s, at N = 1000 <= 30 s. A cold build has an empty cache directory
+(``XDG_CACHE_HOME``).
 Run ``python bench/build.py [--repeats 3] [--quick]``.
 """
 

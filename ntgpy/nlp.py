@@ -321,15 +321,12 @@ def _assemble(blocks, n):
 
 
 def _pair_products(mt, mcol, mval, starts, pairs, T, n, key0):
-    """The entries of :math:`B` of one block's distinct variable pairs ``(v, w)``.
-
-    :math:`M_{vT+t,a} M_{wT+t,b}` for the flag rows of ``v`` and ``w`` at each time (lower
-    triangle; doubled on the diagonal for ``v != w``), computed once per *class* of pairs
-    whose rows are the same up to a column shift (one derivative of outputs with one basis:
-    every agent's) and vectorised over the class, so the work in Python grows with the
-    classes, not the pairs. Returns, per entry, the index (from ``key0``) of its Hessian key
-    ``r n + c`` in ``keys``, its column ``k T + t`` and value, and the keys.
-    """
+    """The entries :math:`M_{vT+t,a} M_{wT+t,b}` of :math:`B` of one block's distinct
+    variable pairs ``(v, w)`` (lower triangle; doubled on the diagonal for ``v != w``), once
+    per *class* of pairs whose rows are equal up to a column shift (every agent's) and
+    vectorised over the class: Python work grows with the classes, not the pairs. Per entry:
+    the index (from ``key0``) of its key ``r n + c`` in ``keys``, its column ``k T + t``, its
+    value; and the keys."""
     sig, col0, span, cls = {}, [], [], []
     for v in range(len(starts) - 1):
         s = slice(starts[v], starts[v + 1])
@@ -341,9 +338,8 @@ def _pair_products(mt, mcol, mval, starts, pairs, T, n, key0):
     groups = {}
     for k, (v, w) in enumerate(pairs.T):
         d = col0[w] - col0[v]   # column blocks apart (1: w's above, -1: below) or overlapping
-        rel = 1 if d > span[v] else -1 if -d > span[w] else int(d)
-        groups.setdefault((cls[v], cls[w], v == w, rel if abs(rel) == 1 else ("near", rel)),
-                          []).append(k)
+        rel = 1 if d > span[v] else -1 if -d > span[w] else ("near", int(d))
+        groups.setdefault((cls[v], cls[w], v == w, rel), []).append(k)
     ek, q, val, keys, nkeys = [], [], [], [], key0
     for (_, _, diag, rel), ks in groups.items():
         ks = np.array(ks)
@@ -358,9 +354,8 @@ def _pair_products(mt, mcol, mval, starts, pairs, T, n, key0):
         else:
             x = np.where(ca == cb, 2.0 * x, x)
         # the class's entries, shifted by each pair's column bases
-        r, c = (pairs[1], pairs[0]) if rel == 1 else (pairs[0], pairs[1]) if rel == -1 \
-            else (pairs[0], pairs[0])
-        br, bc = col0[r[ks]], col0[c[ks]]
+        r, c = {1: (1, 0), -1: (0, 1)}.get(rel, (0, 0))
+        br, bc = col0[pairs[r, ks]], col0[pairs[c, ks]]
         (ur, uc), li = np.unique(np.stack([np.maximum(ca, cb) - br[0],
                                            np.minimum(ca, cb) - bc[0]]), axis=1,
                                  return_inverse=True)
