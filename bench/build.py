@@ -478,7 +478,7 @@ def main():
         print(f"{name}: cold {rec['cold']['engine_s']*1e3:.0f} ms engine "
               f"({rec['cold']['total_s']*1e3:.0f} ms total), warm "
               f"{rec['warm']['engine_s']*1e3:.1f} ms engine ({rec['warm']['total_s']*1e3:.1f} "
-              f"ms total)" + (f", casadi {rec['casadi_build_s']*1e3:.0f} ms" if have_casadi
+              f"ms total)" + (f", casadi {rec['casadi_build_s']*1e3:.0f} ms" if casadi
                               else ""), flush=True)
     chain = {int(k[7:]): v for k, v in record["builds"].items() if k.startswith("chain_N")}
     if 100 in chain and 1000 in chain:

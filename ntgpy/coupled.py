@@ -168,9 +168,16 @@ class CoupledFlatSystem(FlatSystem):
         set_(self, "flag_variables", tuple(s for o in self.flag for s in o))
         for attr, cnt, prefix in (("state_names", self.nstates, "x"),
                                   ("input_names", self.ninputs, "u"),
-                                  ("output_names", self.noutputs, "y"),
                                   ("param_names", self.nparams, "p")):
-            set_(self, attr, tuple(f"{prefix}[{k}]" for k in range(cnt)))
+            # the types' names with the agent's index (x[k] where a type has default names)
+            names = [f"{nm}{a}" for a, k in enumerate(kinds)
+                     for nm in getattr(types[k], attr)] if attr != "param_names" else []
+            default = any(nm.startswith(f"{prefix}[") for t in types
+                          for nm in getattr(t, attr))
+            set_(self, attr, tuple(names) if names and not default else
+                 tuple(f"{prefix}[{k}]" for k in range(cnt)))
+        set_(self, "output_names", tuple(f"{t.output_names[j]}{a}" for a, k in enumerate(kinds)
+                                         for t in [types[k]] for j in range(own[k])))
         groups = []
         for k, t in enumerate(types):
             m = members[k]

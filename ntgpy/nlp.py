@@ -356,9 +356,10 @@ def _pair_products(mt, mcol, mval, starts, pairs, T, n, key0):
         # the class's entries, shifted by each pair's column bases
         r, c = {1: (1, 0), -1: (0, 1)}.get(rel, (0, 0))
         br, bc = col0[pairs[r, ks]], col0[pairs[c, ks]]
-        (ur, uc), li = np.unique(np.stack([np.maximum(ca, cb) - br[0],
-                                           np.minimum(ca, cb) - bc[0]]), axis=1,
-                                 return_inverse=True)
+        W = 2 * n + 1   # local (row, column) offsets in -n..n, as one key
+        uk, li = np.unique((np.maximum(ca, cb) - br[0]) * W + np.minimum(ca, cb) - bc[0] + n,
+                           return_inverse=True)
+        ur, uc = uk // W, uk % W - n
         ek.append((nkeys + np.arange(ks.size)[:, None] * ur.size + np.ravel(li)).ravel())
         keys.append(((br[:, None] + ur) * n + bc[:, None] + uc).ravel())
         nkeys += keys[-1].size
