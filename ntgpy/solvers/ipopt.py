@@ -8,9 +8,17 @@ import warnings
 
 import numpy as np
 
+from ..nlp import NLP
 from .result import BackendOutput, time_budget_message
 
-__all__ = ["DEFAULT_IPOPT_OPTIONS", "IPOPT_STATUS", "solve_ipopt"]
+__all__ = ["DEFAULT_IPOPT_OPTIONS", "IPOPT_STATUS", "IPOPT_INSTALL_HINT", "solve_ipopt"]
+
+#: How to add IPOPT: the two distributions of the ``cyipopt`` module (pyproject.toml's extras
+#: ``ipopt-wheels`` and ``ipopt``); install exactly one of them.
+IPOPT_INSTALL_HINT = ("add IPOPT with `pip install cyipopt-wheels` (Linux x86_64 wheel, bundles "
+                      "Ipopt; from a checkout: pip install '.[ipopt-wheels]') or "
+                      "`pip install cyipopt` (builds against a system Ipopt found by pkg-config, "
+                      "e.g. Debian's coinor-libipopt-dev; from a checkout: pip install '.[ipopt]')")
 
 #: IPOPT options applied unless overridden (quiet, exact Hessian).
 DEFAULT_IPOPT_OPTIONS = {
@@ -37,7 +45,7 @@ _WALL_TIME_STOP = -5
 class _IpoptProblem:
     """cyipopt problem object: the NLP callbacks plus an iteration counter."""
 
-    def __init__(self, nlp):
+    def __init__(self, nlp: NLP) -> None:
         self.iterations = 0
         self.objective = nlp.objective
         self.gradient = nlp.gradient
@@ -47,19 +55,18 @@ class _IpoptProblem:
         self.hessian = nlp.hessian
         self.hessianstructure = nlp.hessianstructure
 
-    def intermediate(self, alg_mod, iter_count, *args):
+    def intermediate(self, alg_mod: int, iter_count: int, *args: object) -> bool:
         self.iterations = int(iter_count)
         return True
 
 
-def solve_ipopt(nlp, x0, options, multipliers, time_budget=None) -> BackendOutput:
+def solve_ipopt(nlp: NLP, x0: np.ndarray, options: dict, multipliers: np.ndarray | None,
+                time_budget: float | None = None) -> BackendOutput:
     """One IPOPT solve of ``nlp`` from ``x0``; ``time_budget`` becomes ``max_wall_time``."""
     try:
         import cyipopt
-    except ImportError as exc:  # pragma: no cover - installation problem
-        raise ImportError("solver='ipopt' needs cyipopt: run `make test` (installs it), or "
-                          "`pip install -e '.[ipopt-wheels]'` (pip only) or "
-                          "`pip install -e '.[ipopt]'` (builds against a system Ipopt)") from exc
+    except ImportError as exc:
+        raise ImportError(f"solver='ipopt' needs cyipopt: {IPOPT_INSTALL_HINT}") from exc
     opts = dict(DEFAULT_IPOPT_OPTIONS)
     if time_budget is not None:
         opts["max_wall_time"] = float(time_budget)
@@ -80,7 +87,7 @@ def solve_ipopt(nlp, x0, options, multipliers, time_budget=None) -> BackendOutpu
         except (TypeError, ValueError) as exc:
             raise ValueError(f"IPOPT rejected option {key!r}={value!r}: unknown option or "
                              f"invalid value ({exc})") from None
-    lam = [] if multipliers is None else np.asarray(multipliers, dtype=float)
+    lam: list | np.ndarray = [] if multipliers is None else np.asarray(multipliers, dtype=float)
     w0, c0 = time.perf_counter(), time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -12,13 +12,17 @@ most one iteration.
 from __future__ import annotations
 
 import inspect
+import numbers
 import re
 import time
 import warnings
+from typing import Any
 
 import numpy as np
 import scipy.optimize as so
 
+from ..nlp import NLP
+from ..ocp import OptimalControlProblem
 from .result import BackendOutput, time_budget_message
 
 __all__ = ["SCIPY_METHODS", "solve_scipy", "scipy_option_names"]
@@ -126,14 +130,16 @@ def _slsqp_multipliers(res, m, rowsets):
     return lam
 
 
-def solve_scipy(nlp, ocp, x0, method, options, derivatives, time_budget=None) -> BackendOutput:
+def solve_scipy(nlp: NLP, ocp: OptimalControlProblem, x0: np.ndarray, method: str,
+                options: dict, derivatives: str, time_budget: float | None = None
+                ) -> BackendOutput:
     """One :func:`scipy.optimize.minimize` solve; unknown ``options`` raise ``ValueError``."""
     exact = derivatives == "exact"
     if method == "SLSQP":
         cons, rowsets = _slsqp_constraints(nlp, exact)
     else:
         cons, blocks = _trust_constr_constraints(nlp, ocp, x0, exact)
-    kw = {}
+    kw: dict[str, Any] = {}
     if exact:
         kw["jac"] = nlp.gradient
         if method == "trust-constr":
@@ -142,7 +148,7 @@ def solve_scipy(nlp, ocp, x0, method, options, derivatives, time_budget=None) ->
     elif method == "trust-constr":
         kw["jac"] = "2-point"
         kw["hess"] = so.BFGS()
-    opts = {"maxiter": 500}
+    opts: dict[str, Any] = {"maxiter": 500}
     if method == "SLSQP":
         opts["ftol"] = 1e-10
     else:
@@ -181,9 +187,9 @@ def solve_scipy(nlp, ocp, x0, method, options, derivatives, time_budget=None) ->
             v = np.asarray(res.v[k]) if k < len(res.v) else None
             if v is not None and v.size == rows.sum():
                 mult[rows] = v
-    status = int(res.status) if np.isscalar(res.status) else -1
+    status = int(res.status) if isinstance(res.status, numbers.Integral) else -1
     message = str(res.message)
-    if stopped:
+    if stopped and time_budget is not None:  # only a budget stops the callback
         message = time_budget_message(wall, time_budget, f"scipy {method}")
     return BackendOutput(x=np.asarray(res.x), status=status, ok=bool(res.success) and not stopped,
                          message=message, iterations=int(getattr(res, "nit", 0) or 0),
