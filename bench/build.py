@@ -15,9 +15,9 @@ Records, in ``bench/build.json``:
   to ``CASADI_MAX_N``): CasADi's build of the identical NLP (the same maps, collocation
   matrices and rows, as SX, through ``nlpsol`` construction, which forms IPOPT's derivative
   functions), median of the same repeats. ``flag_matrix_s``: the part spent in
-  ``flag_collocation_matrix`` (O(noutputs²) in the engine at this commit, being rewritten;
-  from ``--stand-in-from`` N on, 1000, an O(nnz) stand-in builds the identical matrix,
-  checked) and ``engine_excl_flag_matrix_s`` the rest. For the chain, ``callbacks_s``: one
+  ``flag_collocation_matrix``, and ``engine_excl_flag_matrix_s`` the rest (the flag matrix
+  was built from noutputs² blocks before it was rewritten in O(nnz): 0.29 s of the chain's
+  N = 100 and 2.1 s of its N = 300 cold build then). For the chain, ``callbacks_s``: one
   IPOPT iteration's callbacks (objective, constraints, gradient, Jacobian, Hessian at a new
   point) and ``callbacks_N1000_over_10x_N100`` (target <= 1.2: linear in N).
 * ``solve``: one IPOPT solve of the chain's centralized problem at ``--solve-n`` (Assumption
@@ -34,7 +34,8 @@ Records, in ``bench/build.json``:
 Targets (issue 13): warm rebuild <= 20 ms, cold build of any of these <= 1 s; the chain at
 N = 100 cold <= 3 s, at N = 1000 <= 30 s. A cold build has an empty cache directory
 (``XDG_CACHE_HOME``).
-Run ``python bench/build.py [--repeats 3] [--quick]``.
+Run ``python bench/build.py [--repeats 3] [--solve-n 300] [--baseline /work/main]`` (~7 min
+on the 2-core machine, quiet).
 """
 
 from __future__ import annotations
@@ -138,37 +139,6 @@ def _engine_timer():
     return acc
 
 
-def flag_matrix_onnz(basis, system, times):
-    """Stand-in for ``ntgpy.nlp.flag_collocation_matrix`` built from its nonzero blocks alone
-    (O(nnz); the engine's builds noutputs**2 blocks, being rewritten in O(nnz) by another
-    change): the identical matrix (checked against the engine's at start), for N = 1000."""
-    import scipy.sparse as sp
-
-    times = np.asarray(times, dtype=float)
-    nc, cache, data, indices, counts = basis.ncoef, {}, [], [], []
-    for j, d in system.flag_index:
-        if d not in cache:
-            cache[d] = sp.csr_array(basis.collocation(times, d))
-            cache[d].sort_indices()
-        data.append(cache[d].data)
-        indices.append(cache[d].indices + j * nc)
-        counts.append(np.diff(cache[d].indptr))
-    indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
-    return sp.csr_array((np.concatenate(data), np.concatenate(indices), indptr),
-                        shape=(len(counts) * times.size, system.noutputs * nc))
-
-
-def _use_flag_matrix_stand_in():
-    import ntgpy.ocp as ocp
-    from ntgpy.models import chain_rhc as cr
-
-    p = cr.centralized_problem()
-    for b in p.transcription.blocks:
-        M = flag_matrix_onnz(p.basis, p.system, b.times)
-        assert (M != b.flag_matrix).nnz == 0 and M.shape == b.flag_matrix.shape
-    ocp.flag_collocation_matrix = flag_matrix_onnz
-
-
 def callback_time(problem, repeats=5, points=5):
     """Objective, constraints, gradient, Jacobian and Hessian at a new point (one IPOPT
     iteration's callbacks), seconds: median over repeats of the mean over points."""
@@ -191,9 +161,7 @@ def callback_time(problem, repeats=5, points=5):
     return float(np.median(walls))
 
 
-def child(name, casadi, stand_in=False, callbacks=False):
-    if stand_in:
-        _use_flag_matrix_stand_in()
+def child(name, casadi, callbacks=False):
     acc = _engine_timer()
     build = problem_builders()[name]
     t = time.perf_counter()
@@ -201,7 +169,6 @@ def child(name, casadi, stand_in=False, callbacks=False):
     total = time.perf_counter() - t
     maps = [b.functions for b in problem.transcription.blocks]
     out = {"total_s": total, "engine_s": acc[0], "flag_matrix_s": acc[1],
-           "flag_matrix": "stand-in O(nnz)" if stand_in else "engine",
            "backend": getattr(problem.system, "backend", None),
            "cached": all(getattr(m, "cached", False) for m in maps), "nvars": problem.nvars,
            "ncons": problem.ncons, "maxrss_mb": _maxrss_mb()}
@@ -220,8 +187,6 @@ def solve_child(n, agent_updates):
     from ntgpy.models import chain_rhc as cr
     from ntgpy.models import oscillator_chain as oc
 
-    if n >= 1000:
-        _use_flag_matrix_stand_in()
     s = oc.ChainSetup(n)
     t = time.perf_counter()
     problem = cr.centralized_problem(s)
@@ -359,15 +324,14 @@ def symbolic_comparison():
 
 
 # -- driver ---------------------------------------------------------------------------------------
-def _spawn(name, cache, casadi, root=ROOT, stand_in=False, callbacks=False, args=()):
+def _spawn(name, cache, casadi, root=ROOT, callbacks=False):
     # a cold build: an empty cache directory (the cache honours XDG_CACHE_HOME)
     env = dict(os.environ, XDG_CACHE_HOME=cache, PYTHONPATH=root, NTGPY_BENCH_ROOT=root,
                OPENBLAS_NUM_THREADS="1")
     env.pop("NTGPY_CODEGEN", None)
     env.pop("NTGPY_CACHE_DIR", None)
-    res = subprocess.run([sys.executable, __file__, "--child", name, *args]
+    res = subprocess.run([sys.executable, __file__, "--child", name]
                          + (["--casadi"] if casadi else [])
-                         + (["--stand-in"] if stand_in else [])
                          + (["--callbacks"] if callbacks else []),
                          capture_output=True, text=True, env=env, check=False, timeout=900)
     if res.returncode != 0:
@@ -391,13 +355,11 @@ def main():
                     help="rerun the symbolic comparison into the existing output file")
     ap.add_argument("--child")
     ap.add_argument("--casadi", action="store_true")
-    ap.add_argument("--stand-in", action="store_true")
     ap.add_argument("--callbacks", action="store_true")
-    ap.add_argument("--stand-in-from", type=int, default=1000,
-                    help="chain N from which the flag matrix is the bench's O(nnz) stand-in "
-                         "(the engine's builds noutputs**2 blocks: minutes at N = 1000)")
-    ap.add_argument("--solve-n", type=int, default=1000,
-                    help="N of the centralized IPOPT solve beside the agents' (0: none)")
+    ap.add_argument("--solve-n", type=int, default=300,
+                    help="N of the centralized IPOPT solve beside the agents' (0: none); "
+                         "N = 300 takes ~50 s (59 iterations; bench/results.json: 5 s at "
+                         "N = 100), so N = 1000 extrapolates to ~10 min: not run by default")
     ap.add_argument("--agent-updates", type=int, default=2)
     ap.add_argument("--solve-child", type=int)
     ap.add_argument("--output", default=os.path.join(HERE, "build.json"))
@@ -408,7 +370,7 @@ def main():
                          "~15 s cold, N = 300 minutes)")
     args = ap.parse_args()
     if args.child:
-        child(args.child, args.casadi, args.stand_in, args.callbacks)
+        child(args.child, args.casadi, args.callbacks)
         return
     if args.solve_child:
         solve_child(args.solve_child, args.agent_updates)
@@ -437,17 +399,14 @@ def main():
         large = name.startswith("chain_N") and int(name[7:]) >= 30
         repeats = args.repeats_large if large else args.repeats
         chain_n = int(name[7:]) if name.startswith("chain_N") else None
-        stand_in = chain_n is not None and chain_n >= args.stand_in_from
         casadi = have_casadi and (chain_n is None or chain_n <= CASADI_MAX_N)
         for _ in range(repeats):
             with tempfile.TemporaryDirectory(prefix="ntgpy-build-") as cache:
-                cold.append(_spawn(name, cache, casadi=casadi, stand_in=stand_in))
-                warm.append(_spawn(name, cache, casadi=False, stand_in=stand_in,
-                                   callbacks=chain_n is not None))
+                cold.append(_spawn(name, cache, casadi=casadi))
+                warm.append(_spawn(name, cache, casadi=False, callbacks=chain_n is not None))
         assert not any(r["cached"] for r in cold) and all(r["cached"] for r in warm)
         rec = {"nvars": cold[0]["nvars"], "ncons": cold[0]["ncons"], "repeats": repeats,
                "backend": warm[0]["backend"],
-               "flag_matrix": cold[0]["flag_matrix"],
                "cold": {k: _median(cold, k) for k in ("total_s", "engine_s", "flag_matrix_s")},
                "warm": {k: _median(warm, k) for k in ("total_s", "engine_s", "flag_matrix_s")},
                "maxrss_mb": max(r["maxrss_mb"] for r in cold + warm),
@@ -464,10 +423,8 @@ def main():
             rec["cold_engine_over_casadi"] = rec["cold"]["engine_s"] / rec["casadi_build_s"]
         if args.baseline and (chain_n is None or chain_n <= args.baseline_max_n):
             with tempfile.TemporaryDirectory(prefix="ntgpy-build-") as cache:
-                b_cold = _spawn(name, cache, casadi=False, root=args.baseline,
-                                stand_in=stand_in)
-                b_warm = _spawn(name, cache, casadi=False, root=args.baseline,
-                                stand_in=stand_in)
+                b_cold = _spawn(name, cache, casadi=False, root=args.baseline)
+                b_warm = _spawn(name, cache, casadi=False, root=args.baseline)
             rec["baseline"] = {"tree": args.baseline, "cold_engine_s": b_cold["engine_s"],
                                "warm_engine_s": b_warm["engine_s"],
                                "cold_speedup": b_cold["engine_s"] / rec["cold"]["engine_s"],
