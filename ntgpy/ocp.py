@@ -22,7 +22,7 @@ constraint rows (:class:`TranscribedConstraint`). The sparse chain rule to the c
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import sympy
@@ -30,6 +30,7 @@ import sympy
 from .bspline import BSplineBasis, BSplineProduct, fit_outputs, output_slices
 from .flat import FlatSystem, PointwiseMap, as_expressions, symbolic_call_error
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
+from .coupled import CoupledFlatSystem, local_symbols, location_map, per_type
 
 __all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
            "trapezoid_weights", "quadrature_weights"]
@@ -301,20 +302,16 @@ class OptimalControlProblem:
         blocks, records, functions, row = [], [], [], 0
         for loc in LOCATIONS:
             T = times[loc].size
-            exprs, cost = self._cost_expressions(loc, costs[loc])
-            has_cost = bool(exprs)
             first_row = row
-            placed, plain = [], []  # (name, functions, rows, lb, ub); expressions in x, u, p
-            for k, c in enumerate(cons[loc]):
-                name, ge, gs = self._constraint_expressions(loc, k, c, records, placed)
-                lb, ub = _bounds(name, c.lb, c.ub, len(ge), T)
-                placed.append((name, slice(len(exprs), len(exprs) + len(ge)),
-                               slice(row, row + len(ge) * T), lb, ub))
-                exprs.extend(ge)
-                plain.extend(gs)
-                row += len(ge) * T
-            functions.append(LocationFunctions(loc, cost[0] if cost else None, tuple(plain)))
-            fun = PointwiseMap(exprs, system.flag_variables, system.param_symbols)
+            if isinstance(system, CoupledFlatSystem):
+                fun, has_cost, cost, placed, plain = self._coupled_location(
+                    loc, costs[loc], cons[loc], T, row, records)
+            else:
+                fun, has_cost, cost, placed, plain = self._location(
+                    loc, costs[loc], cons[loc], T, row, records)
+            row = placed[-1][2].stop if placed else row
+            functions.append((loc, plain) if callable(plain)
+                             else LocationFunctions(loc, cost, tuple(plain)))
             blocks.append(CollocationBlock(
                 name=loc, times=times[loc], flag_matrix=flag_collocation_matrix(basis, system,
                                                                                 times[loc]),
@@ -324,18 +321,67 @@ class OptimalControlProblem:
             for name, fs, rows, lb, ub in placed:
                 linear = bool(np.all(fun.linear[fs]) and not np.any(fun.reads_params[fs]))
                 records.append(TranscribedConstraint(name, loc, rows, fs, T, lb, ub, linear))
-        self.functions = tuple(functions)
+        self._functions = tuple(functions)
         self.constraints = tuple(records)
         self._by_name = {c.name: c for c in records}
         self.transcription = Transcription.build(blocks, self.nvars)
         self.ncons = self.transcription.ncons
 
-    def _expressions(self, label, fun):
-        """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u."""
+    def _location(self, loc, cost_fn, constraints, T, row, records):
+        """Map, has-cost, cost and constraints as written, placed constraints of a location."""
+        exprs, cost = self._cost_expressions(loc, cost_fn)
+        placed, plain = [], []  # expressions in x, u, p
+        for k, c in enumerate(constraints):
+            name, ge, gs = self._constraint_expressions(loc, k, c, records, placed)
+            lb, ub = _bounds(name, c.lb, c.ub, len(ge), T)
+            placed.append((name, slice(len(exprs), len(exprs) + len(ge)),
+                           slice(row, row + len(ge) * T), lb, ub))
+            exprs.extend(ge)
+            plain.extend(gs)
+            row += len(ge) * T
         s = self.system
+        return (PointwiseMap(exprs, s.flag_variables, s.param_symbols), bool(cost),
+                cost[0] if cost else None, placed, plain)
+
+    def _coupled_location(self, loc, cost_fn, constraints, T, row, records):
+        """:meth:`_location` of a :class:`CoupledFlatSystem`: each type's cost and constraints
+        on its own states and inputs, one map per type (:func:`~ntgpy.coupled.location_map`);
+        the cost the sum over agents, a constraint's rows agent after agent."""
+        s, ntypes = self.system, len(self.system.types)
+        costs = per_type(f"the {loc} cost", cost_fn, ntypes, optional=True)
+        symbols = [local_symbols(t) for t in s.types]
+        local, plain = [], []  # per type: expressions on its flag; cost and constraints in x, u
+        for k, t in enumerate(s.types):
+            ce, cs = self._cost_expressions(loc, costs[k], t, symbols[k])
+            local.append(ce)
+            plain.append([cs[0] if cs else None])
+        nf = nf0 = int(any(c is not None for c in costs))
+        placed, counts = [], []
+        for c_k, c in enumerate(constraints):
+            funs = per_type(f"{loc} constraint {c_k}", getattr(c, "fun", c), ntypes)
+            for k, t in enumerate(s.types):
+                name, ge, gs = self._constraint_expressions(
+                    loc, c_k, replace(c, fun=funs[k]) if isinstance(c, Constraint) else c,
+                    records, placed, t, symbols[k])
+                local[k].extend(ge)
+                plain[k].append(gs)
+            counts.append(np.array([len(plain[k][-1]) for k in s.agent_types]))
+            total = int(counts[-1].sum())
+            placed.append((name, slice(nf, nf + total), slice(row, row + total * T),
+                           *_bounds(name, c.lb, c.ub, total, T)))
+            nf, row = nf + total, row + total * T
+        fun, lazy = location_map(s, local, [c is not None for c in costs], counts, symbols, plain,
+                                 self.state_symbols, self.input_symbols)
+        return fun, nf0 > 0, None, placed, lazy
+
+    def _expressions(self, label, fun, system=None, symbols=None):
+        """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u
+        (``system``, ``symbols``: an agent type's and its plain ``(x, u, p)``)."""
+        s = self.system if system is None else system
+        xs, us = (self.state_symbols, self.input_symbols) if symbols is None else symbols[:2]
         try:
             on_flag = fun(s.state_exprs, s.input_exprs, s.param_symbols)
-            plain = fun(self.state_symbols, self.input_symbols, s.param_symbols)
+            plain = fun(xs, us, s.param_symbols)
         except (TypeError, AttributeError) as exc:
             raise symbolic_call_error(f"{label} (x, u, p)", exc) from None
         on_flag, plain = as_expressions(label, on_flag), as_expressions(label, plain)
@@ -344,19 +390,19 @@ class OptimalControlProblem:
                              f"{len(plain)} on plain symbols")
         return on_flag, plain
 
-    def _cost_expressions(self, loc, cost):
+    def _cost_expressions(self, loc, cost, system=None, symbols=None):
         """``[expression]`` of the cost at ``loc`` on the flag and on x, u (``[]`` without)."""
         if cost is None:
             return [], []
         if not callable(cost):
             raise TypeError(f"the {loc} cost must be a callable (x, u, p) -> expression, got "
                             f"{cost!r}")
-        ce, cs = self._expressions(f"{loc} cost", cost)
+        ce, cs = self._expressions(f"{loc} cost", cost, system, symbols)
         if len(ce) != 1:
             raise ValueError(f"the {loc} cost must return one expression, got {len(ce)}")
         return ce, cs
 
-    def _constraint_expressions(self, loc, k, c, records, placed):
+    def _constraint_expressions(self, loc, k, c, records, placed, system=None, symbols=None):
         """Name and expressions (on the flag, on x, u) of constraint ``c``, the ``k``-th at
         ``loc``."""
         if not isinstance(c, Constraint):
@@ -366,7 +412,17 @@ class OptimalControlProblem:
         name = c.name if c.name is not None else f"{loc}[{k}]"
         if name in {r.name for r in records} | {p[0] for p in placed}:
             raise ValueError(f"duplicate constraint name {name!r}")
-        return (name, *self._expressions(f"constraint {name!r}", c.fun))
+        return (name, *self._expressions(f"constraint {name!r}", c.fun, system, symbols))
+
+    @property
+    def functions(self):
+        """The costs and constraints per location as written (:class:`LocationFunctions`); on a
+        :class:`CoupledFlatSystem` built on first access (O(N) SymPy)."""
+        if not all(isinstance(f, LocationFunctions) for f in self._functions):
+            self._functions = tuple(f if isinstance(f, LocationFunctions) else
+                                    LocationFunctions(f[0], *f[1]())
+                                    for f in self._functions)
+        return self._functions
 
     # ----------------------------------------------------------------------------------------
     @property
@@ -496,3 +552,5 @@ class OptimalControlProblem:
         return (f"OptimalControlProblem(system={self.system.name!r}, nvars={self.nvars}, "
                 f"ncons={self.ncons}, timepts={self.timepts.size}, "
                 f"constraints={self.constraint_names})")
+
+
