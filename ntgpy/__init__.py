@@ -27,16 +27,20 @@ succeed (``solve(..., warn=False)`` switches it off) and :class:`FallbackWarning
 ``RunOptions(warn=False)``).
 """
 
-from .bspline import BSplineBasis, uniform_breakpoints
+from .bspline import BSplineBasis, BSplineProduct, uniform_breakpoints
+from .closed_loop import RunOptions, run
+from .coupled import CoupledFlatSystem
 from .flat import FlatSystem, PointwiseMap
 from .nlp import NLP
 from .ocp import Constraint, OptimalControlProblem, quadrature_weights, trapezoid_weights
+from .rhc import CentralizedRHC, RHCOptions
 from .solvers import FallbackWarning, SolveResult, SolveWarning, solve
 from .trajectory import SampledTrajectory, SplineTrajectory, Trajectory
 
 __version__ = "0.1.0"
 
-__all__ = ["BSplineBasis", "uniform_breakpoints", "FlatSystem", "PointwiseMap", "Constraint",
+__all__ = ["BSplineBasis", "BSplineProduct", "uniform_breakpoints", "FlatSystem",
+           "CoupledFlatSystem", "PointwiseMap", "Constraint",
            "OptimalControlProblem", "NLP", "Trajectory", "SplineTrajectory", "SampledTrajectory",
            "trapezoid_weights", "quadrature_weights", "SolveResult", "solve", "SolveWarning",
-           "FallbackWarning"]
+           "FallbackWarning", "run", "RunOptions", "CentralizedRHC", "RHCOptions"]
