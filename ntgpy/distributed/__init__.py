@@ -11,12 +11,14 @@ of each agent's Problem 1 (:func:`local_problem`), and the synchronous parallel 
 
 Modules: :mod:`.agents` (agents, graph, terminal sets), :mod:`.problem` (Problem 1),
 :mod:`.exchange` (eqs. (4), (6)–(7)), :mod:`.update` (one agent's update on a worker),
-:mod:`.algorithm` (the controller), :mod:`.executors` (where the updates run).
+:mod:`.algorithm` (the controller), :mod:`.executors` (where the updates run, one task per
+agent), :mod:`.engine` (agents batched in blocks on long-lived workers, e.g. Dask actors).
 """
 
 from .agents import (Agent, AgentsPlant, CoupledAgents, TerminalSet, quadratic_form,
                      terminal_set_from_linearization)
 from .algorithm import DistributedRHC, saturated_terminal_plan
+from .engine import BlockEngine, DaskBlocks, LocalBlocks, contiguous_blocks
 from .exchange import assumed_trajectory, feasible_trajectory, linear_response
 from .executors import InProcessExecutor
 from .problem import CONSISTENCY, DEVIATION, local_problem
@@ -26,4 +28,4 @@ __all__ = ["Agent", "AgentsPlant", "CoupledAgents", "TerminalSet", "quadratic_fo
            "terminal_set_from_linearization", "DistributedRHC", "saturated_terminal_plan",
            "assumed_trajectory", "feasible_trajectory", "linear_response", "InProcessExecutor",
            "local_problem", "DEVIATION", "CONSISTENCY", "AgentUpdate", "DistributedOptions",
-           "agent_step"]
+           "agent_step", "BlockEngine", "LocalBlocks", "DaskBlocks", "contiguous_blocks"]

@@ -34,6 +34,7 @@ from ..closed_loop import ControlSegment, Decision, UpdateRecord
 from ..solvers import SolveResult
 from ..trajectory import SampledTrajectory, SplineTrajectory, Trajectory
 from .agents import AgentsPlant, CoupledAgents
+from .engine import BlockDriver, BlockEngine
 from .exchange import assumed_trajectory
 from .executors import InProcessExecutor
 from .update import AgentTask, AgentUpdate, DistributedOptions, agent_step
@@ -96,9 +97,12 @@ class DistributedRHC:
         agent-major: any :class:`ntgpy.trajectory.Trajectory` (e.g. a centralized solve's
         ``result.trajectory()``), or a centralized :class:`ntgpy.SolveResult`. Default:
         :func:`saturated_terminal_plan` (no centralized problem is built).
-    executor : concurrent.futures.Executor or callable, optional
-        Where the agents' updates run (default :class:`InProcessExecutor`). A zero-argument
-        callable returning an executor lets a broken pool be replaced.
+    executor : concurrent.futures.Executor, callable or BlockEngine, optional
+        Where the agents' updates run (default :class:`InProcessExecutor`): one task per agent
+        and update on an executor (a zero-argument callable returning one lets a broken pool be
+        replaced), or, with a :class:`~ntgpy.distributed.engine.BlockEngine` (e.g.
+        :class:`~ntgpy.distributed.engine.DaskBlocks`), agents held in contiguous blocks by
+        long-lived workers, one call per block and update. Same arithmetic, same results.
     """
 
     def __init__(self, coupled: CoupledAgents, period: float, *,
@@ -132,6 +136,9 @@ class DistributedRHC:
                             f" or a centralized SolveResult, got {type(initial).__name__}")
         self.initial = initial
         self._factory = None
+        self.engine = None
+        if isinstance(executor, BlockEngine):
+            self.engine, executor = executor, InProcessExecutor()
         if executor is None:
             executor = InProcessExecutor()
         elif not isinstance(executor, Executor):
@@ -170,7 +177,8 @@ class DistributedRHC:
     def __getstate__(self):
         # executors do not pickle (a checkpoint, ntgpy.closed_loop.resume): in-process after
         # a resume unless one is given
-        return {**self.__dict__, "executor": InProcessExecutor(), "_factory": None}
+        return {**self.__dict__, "executor": InProcessExecutor(), "_factory": None,
+                "engine": None, "_driver": None}
 
     # -- the Controller protocol ---------------------------------------------------------------
     def start(self, t0, z0):
@@ -212,6 +220,10 @@ class DistributedRHC:
         self._dual = False
         self._P = [a.terminal.P for a in c.agents]
         self._mult = [None] * c.n_agents
+        self._driver = None
+        if self.engine is not None:
+            self._driver = BlockDriver(self.engine, c, self.options)
+            self._driver.open(self._plans, self._mult)
 
     def update(self, t, z):
         if not self._started:
@@ -254,6 +266,8 @@ class DistributedRHC:
 
     def accept(self, decision):
         self._started = True
+        if self._driver is not None:  # the blocks commit (or drop) their last plans
+            self._driver.accept(decision.memo is not None and decision.memo[0] == "plans")
         if decision.memo is None:
             return
         kind, data = decision.memo
@@ -311,7 +325,17 @@ class DistributedRHC:
                                    self.options, self._mult[i]))
         return tasks
 
+    def _timeout(self, n_tasks):
+        opt = self.options
+        if opt.update_timeout is None and opt.time_budget is not None:
+            return opt.time_budget * n_tasks + 1.0
+        return opt.update_timeout
+
     def _agents_update(self, t, z):
+        if self._driver is not None:
+            plans, recs = self._driver.update(t, z, self._plans,
+                                              self._timeout(self.coupled.n_agents))
+            return plans, recs, [None] * len(plans)  # the blocks keep the multipliers
         tasks = self.tasks(t, z)
         out = self._run_tasks(tasks)
         redo = [k for k, o in enumerate(out) if isinstance(o, BrokenExecutor)]
@@ -344,10 +368,7 @@ class DistributedRHC:
     def _run_tasks(self, tasks):
         """Each task's ``(plan, record)``, or the exception it raised (a ``TimeoutError``
         when it missed the update's deadline, a ``BrokenExecutor`` when the executor died)."""
-        opt = self.options
-        timeout = opt.update_timeout
-        if timeout is None and opt.time_budget is not None:
-            timeout = opt.time_budget * len(tasks) + 1.0
+        timeout = self._timeout(len(tasks))
         try:
             futs = [self.executor.submit(agent_step, task) for task in tasks]
         except (BrokenExecutor, RuntimeError) as exc:  # a dead or shut-down executor

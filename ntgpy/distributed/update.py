@@ -26,7 +26,7 @@ from .exchange import feasible_trajectory, neighbour_states
 from .executors import WORKER_CACHE
 from .problem import CONSISTENCY, DEVIATION, local_problem
 
-__all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "agent_step"]
+__all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "agent_step", "error_location"]
 
 def _nonneg(name, v):
     if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (0 <= v < math.inf):
@@ -159,7 +159,8 @@ def _pnorm2(P, Z):
     return np.einsum("in,ij,jn->n", Z, P, Z)
 
 
-def _where(exc):
+def error_location(exc: BaseException) -> str:
+    """``"Type: message (file:line in function)"`` of an exception, for a record."""
     tb = traceback.extract_tb(exc.__traceback__)
     f = tb[-1] if tb else None
     loc = f" ({f.filename.rsplit('/', 1)[-1]}:{f.lineno} in {f.name})" if f else ""
@@ -233,7 +234,8 @@ def agent_step(task: AgentTask):
     except Exception as exc:  # noqa: BLE001 - a failed solve applies ū_i (Theorem 1)
         rec = AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=_time.perf_counter() - w0,
                           solve_cpu_s=math.nan, status=-1, success=False, fallback=True,
-                          fallback_reason="exception", message=_where(exc), error=_where(exc),
+                          fallback_reason="exception", message=error_location(exc),
+                          error=error_location(exc),
                           **fe)
         return feas, rec, None
     ok, reason, msg = verdict(res, opt.time_budget)

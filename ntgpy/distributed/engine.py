@@ -1,0 +1,424 @@
+"""Agents batched on long-lived workers: one call per worker per update (Algorithm 1, step 2).
+
+With the SQP back end an agent's update takes ~0.5–5 ms, while a task on a distributed
+scheduler costs 1–3 ms (Dask: ~1.4 ms per actor call, more per plain task), so one task per
+agent and update cannot scale. Here the agents are partitioned into *blocks*
+(:func:`contiguous_blocks`); each block is an :class:`AgentBlock`, a long-lived object on one
+worker holding its agents' built Problems 1 (the process's cache), their current plans and
+their solvers' multipliers (the warm start). Per update the driver sends each block ONE
+request (:class:`BlockRequest`): the block's measured states, the assumed trajectories (eq. (4))
+of the agents *outside* the block that its agents read (the only exchanged data that changed
+and that the block cannot compute itself), and whether the driver adopted the block's last
+reply. The block computes its own agents' assumed trajectories, runs
+:func:`~ntgpy.distributed.agent_step` for each agent (the same function, hence the same
+arithmetic, as the per-agent executors), and returns the new plans in one
+:class:`BlockReply`: a few contiguous arrays rather than N small objects (measured with Dask:
+1000 plans as separate arrays ≈ 0.3 s per update, stacked ≈ 0.04 s).
+
+Engines: :class:`LocalBlocks` (in the calling process, deterministic) and :class:`DaskBlocks`
+(one Dask actor per block, each pinned to a worker). Failures never end a run: an agent whose
+step raises keeps its previous plan (eq. (7)'s first part, as with the executors); a block
+that raises, dies with its worker or misses the deadline gives every agent of the block the
+same fallback, recorded with the reason; a lost block is rebuilt on a live worker from the
+driver's copy of the plans (its multipliers are lost: its next SQP solves start cold).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from concurrent.futures import TimeoutError as FuturesTimeout
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..trajectory import SampledTrajectory
+from .exchange import assumed_trajectory
+from .update import AgentTask, AgentUpdate, DistributedOptions, agent_step, error_location
+
+__all__ = ["contiguous_blocks", "BlockSpec", "BlockRequest", "BlockReply", "AgentBlock",
+           "BlockEngine", "LocalBlocks", "DaskBlocks", "BlockDriver"]
+
+logger = logging.getLogger("ntgpy.distributed")
+
+
+def contiguous_blocks(n_agents: int, n_blocks: int) -> tuple:
+    """Agents ``0..n_agents−1`` in ``n_blocks`` contiguous, near-equal blocks.
+
+    Contiguous because the chain's agents read only their neighbours (N_i^u ⊂ {i−1, i, i+1}):
+    a block of consecutive agents reads at most two agents of other blocks, so the data
+    exchanged per update is O(blocks), not O(N); equal sizes because the agents' solves cost
+    about the same. Empty blocks are dropped (``n_blocks > n_agents``).
+
+    Examples
+    --------
+    >>> contiguous_blocks(5, 2)
+    ((0, 1, 2), (3, 4))
+    """
+    if isinstance(n_agents, bool) or not isinstance(n_agents, (int, np.integer)) or n_agents < 1:
+        raise ValueError(f"n_agents must be a positive integer, got {n_agents!r}")
+    if isinstance(n_blocks, bool) or not isinstance(n_blocks, (int, np.integer)) or n_blocks < 1:
+        raise ValueError(f"n_blocks must be a positive integer, got {n_blocks!r}")
+    return tuple(tuple(int(i) for i in b) for b in np.array_split(np.arange(n_agents), n_blocks)
+                 if b.size)
+
+
+@dataclass(frozen=True, eq=False)
+class BlockSpec:
+    """What a block is built from (sent once, and again when a lost block is rebuilt).
+
+    ``agents[k]``, ``neighbours[k]`` and ``upstream[k]`` belong to agent ``indices[k]``;
+    ``plans`` and ``multipliers`` map agent index → its current plan / multipliers (or None).
+    """
+
+    indices: tuple
+    agents: tuple
+    neighbours: tuple
+    upstream: tuple
+    options: DistributedOptions
+    plans: dict
+    multipliers: dict
+
+
+@dataclass(frozen=True, eq=False)
+class BlockRequest:
+    """One block's part of one update.
+
+    ``commit`` is the round of the block's last reply if the driver adopted it (the block
+    makes those plans current), else None (the block keeps its previous plans: its reply was
+    late, or the update was rejected). ``z`` holds the block's agents' measured states,
+    agent-major; ``boundary`` maps each agent outside the block that an agent of the block reads
+    to its assumed trajectory ẑ_j(·; t) (eq. (4)).
+    """
+
+    round: int
+    commit: int | None
+    t: float
+    z: np.ndarray
+    boundary: dict
+
+
+@dataclass(frozen=True, eq=False)
+class BlockReply:
+    """One block's results for one update, stacked.
+
+    For the agents with a new plan (``new``; agent-major rows): states ``X``, derivatives
+    ``Xdot`` and inputs ``U`` on the exchange grid from ``t``, and ``coefs`` (None for a
+    feasible pair); for every agent its :class:`AgentUpdate` in ``records``. An agent without a
+    new plan keeps its previous one (its step raised).
+    """
+
+    round: int
+    t: float
+    new: tuple
+    X: np.ndarray
+    Xdot: np.ndarray
+    U: np.ndarray
+    coefs: tuple
+    records: tuple
+
+
+class AgentBlock:
+    """The long-lived state of a block of agents on one worker, and its update.
+
+    Holds the agents, their current plans and multipliers, and (through the process's cache of
+    built problems, :data:`ntgpy.distributed.executors.WORKER_CACHE`) their built Problems 1.
+    :meth:`step` is Algorithm 1, steps 1(b) and 2, for all its agents.
+    """
+
+    def __init__(self, spec: BlockSpec):
+        self.indices = tuple(spec.indices)
+        self.agents = dict(zip(self.indices, spec.agents))
+        self.neighbours = dict(zip(self.indices, spec.neighbours))
+        self.upstream = dict(zip(self.indices, spec.upstream))
+        self.options = spec.options
+        self.plans = dict(spec.plans)
+        self.multipliers = dict(spec.multipliers)
+        self.tentative = None  # (round, plans, multipliers) of the last reply
+
+    def step(self, request: BlockRequest) -> BlockReply:
+        """Commit or drop the last reply's plans, then update every agent of the block."""
+        tent, self.tentative = self.tentative, None
+        if tent is not None and request.commit == tent[0]:
+            self.plans.update(tent[1])
+            self.multipliers.update(tent[2])
+        t = float(request.t)
+        # step 1(b): the block's own assumed trajectories; the others' came with the request
+        assumed = dict(request.boundary)
+        for i in self.indices:
+            assumed[i] = assumed_trajectory(self.plans[i], self.agents[i].terminal.A_d, t)
+        new_plans, new_mults, records, new = {}, {}, [], []
+        off = 0
+        for i in self.indices:
+            a = self.agents[i]
+            z_i = np.array(request.z[off:off + a.n], dtype=float)
+            off += a.n
+            task = AgentTask(a.key, a, i, self.neighbours[i], t, z_i, self.plans[i],
+                             {j: assumed[j] for j in self.upstream[i]}, self.options,
+                             self.multipliers[i])
+            try:
+                plan, rec, mult = agent_step(task)
+            except Exception as exc:  # noqa: BLE001 - this agent keeps its previous plan
+                msg = f"the agent's update raised {error_location(exc)}"
+                records.append(AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
+                                           solve_cpu_s=0.0, status=-1, success=False,
+                                           fallback=True, fallback_reason="exception",
+                                           message=msg, error=msg))
+                new.append(False)
+                continue
+            new_plans[i] = plan
+            if mult is not None:
+                new_mults[i] = mult
+            records.append(rec)
+            new.append(True)
+        self.tentative = (request.round, new_plans, new_mults)
+        ps = [new_plans[i] for i in self.indices if i in new_plans]
+        stack = (lambda rows: np.vstack(rows) if rows else np.zeros((0, 0)))
+        return BlockReply(round=request.round, t=t, new=tuple(new),
+                          X=stack([p.x for p in ps]), Xdot=stack([p.xdot for p in ps]),
+                          U=stack([p.u for p in ps]), coefs=tuple(p.coefs for p in ps),
+                          records=tuple(records))
+
+
+class BlockEngine:
+    """Where the blocks live. :meth:`open` builds them, :meth:`step` runs one update on all
+    of them (one call per block), :meth:`reopen` rebuilds a failed one.
+
+    Subclasses set :attr:`n_blocks` (the blocks the agents are partitioned into).
+    """
+
+    n_blocks: int = 1
+
+    def open(self, specs: list) -> None:
+        raise NotImplementedError
+
+    def step(self, requests: list, timeout: float | None) -> list:
+        """Each block's :class:`BlockReply`, or the exception its call raised (a
+        ``TimeoutError`` for a block that missed ``timeout`` wall seconds)."""
+        raise NotImplementedError
+
+    def reopen(self, b: int, spec: BlockSpec) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the blocks (the engine can be opened again)."""
+
+
+class LocalBlocks(BlockEngine):
+    """Blocks in the calling process, updated one after another (deterministic; no timeout).
+
+    Parameters
+    ----------
+    n_blocks : int
+        Number of blocks (1: all agents in one).
+    """
+
+    def __init__(self, n_blocks: int = 1):
+        if isinstance(n_blocks, bool) or not isinstance(n_blocks, int) or n_blocks < 1:
+            raise ValueError(f"n_blocks must be a positive integer, got {n_blocks!r}")
+        self.n_blocks = n_blocks
+        self.blocks = []
+
+    def open(self, specs):
+        self.blocks = [AgentBlock(s) for s in specs]
+
+    def step(self, requests, timeout=None):
+        out = []
+        for blk, req in zip(self.blocks, requests):
+            try:
+                out.append(blk.step(req))
+            except Exception as exc:  # noqa: BLE001 - recorded per agent by the driver
+                out.append(exc)
+        return out
+
+    def reopen(self, b, spec):
+        self.blocks[b] = AgentBlock(spec)
+
+    def close(self):
+        self.blocks = []
+
+    def __getstate__(self):
+        return {"n_blocks": self.n_blocks, "blocks": []}
+
+
+class DaskBlocks(BlockEngine):
+    """One Dask actor per block, each on its own worker (round robin over the workers).
+
+    Actors rather than worker-resident data reached by plain tasks: an actor call skips the
+    scheduler (measured on this machine, two workers: ~3 ms for a round of two actor calls,
+    ~10–18 ms for two pinned tasks) and the actor is the state's natural owner.
+
+    Parameters
+    ----------
+    client : dask.distributed.Client
+    n_blocks : int, optional
+        Default: the number of workers when the engine is opened.
+    timeout : float, optional
+        Wall seconds to wait for one update's replies when the controller's options give none
+        (``DistributedOptions.update_timeout``); None waits for ever (a dead worker is still
+        noticed at once: its actor's call raises).
+    """
+
+    def __init__(self, client, n_blocks: int | None = None, timeout: float | None = None):
+        if not (hasattr(client, "submit") and hasattr(client, "scheduler_info")):
+            raise TypeError(f"client must be a dask.distributed.Client, got "
+                            f"{type(client).__name__}")
+        if n_blocks is not None and (isinstance(n_blocks, bool) or not isinstance(n_blocks, int)
+                                     or n_blocks < 1):
+            raise ValueError(f"n_blocks must be None or a positive integer, got {n_blocks!r}")
+        if timeout is not None and not (0 < timeout < math.inf):
+            raise ValueError(f"timeout must be None or a positive number, got {timeout!r}")
+        self.client = client
+        self.timeout = timeout
+        self._requested = n_blocks
+        self.n_blocks = n_blocks or max(1, len(self._workers()))
+        self.actors = []
+        self.workers = []
+
+    def _workers(self):
+        return sorted(self.client.scheduler_info()["workers"])
+
+    def _place(self, spec, worker):
+        fut = self.client.submit(AgentBlock, spec, actor=True, workers=[worker], pure=False)
+        return fut.result()
+
+    def open(self, specs):
+        ws = self._workers()
+        if not ws:
+            raise RuntimeError("the Dask cluster has no workers")
+        self.n_blocks = len(specs)
+        self.workers = [ws[b % len(ws)] for b in range(len(specs))]
+        futs = [self.client.submit(AgentBlock, s, actor=True, workers=[w], pure=False)
+                for s, w in zip(specs, self.workers)]
+        self.actors = [f.result() for f in futs]
+
+    def step(self, requests, timeout=None):
+        timeout = self.timeout if timeout is None else timeout
+        futs = []
+        for actor, req in zip(self.actors, requests):
+            try:
+                futs.append(actor.step(req))
+            except Exception as exc:  # noqa: BLE001 - e.g. the actor's worker is gone
+                futs.append(exc)
+        out = []
+        for f in futs:  # the calls run in parallel; the deadline is one for all
+            if isinstance(f, Exception):
+                out.append(f)
+                continue
+            try:
+                out.append(f.result(timeout=timeout))
+            except FuturesTimeout as exc:
+                out.append(exc)
+            except Exception as exc:  # noqa: BLE001 - a lost worker, or the step raised
+                out.append(exc)
+        return out
+
+    def reopen(self, b, spec):
+        ws = self._workers()
+        alive = [w for w in ws if w not in self.workers or w == self.workers[b]] or ws
+        worker = min(alive, key=lambda w: self.workers.count(w))
+        self.workers[b] = worker
+        self.actors[b] = self._place(spec, worker)
+
+    def close(self):
+        self.actors, self.workers = [], []
+
+
+class BlockDriver:
+    """The controller's side of a :class:`BlockEngine` (used by
+    :class:`~ntgpy.distributed.DistributedRHC` when given an engine).
+
+    Keeps every agent's current plan (the blocks return them stacked), computes the assumed
+    trajectories that cross between blocks, and turns a failed block into per-agent fallbacks.
+    """
+
+    def __init__(self, engine: BlockEngine, coupled, options: DistributedOptions):
+        self.engine = engine
+        self.coupled = coupled
+        self.options = options
+        self.blocks = contiguous_blocks(coupled.n_agents, engine.n_blocks)
+        self.owner = np.empty(coupled.n_agents, dtype=int)
+        for b, idx in enumerate(self.blocks):
+            self.owner[list(idx)] = b
+        # agents of other blocks each block reads (the chain: at most two per block)
+        self.boundary = tuple(tuple(sorted({j for i in idx for j in coupled.upstream[i]
+                                            if self.owner[j] != b}))
+                              for b, idx in enumerate(self.blocks))
+        self.round = 0
+        self.adopted = [None] * len(self.blocks)
+        self.pending = None
+
+    def spec(self, b, plans, multipliers):
+        c = self.coupled
+        idx = self.blocks[b]
+        return BlockSpec(indices=idx, agents=tuple(c.agents[i] for i in idx),
+                         neighbours=tuple(c.neighbours(i) for i in idx),
+                         upstream=tuple(c.upstream[i] for i in idx), options=self.options,
+                         plans={i: plans[i] for i in idx},
+                         multipliers={i: multipliers[i] for i in idx})
+
+    def open(self, plans, multipliers):
+        self.engine.open([self.spec(b, plans, multipliers) for b in range(len(self.blocks))])
+        self.adopted = [None] * len(self.blocks)
+
+    def update(self, t, z, plans, timeout):
+        """Every agent's ``(plan, AgentUpdate)`` for the update at ``t`` (lists by agent)."""
+        c = self.coupled
+        offs = c.state_offsets
+        self.round += 1
+        A = {j: assumed_trajectory(plans[j], c.agents[j].terminal.A_d, t)
+             for j in set().union(*map(set, self.boundary))}
+        reqs = [BlockRequest(round=self.round, commit=self.adopted[b], t=t,
+                             z=np.concatenate([z[offs[i]:offs[i + 1]] for i in idx]),
+                             boundary={j: A[j] for j in self.boundary[b]})
+                for b, idx in enumerate(self.blocks)]
+        replies = self.engine.step(reqs, timeout)
+        new_plans, recs = list(plans), [None] * c.n_agents
+        ok = [False] * len(self.blocks)
+        lost = []
+        for b, (idx, rep) in enumerate(zip(self.blocks, replies)):
+            if isinstance(rep, BlockReply) and rep.round == self.round:
+                ok[b] = True
+                self._unstack(rep, idx, new_plans, recs)
+                continue
+            late = isinstance(rep, FuturesTimeout)
+            msg = ("no reply from the agent's block before the update's deadline" if late else
+                   f"the agent's block (worker call) failed: {error_location(rep)}")
+            for i in idx:
+                recs[i] = AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
+                                      solve_cpu_s=0.0, status=-1, success=False, fallback=True,
+                                      fallback_reason="time budget" if late else "exception",
+                                      message=msg, error=None if late else msg)
+            if not late:
+                lost.append(b)
+        self.pending = (self.round, ok)
+        for b in lost:  # rebuild from the driver's plans (the multipliers are lost)
+            try:
+                self.engine.reopen(b, self.spec(b, plans, {i: None for i in self.blocks[b]}))
+                self.adopted[b] = None
+            except Exception as exc:  # noqa: BLE001 - tried again at the next update
+                self.pending[1][b] = "lost"
+                logger.warning("could not rebuild block %d (%s); retrying next update", b, exc)
+        return new_plans, recs
+
+    def accept(self, adopted: bool):
+        """The last update's plans were adopted (or not): tell each block at its next call."""
+        if self.pending is None:
+            return
+        rnd, ok = self.pending
+        self.pending = None
+        self.adopted = [rnd if adopted and o is True else None for o in ok]
+
+    def _unstack(self, rep, idx, new_plans, recs):
+        tau = new_plans[idx[0]].tau  # every plan is on the exchange grid
+        xo = uo = k = 0
+        for i, is_new, rec in zip(idx, rep.new, rep.records):
+            recs[i] = rec
+            if not is_new:
+                continue
+            a = self.coupled.agents[i]
+            new_plans[i] = SampledTrajectory(rep.t, tau, rep.X[xo:xo + a.n],
+                                             rep.Xdot[xo:xo + a.n], rep.U[uo:uo + a.m],
+                                             coefs=rep.coefs[k])
+            xo, uo, k = xo + a.n, uo + a.m, k + 1
+
