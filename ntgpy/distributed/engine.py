@@ -34,7 +34,9 @@ import numpy as np
 
 from ..trajectory import SampledTrajectory
 from .exchange import assumed_trajectory
-from .update import AgentTask, AgentUpdate, DistributedOptions, agent_step, error_location
+from .executors import LocalProblemCache
+from .update import (AgentTask, AgentUpdate, DistributedOptions, agent_step, built_problem,
+                     error_location)
 
 __all__ = ["contiguous_blocks", "BlockSpec", "BlockRequest", "BlockReply", "AgentBlock",
            "BlockEngine", "LocalBlocks", "DaskBlocks", "BlockDriver"]
@@ -121,8 +123,8 @@ class BlockReply:
 class AgentBlock:
     """The long-lived state of a block of agents on one worker, and its update.
 
-    Holds the agents, their current plans and multipliers, and (through the process's cache of
-    built problems, :data:`ntgpy.distributed.executors.WORKER_CACHE`) their built Problems 1.
+    Holds the agents, their current plans and multipliers, and their built Problems 1 (built
+    here, once, in the block's own cache: one entry per distinct agent, however many).
     :meth:`step` is Algorithm 1, steps 1(b) and 2, for all its agents.
     """
 
@@ -135,6 +137,10 @@ class AgentBlock:
         self.plans = dict(spec.plans)
         self.multipliers = dict(spec.multipliers)
         self.tentative = None  # (round, plans, multipliers) of the last reply
+        keys = {a.key: a for a in spec.agents}
+        self.cache = LocalProblemCache(maxsize=len(keys))
+        for key, a in keys.items():
+            built_problem(key, a, self.cache)
 
     def step(self, request: BlockRequest) -> BlockReply:
         """Commit or drop the last reply's plans, then update every agent of the block."""
@@ -157,7 +163,7 @@ class AgentBlock:
                              {j: assumed[j] for j in self.upstream[i]}, self.options,
                              self.multipliers[i])
             try:
-                plan, rec, mult = agent_step(task)
+                plan, rec, mult = agent_step(task, self.cache)
             except Exception as exc:  # noqa: BLE001 - this agent keeps its previous plan
                 msg = f"the agent's update raised {error_location(exc)}"
                 records.append(AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
@@ -278,10 +284,6 @@ class DaskBlocks(BlockEngine):
     def _workers(self):
         return sorted(self.client.scheduler_info()["workers"])
 
-    def _place(self, spec, worker):
-        fut = self.client.submit(AgentBlock, spec, actor=True, workers=[worker], pure=False)
-        return fut.result()
-
     def open(self, specs):
         ws = self._workers()
         if not ws:
@@ -314,11 +316,15 @@ class DaskBlocks(BlockEngine):
         return out
 
     def reopen(self, b, spec):
-        ws = self._workers()
-        alive = [w for w in ws if w not in self.workers or w == self.workers[b]] or ws
-        worker = min(alive, key=lambda w: self.workers.count(w))
+        """Rebuild block ``b`` on a live worker other than its last (the least used one)."""
+        failed = self.workers[b]
+        ws = [w for w in self._workers() if w != failed]
+        if not ws:
+            raise RuntimeError("no live Dask worker to rebuild the block on")
+        worker = min(ws, key=self.workers.count)
+        fut = self.client.submit(AgentBlock, spec, actor=True, workers=[worker], pure=False)
+        self.actors[b] = fut.result(timeout=self.timeout or 60.0)
         self.workers[b] = worker
-        self.actors[b] = self._place(spec, worker)
 
     def close(self):
         self.actors, self.workers = [], []

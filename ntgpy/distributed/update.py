@@ -23,10 +23,11 @@ from ..results import verdict
 from ..solvers import solve
 from ..trajectory import SampledTrajectory, SplineTrajectory
 from .exchange import feasible_trajectory, neighbour_states
-from .executors import WORKER_CACHE
+from .executors import WORKER_CACHE, LocalProblemCache
 from .problem import CONSISTENCY, DEVIATION, local_problem
 
-__all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "agent_step", "error_location"]
+__all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "agent_step", "built_problem",
+           "error_location"]
 
 def _nonneg(name, v):
     if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (0 <= v < math.inf):
@@ -167,14 +168,21 @@ def error_location(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}{loc}"
 
 
-def agent_step(task: AgentTask):
+def built_problem(key: str, payload, cache: LocalProblemCache = WORKER_CACHE) -> tuple:
+    """``(agent, Problem 1, compiled RK4 of eq. (6))`` of the agent ``payload`` (the agent or
+    its pickle), built once per ``key`` in ``cache`` (default: this process's)."""
+    return cache.get(key, payload, _build)
+
+
+def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
     """Algorithm 1, step 2 for one agent at t_k: feasible pair (2(b)), Problem 1 (2(c)).
 
     Returns ``(plan, AgentUpdate, multipliers)``: the new prediction as a
     :class:`SampledTrajectory` on the exchange grid, or the feasible pair (ū_i, z̄_i) when the
-    solve fails; the solve's constraint multipliers (None when it failed).
+    solve fails; the solve's constraint multipliers (None when it failed). The agent's built
+    problem comes from ``cache`` (:func:`built_problem`).
     """
-    agent, prob, rk4 = WORKER_CACHE.get(task.key, task.payload, _build)
+    agent, prob, rk4 = built_problem(task.key, task.payload, cache)
     opt = task.options
     i, nbrs, t_now, z_now = task.index, task.neighbours, task.t_now, task.z_now
     prev = task.prev_plan

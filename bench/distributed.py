@@ -1,0 +1,203 @@
+"""Algorithm 1 on the chain of N oscillators with the agents batched on two workers (issue 14).
+
+The chain (``ntgpy.models.chain_rhc``; N = 3 is Section V of the paper) with the SQP back end
+and, for the before/after, IPOPT. All in one run, on this machine's two cores:
+
+* ``per_agent``: the per-agent solve (``AgentUpdate.solve_wall_s``) and the whole per-agent
+  step (feasible pair, solve, sampling: in-process update wall / N) at N = 3, 30, 300, 1000,
+  in-process (one core), and their ratios to N = 3;
+* ``update``: one distributed update (``DistributedRHC.update``: requests, the blocks' work,
+  replies, the control segment) at N = 3 … 1000 on two Dask workers (``DaskBlocks``), against
+  N × (agent solve) / 2 and N × (agent step) / 2, the agent times taken from the same updates'
+  records; the pre-engine route (one task per agent on a 2-process pool) beside it;
+* ``real_time_n``: the largest N whose median update is ≤ δ = 0.15 s (grid, then bisection);
+* ``peak_rss_mb``: the driving process's peak resident memory (``ru_maxrss``), which includes
+  the N = 1000 runs.
+
+Timed updates follow one untimed one (the first SQP solves start without multipliers); the
+state at each update is the previous plans' prediction (no plant: nominal closed loop).
+Medians; the load (``os.getloadavg``) before and after. Run ``python bench/distributed.py``
+(``--quick`` for a smoke run); writes ``bench/distributed.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+# this file is named distributed.py: keep its folder off the path, or `import distributed`
+# (dask's, also in the spawned workers, which inherit sys.path) would find it
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+
+import ntgpy  # noqa: E402
+from ntgpy.distributed import DaskBlocks, DistributedOptions  # noqa: E402
+from ntgpy.models import chain_rhc as cr  # noqa: E402
+from ntgpy.models import oscillator_chain as oc  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "distributed.json"
+DELTA = oc.PAPER_CHAIN.delta
+
+
+def _setup(n):
+    return oc.PAPER_CHAIN if n == 3 else oc.ChainSetup(n)
+
+
+def _drive(ctrl, setup, n_timed):
+    """Start, one untimed update, then ``n_timed`` timed ones; (update walls, agent records)."""
+    z = setup.z0()
+    ctrl.start(0.0, z)
+    ctrl.accept(ctrl.update(0.0, z))  # the initial plan (Assumption 4)
+    walls, recs = [], []
+    for k in range(1, n_timed + 2):
+        t = k * DELTA
+        z = np.concatenate([p.states(t)[:, 0] for p in ctrl.plans])
+        w0 = time.perf_counter()
+        dec = ctrl.update(t, z)
+        w = time.perf_counter() - w0
+        ctrl.accept(dec)
+        if k > 1:
+            walls.append(w)
+            recs.extend(dec.record.agents)
+    return walls, recs
+
+
+def _stats(n, walls, recs):
+    solve = [r.solve_wall_s for r in recs if not r.fallback]
+    return {"n": n, "update_s": float(np.median(walls)), "updates_timed": len(walls),
+            "agent_solve_s": float(np.median(solve)) if solve else None,
+            "agent_iterations": float(np.median([r.iterations for r in recs])),
+            "fallbacks": int(sum(r.fallback for r in recs))}
+
+
+def per_agent(ns, solver, n_timed):
+    rows = []
+    for n in ns:
+        s = _setup(n)
+        ctrl = cr.distributed_rhc(s, options=DistributedOptions(solver=solver))
+        walls, recs = _drive(ctrl, s, n_timed)
+        row = _stats(n, walls, recs)
+        row["agent_step_s"] = row["update_s"] / n  # in-process: the agents one after another
+        rows.append(row)
+    for r in rows:
+        r["agent_solve_ratio_to_n3"] = r["agent_solve_s"] / rows[0]["agent_solve_s"]
+        r["agent_step_ratio_to_n3"] = r["agent_step_s"] / rows[0]["agent_step_s"]
+    return rows
+
+
+def distributed_update(ns, solver, n_timed, client, step_in_process):
+    rows = []
+    for n in ns:
+        s = _setup(n)
+        ctrl = cr.distributed_rhc(s, options=DistributedOptions(solver=solver),
+                                  executor=DaskBlocks(client))
+        walls, recs = _drive(ctrl, s, n_timed)
+        row = _stats(n, walls, recs)
+        row["ideal_from_solve_s"] = n * row["agent_solve_s"] / 2
+        row["ratio_to_ideal_from_solve"] = row["update_s"] / row["ideal_from_solve_s"]
+        if step_in_process is not None:
+            row["ideal_from_step_s"] = n * step_in_process / 2
+            row["ratio_to_ideal_from_step"] = row["update_s"] / row["ideal_from_step_s"]
+        row["within_delta"] = row["update_s"] <= DELTA
+        rows.append(row)
+        ctrl.engine.close()
+    return rows
+
+
+def per_task_pool(ns, solver, n_timed):
+    """The route before the engine: one task per agent and update on a 2-process pool."""
+    rows = []
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        for n in ns:
+            s = _setup(n)
+            ctrl = cr.distributed_rhc(s, options=DistributedOptions(solver=solver),
+                                      executor=pool)
+            walls, recs = _drive(ctrl, s, n_timed)
+            rows.append(_stats(n, walls, recs))
+    return rows
+
+
+def real_time_n(rows, solver, n_timed, client, max_probes):
+    """Largest N with a median update ≤ δ: the grid's, then bisection towards the next."""
+    ok = [r["n"] for r in rows if r["update_s"] <= DELTA]
+    bad = [r["n"] for r in rows if r["update_s"] > DELTA and (not ok or r["n"] > max(ok))]
+    lo, hi = (max(ok) if ok else None), (min(bad) if bad else None)
+    probes = []
+    while lo is not None and hi is not None and hi - lo > max(2, lo // 10) and max_probes > 0:
+        mid = (lo + hi) // 2
+        r = distributed_update([mid], solver, n_timed, client, None)[0]
+        probes.append({"n": mid, "update_s": r["update_s"]})
+        lo, hi = (mid, hi) if r["update_s"] <= DELTA else (lo, mid)
+        max_probes -= 1
+    return {"largest_n_within_delta": lo, "smallest_n_over_delta": hi, "delta_s": DELTA,
+            "bisection": probes}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="small N only (smoke run)")
+    ap.add_argument("--updates", type=int, default=3, help="timed updates per configuration")
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args(argv)
+    import dask.distributed as dd
+
+    q = args.quick
+    n_agent = [3, 30] if q else [3, 30, 300, 1000]
+    n_update = [3, 10, 30] if q else [3, 10, 30, 100, 300, 1000]
+    n_ipopt = [3, 10] if q else [3, 10, 30]
+    k = args.updates
+    load0 = os.getloadavg()
+    w0 = time.perf_counter()
+    out = {"what": __doc__.split("\n\n")[0], "ntgpy": ntgpy.__version__,
+           "python": platform.python_version(), "cpus": os.cpu_count(), "delta_s": DELTA,
+           "updates_timed": k, "load_before": load0}
+    per_agent([3], "sqp", 1)  # warm-up: the first build in a process compiles and caches
+    out["per_agent_sqp"] = per_agent(n_agent, "sqp", k)
+    out["per_agent_ipopt"] = per_agent(n_ipopt[:2], "ipopt", k)
+    step = {r["n"]: r["agent_step_s"] for r in out["per_agent_sqp"]}
+    step_ip = {r["n"]: r["agent_step_s"] for r in out["per_agent_ipopt"]}
+    with dd.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                         dashboard_address=None) as cluster, dd.Client(cluster) as client:
+        rows = []
+        for n in n_update:
+            ref = step.get(n, step[max(m for m in step if m <= n)])
+            rows += distributed_update([n], "sqp", k, client, ref)
+        out["update_sqp_dask_blocks"] = rows
+        out["real_time_sqp"] = real_time_n(rows, "sqp", k, client, 0 if q else 3)
+        rows_ip = []
+        for n in n_ipopt:
+            ref = step_ip.get(n, step_ip[max(m for m in step_ip if m <= n)])
+            rows_ip += distributed_update([n], "ipopt", k, client, ref)
+        out["update_ipopt_dask_blocks"] = rows_ip
+        out["real_time_ipopt"] = real_time_n(rows_ip, "ipopt", k, client, 0 if q else 2)
+    out["update_sqp_per_agent_tasks_pool"] = per_task_pool(n_update[:4], "sqp", k)
+    out["update_ipopt_per_agent_tasks_pool"] = per_task_pool(n_ipopt, "ipopt", k)
+    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    out["peak_rss_includes"] = (f"every run above in this process, up to N = {max(n_update)}"
+                                " (in-process and driving two Dask workers)")
+    p1 = next(r for r in out["per_agent_sqp"] if r["n"] == max(n_agent))
+    u1 = out["update_sqp_dask_blocks"][-1]
+    out["targets"] = {
+        "agent_solve_ratio_nmax_to_n3": p1["agent_solve_ratio_to_n3"],
+        "agent_solve_ratio_target": 1.3,
+        "update_ratio_nmax_to_ideal_from_solve": u1["ratio_to_ideal_from_solve"],
+        "update_ratio_nmax_to_ideal_from_step": u1.get("ratio_to_ideal_from_step"),
+        "update_ratio_target": 1.3,
+        "real_time_n_sqp": out["real_time_sqp"]["largest_n_within_delta"],
+        "real_time_n_target": 300, "peak_rss_mb": out["peak_rss_mb"], "peak_rss_target_mb": 1024}
+    out["load_after"] = os.getloadavg()
+    out["bench_wall_s"] = time.perf_counter() - w0
+    args.out.write_text(json.dumps(out, indent=1) + "\n")
+    print(json.dumps(out["targets"], indent=1))
+
+
+if __name__ == "__main__":
+    main()

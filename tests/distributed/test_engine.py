@@ -1,0 +1,171 @@
+"""Agents batched in blocks on long-lived workers (ntgpy.distributed.engine): same results as
+the per-agent executors, and failures of a block (it raises, its worker dies, it is late) or of
+one agent's solve fall back per agent without ending the run."""
+
+import os
+import signal
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from ntgpy import solve
+from ntgpy.closed_loop import run
+from ntgpy.distributed import (DaskBlocks, DistributedOptions, LocalBlocks, contiguous_blocks)
+from ntgpy.models import chain_rhc as cr
+from ntgpy.models import oscillator_chain as oc
+
+SQP = DistributedOptions(solver="sqp")
+CHAIN5 = oc.ChainSetup(5)  # hip and four knees: two blocks of (0, 1, 2) and (3, 4)
+
+
+def _solved(res):
+    return [u for u in res.updates if u.kind == "solve"]
+
+
+@pytest.fixture(scope="module")
+def client():
+    if os.environ.get("CI"):
+        import dask.distributed  # noqa: F401  (installed by `make test`; must not skip in CI)
+    dd = pytest.importorskip("dask.distributed")
+    import cloudpickle
+    # the workers unpickle this module's solver callables by value (they cannot import tests/)
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    with dd.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                         dashboard_address=None) as cluster, dd.Client(cluster) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return cr.run_distributed(CHAIN5, n_updates=4, options=SQP)
+
+
+def test_contiguous_blocks():
+    assert contiguous_blocks(5, 2) == ((0, 1, 2), (3, 4))
+    assert contiguous_blocks(2, 3) == ((0,), (1,))
+    with pytest.raises(ValueError, match="n_blocks"):
+        contiguous_blocks(5, 0)
+    with pytest.raises(ValueError, match="n_blocks"):
+        LocalBlocks(0)
+
+
+def test_engines_give_identical_results(reference, client):
+    # The blocks run agent_step on the same data as the per-agent executors (assumed
+    # trajectories computed by the same function from the same plans, the same warm-start
+    # multipliers): the same arithmetic, so the results are bit-identical (tolerance 0).
+    assert reference.n_fallbacks == 0
+    local = cr.run_distributed(CHAIN5, n_updates=4, options=SQP, executor=LocalBlocks(2))
+    dask = cr.run_distributed(CHAIN5, n_updates=4, options=SQP, executor=DaskBlocks(client))
+    for res in (local, dask):
+        assert res.n_fallbacks == 0
+        np.testing.assert_array_equal(res.states, reference.states)
+        np.testing.assert_array_equal(res.inputs, reference.inputs)
+        assert [r.cost for u in _solved(res) for r in u.agents] == \
+            [r.cost for u in _solved(reference) for r in u.agents]
+
+
+class _HipRaises:
+    """``ntgpy.solve`` except for the hip agent (its Problem 1 reads no neighbour), which raises."""
+
+    def __call__(self, prob, guess, **kw):
+        if prob.system.nparams == 2:  # the hip: only its own assumed state as parameters
+            raise FloatingPointError("injected failure of the hip's solve")
+        return solve(prob, guess, **kw)
+
+
+def test_agent_whose_solve_raises_applies_feasible_pair(reference):
+    # Theorem 1: the agent applies its feasible pair (ū_i, z̄_i); the others solve. Per-agent
+    # executor and blocks agree bit for bit (same arithmetic).
+    opt = DistributedOptions(solver=_HipRaises())
+    per_agent = cr.run_distributed(CHAIN5, n_updates=3, options=opt)
+    blocks = cr.run_distributed(CHAIN5, n_updates=3, options=opt, executor=LocalBlocks(2))
+    for res in (per_agent, blocks):
+        assert res.status == "completed"
+        for u in _solved(res):
+            assert u.agents[0].fallback and u.agents[0].fallback_reason == "exception"
+            assert "injected" in u.agents[0].error
+            assert not any(r.fallback for r in u.agents[1:])
+    np.testing.assert_array_equal(blocks.states, per_agent.states)
+
+
+class _FlakyBlocks(LocalBlocks):
+    """Block 1's call raises at the second update (as a worker whose step raised)."""
+
+    calls = 0
+
+    def step(self, requests, timeout=None):
+        self.calls += 1
+        out = super().step(requests, timeout)
+        if self.calls == 2:
+            out[1] = RuntimeError("injected: the block's worker raised")
+        return out
+
+
+def test_block_that_raises_falls_back_per_agent(reference):
+    res = cr.run_distributed(CHAIN5, n_updates=4, options=SQP, executor=_FlakyBlocks(2))
+    assert res.status == "completed" and np.all(np.isfinite(res.states))
+    flags = [[r.fallback for r in u.agents] for u in _solved(res)]
+    assert flags == [[False] * 5, [False, False, False, True, True], [False] * 5]
+    bad = _solved(res)[1].agents[3]
+    assert bad.fallback_reason == "exception" and "injected" in bad.message
+    # before the failure: the reference's solves exactly
+    assert [r.cost for r in _solved(res)[0].agents] == \
+        [r.cost for r in _solved(reference)[0].agents]
+
+
+def test_killed_worker_falls_back_and_block_is_rebuilt(client):
+    opt = SQP
+    ctrl = cr.distributed_rhc(CHAIN5, options=opt, executor=DaskBlocks(client))
+    pids = client.run(os.getpid)
+    plant = oc.plant_z(CHAIN5)
+
+    class KillOnce:
+        """The plant, which SIGKILLs block 1's worker before the third update."""
+
+        done = False
+
+        def __call__(self, t, z, u):
+            if not self.done and t >= 0.3:
+                self.done = True
+                os.kill(pids[ctrl.engine.workers[1]], signal.SIGKILL)
+                time.sleep(0.2)
+            return plant(t, z, u)
+
+    res = run(ctrl, KillOnce(), CHAIN5.z0(), n_updates=6)
+    assert res.status == "completed" and np.all(np.isfinite(res.states))
+    solved = _solved(res)
+    lost = [u for u in solved if any(r.fallback for r in u.agents)]
+    assert len(lost) == 1  # one update falls back, for block 1's agents only
+    assert [r.fallback for r in lost[0].agents] == [False, False, False, True, True]
+    assert lost[0].agents[4].fallback_reason == "exception"
+    assert not any(r.fallback for r in solved[-1].agents)  # rebuilt on a live worker
+    client.wait_for_workers(2, timeout=30)  # the nanny restarts the killed worker
+
+
+class _SlowOnce:
+    """``ntgpy.solve`` (SQP); the first solve on a worker (not the driver) sleeps 1.5 s."""
+
+    def __init__(self, flag):
+        self.flag, self.driver = flag, os.getpid()
+
+    def __call__(self, prob, guess, **kw):
+        if os.getpid() != self.driver and not os.path.exists(self.flag):
+            open(self.flag, "w").close()
+            time.sleep(1.5)
+        return solve(prob, guess, solver="sqp", **kw)
+
+
+def test_late_block_falls_back_then_resumes(client, tmp_path):
+    opt = DistributedOptions(solver=_SlowOnce(str(tmp_path / "slept")), update_timeout=1.0)
+    client.wait_for_workers(2, timeout=30)  # a worker killed before is back
+    res = cr.run_distributed(CHAIN5, n_updates=4, options=opt, executor=DaskBlocks(client))
+    assert res.status == "completed" and np.all(np.isfinite(res.states))
+    solved = _solved(res)
+    # the first solved update: one block is late, its agents keep their previous plans ...
+    late = [r for r in solved[0].agents if r.fallback]
+    assert late and {r.fallback_reason for r in late} == {"time budget"}
+    assert len(late) < 5
+    # ... and the block, no longer held up, drops its late plans and goes on
+    assert not any(r.fallback for u in solved[1:] for r in u.agents)
