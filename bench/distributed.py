@@ -166,18 +166,13 @@ def main(argv=None):
     step_ip = {r["n"]: r["agent_step_s"] for r in out["per_agent_ipopt"]}
     with dd.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                          dashboard_address=None) as cluster, dd.Client(cluster) as client:
-        rows = []
-        for n in n_update:
-            ref = step.get(n, step[max(m for m in step if m <= n)])
-            rows += distributed_update([n], "sqp", k, client, ref)
-        out["update_sqp_dask_blocks"] = rows
-        out["real_time_sqp"] = real_time_n(rows, "sqp", k, client, 0 if q else 3)
-        rows_ip = []
-        for n in n_ipopt:
-            ref = step_ip.get(n, step_ip[max(m for m in step_ip if m <= n)])
-            rows_ip += distributed_update([n], "ipopt", k, client, ref)
-        out["update_ipopt_dask_blocks"] = rows_ip
-        out["real_time_ipopt"] = real_time_n(rows_ip, "ipopt", k, client, 0 if q else 2)
+        for solver, ns, steps, probes in (("sqp", n_update, step, 3),
+                                          ("ipopt", n_ipopt, step_ip, 2)):
+            # the in-process agent step of the nearest measured N at or below
+            rows = [distributed_update([n], solver, k, client,
+                                       steps[max(m for m in steps if m <= n)])[0] for n in ns]
+            out[f"update_{solver}_dask_blocks"] = rows
+            out[f"real_time_{solver}"] = real_time_n(rows, solver, k, client, 0 if q else probes)
     out["update_sqp_per_agent_tasks_pool"] = per_task_pool(n_update[:4], "sqp", k)
     out["update_ipopt_per_agent_tasks_pool"] = per_task_pool(n_ipopt, "ipopt", k)
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

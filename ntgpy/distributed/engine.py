@@ -138,7 +138,7 @@ class AgentBlock:
         self.multipliers = dict(spec.multipliers)
         self.tentative = None  # (round, plans, multipliers) of the last reply
         keys = {a.key: a for a in spec.agents}
-        self.cache = LocalProblemCache(maxsize=len(keys))
+        self.cache = LocalProblemCache(maxsize=2 * len(keys))  # problem, warm-start fit
         for key, a in keys.items():
             built_problem(key, a, self.cache)
 

@@ -22,7 +22,7 @@ from ..rhc import BUILTIN_SOLVERS, WARM_START_IPOPT_OPTIONS, check_solver, froze
 from ..results import verdict
 from ..solvers import solve
 from ..trajectory import SampledTrajectory, SplineTrajectory
-from .exchange import feasible_trajectory, neighbour_states
+from .exchange import feasible_trajectory
 from .executors import WORKER_CACHE, LocalProblemCache
 from .problem import CONSISTENCY, DEVIATION, local_problem
 
@@ -156,6 +156,45 @@ def _build(agent):
     return agent, prob, rk4
 
 
+def _fit_operator(prob):
+    """The least-squares (pseudo-inverse) map from flat outputs at the timepts to spline
+    coefficients (the warm start's fit, :meth:`OptimalControlProblem.coefs_from_flat_outputs`
+    with one matrix product instead of a least-squares solve per update)."""
+    return np.linalg.pinv(prob.basis.collocation(prob.timepts).toarray())
+
+
+class _GridParams:
+    """Stacked states of sampled trajectories (one exchange grid, one ``t_start``) at local
+    times: the samples themselves at grid points, where each cubic Hermite interpolant equals
+    its sample exactly (its constant coefficient; the grid's last point excepted, where the
+    interpolant evaluates a cubic), the interpolants elsewhere. Problem 1's parameters
+    ẑ_{−i}, ẑ_i (eq. (3)) as ``params(tau)``: the same values, without interpolating."""
+
+    def __init__(self, trajs, t_now):
+        self.trajs, self.t_now = trajs, t_now
+        self.tau = trajs[0].tau
+        self.same = all(a.t_start == t_now and (a.tau is self.tau or np.array_equal(a.tau,
+                                                                                 self.tau))
+                        for a in trajs)
+        self.G = np.vstack([a.x for a in trajs]) if self.same else None
+
+    def __call__(self, s):
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        hit = np.zeros(s.shape, dtype=bool)
+        if self.same:
+            idx = np.searchsorted(self.tau, s)
+            hit = idx < self.tau.size - 1
+            hit[hit] = self.tau[idx[hit]] == s[hit]
+            if hit.all():
+                return self.G[:, idx]
+        out = np.empty((sum(a.x.shape[0] for a in self.trajs), s.size))
+        if hit.any():
+            out[:, hit] = self.G[:, idx[hit]]
+        t = self.t_now + s[~hit]
+        out[:, ~hit] = np.vstack([a.state_interpolant(t) for a in self.trajs])
+        return out
+
+
 def _pnorm2(P, Z):
     return np.einsum("in,ij,jn->n", Z, P, Z)
 
@@ -190,15 +229,10 @@ def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
     # step 2(b): the feasible pair, eqs. (6)-(7)
     feas = feasible_trajectory(agent, rk4, nbrs, z_now, t_now, prev, assumed)
     tp = prob.timepts
-    zhat_i = assumed[i].state_interpolant
-
-    def params(tau):
-        tau = np.atleast_1d(tau)
-        return np.vstack([neighbour_states(assumed, nbrs, t_now + tau), zhat_i(t_now + tau)])
-
+    params = _GridParams([assumed[j] for j in nbrs] + [assumed[i]], t_now)
     P = agent.terminal.P
-    Zb = feas.state_interpolant(t_now + tp)
-    Zh = zhat_i(t_now + tp)
+    Zb = _GridParams([feas], t_now)(tp)
+    Zh = params(tp)[-agent.n:]
     ub9 = _pnorm2(P, Zb) + opt.deviation_bound
     ub10 = _pnorm2(P, Zb - Zh) + opt.consistency_bound
     # Theorem 1, checked: the feasible pair meets the input bounds and the terminal set on the
@@ -220,7 +254,7 @@ def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
     guess = None
     if agent.output_map is not None:
         Y = np.asarray(agent.output_map(Zh), dtype=float).reshape(prob.system.noutputs, -1)
-        guess = prob.coefs_from_flat_outputs(tp, Y)
+        guess = (cache.get(task.key + "/fit", prob, _fit_operator) @ Y.T).T.ravel()
     elif prev.coefs is not None:
         Y = SplineTrajectory(prob.system, prob.basis, prev.coefs, prev.t_start).outputs(t_now + tp)
         guess = prob.coefs_from_flat_outputs(tp, Y)
@@ -255,7 +289,7 @@ def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
             ok, reason, msg = False, "not finite", "the predicted trajectory is not finite"
         else:
-            Zd = agent.dynamics_value(X, neighbour_states(assumed, nbrs, t_now + prev.tau), U)
+            Zd = agent.dynamics_value(X, params(prev.tau)[:-agent.n], U)
             plan = SampledTrajectory(t_now, prev.tau, X, Zd, U, coefs=coefs)
     rec = AgentUpdate(cost=float(res.cost) if ok else math.nan, iterations=int(res.iterations),
                       solve_wall_s=float(res.solve_wall_s), solve_cpu_s=float(res.solve_cpu_s),
