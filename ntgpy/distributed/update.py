@@ -12,7 +12,7 @@ import math
 import numbers
 import time as _time
 import traceback
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Callable, Mapping
 
 import numpy as np
@@ -66,6 +66,12 @@ class DistributedOptions:
     sample_step : float
         Step of the grid on which trajectories are exchanged and eq. (6) is integrated (it is
         refined to contain the collocation timepts and T − δ).
+    rti_kkt_threshold : float
+        With ``solver="sqp"`` and ``solver_options={"fixed_iterations": k}`` (k = 1: one
+        real-time iteration per update): the largest KKT residual (∞-norm) at which such a
+        step, which leaves the nonlinear constraints violated to second order, is used; a step
+        with a larger residual falls back (ū_i) like a failed solve. As
+        :attr:`ntgpy.rhc.RHCOptions.rti_kkt_threshold`.
     """
 
     deviation_bound: float = 0.1
@@ -78,6 +84,7 @@ class DistributedOptions:
     dual_mode: bool = False
     dual_mode_radius: float | None = None
     sample_step: float = 0.01
+    rti_kkt_threshold: float = 1e-2
 
     def __post_init__(self):
         object.__setattr__(self, "deviation_bound", _nonneg("deviation_bound",
@@ -93,9 +100,10 @@ class DistributedOptions:
                 raise ValueError(f"{name} must be None or a positive finite number, got {v!r}")
         if self.dual_mode and self.dual_mode_radius is None:
             raise ValueError("dual_mode=True needs dual_mode_radius (the ε of step 1(a))")
-        h = self.sample_step
-        if isinstance(h, bool) or not isinstance(h, numbers.Real) or not (0 < h < math.inf):
-            raise ValueError(f"sample_step must be a positive finite number, got {h!r}")
+        for name in ("sample_step", "rti_kkt_threshold"):
+            h = getattr(self, name)
+            if isinstance(h, bool) or not isinstance(h, numbers.Real) or not (0 < h < math.inf):
+                raise ValueError(f"{name} must be a positive finite number, got {h!r}")
 
 
 @dataclass(frozen=True)
@@ -280,6 +288,11 @@ def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
                           error=error_location(exc),
                           **fe)
         return feas, rec, None
+    if (opt.solver == "sqp" and not res.success and res.status == 1 and res.kkt is not None
+            and res.kkt.max() <= opt.rti_kkt_threshold):
+        # a fixed number of SQP steps (real-time iteration), accepted on its KKT residual
+        res = replace(res, success=True,
+                      message=f"{res.message}; KKT residual {res.kkt.max():.2g}")
     ok, reason, msg = verdict(res, opt.time_budget)
     plan = feas
     if ok:

@@ -169,3 +169,21 @@ def test_late_block_falls_back_then_resumes(client, tmp_path):
     assert len(late) < 5
     # ... and the block, no longer held up, drops its late plans and goes on
     assert not any(r.fallback for u in solved[1:] for r in u.agents)
+
+
+def test_real_time_iteration_agents():
+    # One SQP step per agent and update (fixed_iterations=1), accepted on its KKT residual
+    # (DistributedOptions.rti_kkt_threshold): no fallback on the paper's run, and the closed
+    # loop stays near the converged one (measured 1.3e-5 rad over 20 updates; 1e-4 here, 8
+    # updates); the blocks give the per-agent executor's result bit for bit.
+    init = cr.initial_solve()
+    rti = DistributedOptions(solver="sqp", solver_options={"fixed_iterations": 1})
+    conv = cr.run_distributed(n_updates=8, initial=init, options=SQP)
+    one = cr.run_distributed(n_updates=8, initial=init, options=rti)
+    blocks = cr.run_distributed(n_updates=8, initial=init, options=rti, executor=LocalBlocks(2))
+    assert one.n_fallbacks == 0 and conv.n_fallbacks == 0
+    assert all(r.iterations == 1 for u in _solved(one) for r in u.agents)
+    assert np.max(np.abs(one.states - conv.states)) < 1e-4
+    np.testing.assert_array_equal(blocks.states, one.states)
+    with pytest.raises(ValueError, match="rti_kkt_threshold"):
+        DistributedOptions(rti_kkt_threshold=0.0)
