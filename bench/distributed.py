@@ -14,10 +14,12 @@ and, for the before/after, IPOPT. All in one run, on this machine's two cores:
 * ``peak_rss_mb``: the driving process's peak resident memory (``ru_maxrss``), which includes
   the N = 1000 runs.
 
-Timed updates follow one untimed one (the first SQP solves start without multipliers); the
-state at each update is the previous plans' prediction (no plant: nominal closed loop).
-Medians; the load (``os.getloadavg``) before and after. Run ``python bench/distributed.py``
-(``--quick`` for a smoke run); writes ``bench/distributed.json``.
+Also the round trip of one call per worker with no work: Dask actors (what ``DaskBlocks``
+uses) against tasks pinned to the workers. Timed updates follow one untimed one (the first
+SQP solves start without multipliers); the state at each update is the previous plans'
+prediction (no plant: nominal closed loop). Medians; the load (``os.getloadavg``) before and
+after. Run ``python bench/distributed.py`` (``--quick`` for a smoke run); writes
+``bench/distributed.json``.
 """
 
 from __future__ import annotations
@@ -52,7 +54,10 @@ def _setup(n):
 
 
 def _drive(ctrl, setup, n_timed):
-    """Start, one untimed update, then ``n_timed`` timed ones; (update walls, agent records)."""
+    """Start, one untimed update, then ``n_timed`` timed ones (one fewer from N = 300: a run
+    stays within minutes); (update walls, agent records)."""
+    if setup.n_agents >= 300:
+        n_timed = max(1, n_timed - 1)
     z = setup.z0()
     ctrl.start(0.0, z)
     ctrl.accept(ctrl.update(0.0, z))  # the initial plan (Assumption 4)
@@ -76,6 +81,34 @@ def _stats(n, walls, recs):
             "agent_solve_s": float(np.median(solve)) if solve else None,
             "agent_iterations": float(np.median([r.iterations for r in recs])),
             "fallbacks": int(sum(r.fallback for r in recs))}
+
+
+class _Echo:
+    """A trivial actor: one call's round trip."""
+
+    def echo(self, x):
+        return x
+
+
+def _echo(x):
+    return x
+
+
+def round_trips(client, repeats=20):
+    """One round of calls, one per worker, with no work: Dask actors vs tasks pinned to the
+    workers (the two ways to reach worker-resident state once per worker and update)."""
+    ws = sorted(client.scheduler_info()["workers"])
+    actors = [client.submit(_Echo, actor=True, workers=[w], pure=False).result() for w in ws]
+    act, task = [], []
+    for k in range(repeats):
+        w0 = time.perf_counter()
+        [f.result() for f in [a.echo(k) for a in actors]]
+        act.append(time.perf_counter() - w0)
+        w0 = time.perf_counter()
+        client.gather([client.submit(_echo, k, workers=[w], pure=False) for w in ws])
+        task.append(time.perf_counter() - w0)
+    return {"workers": len(ws), "actor_round_s": float(np.median(act)),
+            "pinned_task_round_s": float(np.median(task))}
 
 
 def per_agent(ns, solver, n_timed):
@@ -166,6 +199,7 @@ def main(argv=None):
     step_ip = {r["n"]: r["agent_step_s"] for r in out["per_agent_ipopt"]}
     with dd.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                          dashboard_address=None) as cluster, dd.Client(cluster) as client:
+        out["round_trip"] = round_trips(client)
         for solver, ns, steps, probes in (("sqp", n_update, step, 3),
                                           ("ipopt", n_ipopt, step_ip, 2)):
             # the in-process agent step of the nearest measured N at or below

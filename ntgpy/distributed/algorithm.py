@@ -150,6 +150,7 @@ class DistributedRHC:
                                 f"returning one, got {type(executor).__name__}")
         self.executor = executor
         self.nstates = coupled.nstates
+        self._gain = _block_gain(coupled)  # diag(K_i), once (a segment per update uses it)
         self.ninputs = coupled.ninputs
         self.input_bounds = (np.concatenate([a.input_bounds[0] for a in coupled.agents]),
                              np.concatenate([a.input_bounds[1] for a in coupled.agents]))
@@ -280,7 +281,7 @@ class DistributedRHC:
             self._mult = [m if m is not None else old for m, old in zip(mults, self._mult)]
 
     def safe_feedback(self):
-        K = _block_gain(self.coupled)
+        K = self._gain
         return lambda z: -(K @ z)  # u_i = -K_i z_i for every agent (sparse, O(N))
 
     # -- internals -----------------------------------------------------------------------------

@@ -350,6 +350,7 @@ class BlockDriver:
         self.boundary = tuple(tuple(sorted({j for i in idx for j in coupled.upstream[i]
                                             if self.owner[j] != b}))
                               for b, idx in enumerate(self.blocks))
+        self.sizes = [(a.n, a.m) for a in coupled.agents]
         self.round = 0
         self.adopted = [None] * len(self.blocks)
         self.pending = None
@@ -422,9 +423,8 @@ class BlockDriver:
             recs[i] = rec
             if not is_new:
                 continue
-            a = self.coupled.agents[i]
-            new_plans[i] = SampledTrajectory(rep.t, tau, rep.X[xo:xo + a.n],
-                                             rep.Xdot[xo:xo + a.n], rep.U[uo:uo + a.m],
-                                             coefs=rep.coefs[k])
-            xo, uo, k = xo + a.n, uo + a.m, k + 1
+            n, m = self.sizes[i]
+            new_plans[i] = SampledTrajectory(rep.t, tau, rep.X[xo:xo + n], rep.Xdot[xo:xo + n],
+                                             rep.U[uo:uo + m], coefs=rep.coefs[k])
+            xo, uo, k = xo + n, uo + m, k + 1
 
