@@ -1,7 +1,8 @@
 """Algorithm 1 on the chain of N oscillators with the agents batched on two workers (issue 14).
 
 The chain (``ntgpy.models.chain_rhc``; N = 3 is Section V of the paper) with the SQP back end
-and, for the before/after, IPOPT. All in one run, on this machine's two cores:
+(converged; ``rti``: one SQP step per agent and update) and, for the before/after, IPOPT.
+All in one run, on this machine's two cores:
 
 * ``per_agent``: the per-agent solve (``AgentUpdate.solve_wall_s``) and the whole per-agent
   step (feasible pair, solve, sampling: in-process update wall / N) at N = 3, 30, 300, 1000,
@@ -49,6 +50,13 @@ OUT = Path(__file__).resolve().parent / "distributed.json"
 DELTA = oc.PAPER_CHAIN.delta
 
 
+def _options(solver):
+    """``"rti"``: one SQP step per agent and update (real-time iteration)."""
+    if solver == "rti":
+        return DistributedOptions(solver="sqp", solver_options={"fixed_iterations": 1})
+    return DistributedOptions(solver=solver)
+
+
 def _setup(n):
     return oc.PAPER_CHAIN if n == 3 else oc.ChainSetup(n)
 
@@ -77,8 +85,10 @@ def _drive(ctrl, setup, n_timed):
 
 def _stats(n, walls, recs):
     solve = [r.solve_wall_s for r in recs if not r.fallback]
+    per_it = [r.solve_wall_s / r.iterations for r in recs if not r.fallback and r.iterations]
     return {"n": n, "update_s": float(np.median(walls)), "updates_timed": len(walls),
             "agent_solve_s": float(np.median(solve)) if solve else None,
+            "agent_solve_per_iteration_s": float(np.median(per_it)) if per_it else None,
             "agent_iterations": float(np.median([r.iterations for r in recs])),
             "fallbacks": int(sum(r.fallback for r in recs))}
 
@@ -115,7 +125,7 @@ def per_agent(ns, solver, n_timed):
     rows = []
     for n in ns:
         s = _setup(n)
-        ctrl = cr.distributed_rhc(s, options=DistributedOptions(solver=solver))
+        ctrl = cr.distributed_rhc(s, options=_options(solver))
         walls, recs = _drive(ctrl, s, n_timed)
         row = _stats(n, walls, recs)
         row["agent_step_s"] = row["update_s"] / n  # in-process: the agents one after another
@@ -130,7 +140,7 @@ def distributed_update(ns, solver, n_timed, client, step_in_process):
     rows = []
     for n in ns:
         s = _setup(n)
-        ctrl = cr.distributed_rhc(s, options=DistributedOptions(solver=solver),
+        ctrl = cr.distributed_rhc(s, options=_options(solver),
                                   executor=DaskBlocks(client))
         walls, recs = _drive(ctrl, s, n_timed)
         row = _stats(n, walls, recs)
@@ -151,7 +161,7 @@ def per_task_pool(ns, solver, n_timed):
     with ProcessPoolExecutor(max_workers=2) as pool:
         for n in ns:
             s = _setup(n)
-            ctrl = cr.distributed_rhc(s, options=DistributedOptions(solver=solver),
+            ctrl = cr.distributed_rhc(s, options=_options(solver),
                                       executor=pool)
             walls, recs = _drive(ctrl, s, n_timed)
             rows.append(_stats(n, walls, recs))
@@ -194,13 +204,17 @@ def main(argv=None):
            "updates_timed": k, "load_before": load0}
     per_agent([3], "sqp", 1)  # warm-up: the first build in a process compiles and caches
     out["per_agent_sqp"] = per_agent(n_agent, "sqp", k)
+    out["per_agent_rti"] = per_agent(n_agent[:3], "rti", k)
     out["per_agent_ipopt"] = per_agent(n_ipopt[:2], "ipopt", k)
     step = {r["n"]: r["agent_step_s"] for r in out["per_agent_sqp"]}
+    step_rti = {r["n"]: r["agent_step_s"] for r in out["per_agent_rti"]}
     step_ip = {r["n"]: r["agent_step_s"] for r in out["per_agent_ipopt"]}
     with dd.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                          dashboard_address=None) as cluster, dd.Client(cluster) as client:
         out["round_trip"] = round_trips(client)
         for solver, ns, steps, probes in (("sqp", n_update, step, 3),
+                                          ("rti", [n for n in n_update if n <= 300], step_rti,
+                                           2),
                                           ("ipopt", n_ipopt, step_ip, 2)):
             # the in-process agent step of the nearest measured N at or below
             rows = [distributed_update([n], solver, k, client,
@@ -208,7 +222,7 @@ def main(argv=None):
             out[f"update_{solver}_dask_blocks"] = rows
             out[f"real_time_{solver}"] = real_time_n(rows, solver, k, client, 0 if q else probes)
     out["update_sqp_per_agent_tasks_pool"] = per_task_pool(n_update[:4], "sqp", k)
-    out["update_ipopt_per_agent_tasks_pool"] = per_task_pool(n_ipopt, "ipopt", k)
+    out["update_ipopt_per_agent_tasks_pool"] = per_task_pool(n_ipopt[:2], "ipopt", k)
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out["peak_rss_includes"] = (f"every run above in this process, up to N = {max(n_update)}"
                                 " (in-process and driving two Dask workers)")
@@ -221,6 +235,8 @@ def main(argv=None):
         "update_ratio_nmax_to_ideal_from_step": u1.get("ratio_to_ideal_from_step"),
         "update_ratio_target": 1.3,
         "real_time_n_sqp": out["real_time_sqp"]["largest_n_within_delta"],
+        "real_time_n_rti": out["real_time_rti"]["largest_n_within_delta"],
+        "real_time_n_ipopt": out["real_time_ipopt"]["largest_n_within_delta"],
         "real_time_n_target": 300, "peak_rss_mb": out["peak_rss_mb"], "peak_rss_target_mb": 1024}
     out["load_after"] = os.getloadavg()
     out["bench_wall_s"] = time.perf_counter() - w0
