@@ -10,7 +10,10 @@ All in one run, on this machine's two cores:
 * ``update``: one distributed update (``DistributedRHC.update``: requests, the blocks' work,
   replies, the control segment) at N = 3 … 1000 on two Dask workers (``DaskBlocks``), against
   N × (agent solve) / 2 and N × (agent step) / 2, the agent times taken from the same updates'
-  records; the pre-engine route (one task per agent on a 2-process pool) beside it;
+  records; the slowest block's own wall on its worker and what the engine and driver add to
+  it (``engine_overhead_s``, independent of the machine's load, unlike the ratios); the CPU
+  share the blocks got (``blocks_cpu_over_wall``, < 1 when other processes took the cores);
+  the pre-engine route (one task per agent on a 2-process pool) beside it;
 * ``real_time_n``: the largest N whose median update is ≤ δ = 0.15 s (grid, then bisection);
 * ``peak_rss_mb``: the driving process's peak resident memory (``ru_maxrss``), which includes
   the N = 1000 runs.
@@ -62,14 +65,17 @@ def _setup(n):
 
 
 def _drive(ctrl, setup, n_timed):
-    """Start, one untimed update, then ``n_timed`` timed ones (one fewer from N = 300: a run
-    stays within minutes); (update walls, agent records)."""
+    """Start, one untimed update, then ``n_timed`` timed ones (three times as many up to
+    N = 30, one fewer from N = 300: a run stays within minutes); (update walls, agent
+    records, the blocks' (wall, CPU) times per update)."""
     if setup.n_agents >= 300:
         n_timed = max(1, n_timed - 1)
+    elif setup.n_agents <= 30:
+        n_timed *= 3  # cheap: more samples for the medians
     z = setup.z0()
     ctrl.start(0.0, z)
     ctrl.accept(ctrl.update(0.0, z))  # the initial plan (Assumption 4)
-    walls, recs = [], []
+    walls, recs, busy = [], [], []
     for k in range(1, n_timed + 2):
         t = k * DELTA
         z = np.concatenate([p.states(t)[:, 0] for p in ctrl.plans])
@@ -80,7 +86,8 @@ def _drive(ctrl, setup, n_timed):
         if k > 1:
             walls.append(w)
             recs.extend(dec.record.agents)
-    return walls, recs
+            busy.append(ctrl.block_times)
+    return walls, recs, busy
 
 
 def _stats(n, walls, recs):
@@ -126,7 +133,7 @@ def per_agent(ns, solver, n_timed):
     for n in ns:
         s = _setup(n)
         ctrl = cr.distributed_rhc(s, options=_options(solver))
-        walls, recs = _drive(ctrl, s, n_timed)
+        walls, recs, _ = _drive(ctrl, s, n_timed)
         row = _stats(n, walls, recs)
         row["agent_step_s"] = row["update_s"] / n  # in-process: the agents one after another
         rows.append(row)
@@ -142,8 +149,15 @@ def distributed_update(ns, solver, n_timed, client, step_in_process):
         s = _setup(n)
         ctrl = cr.distributed_rhc(s, options=_options(solver),
                                   executor=DaskBlocks(client))
-        walls, recs = _drive(ctrl, s, n_timed)
+        walls, recs, busy = _drive(ctrl, s, n_timed)
         row = _stats(n, walls, recs)
+        # the blocks' own time on their workers: the update's wall less the slowest block's
+        # is what the engine and the driver add (load-independent, unlike the ratios)
+        b = np.array(busy, dtype=float)  # (updates, blocks, (wall, cpu))
+        row["slowest_block_s"] = float(np.median(b[:, :, 0].max(axis=1)))
+        row["engine_overhead_s"] = float(np.median(np.array(walls) - b[:, :, 0].max(axis=1)))
+        row["blocks_cpu_over_wall"] = float(np.median(b[:, :, 1].sum(axis=1) / b[:, :, 0].sum(
+            axis=1)))
         row["ideal_from_solve_s"] = n * row["agent_solve_s"] / 2
         row["ratio_to_ideal_from_solve"] = row["update_s"] / row["ideal_from_solve_s"]
         if step_in_process is not None:
@@ -163,7 +177,7 @@ def per_task_pool(ns, solver, n_timed):
             s = _setup(n)
             ctrl = cr.distributed_rhc(s, options=_options(solver),
                                       executor=pool)
-            walls, recs = _drive(ctrl, s, n_timed)
+            walls, recs, _ = _drive(ctrl, s, n_timed)
             rows.append(_stats(n, walls, recs))
     return rows
 

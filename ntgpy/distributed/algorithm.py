@@ -11,7 +11,9 @@ At every update t_k = t_0 + kδ all agents, in parallel and synchronously (Secti
   until the next update (step 1(d), eq. (5)).
 
 :class:`DistributedRHC` is the controller; :func:`ntgpy.closed_loop.run` runs it. The agents'
-updates are tasks on any ``concurrent.futures.Executor``. An agent whose solve fails applies
+updates are tasks on any ``concurrent.futures.Executor``, or are batched in blocks held by
+long-lived workers (:mod:`ntgpy.distributed.engine`: one call per block and update; the same
+arithmetic, the same results). An agent whose solve fails applies
 ū_i (Theorem 1); one whose task raised, or missed the update's deadline, applies its previous
 plan's remainder (the first part of ū_i, eq. (7)); a broken executor is replaced (when given
 as a factory) or the update is retried in-process, once.
@@ -176,8 +178,9 @@ class DistributedRHC:
                 "instance), or use the in-process executor") from None
 
     def __getstate__(self):
-        # executors do not pickle (a checkpoint, ntgpy.closed_loop.resume): in-process after
-        # a resume unless one is given
+        # executors and engines do not pickle (a checkpoint, ntgpy.closed_loop.resume):
+        # in-process after a resume unless one is given (an engine's blocks kept the SQP
+        # multipliers: the first resumed solves start without them)
         return {**self.__dict__, "executor": InProcessExecutor(), "_factory": None,
                 "engine": None, "_driver": None}
 
@@ -304,6 +307,13 @@ class DistributedRHC:
                 return np.concatenate([U(t) for U in its])
         end = min(p.t_end for p in plans)
         return ControlSegment(open_loop=ol, feedback=self.safe_feedback(), switch_time=end)
+
+    @property
+    def block_times(self) -> tuple:
+        """With an engine: ``(wall, CPU)`` seconds of each block's work at the last update, as
+        measured on its worker (the rest of the update's wall is the engine's and the
+        driver's); empty otherwise."""
+        return () if self._driver is None else self._driver.last_busy
 
     @property
     def plans(self) -> tuple:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from concurrent.futures import TimeoutError as FuturesTimeout
 from dataclasses import dataclass
 
@@ -107,7 +108,8 @@ class BlockReply:
     For the agents with a new plan (``new``; agent-major rows): states ``X``, derivatives
     ``Xdot`` and inputs ``U`` on the exchange grid from ``t``, and ``coefs`` (None for a
     feasible pair); for every agent its :class:`AgentUpdate` in ``records``. An agent without a
-    new plan keeps its previous one (its step raised).
+    new plan keeps its previous one (its step raised). ``busy_s`` and ``cpu_s``: the wall and
+    CPU seconds of the block's step on its worker.
     """
 
     round: int
@@ -118,6 +120,8 @@ class BlockReply:
     U: np.ndarray
     coefs: tuple
     records: tuple
+    busy_s: float = math.nan
+    cpu_s: float = math.nan
 
 
 class AgentBlock:
@@ -144,6 +148,7 @@ class AgentBlock:
 
     def step(self, request: BlockRequest) -> BlockReply:
         """Commit or drop the last reply's plans, then update every agent of the block."""
+        w0, c0 = time.perf_counter(), time.process_time()
         tent, self.tentative = self.tentative, None
         if tent is not None and request.commit == tent[0]:
             self.plans.update(tent[1])
@@ -183,7 +188,8 @@ class AgentBlock:
         return BlockReply(round=request.round, t=t, new=tuple(new),
                           X=stack([p.x for p in ps]), Xdot=stack([p.xdot for p in ps]),
                           U=stack([p.u for p in ps]), coefs=tuple(p.coefs for p in ps),
-                          records=tuple(records))
+                          records=tuple(records), busy_s=time.perf_counter() - w0,
+                          cpu_s=time.process_time() - c0)
 
 
 class BlockEngine:
@@ -252,7 +258,9 @@ class DaskBlocks(BlockEngine):
 
     Actors rather than worker-resident data reached by plain tasks: an actor call skips the
     scheduler (measured on this machine, two workers: ~3 ms for a round of two actor calls,
-    ~10–18 ms for two pinned tasks) and the actor is the state's natural owner.
+    ~10–18 ms for two pinned tasks; ``bench/distributed.py``) and the actor is the state's
+    natural owner. A worker runs its actors' calls one at a time (one actor thread), so a
+    late block's next call waits for the late one, which it then drops.
 
     Parameters
     ----------
@@ -354,6 +362,8 @@ class BlockDriver:
         self.round = 0
         self.adopted = [None] * len(self.blocks)
         self.pending = None
+        #: (wall, CPU) seconds of each block's step at the last update, as its worker measured
+        self.last_busy = ()
 
     def spec(self, b, plans, multipliers):
         c = self.coupled
@@ -389,8 +399,10 @@ class BlockDriver:
                 self._unstack(rep, idx, new_plans, recs)
                 continue
             late = isinstance(rep, FuturesTimeout)
+            why = (error_location(rep) if isinstance(rep, BaseException)
+                   else f"a reply of another round ({type(rep).__name__})")
             msg = ("no reply from the agent's block before the update's deadline" if late else
-                   f"the agent's block (worker call) failed: {error_location(rep)}")
+                   f"the agent's block (worker call) failed: {why}")
             for i in idx:
                 recs[i] = AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
                                       solve_cpu_s=0.0, status=-1, success=False, fallback=True,
@@ -399,12 +411,12 @@ class BlockDriver:
             if not late:
                 lost.append(b)
         self.pending = (self.round, ok)
+        self.last_busy = tuple((r.busy_s, r.cpu_s) if isinstance(r, BlockReply)
+                               else (math.nan, math.nan) for r in replies)
         for b in lost:  # rebuild from the driver's plans (the multipliers are lost)
             try:
                 self.engine.reopen(b, self.spec(b, plans, {i: None for i in self.blocks[b]}))
-                self.adopted[b] = None
-            except Exception as exc:  # noqa: BLE001 - tried again at the next update
-                self.pending[1][b] = "lost"
+            except Exception as exc:  # noqa: BLE001 - it fails again, and is retried, next time
                 logger.warning("could not rebuild block %d (%s); retrying next update", b, exc)
         return new_plans, recs
 
