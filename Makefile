@@ -24,7 +24,7 @@ FIGURE_SCRIPTS = paper/conditions.py paper/fig1_limit_cycle.py paper/fig2_centra
                  paper/fig3_distributed.py paper/fig4_timing.py
 REPORT_SCRIPT = paper/report.py
 BENCH_SCRIPT = bench/run.py
-BENCH_EXTRA = bench/build.py bench/sqp.py bench/long_runs.py bench/distributed.py
+BENCH_EXTRA = bench/build.py bench/sqp.py bench/long_runs.py bench/distributed_engine.py
 STUDY_SCRIPT = paper/coupling_study.py
 PYTEST_ARGS ?=
 

@@ -258,7 +258,7 @@ class DaskBlocks(BlockEngine):
 
     Actors rather than worker-resident data reached by plain tasks: an actor call skips the
     scheduler (measured on this machine, two workers: ~3 ms for a round of two actor calls,
-    ~10–18 ms for two pinned tasks; ``bench/distributed.py``) and the actor is the state's
+    ~10–18 ms for two pinned tasks; ``bench/distributed_engine.py``) and the actor is the state's
     natural owner. A worker runs its actors' calls one at a time (one actor thread), so a
     late block's next call waits for the late one, which it then drops.
 

@@ -22,8 +22,10 @@ Also the round trip of one call per worker with no work: Dask actors (what ``Das
 uses) against tasks pinned to the workers. Timed updates follow one untimed one (the first
 SQP solves start without multipliers); the state at each update is the previous plans'
 prediction (no plant: nominal closed loop). Medians; the load (``os.getloadavg``) before and
-after. Run ``python bench/distributed.py`` (``--quick`` for a smoke run); writes
-``bench/distributed.json``.
+after. Run ``python bench/distributed_engine.py`` (``--quick`` for a smoke run); writes
+``bench/distributed.json``. (Not ``bench/distributed.py``: with ``bench/`` on ``sys.path``, as
+a script's own folder or a test's import of a bench module, that name would shadow Dask's
+``distributed`` package.)
 """
 
 from __future__ import annotations
@@ -33,21 +35,16 @@ import json
 import os
 import platform
 import resource
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-# this file is named distributed.py: keep its folder off the path, or `import distributed`
-# (dask's, also in the spawned workers, which inherit sys.path) would find it
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-import ntgpy  # noqa: E402
-from ntgpy.distributed import DaskBlocks, DistributedOptions  # noqa: E402
-from ntgpy.models import chain_rhc as cr  # noqa: E402
-from ntgpy.models import oscillator_chain as oc  # noqa: E402
+import ntgpy
+from ntgpy.distributed import DaskBlocks, DistributedOptions
+from ntgpy.models import chain_rhc as cr
+from ntgpy.models import oscillator_chain as oc
 
 OUT = Path(__file__).resolve().parent / "distributed.json"
 DELTA = oc.PAPER_CHAIN.delta
