@@ -11,7 +11,9 @@ At every update t_k = t_0 + kδ all agents, in parallel and synchronously (Secti
   until the next update (step 1(d), eq. (5)).
 
 :class:`DistributedRHC` is the controller; :func:`ntgpy.closed_loop.run` runs it. The agents'
-updates are tasks on any ``concurrent.futures.Executor``. An agent whose solve fails applies
+updates are tasks on any ``concurrent.futures.Executor``, or are batched in blocks held by
+long-lived workers (:mod:`ntgpy.distributed.engine`: one call per block and update; the same
+arithmetic, the same results). An agent whose solve fails applies
 ū_i (Theorem 1); one whose task raised, or missed the update's deadline, applies its previous
 plan's remainder (the first part of ū_i, eq. (7)); a broken executor is replaced (when given
 as a factory) or the update is retried in-process, once.
@@ -34,6 +36,7 @@ from ..closed_loop import ControlSegment, Decision, UpdateRecord
 from ..solvers import SolveResult
 from ..trajectory import SampledTrajectory, SplineTrajectory, Trajectory
 from .agents import AgentsPlant, CoupledAgents
+from .engine import BlockDriver, BlockEngine
 from .exchange import assumed_trajectory
 from .executors import InProcessExecutor
 from .update import AgentTask, AgentUpdate, DistributedOptions, agent_step
@@ -96,9 +99,12 @@ class DistributedRHC:
         agent-major: any :class:`ntgpy.trajectory.Trajectory` (e.g. a centralized solve's
         ``result.trajectory()``), or a centralized :class:`ntgpy.SolveResult`. Default:
         :func:`saturated_terminal_plan` (no centralized problem is built).
-    executor : concurrent.futures.Executor or callable, optional
-        Where the agents' updates run (default :class:`InProcessExecutor`). A zero-argument
-        callable returning an executor lets a broken pool be replaced.
+    executor : concurrent.futures.Executor, callable or BlockEngine, optional
+        Where the agents' updates run (default :class:`InProcessExecutor`): one task per agent
+        and update on an executor (a zero-argument callable returning one lets a broken pool be
+        replaced), or, with a :class:`~ntgpy.distributed.engine.BlockEngine` (e.g.
+        :class:`~ntgpy.distributed.engine.DaskBlocks`), agents held in contiguous blocks by
+        long-lived workers, one call per block and update. Same arithmetic, same results.
     """
 
     def __init__(self, coupled: CoupledAgents, period: float, *,
@@ -132,6 +138,9 @@ class DistributedRHC:
                             f" or a centralized SolveResult, got {type(initial).__name__}")
         self.initial = initial
         self._factory = None
+        self.engine = None
+        if isinstance(executor, BlockEngine):
+            self.engine, executor = executor, InProcessExecutor()
         if executor is None:
             executor = InProcessExecutor()
         elif not isinstance(executor, Executor):
@@ -143,6 +152,7 @@ class DistributedRHC:
                                 f"returning one, got {type(executor).__name__}")
         self.executor = executor
         self.nstates = coupled.nstates
+        self._gain = _block_gain(coupled)  # diag(K_i), once (a segment per update uses it)
         self.ninputs = coupled.ninputs
         self.input_bounds = (np.concatenate([a.input_bounds[0] for a in coupled.agents]),
                              np.concatenate([a.input_bounds[1] for a in coupled.agents]))
@@ -168,9 +178,11 @@ class DistributedRHC:
                 "instance), or use the in-process executor") from None
 
     def __getstate__(self):
-        # executors do not pickle (a checkpoint, ntgpy.closed_loop.resume): in-process after
-        # a resume unless one is given
-        return {**self.__dict__, "executor": InProcessExecutor(), "_factory": None}
+        # executors and engines do not pickle (a checkpoint, ntgpy.closed_loop.resume):
+        # in-process after a resume unless one is given (an engine's blocks kept the SQP
+        # multipliers: the first resumed solves start without them)
+        return {**self.__dict__, "executor": InProcessExecutor(), "_factory": None,
+                "engine": None, "_driver": None}
 
     # -- the Controller protocol ---------------------------------------------------------------
     def start(self, t0, z0):
@@ -212,6 +224,10 @@ class DistributedRHC:
         self._dual = False
         self._P = [a.terminal.P for a in c.agents]
         self._mult = [None] * c.n_agents
+        self._driver = None
+        if self.engine is not None:
+            self._driver = BlockDriver(self.engine, c, self.options)
+            self._driver.open(self._plans, self._mult)
 
     def update(self, t, z):
         if not self._started:
@@ -254,6 +270,8 @@ class DistributedRHC:
 
     def accept(self, decision):
         self._started = True
+        if self._driver is not None:  # the blocks commit (or drop) their last plans
+            self._driver.accept(decision.memo is not None and decision.memo[0] == "plans")
         if decision.memo is None:
             return
         kind, data = decision.memo
@@ -266,7 +284,7 @@ class DistributedRHC:
             self._mult = [m if m is not None else old for m, old in zip(mults, self._mult)]
 
     def safe_feedback(self):
-        K = _block_gain(self.coupled)
+        K = self._gain
         return lambda z: -(K @ z)  # u_i = -K_i z_i for every agent (sparse, O(N))
 
     # -- internals -----------------------------------------------------------------------------
@@ -291,6 +309,13 @@ class DistributedRHC:
         return ControlSegment(open_loop=ol, feedback=self.safe_feedback(), switch_time=end)
 
     @property
+    def block_times(self) -> tuple:
+        """With an engine: ``(wall, CPU)`` seconds of each block's work at the last update, as
+        measured on its worker (the rest of the update's wall is the engine's and the
+        driver's); empty otherwise."""
+        return () if self._driver is None else self._driver.last_busy
+
+    @property
     def plans(self) -> tuple:
         """Every agent's current plan (a :class:`SampledTrajectory`), after :meth:`start`."""
         return tuple(self._plans)
@@ -311,7 +336,17 @@ class DistributedRHC:
                                    self.options, self._mult[i]))
         return tasks
 
+    def _timeout(self, n_tasks):
+        opt = self.options
+        if opt.update_timeout is None and opt.time_budget is not None:
+            return opt.time_budget * n_tasks + 1.0
+        return opt.update_timeout
+
     def _agents_update(self, t, z):
+        if self._driver is not None:
+            plans, recs = self._driver.update(t, z, self._plans,
+                                              self._timeout(self.coupled.n_agents))
+            return plans, recs, [None] * len(plans)  # the blocks keep the multipliers
         tasks = self.tasks(t, z)
         out = self._run_tasks(tasks)
         redo = [k for k, o in enumerate(out) if isinstance(o, BrokenExecutor)]
@@ -344,10 +379,7 @@ class DistributedRHC:
     def _run_tasks(self, tasks):
         """Each task's ``(plan, record)``, or the exception it raised (a ``TimeoutError``
         when it missed the update's deadline, a ``BrokenExecutor`` when the executor died)."""
-        opt = self.options
-        timeout = opt.update_timeout
-        if timeout is None and opt.time_budget is not None:
-            timeout = opt.time_budget * len(tasks) + 1.0
+        timeout = self._timeout(len(tasks))
         try:
             futs = [self.executor.submit(agent_step, task) for task in tasks]
         except (BrokenExecutor, RuntimeError) as exc:  # a dead or shut-down executor

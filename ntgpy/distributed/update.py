@@ -12,7 +12,7 @@ import math
 import numbers
 import time as _time
 import traceback
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Callable, Mapping
 
 import numpy as np
@@ -22,11 +22,12 @@ from ..rhc import BUILTIN_SOLVERS, WARM_START_IPOPT_OPTIONS, check_solver, froze
 from ..results import verdict
 from ..solvers import solve
 from ..trajectory import SampledTrajectory, SplineTrajectory
-from .exchange import feasible_trajectory, neighbour_states
-from .executors import WORKER_CACHE
+from .exchange import feasible_trajectory
+from .executors import WORKER_CACHE, LocalProblemCache
 from .problem import CONSISTENCY, DEVIATION, local_problem
 
-__all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "agent_step"]
+__all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "agent_step", "built_problem",
+           "error_location"]
 
 def _nonneg(name, v):
     if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (0 <= v < math.inf):
@@ -65,6 +66,12 @@ class DistributedOptions:
     sample_step : float
         Step of the grid on which trajectories are exchanged and eq. (6) is integrated (it is
         refined to contain the collocation timepts and T − δ).
+    rti_kkt_threshold : float
+        With ``solver="sqp"`` and ``solver_options={"fixed_iterations": k}`` (k = 1: one
+        real-time iteration per update): the largest KKT residual (∞-norm) at which such a
+        step, which leaves the nonlinear constraints violated to second order, is used; a step
+        with a larger residual falls back (ū_i) like a failed solve. As
+        :attr:`ntgpy.rhc.RHCOptions.rti_kkt_threshold`.
     """
 
     deviation_bound: float = 0.1
@@ -77,6 +84,7 @@ class DistributedOptions:
     dual_mode: bool = False
     dual_mode_radius: float | None = None
     sample_step: float = 0.01
+    rti_kkt_threshold: float = 1e-2
 
     def __post_init__(self):
         object.__setattr__(self, "deviation_bound", _nonneg("deviation_bound",
@@ -92,9 +100,10 @@ class DistributedOptions:
                 raise ValueError(f"{name} must be None or a positive finite number, got {v!r}")
         if self.dual_mode and self.dual_mode_radius is None:
             raise ValueError("dual_mode=True needs dual_mode_radius (the ε of step 1(a))")
-        h = self.sample_step
-        if isinstance(h, bool) or not isinstance(h, numbers.Real) or not (0 < h < math.inf):
-            raise ValueError(f"sample_step must be a positive finite number, got {h!r}")
+        for name in ("sample_step", "rti_kkt_threshold"):
+            h = getattr(self, name)
+            if isinstance(h, bool) or not isinstance(h, numbers.Real) or not (0 < h < math.inf):
+                raise ValueError(f"{name} must be a positive finite number, got {h!r}")
 
 
 @dataclass(frozen=True)
@@ -155,25 +164,72 @@ def _build(agent):
     return agent, prob, rk4
 
 
+def _fit_operator(prob):
+    """The least-squares (pseudo-inverse) map from flat outputs at the timepts to spline
+    coefficients (the warm start's fit, :meth:`OptimalControlProblem.coefs_from_flat_outputs`
+    with one matrix product instead of a least-squares solve per update)."""
+    return np.linalg.pinv(prob.basis.collocation(prob.timepts).toarray())
+
+
+class _GridParams:
+    """Stacked states of sampled trajectories (one exchange grid, one ``t_start``) at local
+    times: the samples themselves at grid points, where each cubic Hermite interpolant equals
+    its sample exactly (its constant coefficient; the grid's last point excepted, where the
+    interpolant evaluates a cubic), the interpolants elsewhere. Problem 1's parameters
+    ẑ_{−i}, ẑ_i (eq. (3)) as ``params(tau)``: the same values, without interpolating."""
+
+    def __init__(self, trajs, t_now):
+        self.trajs, self.t_now = trajs, t_now
+        self.tau = trajs[0].tau
+        self.same = all(a.t_start == t_now and (a.tau is self.tau or np.array_equal(a.tau,
+                                                                                 self.tau))
+                        for a in trajs)
+        self.G = np.vstack([a.x for a in trajs]) if self.same else None
+
+    def __call__(self, s):
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        hit = np.zeros(s.shape, dtype=bool)
+        if self.same:
+            idx = np.searchsorted(self.tau, s)
+            hit = idx < self.tau.size - 1
+            hit[hit] = self.tau[idx[hit]] == s[hit]
+            if hit.all():
+                return self.G[:, idx]
+        out = np.empty((sum(a.x.shape[0] for a in self.trajs), s.size))
+        if hit.any():
+            out[:, hit] = self.G[:, idx[hit]]
+        t = self.t_now + s[~hit]
+        out[:, ~hit] = np.vstack([a.state_interpolant(t) for a in self.trajs])
+        return out
+
+
 def _pnorm2(P, Z):
     return np.einsum("in,ij,jn->n", Z, P, Z)
 
 
-def _where(exc):
+def error_location(exc: BaseException) -> str:
+    """``"Type: message (file:line in function)"`` of an exception, for a record."""
     tb = traceback.extract_tb(exc.__traceback__)
     f = tb[-1] if tb else None
     loc = f" ({f.filename.rsplit('/', 1)[-1]}:{f.lineno} in {f.name})" if f else ""
     return f"{type(exc).__name__}: {exc}{loc}"
 
 
-def agent_step(task: AgentTask):
+def built_problem(key: str, payload, cache: LocalProblemCache = WORKER_CACHE) -> tuple:
+    """``(agent, Problem 1, compiled RK4 of eq. (6))`` of the agent ``payload`` (the agent or
+    its pickle), built once per ``key`` in ``cache`` (default: this process's)."""
+    return cache.get(key, payload, _build)
+
+
+def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
     """Algorithm 1, step 2 for one agent at t_k: feasible pair (2(b)), Problem 1 (2(c)).
 
     Returns ``(plan, AgentUpdate, multipliers)``: the new prediction as a
     :class:`SampledTrajectory` on the exchange grid, or the feasible pair (ū_i, z̄_i) when the
-    solve fails; the solve's constraint multipliers (None when it failed).
+    solve fails; the solve's constraint multipliers (None when it failed). The agent's built
+    problem comes from ``cache`` (:func:`built_problem`).
     """
-    agent, prob, rk4 = WORKER_CACHE.get(task.key, task.payload, _build)
+    agent, prob, rk4 = built_problem(task.key, task.payload, cache)
     opt = task.options
     i, nbrs, t_now, z_now = task.index, task.neighbours, task.t_now, task.z_now
     prev = task.prev_plan
@@ -181,15 +237,10 @@ def agent_step(task: AgentTask):
     # step 2(b): the feasible pair, eqs. (6)-(7)
     feas = feasible_trajectory(agent, rk4, nbrs, z_now, t_now, prev, assumed)
     tp = prob.timepts
-    zhat_i = assumed[i].state_interpolant
-
-    def params(tau):
-        tau = np.atleast_1d(tau)
-        return np.vstack([neighbour_states(assumed, nbrs, t_now + tau), zhat_i(t_now + tau)])
-
+    params = _GridParams([assumed[j] for j in nbrs] + [assumed[i]], t_now)
     P = agent.terminal.P
-    Zb = feas.state_interpolant(t_now + tp)
-    Zh = zhat_i(t_now + tp)
+    Zb = _GridParams([feas], t_now)(tp)
+    Zh = params(tp)[-agent.n:]
     ub9 = _pnorm2(P, Zb) + opt.deviation_bound
     ub10 = _pnorm2(P, Zb - Zh) + opt.consistency_bound
     # Theorem 1, checked: the feasible pair meets the input bounds and the terminal set on the
@@ -211,7 +262,7 @@ def agent_step(task: AgentTask):
     guess = None
     if agent.output_map is not None:
         Y = np.asarray(agent.output_map(Zh), dtype=float).reshape(prob.system.noutputs, -1)
-        guess = prob.coefs_from_flat_outputs(tp, Y)
+        guess = (cache.get(task.key + "/fit", prob, _fit_operator) @ Y.T).T.ravel()
     elif prev.coefs is not None:
         Y = SplineTrajectory(prob.system, prob.basis, prev.coefs, prev.t_start).outputs(t_now + tp)
         guess = prob.coefs_from_flat_outputs(tp, Y)
@@ -233,9 +284,15 @@ def agent_step(task: AgentTask):
     except Exception as exc:  # noqa: BLE001 - a failed solve applies ū_i (Theorem 1)
         rec = AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=_time.perf_counter() - w0,
                           solve_cpu_s=math.nan, status=-1, success=False, fallback=True,
-                          fallback_reason="exception", message=_where(exc), error=_where(exc),
+                          fallback_reason="exception", message=error_location(exc),
+                          error=error_location(exc),
                           **fe)
         return feas, rec, None
+    if (opt.solver == "sqp" and not res.success and res.status == 1 and res.kkt is not None
+            and res.kkt.max() <= opt.rti_kkt_threshold):
+        # a fixed number of SQP steps (real-time iteration), accepted on its KKT residual
+        res = replace(res, success=True,
+                      message=f"{res.message}; KKT residual {res.kkt.max():.2g}")
     ok, reason, msg = verdict(res, opt.time_budget)
     plan = feas
     if ok:
@@ -245,7 +302,7 @@ def agent_step(task: AgentTask):
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
             ok, reason, msg = False, "not finite", "the predicted trajectory is not finite"
         else:
-            Zd = agent.dynamics_value(X, neighbour_states(assumed, nbrs, t_now + prev.tau), U)
+            Zd = agent.dynamics_value(X, params(prev.tau)[:-agent.n], U)
             plan = SampledTrajectory(t_now, prev.tau, X, Zd, U, coefs=coefs)
     rec = AgentUpdate(cost=float(res.cost) if ok else math.nan, iterations=int(res.iterations),
                       solve_wall_s=float(res.solve_wall_s), solve_cpu_s=float(res.solve_cpu_s),
