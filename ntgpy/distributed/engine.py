@@ -140,7 +140,8 @@ class AgentBlock:
         self.options = spec.options
         self.plans = dict(spec.plans)
         self.multipliers = dict(spec.multipliers)
-        self.tentative = None  # (round, plans, multipliers) of the last reply
+        # (round, plans, multipliers) of the last reply
+        self.tentative: tuple[int, dict, dict] | None = None
         keys = {a.key: a for a in spec.agents}
         self.cache = LocalProblemCache(maxsize=2 * len(keys))  # problem, warm-start fit
         for key, a in keys.items():
@@ -229,7 +230,7 @@ class LocalBlocks(BlockEngine):
         if isinstance(n_blocks, bool) or not isinstance(n_blocks, int) or n_blocks < 1:
             raise ValueError(f"n_blocks must be a positive integer, got {n_blocks!r}")
         self.n_blocks = n_blocks
-        self.blocks = []
+        self.blocks: list[AgentBlock] = []
 
     def open(self, specs):
         self.blocks = [AgentBlock(s) for s in specs]
@@ -286,8 +287,8 @@ class DaskBlocks(BlockEngine):
         self.timeout = timeout
         self._requested = n_blocks
         self.n_blocks = n_blocks or max(1, len(self._workers()))
-        self.actors = []
-        self.workers = []
+        self.actors: list = []
+        self.workers: list[str] = []
 
     def _workers(self):
         return sorted(self.client.scheduler_info()["workers"])
