@@ -30,6 +30,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .bspline import BSplineProduct
 from .closed_loop import ControlSegment, Decision, UpdateRecord
 from .integration import IntegratorOptions, integrate
 from .results import verdict
@@ -151,7 +152,11 @@ class WarmStart:
         self.output_map = output_map
         self.integrator = integrator
         self.tp = problem.timepts
-        self.pinv = np.linalg.pinv(problem.basis.collocation(self.tp).toarray())
+        # one pseudo-inverse for a shared space; one per flat output for a BSplineProduct
+        bases = problem.basis.output_bases(problem.system.noutputs)
+        shared = not isinstance(problem.basis, BSplineProduct)
+        self.pinvs = tuple(np.linalg.pinv(b.collocation(self.tp).toarray())
+                           for b in (bases[:1] if shared else bases))
         self.t0 = problem.basis.interval[0]
 
     def __call__(self, pred: SplineTrajectory, t_next: float) -> np.ndarray:
@@ -168,7 +173,9 @@ class WarmStart:
             else:  # first-order continuation of the flat outputs
                 rate = pred.outputs([pred.t_end], deriv=1)
                 Y[:, tail] += rate * (tglob[tail] - pred.t_end)
-        return (self.pinv @ Y.T).T.ravel()
+        if len(self.pinvs) == 1:
+            return (self.pinvs[0] @ Y.T).T.ravel()
+        return np.concatenate([P @ y for P, y in zip(self.pinvs, Y)])
 
 
 class CentralizedRHC:

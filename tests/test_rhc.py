@@ -164,3 +164,37 @@ def test_sqp_and_real_time_iteration_reproduce_ipopt(problem):
     assert all(u.kkt_residual <= RHCOptions().rti_kkt_threshold for u in rti.updates)
     with pytest.raises(ValueError, match="real_time_iteration"):
         RHCOptions(real_time_iteration=True)
+
+
+def test_per_output_spaces_in_receding_horizon():
+    """CentralizedRHC on a BSplineProduct. Two copies of one space give the shared-space
+    closed loop: the NLPs are the same and the warm start differs only in the order of the
+    least-squares products (measured 9e-16; tolerance 1e-12 leaves room for BLAS rounding, far
+    below the 1e-8 of IPOPT's tol that a different NLP would show). Different degrees per
+    output run without fallbacks."""
+    from ntgpy import BSplineBasis, BSplineProduct, Constraint, FlatSystem, OptimalControlProblem
+
+    two = FlatSystem(noutputs=2, nderivs=2, inputs=lambda y, p: [y[0][2], y[1][2]],
+                     states=lambda y, p: [y[0][0], y[0][1], y[1][0], y[1][1]])
+    space = BSplineBasis.uniform(0, 2, 4, 5, 2)
+
+    def controller(basis):
+        ocp = OptimalControlProblem(
+            two, basis, np.linspace(0, 2, 21),
+            integral_cost=lambda x, u, p: sum(v**2 for v in x) + 0.1 * (u[0]**2 + u[1]**2),
+            initial=[Constraint.equality(lambda x, u, p: x, np.zeros(4), name="x0")],
+            trajectory=[Constraint(lambda x, u, p: u, -5, 5, name="u")])
+        return CentralizedRHC(ocp, 0.5)
+
+    def plant(t, x, u):
+        return [x[1], u[0], x[3], u[1]]
+
+    x0 = np.array([1.0, 0.0, -0.5, 0.0])
+    shared = run(controller(space), plant, x0, n_updates=6)
+    product = run(controller(BSplineProduct([space, space])), plant, x0, n_updates=6)
+    assert shared.n_fallbacks == product.n_fallbacks == 0
+    np.testing.assert_allclose(product.states, shared.states, rtol=0, atol=1e-12)
+    mixed = run(controller(BSplineProduct([space, BSplineBasis.uniform(0, 2, 3, 4, 3)])),
+                plant, x0, n_updates=6)
+    assert mixed.n_fallbacks == 0
+    assert np.abs(mixed.states[:, -1]).max() < np.abs(x0).max()
