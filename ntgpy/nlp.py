@@ -423,6 +423,34 @@ class NLP:
         tr = transcription
         self.transcription = tr
         self.n, self.m = tr.nvars, tr.ncons
+        # Persistent output buffers (constant rows filled once). The per-block derivative
+        # buffers are views into one vector each: the inputs of the sparse products.
+        self._jall = np.empty(tr.njacobian_values)
+        self._hall = np.empty(tr.nhessian_values)
+        self._buffers = []  # per block: (values, jac view, hess view)
+        self._cost = []  # per block with a cost: (its values, its weights)
+        self._rows = []  # per block: its constraint values
+        for b, js, hs in zip(tr.blocks, tr.jacobian_value_slices, tr.hessian_value_slices):
+            vb, jb, hb = b.functions.buffers(b.npoints)
+            jv = self._jall[js].reshape(jb.shape)
+            hv = self._hall[hs].reshape(hb.shape)
+            jv[...] = jb
+            hv[...] = hb
+            self._buffers.append((vb, jv, hv))
+            if b.has_cost:
+                self._cost.append((vb[0], b.cost_weights))
+            self._rows.append(vb[int(b.has_cost):])
+        self._lam = np.zeros(self.m + 1)
+        self.rebind(block_params, cl, cu)
+
+    def rebind(self, block_params, cl, cu) -> "NLP":
+        """Give this NLP new parameter values and bounds; its buffers are kept and its caches
+        cleared, so one NLP serves many solves of its problem without being rebuilt.
+
+        Parameters are as the constructor's. Returns ``self``. The caller must own the NLP:
+        rebinding one that a solve is still using changes that solve's problem.
+        """
+        tr = self.transcription
         block_params = tuple(np.ascontiguousarray(P, dtype=float) for P in block_params)
         if len(block_params) != len(tr.blocks):
             raise ValueError(f"block_params must have one array per block "
@@ -431,36 +459,21 @@ class NLP:
             if P.shape != (len(b.functions.params), b.npoints):
                 raise ValueError(f"block_params of block {b.name!r} must have shape "
                                  f"({len(b.functions.params)}, {b.npoints}), got {P.shape}")
-        self.block_params = block_params
-        self.cl = np.array(cl, dtype=float)
-        self.cu = np.array(cu, dtype=float)
-        if self.cl.shape != (self.m,) or self.cu.shape != (self.m,):
-            raise ValueError(f"cl and cu must have shape ({self.m},), got {self.cl.shape} "
-                             f"and {self.cu.shape}")
-        # Persistent output buffers (constant rows filled once). The per-block derivative
-        # buffers are views into one vector each: the inputs of the sparse products.
-        self._jall = np.empty(tr.njacobian_values)
-        self._hall = np.empty(tr.nhessian_values)
-        self._work = []  # per block: (flag slice, T, functions, P, values, jac view, hess view)
-        self._cost = []  # per block with a cost: (its values, its weights)
-        self._rows = []  # per block: its constraint values
-        for b, P, fs, js, hs in zip(tr.blocks, block_params, tr.flag_slices,
-                                    tr.jacobian_value_slices, tr.hessian_value_slices):
-            vb, jb, hb = b.functions.buffers(b.npoints)
-            jv = self._jall[js].reshape(jb.shape)
-            hv = self._hall[hs].reshape(hb.shape)
-            jv[...] = jb
-            hv[...] = hb
-            self._work.append((fs, b.npoints, b.functions, P, vb, jv, hv))
-            if b.has_cost:
-                self._cost.append((vb[0], b.cost_weights))
-            self._rows.append(vb[int(b.has_cost):])
-        self._lam = np.zeros(self.m + 1)
+        cl = np.array(cl, dtype=float)
+        cu = np.array(cu, dtype=float)
+        if cl.shape != (self.m,) or cu.shape != (self.m,):
+            raise ValueError(f"cl and cu must have shape ({self.m},), got {cl.shape} "
+                             f"and {cu.shape}")
+        self.block_params, self.cl, self.cu = block_params, cl, cu
+        # per block: (flag slice, T, functions, P, values, jac view, hess view)
+        self._work = [(fs, b.npoints, b.functions, P, *buf) for b, P, fs, buf in
+                      zip(tr.blocks, block_params, tr.flag_slices, self._buffers)]
         self._x_flag = self._x_val = self._x_der = self._x_gj = None
         self._F = None
         self._gj = None
         self.nfev = 0
         self.ndev = 0
+        return self
 
     # -- pointwise evaluation with caches -----------------------------------------------------
     def _flags(self, x):

@@ -140,7 +140,7 @@ class AgentBlock:
         self.options = spec.options
         self.plans = dict(spec.plans)
         self.multipliers = dict(spec.multipliers)
-        self.tentative = None  # (round, plans, multipliers) of the last reply
+        self.tentative: tuple | None = None  # (round, plans, multipliers) of the last reply
         keys = {a.key: a for a in spec.agents}
         self.cache = LocalProblemCache(maxsize=2 * len(keys))  # problem, warm-start fit
         for key, a in keys.items():
@@ -229,7 +229,7 @@ class LocalBlocks(BlockEngine):
         if isinstance(n_blocks, bool) or not isinstance(n_blocks, int) or n_blocks < 1:
             raise ValueError(f"n_blocks must be a positive integer, got {n_blocks!r}")
         self.n_blocks = n_blocks
-        self.blocks = []
+        self.blocks: list = []
 
     def open(self, specs):
         self.blocks = [AgentBlock(s) for s in specs]
@@ -286,8 +286,8 @@ class DaskBlocks(BlockEngine):
         self.timeout = timeout
         self._requested = n_blocks
         self.n_blocks = n_blocks or max(1, len(self._workers()))
-        self.actors = []
-        self.workers = []
+        self.actors: list = []
+        self.workers: list = []
 
     def _workers(self):
         return sorted(self.client.scheduler_info()["workers"])

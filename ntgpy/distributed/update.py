@@ -164,6 +164,11 @@ def _build(agent):
     return agent, prob, rk4
 
 
+def _nlp_pool(prob):
+    """The NLPs of Problem 1 no solve of this agent is using (:func:`agent_step`)."""
+    return []
+
+
 def _fit_operator(prob):
     """The least-squares (pseudo-inverse) map from flat outputs at the timepts to spline
     coefficients (the warm start's fit, :meth:`OptimalControlProblem.coefs_from_flat_outputs`
@@ -174,9 +179,11 @@ def _fit_operator(prob):
 class _GridParams:
     """Stacked states of sampled trajectories (one exchange grid, one ``t_start``) at local
     times: the samples themselves at grid points, where each cubic Hermite interpolant equals
-    its sample exactly (its constant coefficient; the grid's last point excepted, where the
-    interpolant evaluates a cubic), the interpolants elsewhere. Problem 1's parameters
-    ẑ_{−i}, ẑ_i (eq. (3)) as ``params(tau)``: the same values, without interpolating."""
+    its sample exactly (its constant coefficient), except at the grid's last point, where the
+    interpolant evaluates a cubic: that column is evaluated once, here; the interpolants
+    elsewhere. Problem 1's parameters ẑ_{−i}, ẑ_i (eq. (3)) as ``params(tau)``: the same values
+    as the interpolants', without interpolating. One step asks for the same times several
+    times (NLP, sampling, records): each answer is kept (read-only) for its times."""
 
     def __init__(self, trajs, t_now):
         self.trajs, self.t_now = trajs, t_now
@@ -184,15 +191,27 @@ class _GridParams:
         self.same = all(a.t_start == t_now and (a.tau is self.tau or np.array_equal(a.tau,
                                                                                  self.tau))
                         for a in trajs)
-        self.G = np.vstack([a.x for a in trajs]) if self.same else None
+        self.G = None
+        if self.same:
+            last = t_now + self.tau[-1:]
+            self.G = np.hstack([np.vstack([a.x[:, :-1] for a in trajs]),
+                                np.vstack([a.state_interpolant(last) for a in trajs])])
+        self.answers = {}
 
     def __call__(self, s):
         s = np.atleast_1d(np.asarray(s, dtype=float))
+        key = s.tobytes()
+        out = self.answers.get(key)
+        if out is None:
+            out = self.answers[key] = self._values(s)
+            out.setflags(write=False)
+        return out
+
+    def _values(self, s):
         hit = np.zeros(s.shape, dtype=bool)
         if self.same:
-            idx = np.searchsorted(self.tau, s)
-            hit = idx < self.tau.size - 1
-            hit[hit] = self.tau[idx[hit]] == s[hit]
+            idx = np.minimum(np.searchsorted(self.tau, s), self.tau.size - 1)
+            hit = self.tau[idx] == s
             if hit.all():
                 return self.G[:, idx]
         out = np.empty((sum(a.x.shape[0] for a in self.trajs), s.size))
@@ -278,6 +297,15 @@ def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
     if opt.solver == "sqp" and task.multipliers is not None:
         kw["multipliers"] = task.multipliers  # the agent's previous solve's
     solve_fn = solve if builtin else opt.solver
+    pool = free = None
+    if builtin:  # the agent's own NLPs, rebound per solve; one per solve in flight (a late
+        # solve still running in another thread keeps its own), list.pop being atomic
+        pool = cache.get(task.key + "/nlp", prob, _nlp_pool)
+        try:
+            free = pool.pop()
+        except IndexError:
+            free = prob.nlp(params=params, bounds=kw["bounds"])
+        kw["reuse_nlp"] = free
     w0 = _time.perf_counter()
     try:
         res = solve_fn(prob, guess, **kw)
@@ -288,6 +316,9 @@ def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
                           error=error_location(exc),
                           **fe)
         return feas, rec, None
+    finally:
+        if pool is not None and len(pool) < 2:
+            pool.append(free)
     if (opt.solver == "sqp" and not res.success and res.status == 1 and res.kkt is not None
             and res.kkt.max() <= opt.rti_kkt_threshold):
         # a fixed number of SQP steps (real-time iteration), accepted on its KKT residual

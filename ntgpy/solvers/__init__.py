@@ -30,6 +30,7 @@ from numbers import Real
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..nlp import NLP
 from ..ocp import OptimalControlProblem
 from .ipopt import DEFAULT_IPOPT_OPTIONS, IPOPT_INSTALL_HINT, solve_ipopt
 from .result import (FallbackWarning, KKTResiduals, SolveResult, SolveWarning,
@@ -71,7 +72,7 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
           options: dict | SQPOptions | None = None,
           multipliers: ArrayLike | None = None, derivatives: str = "exact",
           feasibility_tol: float = 1e-6, time_budget: float | None = None,
-          warn: bool = True) -> SolveResult:
+          warn: bool = True, reuse_nlp: NLP | None = None) -> SolveResult:
     """Solve an :class:`~ntgpy.ocp.OptimalControlProblem`.
 
     Parameters
@@ -114,6 +115,11 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
         Issue a :class:`SolveWarning` when the solve does not succeed, and a
         :class:`FallbackWarning` when ``"auto"`` falls back to SQP (default True). The
         controllers pass False and report through their run instead.
+    reuse_nlp : ntgpy.nlp.NLP, optional
+        An NLP of ``problem`` (from :meth:`~ntgpy.ocp.OptimalControlProblem.nlp`) that no
+        other solve is using: rebound to this solve's ``params`` and ``bounds``
+        (:meth:`ntgpy.nlp.NLP.rebind`) instead of building a new one. The agents of
+        :class:`~ntgpy.distributed.DistributedRHC` keep theirs.
 
     Returns
     -------
@@ -179,34 +185,20 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
         raise ValueError(f"initial_guess must have shape ({n},), got {x0.shape}")
     if not np.all(np.isfinite(x0)):
         raise ValueError("initial_guess must be finite")
-    nlp = problem.nlp(params=params, bounds=bounds)
-    if multipliers is not None:
-        multipliers = np.asarray(multipliers, dtype=float)
-        if multipliers.shape != (nlp.m,) or not np.all(np.isfinite(multipliers)):
-            raise ValueError(f"multipliers must be a finite array of shape ({nlp.m},), got "
-                             f"shape {multipliers.shape}")
-    if solver == "ipopt":
-        out = solve_ipopt(nlp, x0, backend_options, multipliers, time_budget)
-    elif solver == "scipy":
-        out = solve_scipy(nlp, problem, x0, method or "SLSQP", backend_options, derivatives,
-                          time_budget)
-    else:
-        out = solve_sqp(nlp, x0, sqp_options, multipliers, time_budget)
-    x = out.x
-    kkt = None
-    if np.all(np.isfinite(x)):
-        cost = nlp.objective(x)
-        g = nlp.constraints(x)
-        viol = constraint_violation(nlp.cl, nlp.cu, g)
-        if out.multipliers is not None and np.isfinite(cost):
-            jr, jc = nlp.jacobianstructure()
-            jt_lam = np.bincount(jc, weights=nlp.jacobian(x) * out.multipliers[jr],
-                                 minlength=nlp.n)
-            kkt = kkt_residuals(nlp.gradient(x), jt_lam, g, out.multipliers, nlp.cl, nlp.cu)
-    else:
-        cost, viol = np.inf, np.inf
+    if reuse_nlp is None:
+        nlp = problem.nlp(params=params, bounds=bounds)
+    else:  # the caller's NLP of this problem, rebound (the same NLP as problem.nlp's)
+        if not isinstance(reuse_nlp, NLP) or reuse_nlp.transcription is not problem.transcription:
+            raise ValueError("reuse_nlp must be an NLP of this problem (from problem.nlp())")
+        nlp = reuse_nlp.rebind([problem.params_at(params, b.times)
+                                for b in problem.transcription.blocks],
+                               *problem.constraint_bounds(bounds))
+    out, cost, viol, kkt = _run(nlp, problem, solver, method, x0, backend_options,
+                                sqp_options if solver == "sqp" else None, multipliers,
+                                derivatives, time_budget)
+    m, x = nlp.m, out.x
     ok = bool(out.ok and np.isfinite(cost) and viol <= feasibility_tol)
-    mult = np.zeros(nlp.m) if out.multipliers is None else out.multipliers
+    mult = np.zeros(m) if out.multipliers is None else out.multipliers
     log.debug("solver=%s: status %s (%s), %d iterations, %.4g s, cost %.10g, violation %.3g",
               solver, out.status, out.message, out.iterations, out.wall, cost, viol)
     if not ok:
@@ -226,6 +218,39 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
                        coefs=x, max_violation=viol, multipliers=mult, solver=solver,
                        method=method, problem=problem, params=params, kkt=kkt,
                        info=dict(out.info))
+
+
+def _run(nlp: NLP, problem: OptimalControlProblem, solver: str, method: str | None,
+         x0: np.ndarray, backend_options: dict, sqp_options: SQPOptions | None,
+         multipliers: ArrayLike | None, derivatives: str, time_budget: float | None) -> tuple:
+    """One back end's solve of ``nlp`` and the checks of its result at the collocation points:
+    ``(backend output, cost, constraint violation, KKT residuals or None)``."""
+    if multipliers is not None:
+        multipliers = np.asarray(multipliers, dtype=float)
+        if multipliers.shape != (nlp.m,) or not np.all(np.isfinite(multipliers)):
+            raise ValueError(f"multipliers must be a finite array of shape ({nlp.m},), got "
+                             f"shape {multipliers.shape}")
+    if solver == "ipopt":
+        out = solve_ipopt(nlp, x0, backend_options, multipliers, time_budget)
+    elif solver == "scipy":
+        out = solve_scipy(nlp, problem, x0, method or "SLSQP", backend_options, derivatives,
+                          time_budget)
+    else:
+        out = solve_sqp(nlp, x0, sqp_options or SQPOptions(), multipliers, time_budget)
+    x = out.x
+    kkt = None
+    if np.all(np.isfinite(x)):
+        cost = nlp.objective(x)
+        g = nlp.constraints(x)
+        viol = constraint_violation(nlp.cl, nlp.cu, g)
+        if out.multipliers is not None and np.isfinite(cost):
+            jr, jc = nlp.jacobianstructure()
+            jt_lam = np.bincount(jc, weights=nlp.jacobian(x) * out.multipliers[jr],
+                                 minlength=nlp.n)
+            kkt = kkt_residuals(nlp.gradient(x), jt_lam, g, out.multipliers, nlp.cl, nlp.cu)
+    else:
+        cost, viol = np.inf, np.inf
+    return out, cost, viol, kkt
 
 
 def resolve_solver(solver: str, warn: bool = True) -> str:
