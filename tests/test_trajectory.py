@@ -114,3 +114,26 @@ def test_spline_trajectory_per_output_spaces():
     np.testing.assert_allclose(tr.inputs(t)[0], u, rtol=0, atol=1e-14)  # one addition
     with pytest.raises(ValueError, match="coefs must have shape"):
         SplineTrajectory(fs, prod, c[:-1])
+
+
+def test_cubic_spline_fit_is_make_interp_spline():
+    """CubicSplineFit equals scipy's make_interp_spline(time, Y, k=3, axis=1) exactly
+    (tolerance 0: the same banded system, dgbsv = dgbtrf + dgbtrs), on exchange-like grids
+    shifted in global time, and reused for several Y; bad grids are a ValueError."""
+    from scipy.interpolate import make_interp_spline
+
+    from ntgpy.trajectory import CubicSplineFit
+
+    rng = np.random.default_rng(1)
+    for t0, n in ((0.0, 8), (0.15, 601), (9.45, 301)):
+        time = t0 + np.round(np.linspace(0, 6, n), 12)
+        fit = CubicSplineFit(time)
+        tq = np.linspace(time[0], time[-1], 3 * n)
+        for k in (1, 3):
+            Y = rng.normal(size=(k, n))
+            ref, got = make_interp_spline(time, Y, k=3, axis=1), fit(Y)
+            np.testing.assert_array_equal(got.t, ref.t)
+            np.testing.assert_array_equal(got.c, ref.c)
+            np.testing.assert_array_equal(got(tq), ref(tq))
+    with pytest.raises(ValueError, match="time must be an increasing"):
+        CubicSplineFit([0.0, 1.0, 1.0, 2.0, 3.0])

@@ -142,7 +142,8 @@ class AgentBlock:
         self.multipliers = dict(spec.multipliers)
         self.tentative: tuple | None = None  # (round, plans, multipliers) of the last reply
         keys = {a.key: a for a in spec.agents}
-        self.cache = LocalProblemCache(maxsize=2 * len(keys))  # problem, warm-start fit
+        # per agent key: problem, warm-start fit, NLPs; and the shared spline fits
+        self.cache = LocalProblemCache(maxsize=3 * len(keys) + 1)
         for key, a in keys.items():
             built_problem(key, a, self.cache)
 

@@ -109,13 +109,16 @@ def rk4_fixed_grid(f, K, z_now, tg, Og, Om, Ug, Um, head_m) -> np.ndarray:
     return Z
 
 
-def feasible_trajectory(agent, rk4, neighbours, z_now, t_now, prev_plan, assumed):
+def feasible_trajectory(agent, rk4, neighbours, z_now, t_now, prev_plan, assumed,
+                        input_spline=None):
     """z̄_i and ū_i of eqs. (6)–(7) over [t_k, t_k + T], on the previous plan's grid.
 
     ū_i = u_i^p(·; t_{k−1}) on [t_k, t_{k−1} + T], then ū_i = −K_i z̄_i; z̄_i integrates agent
     i's own dynamics with the upstream neighbours' assumed trajectories ẑ_{−i}(·; t_k) from the
     measured z_i(t_k). ``neighbours`` lists N_i^u \\ {i} in parameter order, ``assumed`` maps
-    each to its assumed trajectory, ``rk4`` is the agent's compiled integrator (or None).
+    each to its assumed trajectory, ``rk4`` is the agent's compiled integrator (or None),
+    ``input_spline`` the previous plan's input interpolant when the caller has it (default:
+    ``prev_plan.input_interpolant``).
 
     Integration is classical fourth-order Runge–Kutta on the sample grid, the forcing (ẑ_{−i}
     and the previous control) evaluated at every stage time in one vectorised call. Written by
@@ -142,7 +145,8 @@ def feasible_trajectory(agent, rk4, neighbours, z_now, t_now, prev_plan, assumed
     Og, Om = np.ascontiguousarray(Ogm[:, :N]), np.ascontiguousarray(Ogm[:, N:])
     head_gm = tgm <= switch + 1e-9
     Ugm = np.zeros((K.shape[0], tgm.size))
-    Ugm[:, head_gm] = prev_plan.input_interpolant(tgm[head_gm])
+    U_prev = prev_plan.input_interpolant if input_spline is None else input_spline
+    Ugm[:, head_gm] = U_prev(tgm[head_gm])
     Ug, Um = np.ascontiguousarray(Ugm[:, :N]), np.ascontiguousarray(Ugm[:, N:])
     head_g, head_m = head_gm[:N], np.ascontiguousarray(head_gm[N:])
     if rk4 is not None:

@@ -21,7 +21,7 @@ from ..codegen import compile_rk4
 from ..rhc import BUILTIN_SOLVERS, WARM_START_IPOPT_OPTIONS, check_solver, frozen_options
 from ..results import verdict
 from ..solvers import solve
-from ..trajectory import SampledTrajectory, SplineTrajectory
+from ..trajectory import CubicSplineFit, SampledTrajectory, SplineTrajectory
 from .exchange import feasible_trajectory
 from .executors import WORKER_CACHE, LocalProblemCache
 from .problem import CONSISTENCY, DEVIATION, local_problem
@@ -164,6 +164,25 @@ def _build(agent):
     return agent, prob, rk4
 
 
+def _fits(_):
+    return {}
+
+
+def _input_spline(plan, cache):
+    """``plan.input_interpolant``, the same numbers, from a :class:`CubicSplineFit` of the plan's
+    global grid shared by the agents of one process (their plans share one grid per update)."""
+    if plan.u is None or plan.tau.size < 8:
+        return None
+    fits = cache.get("/cubic-spline-fits", None, _fits)
+    key = plan.time.tobytes()
+    fit = fits.get(key)
+    if fit is None:
+        fit = fits[key] = CubicSplineFit(plan.time)
+        while len(fits) > 2:  # this update's grid and the last one's
+            fits.pop(next(iter(fits)), None)
+    return fit(plan.u)
+
+
 def _nlp_pool(prob):
     """The NLPs of Problem 1 no solve of this agent is using (:func:`agent_step`)."""
     return []
@@ -254,7 +273,8 @@ def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
     prev = task.prev_plan
     assumed = task.assumed
     # step 2(b): the feasible pair, eqs. (6)-(7)
-    feas = feasible_trajectory(agent, rk4, nbrs, z_now, t_now, prev, assumed)
+    feas = feasible_trajectory(agent, rk4, nbrs, z_now, t_now, prev, assumed,
+                               _input_spline(prev, cache))
     tp = prob.timepts
     params = _GridParams([assumed[j] for j in nbrs] + [assumed[i]], t_now)
     P = agent.terminal.P
