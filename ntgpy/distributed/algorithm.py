@@ -37,7 +37,7 @@ from ..solvers import SolveResult
 from ..trajectory import SampledTrajectory, SplineTrajectory, Trajectory
 from .agents import AgentsPlant, CoupledAgents
 from .engine import BlockDriver, BlockEngine
-from .exchange import assumed_trajectory
+from .exchange import LinearResponse, assumed_trajectory
 from .executors import InProcessExecutor
 from .update import AgentTask, AgentUpdate, DistributedOptions, agent_step
 
@@ -223,6 +223,7 @@ class DistributedRHC:
         self._started = False
         self._dual = False
         self._P = [a.terminal.P for a in c.agents]
+        self._responses = [LinearResponse(a.terminal.A_d) for a in c.agents]
         self._mult = [None] * c.n_agents
         self._driver = None
         if self.engine is not None:
@@ -326,8 +327,7 @@ class DistributedRHC:
         c = self.coupled
         offs = c.state_offsets
         # steps 1(b)-(c): assumed trajectories, exchanged with the neighbours (eq. (4))
-        assumed = [assumed_trajectory(p, a.terminal.A_d, t)
-                   for p, a in zip(self._plans, c.agents)]
+        assumed = [assumed_trajectory(p, r, t) for p, r in zip(self._plans, self._responses)]
         tasks = []
         for i, a in enumerate(c.agents):
             ups = {j: assumed[j] for j in c.upstream[i]}

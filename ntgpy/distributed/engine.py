@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..trajectory import SampledTrajectory
-from .exchange import assumed_trajectory
+from .exchange import LinearResponse, assumed_trajectory
 from .executors import LocalProblemCache
 from .update import (AgentTask, AgentUpdate, DistributedOptions, agent_step, built_problem,
                      error_location)
@@ -135,6 +135,7 @@ class AgentBlock:
     def __init__(self, spec: BlockSpec):
         self.indices = tuple(spec.indices)
         self.agents = dict(zip(self.indices, spec.agents))
+        self.responses = {i: LinearResponse(a.terminal.A_d) for i, a in self.agents.items()}
         self.neighbours = dict(zip(self.indices, spec.neighbours))
         self.upstream = dict(zip(self.indices, spec.upstream))
         self.options = spec.options
@@ -158,7 +159,7 @@ class AgentBlock:
         # step 1(b): the block's own assumed trajectories; the others' came with the request
         assumed = dict(request.boundary)
         for i in self.indices:
-            assumed[i] = assumed_trajectory(self.plans[i], self.agents[i].terminal.A_d, t)
+            assumed[i] = assumed_trajectory(self.plans[i], self.responses[i], t)
         new_plans, new_mults, records, new = {}, {}, [], []
         off = 0
         for i in self.indices:

@@ -19,29 +19,43 @@ import scipy.linalg
 
 from ..trajectory import SampledTrajectory
 
-__all__ = ["assumed_trajectory", "feasible_trajectory", "linear_response", "rk4_fixed_grid",
-           "neighbour_states"]
+__all__ = ["assumed_trajectory", "feasible_trajectory", "linear_response", "LinearResponse",
+           "rk4_fixed_grid", "neighbour_states"]
+
+
+class LinearResponse:
+    """exp(A s) z0 for one A: :func:`linear_response` with the eigendecomposition done once
+    (an agent's A_di is fixed; its assumed trajectory, eq. (4), needs the response at every
+    update). Call as ``response(z0, s)``; ``A`` is the matrix."""
+
+    def __init__(self, A):
+        self.A = np.asarray(A, dtype=float)
+        lam, V = np.linalg.eig(self.A)
+        self.eig = (lam, V) if np.linalg.cond(V) < 1e8 else None
+
+    def __call__(self, z0, s) -> np.ndarray:
+        z0 = np.asarray(z0, dtype=float)
+        s = np.asarray(s, dtype=float)
+        if self.eig is not None:
+            lam, V = self.eig
+            c = np.linalg.solve(V, z0.astype(complex))
+            return np.real(V @ (np.exp(np.outer(lam, s)) * c[:, None]))
+        return np.array([scipy.linalg.expm(self.A * si) @ z0 for si in s]).T
 
 
 def linear_response(A, z0, s) -> np.ndarray:
     """exp(A s_k) z0 for all s_k, shape (n, len(s)): ż = A z in closed form.
 
     By eigendecomposition when A is diagonalisable with a well-conditioned eigenbasis (one
-    small solve for all times), else ``scipy.linalg.expm`` per time.
+    small solve for all times), else ``scipy.linalg.expm`` per time
+    (:class:`LinearResponse` keeps the decomposition for many calls).
 
     Examples
     --------
     >>> linear_response(np.array([[-1.0]]), np.array([2.0]), np.array([0.0, np.log(2)])).round(12)
     array([[2., 1.]])
     """
-    A = np.asarray(A, dtype=float)
-    z0 = np.asarray(z0, dtype=float)
-    s = np.asarray(s, dtype=float)
-    lam, V = np.linalg.eig(A)
-    if np.linalg.cond(V) < 1e8:
-        c = np.linalg.solve(V, z0.astype(complex))
-        return np.real(V @ (np.exp(np.outer(lam, s)) * c[:, None]))
-    return np.array([scipy.linalg.expm(A * si) @ z0 for si in s]).T
+    return LinearResponse(A)(z0, s)
 
 
 def assumed_trajectory(plan: SampledTrajectory, A_d, t_next: float) -> SampledTrajectory:
@@ -51,7 +65,9 @@ def assumed_trajectory(plan: SampledTrajectory, A_d, t_next: float) -> SampledTr
     interpolation of its samples); on [t_k + T, t_{k+1} + T] the response of ż = A_di z from
     z_i^p(t_k + T; t_k), in closed form (:func:`linear_response`). ``t_next`` is normally
     ``plan.t_start + δ``; a later time (a plan kept after a failed update) works the same way.
+    ``A_d`` is the matrix or its :class:`LinearResponse`.
     """
+    response = A_d if isinstance(A_d, LinearResponse) else LinearResponse(A_d)
     tau = plan.tau
     tglob = t_next + tau
     head = tglob <= plan.t_end + 1e-12
@@ -64,8 +80,8 @@ def assumed_trajectory(plan: SampledTrajectory, A_d, t_next: float) -> SampledTr
     tail = ~head
     if tail.any():
         s = tglob[tail] - plan.t_end
-        Z[:, tail] = linear_response(A_d, plan.x[:, -1], s)
-        Zd[:, tail] = np.asarray(A_d) @ Z[:, tail]
+        Z[:, tail] = response(plan.x[:, -1], s)
+        Zd[:, tail] = response.A @ Z[:, tail]
     return SampledTrajectory(t_next, tau, Z, Zd)
 
 

@@ -243,7 +243,9 @@ def _run(nlp: NLP, problem: OptimalControlProblem, solver: str, method: str | No
         cost = nlp.objective(x)
         g = nlp.constraints(x)
         viol = constraint_violation(nlp.cl, nlp.cu, g)
-        if out.multipliers is not None and np.isfinite(cost):
+        if out.kkt is not None:  # the back end's own final check, at this x and multipliers
+            kkt = out.kkt
+        elif out.multipliers is not None and np.isfinite(cost):
             jr, jc = nlp.jacobianstructure()
             jt_lam = np.bincount(jc, weights=nlp.jacobian(x) * out.multipliers[jr],
                                  minlength=nlp.n)

@@ -113,6 +113,7 @@ class BackendOutput:
     cpu: float
     multipliers: np.ndarray | None
     info: dict = field(default_factory=dict)
+    kkt: KKTResiduals | None = None  # at x with these multipliers, when the back end has them
 
 
 @dataclass(frozen=True, eq=False)

@@ -159,7 +159,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
     info = dict(qp_solves=0, qp_iterations=0, convexified_iterations=0, range_shift=0.0,
                 min_hessian_eigenvalue=None, elastic_qps=0, backtracks=0,
                 second_order_corrections=0, penalty=0.0, callbacks_s=0.0, qp_s=0.0)
-    status, k, detail = -1, 0, ""
+    status, k, detail, r = -1, 0, "", None
     cb = 0.0
     while True:
         t = time.perf_counter()
@@ -301,4 +301,5 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
     else:
         message = SQP_STATUS[status] + detail
     return BackendOutput(x=x, status=status, ok=status in (0, 1), message=message,
-                         iterations=k, wall=wall, cpu=cpu, multipliers=lam, info=info)
+                         iterations=k, wall=wall, cpu=cpu, multipliers=lam, info=info,
+                         kkt=r if status == 0 else None)
