@@ -13,15 +13,13 @@ with N.
 from __future__ import annotations
 
 import numbers
-import os
-from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 
 import numpy as np
 import sympy
 
 from .codegen.stacked import StackedGroup, StackedMap
-from .flat import FlatSystem, PointwiseMap, flag_symbols, parameter_symbols
+from .flat import FlatSystem, flag_symbols, parameter_symbols
 
 __all__ = ["CoupledFlatSystem", "global_expressions", "local_symbols", "location_map",
            "per_type"]
@@ -226,7 +224,7 @@ class CoupledFlatSystem(FlatSystem):
                 f"ninputs={self.ninputs}, nparams={self.nparams})")
 
 
-def location_map(system, local, has_cost, counts, symbols, plain, states, inputs):
+def location_map(system, maps, has_cost, counts, symbols, plain, states, inputs):
     """The :class:`StackedMap` of one location of a problem on a coupled system, and a
     callable giving its cost and constraints in the global symbols (:func:`global_expressions`,
     O(N) SymPy: left to when they are read).
@@ -234,10 +232,10 @@ def location_map(system, local, has_cost, counts, symbols, plain, states, inputs
     Parameters
     ----------
     system : CoupledFlatSystem
-    local : sequence of list of sympy.Expr
-        Per type: its cost (when ``has_cost[k]``), then its constraints' functions, on its
-        own flag. One :class:`~ntgpy.flat.PointwiseMap` per type, built side by side (the
-        compiler runs release the GIL).
+    maps : sequence of PointwiseMap or None
+        Per type: the map of its cost (when ``has_cost[k]``), then its constraints'
+        functions, on its own flag (None for a type without agents). The caller builds them
+        (:func:`ntgpy.flat.pointwise_maps`: one library for all locations and types).
     has_cost : sequence of bool
         Per type.
     counts : sequence of ndarray (N,)
@@ -252,9 +250,6 @@ def location_map(system, local, has_cost, counts, symbols, plain, states, inputs
         constraint's functions agent after agent.
     """
     s = system
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        maps = list(pool.map(lambda e, t, m: PointwiseMap(e, t.flag_variables, t.param_symbols)
-                             if m.size else None, local, s.types, s.members))
     nf0 = int(any(has_cost))
     starts = nf0 + np.concatenate([[0], np.cumsum([int(c.sum()) for c in counts])])
     groups = []

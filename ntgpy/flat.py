@@ -32,15 +32,17 @@ from __future__ import annotations
 import numbers
 import re
 import traceback
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import sympy
 
 from .codegen.backend import resolve_codegen
-from .codegen.pointwise import pointwise_routines
+from .codegen.pointwise import grouped_routines, pointwise_routines
 
-__all__ = ["FlatSystem", "PointwiseMap", "as_expressions", "flag_symbols", "parameter_symbols"]
+__all__ = ["FlatSystem", "PointwiseMap", "as_expressions", "flag_symbols", "parameter_symbols",
+           "pointwise_maps"]
 
 
 def as_expressions(name, value):
@@ -198,6 +200,11 @@ class PointwiseMap:
     """
 
     def __init__(self, exprs, variables, params=(), codegen=None):
+        self._setup(exprs, variables, params, codegen)
+        self._group = None
+        self._build()
+
+    def _setup(self, exprs, variables, params, codegen):
         resolve_codegen(codegen)  # checks the value
         self.codegen = codegen
         self.exprs = tuple(sympy.sympify(e) for e in exprs)
@@ -211,12 +218,18 @@ class PointwiseMap:
                     f"expression {k} ({e}) reads unknown symbols {sorted(map(str, extra))}; "
                     f"expected only flag variables {[str(v) for v in self.variables]} "
                     f"and parameters {[str(p) for p in self.params]}")
-        self._build()
 
-    def _build(self):
+    def _build(self, routines=None):
         # Cached on the expressions before any symbolic work (ntgpy.codegen.pointwise): a
         # rebuild of the same map (a second run, unpickling in a worker) only loads the entry.
-        r = pointwise_routines(self.exprs, self.variables, self.params, self.codegen)
+        # A map built with others (pointwise_maps) rebuilds their shared entry.
+        if routines is not None:
+            r = routines
+        elif self._group is not None:
+            specs, k = self._group
+            r = grouped_routines(specs, self.codegen)[k]
+        else:
+            r = pointwise_routines(self.exprs, self.variables, self.params, self.codegen)
         self._routines = r
         for k in ("jac_fun", "jac_var", "hess_fun", "hess_var", "hess_var2", "linear",
                   "constant_jacobian", "reads_params", "backend"):
@@ -253,10 +266,11 @@ class PointwiseMap:
     def __getstate__(self):
         # Generated functions do not pickle; the expressions do. Rebuild on unpickling (a cache
         # hit) so that maps can be sent to worker processes (ProcessPoolExecutor, dask).
-        return {k: self.__dict__[k] for k in ("codegen", "exprs", "variables", "params")}
+        return {k: self.__dict__[k] for k in ("codegen", "exprs", "variables", "params",
+                                              "_group")}
 
     def __setstate__(self, state):
-        self.__dict__.update(state)
+        self.__dict__.update({"_group": None, **state})
         self._build()
 
     def _check(self, F, P):
@@ -293,6 +307,44 @@ class PointwiseMap:
         """Structurally nonzero second derivatives (lower triangle), ``(len(hess_fun), T)``."""
         F, P = self._check(F, P)
         return self._hess(F, P, self._hess.new_buffer(F.shape[1]))
+
+
+def pointwise_maps(specs: Sequence[tuple], codegen: str | None = None) -> list[PointwiseMap]:
+    """Several :class:`PointwiseMap` built at once, their routines in one cached library.
+
+    ``[PointwiseMap(e, v, p, codegen) for e, v, p in specs]`` with one cache entry and, for
+    C, one compiler run on a miss and one library load on a hit
+    (:func:`ntgpy.codegen.pointwise.grouped_routines`): a problem's locations, or the agent
+    types of a coupled system, are a handful of small maps, and a compiler start costs about
+    as much as compiling one of them. A map unpickled rebuilds the shared entry (a hit).
+
+    Parameters
+    ----------
+    specs : sequence of (exprs, variables, params)
+        The arguments of each :class:`PointwiseMap`.
+    codegen : {None, "auto", "c", "numpy"}
+        As for :class:`PointwiseMap`.
+
+    Returns
+    -------
+    list of PointwiseMap
+        In the order of ``specs``.
+    """
+    maps = []
+    for k, spec in enumerate(specs):
+        try:
+            exprs, variables, params = spec
+        except (TypeError, ValueError):
+            raise ValueError(f"specs[{k}] must be (exprs, variables, params), got "
+                             f"{spec!r}") from None
+        m = PointwiseMap.__new__(PointwiseMap)
+        m._setup(exprs, variables, params, codegen)
+        maps.append(m)
+    group = tuple((m.exprs, m.variables, m.params) for m in maps)
+    for k, (m, r) in enumerate(zip(maps, grouped_routines(group, codegen))):
+        m._group = (group, k)
+        m._build(r)
+    return maps
 
 
 @dataclass(frozen=True, eq=False)

@@ -28,7 +28,7 @@ import numpy as np
 import sympy
 
 from .bspline import BSplineBasis, BSplineProduct, fit_outputs, output_slices
-from .flat import FlatSystem, PointwiseMap, as_expressions, symbolic_call_error
+from .flat import FlatSystem, as_expressions, pointwise_maps, symbolic_call_error
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
 from .coupled import CoupledFlatSystem, local_symbols, location_map, per_type
 
@@ -299,17 +299,25 @@ class OptimalControlProblem:
                                    for k in range(system.nstates))
         self.input_symbols = tuple(sympy.Symbol(f"u_{k}", real=True)
                                    for k in range(system.ninputs))
-        blocks, records, functions, row = [], [], [], 0
+        # Two passes: every location's expressions first, then all their maps in one build
+        # (one cached library, one compiler run on a miss), then the blocks.
+        pending, specs, taken, row = [], [], set(), 0
         for loc in LOCATIONS:
             T = times[loc].size
-            first_row = row
             if isinstance(system, CoupledFlatSystem):
-                fun, has_cost, cost, placed, plain = self._coupled_location(
-                    loc, costs[loc], cons[loc], T, row, records)
+                sp_, finish, placed = self._coupled_location(loc, costs[loc], cons[loc], T, row,
+                                                            taken)
             else:
-                fun, has_cost, cost, placed, plain = self._location(
-                    loc, costs[loc], cons[loc], T, row, records)
+                sp_, finish, placed = self._location(loc, costs[loc], cons[loc], T, row, taken)
+            taken.update(p[0] for p in placed)
+            pending.append((loc, row, finish, placed, slice(len(specs), len(specs) + len(sp_))))
+            specs.extend(sp_)
             row = placed[-1][2].stop if placed else row
+        maps = pointwise_maps(specs)
+        blocks, records, functions = [], [], []
+        for loc, first_row, finish, placed, at in pending:
+            T = times[loc].size
+            fun, has_cost, cost, plain = finish(maps[at])
             functions.append((loc, plain) if callable(plain)
                              else LocationFunctions(loc, cost, tuple(plain)))
             blocks.append(CollocationBlock(
@@ -327,12 +335,13 @@ class OptimalControlProblem:
         self.transcription = Transcription.build(blocks, self.nvars)
         self.ncons = self.transcription.ncons
 
-    def _location(self, loc, cost_fn, constraints, T, row, records):
-        """Map, has-cost, cost and constraints as written, placed constraints of a location."""
+    def _location(self, loc, cost_fn, constraints, T, row, taken):
+        """A location's map spec ``[(exprs, flag, params)]``, ``finish(maps) -> (map, has-cost,
+        cost, constraints as written)`` and its placed constraints; ``taken``: names so far."""
         exprs, cost = self._cost_expressions(loc, cost_fn)
         placed, plain = [], []  # expressions in x, u, p
         for k, c in enumerate(constraints):
-            name, ge, gs = self._constraint_expressions(loc, k, c, records, placed)
+            name, ge, gs = self._constraint_expressions(loc, k, c, taken, placed)
             lb, ub = _bounds(name, c.lb, c.ub, len(ge), T)
             placed.append((name, slice(len(exprs), len(exprs) + len(ge)),
                            slice(row, row + len(ge) * T), lb, ub))
@@ -340,10 +349,13 @@ class OptimalControlProblem:
             plain.extend(gs)
             row += len(ge) * T
         s = self.system
-        return (PointwiseMap(exprs, s.flag_variables, s.param_symbols), bool(cost),
-                cost[0] if cost else None, placed, plain)
 
-    def _coupled_location(self, loc, cost_fn, constraints, T, row, records):
+        def finish(maps):
+            return maps[0], bool(cost), cost[0] if cost else None, plain
+
+        return [(exprs, s.flag_variables, s.param_symbols)], finish, placed
+
+    def _coupled_location(self, loc, cost_fn, constraints, T, row, taken):
         """:meth:`_location` of a :class:`CoupledFlatSystem`: each type's cost and constraints
         on its own states and inputs, one map per type (:func:`~ntgpy.coupled.location_map`);
         the cost the sum over agents, a constraint's rows agent after agent."""
@@ -362,7 +374,7 @@ class OptimalControlProblem:
             for k, t in enumerate(s.types):
                 name, ge, gs = self._constraint_expressions(
                     loc, c_k, replace(c, fun=funs[k]) if isinstance(c, Constraint) else c,
-                    records, placed, t, symbols[k])
+                    taken, placed, t, symbols[k])
                 local[k].extend(ge)
                 plain[k].append(gs)
             counts.append(np.array([len(plain[k][-1]) for k in s.agent_types]))
@@ -370,9 +382,18 @@ class OptimalControlProblem:
             placed.append((name, slice(nf, nf + total), slice(row, row + total * T),
                            *_bounds(name, c.lb, c.ub, total, T)))
             nf, row = nf + total, row + total * T
-        fun, lazy = location_map(s, local, [c is not None for c in costs], counts, symbols, plain,
-                                 self.state_symbols, self.input_symbols)
-        return fun, nf0 > 0, None, placed, lazy
+        used = [k for k, m in enumerate(s.members) if m.size]
+
+        def finish(maps):
+            per = [None] * ntypes
+            for k, m in zip(used, maps):
+                per[k] = m
+            fun, lazy = location_map(s, per, [c is not None for c in costs], counts, symbols,
+                                     plain, self.state_symbols, self.input_symbols)
+            return fun, nf0 > 0, None, lazy
+
+        return ([(local[k], s.types[k].flag_variables, s.types[k].param_symbols) for k in used],
+                finish, placed)
 
     def _expressions(self, label, fun, system=None, symbols=None):
         """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u
@@ -402,15 +423,15 @@ class OptimalControlProblem:
             raise ValueError(f"the {loc} cost must return one expression, got {len(ce)}")
         return ce, cs
 
-    def _constraint_expressions(self, loc, k, c, records, placed, system=None, symbols=None):
+    def _constraint_expressions(self, loc, k, c, taken, placed, system=None, symbols=None):
         """Name and expressions (on the flag, on x, u) of constraint ``c``, the ``k``-th at
-        ``loc``."""
+        ``loc`` (``taken``: the names of earlier locations)."""
         if not isinstance(c, Constraint):
             raise TypeError(f"{loc} constraints must be Constraint objects, got {c!r}")
         if not callable(c.fun):
             raise TypeError(f"Constraint.fun must be callable, got {c.fun!r}")
         name = c.name if c.name is not None else f"{loc}[{k}]"
-        if name in {r.name for r in records} | {p[0] for p in placed}:
+        if name in taken or name in {p[0] for p in placed}:
             raise ValueError(f"duplicate constraint name {name!r}")
         return (name, *self._expressions(f"constraint {name!r}", c.fun, system, symbols))
 

@@ -174,4 +174,4 @@ def test_manifest_records_the_library_hash(cache_root):
     record = json.loads((cache_root / manifest).read_text())
     lib = record["library"]
     assert os.path.getsize(cache_root / lib["file"]) == lib["size"]
-    assert set(record["metadata"]["structure"]) >= {"jac_fun", "hess_var2", "linear"}
+    assert set(record["metadata"]["maps"][0]["structure"]) >= {"jac_fun", "hess_var2", "linear"}

@@ -55,8 +55,8 @@ from .cache import CodegenError, UnsupportedExpression, compile_library
 from .numpy_gen import (argument_loads, common_subexpressions, constant_rows, new_buffer_factory,
                         used_symbols)
 
-__all__ = ["C_HEADER", "MATH_MACROS", "c_assignments", "c_name", "generate_c", "library_source",
-           "load_library", "load_routine"]
+__all__ = ["C_HEADER", "MATH_MACROS", "c_assignments", "c_name", "generate_c",
+           "grouped_library_source", "library_source", "load_library", "load_routine"]
 
 _MAX_INLINE_POWER = 64
 
@@ -365,14 +365,35 @@ def library_source(routines, variables, params, layout=None, cse=None):
     UnsupportedExpression
         An expression has no C translation.
     """
+    return grouped_library_source([(routines, variables, params, cse)], layout)
+
+
+def grouped_library_source(groups, layout=None):
+    """C source of one library holding the routines of several maps, each over its own ``F``
+    and ``P`` (one compiler run for all of them).
+
+    Parameters
+    ----------
+    groups : sequence of (routines, variables, params, cse)
+        As the arguments of :func:`library_source`; the C names must differ across groups.
+    layout : dict, optional
+        As for :func:`library_source`.
+
+    Raises
+    ------
+    UnsupportedExpression
+        An expression has no C translation.
+    """
     if layout is None:
         layout = array_layout()
-    helpers, bodies = set(), []
-    for cname, outputs in routines.items():
-        h, body = _source(outputs, variables, params, cname, layout, cse)
-        helpers.update(h)
-        bodies += body
-    parts = [f"/* ntgpy.codegen: {', '.join(routines)} */", C_HEADER, *sorted(helpers), ""]
+    helpers, bodies, names = set(), [], []
+    for routines, variables, params, cse in groups:
+        for cname, outputs in routines.items():
+            h, body = _source(outputs, variables, params, cname, layout, cse)
+            helpers.update(h)
+            bodies += body
+            names.append(cname)
+    parts = [f"/* ntgpy.codegen: {', '.join(names)} */", C_HEADER, *sorted(helpers), ""]
     if layout is not None:
         parts.append(struct_access_c(layout))
     return "\n".join(parts + bodies) + "\n"

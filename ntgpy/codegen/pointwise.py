@@ -36,7 +36,8 @@ from .cache import (CodegenError, CompilerUnavailable, UnsupportedExpression, bu
                     entry_name, load_entry)
 from .symbolic import ENGINE, SymbolicMap
 
-__all__ = ["ROUTINES", "PointwiseRoutines", "canonical_key", "pointwise_routines"]
+__all__ = ["ROUTINES", "PointwiseRoutines", "canonical_key", "grouped_routines",
+           "pointwise_routines"]
 
 log = logging.getLogger("ntgpy.codegen")
 
@@ -146,30 +147,41 @@ def _routine_meta(outputs):
                 "const": numpy_gen.constant_rows(outputs[r])} for r in ROUTINES}
 
 
-def _load_c(path, meta, nvar, npar, cached, engine):
+def _load_c(path, meta, specs, cached, engines):
+    """The routines of every map of a grouped library (one load, one entry per map)."""
     lib = _c.load_library(path)
     fast = meta["fast"]
-    routines = {r: _c.load_routine(lib, path, r, nvar, npar, ROUTINES[r], m["sizes"],
-                                   m["const"], fast, compiled=not cached)
-                for r, m in meta["routines"].items()}
-    return PointwiseRoutines(routines, meta["structure"], "c", cached, engine)
+    if len(meta["maps"]) != len(specs):
+        raise ValueError(f"{len(meta['maps'])} maps recorded for {len(specs)}")
+    out = []
+    for i, (mm, (_, variables, params), engine) in enumerate(zip(meta["maps"], specs, engines)):
+        routines = {r: _c.load_routine(lib, path, f"m{i}_{r}", len(variables), len(params),
+                                       ROUTINES[r], m["sizes"], m["const"], fast,
+                                       compiled=not cached)
+                    for r, m in mm["routines"].items()}
+        out.append(PointwiseRoutines(routines, mm["structure"], "c", cached, engine))
+    return out
 
 
-def _c_routines(key, exprs, variables, params):
-    nvar, npar = len(variables), len(params)
+def _c_routines(keys, specs):
+    """C routines of several maps from one cache entry and one library (one compiler run)."""
     fast = array_layout_known()
-    name = entry_name("map", f"{key}\nfast={fast}", compiled=True)
+    name = entry_name("map" if len(specs) == 1 else "maps",
+                      "\n<next map>\n".join(keys) + f"\nfast={fast}", compiled=True)
     hit = load_entry(name)
     if hit is not None and hit[0] is not None:
         try:
-            return _load_c(hit[0], hit[1], nvar, npar, True, None)
+            return _load_c(hit[0], hit[1], specs, True, [None] * len(specs))
         except (CodegenError, KeyError, TypeError, ValueError, AttributeError) as exc:
             log.warning("ntgpy.codegen cache: corrupt entry %s (%s); rebuilding it", name, exc)
-    structure, outputs, sm = _symbolic(exprs, variables, params)
-    source = _c.library_source(outputs, variables, params, cse=sm.cse)
-    meta = {"structure": structure, "routines": _routine_meta(outputs), "fast": fast}
+    built = [_symbolic(*spec) for spec in specs]
+    source = _c.grouped_library_source(
+        [({f"m{i}_{r}": outputs[r] for r in ROUTINES}, variables, params, sm.cse)
+         for i, ((_, variables, params), (_, outputs, sm)) in enumerate(zip(specs, built))])
+    meta = {"maps": [{"structure": st, "routines": _routine_meta(outputs)}
+                     for st, outputs, _ in built], "fast": fast}
     path = build_entry(name, meta, source)
-    return _load_c(path, meta, nvar, npar, False, sm.engine)
+    return _load_c(path, meta, specs, False, [sm.engine for _, _, sm in built])
 
 
 def _numpy_routines(key, exprs, variables, params):
@@ -214,14 +226,50 @@ def pointwise_routines(exprs, variables, params=(), codegen=None):
     CodegenError
         The compiler rejected the generated source (a bug).
     """
+    return grouped_routines([(exprs, variables, params)], codegen)[0]
+
+
+def grouped_routines(specs, codegen=None):
+    """:func:`pointwise_routines` of several maps at once: one cache entry, one library.
+
+    With C, the routines of all maps go into one library: one compiler run on a miss (a
+    compiler start costs ~40 ms, about what a small map's code costs to compile) and one
+    load on a hit. The entry is keyed on the maps' canonical keys in order, before any
+    symbolic work.
+
+    Parameters
+    ----------
+    specs : sequence of (exprs, variables, params)
+        Each map, as the arguments of :func:`pointwise_routines`.
+    codegen : {None, "auto", "c", "numpy"}
+
+    Returns
+    -------
+    list of PointwiseRoutines
+        In the order of ``specs``.
+
+    Raises
+    ------
+    CompilerUnavailable, UnsupportedExpression, CodegenError
+        As :func:`pointwise_routines`. Under ``"auto"``, when one map has no C translation,
+        each map is built on its own (that one in numpy, with the warning).
+    """
     mode = resolve_codegen(codegen)
-    exprs, variables, params = tuple(exprs), tuple(variables), tuple(params)
-    key = canonical_key(exprs, variables, params)
+    specs = [(tuple(e), tuple(v), tuple(p)) for e, v, p in specs]
+    if not specs:
+        return []
+    keys = [canonical_key(*spec) for spec in specs]
     if mode != "numpy":
         try:
-            return _c_routines(key, exprs, variables, params)
-        except (CompilerUnavailable, UnsupportedExpression) as exc:
+            return _c_routines(keys, specs)
+        except UnsupportedExpression as exc:
+            if mode == "c":
+                raise
+            if len(specs) > 1:
+                return [grouped_routines([spec], codegen)[0] for spec in specs]
+            warn_fallback(str(exc))
+        except CompilerUnavailable as exc:
             if mode == "c":
                 raise
             warn_fallback(str(exc))
-    return _numpy_routines(key, exprs, variables, params)
+    return [_numpy_routines(key, *spec) for key, spec in zip(keys, specs)]
