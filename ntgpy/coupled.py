@@ -176,15 +176,24 @@ class CoupledFlatSystem(FlatSystem):
                  tuple(f"{prefix}[{k}]" for k in range(cnt)))
         set_(self, "output_names", tuple(f"{t.output_names[j]}{a}" for a, k in enumerate(kinds)
                                          for t in [types[k]] for j in range(own[k])))
-        groups = []
-        for k, t in enumerate(types):
-            m = members[k]
-            if m.size:
-                fi = np.hstack([st_off[m][:, None] + np.arange(t.nstates),
-                                st_off[-1] + in_off[m][:, None] + np.arange(t.ninputs)])
-                groups.append(StackedGroup(t.maps, vidx[k], pind[k], fi))
-        set_(self, "maps", StackedMap(groups, self.flag_variables, self.param_symbols,
-                                      self.nstates + self.ninputs))
+        set_(self, "_function_index", tuple(
+            np.hstack([st_off[m][:, None] + np.arange(t.nstates),
+                       st_off[-1] + in_off[m][:, None] + np.arange(t.ninputs)])
+            for t, m in zip(types, members)))
+
+    @property
+    def maps(self) -> StackedMap:
+        """The states and inputs of all agents, a :class:`StackedMap` of the types' maps
+        (built on first use; the types' maps possibly with a problem's, one library)."""
+        m = self.__dict__.get("_maps")
+        if m is None:
+            groups = [StackedGroup(t.maps, self.variable_index[k], self.parameter_index[k],
+                                   self._function_index[k])
+                      for k, t in enumerate(self.types) if self.members[k].size]
+            m = StackedMap(groups, self.flag_variables, self.param_symbols,
+                           self.nstates + self.ninputs)
+            object.__setattr__(self, "_maps", m)
+        return m
 
     nstates = property(lambda self: self._counts[0])
     ninputs = property(lambda self: self._counts[1])

@@ -309,7 +309,8 @@ class PointwiseMap:
         return self._hess(F, P, self._hess.new_buffer(F.shape[1]))
 
 
-def pointwise_maps(specs: Sequence[tuple], codegen: str | None = None) -> list[PointwiseMap]:
+def pointwise_maps(specs: Sequence[tuple], codegen: str | None = None,
+                   systems: Sequence[FlatSystem] = ()) -> list[PointwiseMap]:
     """Several :class:`PointwiseMap` built at once, their routines in one cached library.
 
     ``[PointwiseMap(e, v, p, codegen) for e, v, p in specs]`` with one cache entry and, for
@@ -324,12 +325,33 @@ def pointwise_maps(specs: Sequence[tuple], codegen: str | None = None) -> list[P
         The arguments of each :class:`PointwiseMap`.
     codegen : {None, "auto", "c", "numpy"}
         As for :class:`PointwiseMap`.
+    systems : sequence of FlatSystem
+        Systems whose :attr:`FlatSystem.maps` are built here too, in the same library, when
+        not built yet and of the same ``codegen`` (the same maps as on their first use;
+        others, and subclasses with maps of their own, are left alone).
 
     Returns
     -------
     list of PointwiseMap
         In the order of ``specs``.
     """
+    todo = []
+    for k, s in enumerate(systems):
+        if not isinstance(s, FlatSystem):
+            raise TypeError(f"systems[{k}] must be a FlatSystem, got {type(s).__name__}")
+        if (type(s).maps is FlatSystem.maps   # not a subclass with maps of its own
+                and s.__dict__.get("_maps") is None and s.codegen == codegen
+                and s not in todo):
+            todo.append(s)
+    specs = list(specs) + [s.maps_spec for s in todo]
+    maps = _grouped_maps(specs, codegen)
+    for s, m in zip(todo, maps[len(maps) - len(todo):]):
+        object.__setattr__(s, "_maps", m)
+    return maps[:len(maps) - len(todo)]
+
+
+def _grouped_maps(specs, codegen):
+    """:func:`pointwise_maps` without systems."""
     maps = []
     for k, spec in enumerate(specs):
         try:
@@ -380,7 +402,9 @@ class FlatSystem:
     flag : tuple of tuple of sympy.Symbol
     param_symbols, flag_variables : tuple of sympy.Symbol
     maps : PointwiseMap
-        The states followed by the inputs, with exact derivatives in the flag.
+        The states followed by the inputs, with exact derivatives in the flag. Built on first
+        use, or with an optimal control problem's maps in its one library
+        (:func:`pointwise_maps` with ``systems``): a problem's build compiles once.
     nstates, ninputs, noutputs, nparams, nflag : int
     nderivs : tuple of int
     backend : {"c", "numpy"}
@@ -418,7 +442,6 @@ class FlatSystem:
     flag: tuple = field(init=False, repr=False)
     param_symbols: tuple = field(init=False, repr=False)
     flag_variables: tuple = field(init=False, repr=False)
-    maps: PointwiseMap = field(init=False, repr=False)
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -461,8 +484,20 @@ class FlatSystem:
             if len(names) != n:
                 raise ValueError(f"{attr} must have {n} entries, got {len(names)}")
             set_(self, attr, names)
-        set_(self, "maps", PointwiseMap(self.states + self.inputs, self.flag_variables, params,
-                                        codegen=self.codegen))
+
+    @property
+    def maps(self) -> PointwiseMap:
+        """The states followed by the inputs as a :class:`PointwiseMap` (built on first use)."""
+        m = self.__dict__.get("_maps")
+        if m is None:
+            m = PointwiseMap(*self.maps_spec, codegen=self.codegen)
+            object.__setattr__(self, "_maps", m)
+        return m
+
+    @property
+    def maps_spec(self) -> tuple:
+        """``(exprs, variables, params)`` of :attr:`maps`: states and inputs, flag, params."""
+        return self.states + self.inputs, self.flag_variables, self.param_symbols
 
     state_exprs = property(lambda self: self.states, doc="The states' expressions (``states``).")
     input_exprs = property(lambda self: self.inputs, doc="The inputs' expressions (``inputs``).")

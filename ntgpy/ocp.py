@@ -313,7 +313,8 @@ class OptimalControlProblem:
             pending.append((loc, row, finish, placed, slice(len(specs), len(specs) + len(sp_))))
             specs.extend(sp_)
             row = placed[-1][2].stop if placed else row
-        maps = pointwise_maps(specs)
+        maps = pointwise_maps(specs, systems=system.types if isinstance(
+            system, CoupledFlatSystem) else (system,))
         blocks, records, functions = [], [], []
         for loc, first_row, finish, placed, at in pending:
             T = times[loc].size
