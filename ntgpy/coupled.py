@@ -92,6 +92,12 @@ class CoupledFlatSystem(FlatSystem):
     [-2.0, 2.0]
     """
 
+    types: tuple
+    members: tuple
+    variable_index: tuple
+    parameter_index: tuple
+    _function_index: tuple
+
     def __init__(self, types, agent_types, neighbours, own_outputs=1, nparams=0,
                  param_index=None, name="coupled"):
         set_ = object.__setattr__
@@ -182,7 +188,7 @@ class CoupledFlatSystem(FlatSystem):
             for t, m in zip(types, members)))
 
     @property
-    def maps(self) -> StackedMap:
+    def maps(self) -> StackedMap:  # type: ignore[override]  # the agents' maps side by side
         """The states and inputs of all agents, a :class:`StackedMap` of the types' maps
         (built on first use; the types' maps possibly with a problem's, one library)."""
         m = self.__dict__.get("_maps")
@@ -241,9 +247,9 @@ def location_map(system, maps, has_cost, counts, symbols, plain, states, inputs)
     Parameters
     ----------
     system : CoupledFlatSystem
-    maps : sequence of PointwiseMap or None
-        Per type: the map of its cost (when ``has_cost[k]``), then its constraints'
-        functions, on its own flag (None for a type without agents). The caller builds them
+    maps : sequence of PointwiseMap
+        Per type with agents, in order: the map of its cost (when ``has_cost[k]``), then its
+        constraints' functions, on its own flag. The caller builds them
         (:func:`ntgpy.flat.pointwise_maps`: one library for all locations and types).
     has_cost : sequence of bool
         Per type.
@@ -261,7 +267,7 @@ def location_map(system, maps, has_cost, counts, symbols, plain, states, inputs)
     s = system
     nf0 = int(any(has_cost))
     starts = nf0 + np.concatenate([[0], np.cumsum([int(c.sum()) for c in counts])])
-    groups = []
+    groups, built = [], iter(maps)
     for k, m in enumerate(s.members):
         if not m.size:
             continue
@@ -270,7 +276,7 @@ def location_map(system, maps, has_cost, counts, symbols, plain, states, inputs)
             at = first + np.concatenate([[0], np.cumsum(cnt)])[m]
             cols.append(at[:, None] + np.arange(cnt[m[0]]))
         fi = np.hstack(cols) if cols else np.zeros((m.size, 0), np.intp)
-        groups.append(StackedGroup(maps[k], s.variable_index[k], s.parameter_index[k], fi))
+        groups.append(StackedGroup(next(built), s.variable_index[k], s.parameter_index[k], fi))
     return (StackedMap(groups, s.flag_variables, s.param_symbols, int(starts[-1])),
             partial(global_expressions, s, symbols, plain, states, inputs))
 

@@ -34,6 +34,7 @@ import re
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import sympy
@@ -343,30 +344,22 @@ def pointwise_maps(specs: Sequence[tuple], codegen: str | None = None,
                 and s.__dict__.get("_maps") is None and s.codegen == codegen
                 and s not in todo):
             todo.append(s)
-    specs = list(specs) + [s.maps_spec for s in todo]
-    maps = _grouped_maps(specs, codegen)
-    for s, m in zip(todo, maps[len(maps) - len(todo):]):
-        object.__setattr__(s, "_maps", m)
-    return maps[:len(maps) - len(todo)]
-
-
-def _grouped_maps(specs, codegen):
-    """:func:`pointwise_maps` without systems."""
     maps = []
-    for k, spec in enumerate(specs):
+    for k, spec in enumerate(list(specs) + [s.maps_spec for s in todo]):
         try:
             exprs, variables, params = spec
         except (TypeError, ValueError):
             raise ValueError(f"specs[{k}] must be (exprs, variables, params), got "
                              f"{spec!r}") from None
-        m = PointwiseMap.__new__(PointwiseMap)
-        m._setup(exprs, variables, params, codegen)
-        maps.append(m)
+        maps.append(PointwiseMap.__new__(PointwiseMap))
+        maps[-1]._setup(exprs, variables, params, codegen)
     group = tuple((m.exprs, m.variables, m.params) for m in maps)
     for k, (m, r) in enumerate(zip(maps, grouped_routines(group, codegen))):
         m._group = (group, k)
         m._build(r)
-    return maps
+    for s, m in zip(todo, maps[len(maps) - len(todo):]):
+        object.__setattr__(s, "_maps", m)
+    return maps[:len(maps) - len(todo)]
 
 
 @dataclass(frozen=True, eq=False)
@@ -490,14 +483,16 @@ class FlatSystem:
         """The states followed by the inputs as a :class:`PointwiseMap` (built on first use)."""
         m = self.__dict__.get("_maps")
         if m is None:
-            m = PointwiseMap(*self.maps_spec, codegen=self.codegen)
+            exprs, variables, params = self.maps_spec
+            m = PointwiseMap(exprs, variables, params, codegen=self.codegen)
             object.__setattr__(self, "_maps", m)
         return m
 
     @property
-    def maps_spec(self) -> tuple:
+    def maps_spec(self) -> tuple[tuple, tuple, tuple]:
         """``(exprs, variables, params)`` of :attr:`maps`: states and inputs, flag, params."""
-        return self.states + self.inputs, self.flag_variables, self.param_symbols
+        states, inputs = cast(tuple, self.states), cast(tuple, self.inputs)
+        return states + inputs, self.flag_variables, self.param_symbols
 
     state_exprs = property(lambda self: self.states, doc="The states' expressions (``states``).")
     input_exprs = property(lambda self: self.inputs, doc="The inputs' expressions (``inputs``).")

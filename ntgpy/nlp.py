@@ -26,6 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .bspline import BSplineBasis, BSplineProduct, flag_collocation
+from .codegen.products import ClassProducts, hessian_products, pair_classes
 from .flat import FlatSystem, PointwiseMap
 
 __all__ = ["CollocationBlock", "Transcription", "NLP", "flag_collocation_matrix"]
@@ -162,7 +163,8 @@ class Transcription:
       diagonal when :math:`v \ne w`, which stands for both orders).
 
     So each callback is one pointwise evaluation and one sparse product (the Hessian two,
-    :math:`B (R\,\cdot)`, which needs fewer operations than their product).
+    :math:`B (R\,\cdot)`, which needs fewer operations than their product; for large
+    problems :math:`B` per class of pairs, see :attr:`hessian_products`).
 
     Attributes
     ----------
@@ -178,9 +180,15 @@ class Transcription:
         The constraint Jacobian's structure, in the order of its values.
     hessian_rows, hessian_cols : ndarray of int
         Lower triangle (rows >= cols) of the Hessian's structure.
-    hessian_products : csc_array (nnz_hess, npairs)
-        CSC: its product is ~18 % faster than CSR's here, with the same sums in the same
-        order (every entry is added in increasing column order either way).
+    hessian_products : csc_array or ClassProducts, shape (nnz_hess, npairs)
+        :math:`B`. CSC: its product is ~18 % faster than CSR's here, with the same sums in
+        the same order (every entry is added in increasing column order either way). Above
+        :data:`~ntgpy.codegen.products.CLASS_PRODUCTS_MIN` products, the same products held
+        once per class of shifted pairs (:class:`~ntgpy.codegen.products.ClassProducts`,
+        equal to rounding):
+        the chain at N = 100 stores 0.39 million numbers (7 MB) instead of 6.35 million
+        (99 MB), builds the transcription in 0.16 s instead of 0.49 s and evaluates the
+        Hessian in 9.7 ms instead of 18.4 ms.
     hessian_pair_sum : csr_array (npairs, len(h))
     hessian_multiplier_index : ndarray of int (len(h),)
         Index into ``(λ_1, ..., λ_m, σ)``: the constraint row of each pointwise second
@@ -199,7 +207,7 @@ class Transcription:
     jacobian_cols: np.ndarray
     hessian_rows: np.ndarray
     hessian_cols: np.ndarray
-    hessian_products: sp.csc_array
+    hessian_products: sp.csc_array | ClassProducts
     hessian_pair_sum: sp.csr_array
     hessian_multiplier_index: np.ndarray
 
@@ -242,10 +250,10 @@ def _assemble(blocks, n):
     """The sparse matrices of :class:`Transcription` (see its Notes for the maths)."""
     jrows, jcols, jq, jvals = [], [], [], []     # constraint Jacobian
     gcols, gq, gvals = [], [], []                # objective gradient
-    hr, hk, hq, hv = [], [], [], []              # Hessian lower triangle, per variable pair
+    classes = []                                 # Hessian lower triangle, per pair class
     hmult, rrow, rw = [], [], []                 # per pointwise second derivative
     flag_slices, jslices, hslices = [], [], []
-    qj = qh = qp = off = nk = 0
+    qj = qh = qp = off = 0
     for b in blocks:
         T, m, w = b.npoints, b.functions, b.cost_weights
         flag_slices.append(slice(off, off + b.flag_matrix.shape[0]))
@@ -278,9 +286,8 @@ def _assemble(blocks, n):
         pairs, pidx = np.unique(np.stack([m.hess_var, m.hess_var2]).reshape(2, -1), axis=1,
                                 return_inverse=True)
         pidx = np.asarray(pidx).ravel()
-        ek, q, val, keys = _pair_products(mt, mcol, mval, starts, pairs, T, n, nk)
-        hr += ek; hq += [qp + x for x in q]; hv += val; hk += keys  # noqa: E702
-        nk += sum(x.size for x in keys)
+        classes += [(qp, pairs.shape[1], T, c) for c in
+                    pair_classes(mt, mcol, mval, starts, pairs, n)]
         if nh:
             ff = np.repeat(m.hess_fun, T)
             tt = np.tile(np.arange(T), nh)
@@ -301,10 +308,7 @@ def _assemble(blocks, n):
     jac_rows, jac_cols = np.divmod(ukey, n)
     A_jac = sp.csr_array((cat(jvals), (e, jq)), shape=(ukey.size, qj))
     A_grad = sp.csr_array((cat(gvals), (cat(gcols, np.intp), cat(gq, np.intp))), shape=(n, qj))
-    ukey, e = np.unique(cat(hk, np.intp), return_inverse=True)
-    e = np.asarray(e, dtype=np.intp).ravel()[cat(hr, np.intp)]
-    hess_rows, hess_cols = np.divmod(ukey, n)
-    B = sp.csc_array((cat(hv), (e, cat(hq, np.intp))), shape=(ukey.size, qp))
+    hess_rows, hess_cols, B = hessian_products(classes, n, qp)
     R = sp.csr_array((cat(rw), (cat(rrow, np.intp), np.arange(qh))), shape=(qp, qh))
     mult = cat(hmult, np.intp)
     mult = np.where(mult < 0, ncons, mult)
@@ -316,76 +320,9 @@ def _assemble(blocks, n):
         gradient_jacobian=_readonly(sp.vstack([A_grad, A_jac])),
         jacobian_rows=_readonly(jac_rows), jacobian_cols=_readonly(jac_cols),
         hessian_rows=_readonly(hess_rows), hessian_cols=_readonly(hess_cols),
-        hessian_products=_readonly(B, sp.csc_array), hessian_pair_sum=_readonly(R),
+        hessian_products=(_readonly(B, sp.csc_array) if sp.issparse(B) else B),
+        hessian_pair_sum=_readonly(R),
         hessian_multiplier_index=_readonly(mult))
-
-
-def _pair_products(mt, mcol, mval, starts, pairs, T, n, key0):
-    """The entries :math:`M_{vT+t,a} M_{wT+t,b}` of :math:`B` of one block's distinct
-    variable pairs ``(v, w)`` (lower triangle; doubled on the diagonal for ``v != w``), once
-    per *class* of pairs whose rows are equal up to a column shift (every agent's) and
-    vectorised over the class: Python work grows with the classes, not the pairs. Per entry:
-    the index (from ``key0``) of its key ``r n + c`` in ``keys``, its column ``k T + t``, its
-    value; and the keys."""
-    sig, col0, span, cls = {}, [], [], []
-    for v in range(len(starts) - 1):
-        s = slice(starts[v], starts[v + 1])
-        col0.append(int(mcol[s].min()) if s.stop > s.start else 0)
-        span.append(int(mcol[s].max(initial=col0[-1])) - col0[-1])
-        cls.append(sig.setdefault((mt[s].tobytes(), (mcol[s] - col0[-1]).tobytes(),
-                                   mval[s].tobytes()), len(sig)))
-    col0 = np.array(col0, dtype=np.intp)
-    groups = {}
-    for k, (v, w) in enumerate(pairs.T):
-        d = col0[w] - col0[v]   # column blocks apart (1: w's above, -1: below) or overlapping
-        rel = 1 if d > span[v] else -1 if -d > span[w] else ("near", int(d))
-        groups.setdefault((cls[v], cls[w], v == w, rel), []).append(k)
-    ek, q, val, keys, nkeys = [], [], [], [], key0
-    for (_, _, diag, rel), ks in groups.items():
-        ks = np.array(ks)
-        v, w = pairs[0, ks[0]], pairs[1, ks[0]]
-        s1, s2 = slice(starts[v], starts[v + 1]), slice(starts[w], starts[w + 1])
-        t1, c1, a1, t2, c2, a2 = mt[s1], mcol[s1], mval[s1], mt[s2], mcol[s2], mval[s2]
-        i1, i2 = _same_time_pairs(t1, t2)
-        t, ca, cb, x = t1[i1], c1[i1], c2[i2], a1[i1] * a2[i2]
-        if diag:
-            keep = ca >= cb
-            t, ca, cb, x = t[keep], ca[keep], cb[keep], x[keep]
-        else:
-            x = np.where(ca == cb, 2.0 * x, x)
-        # the class's entries, shifted by each pair's column bases
-        r, c = {1: (1, 0), -1: (0, 1)}.get(rel, (0, 0))
-        br, bc = col0[pairs[r, ks]], col0[pairs[c, ks]]
-        W = 2 * n + 1   # local (row, column) offsets in -n..n, as one key
-        uk, li = np.unique((np.maximum(ca, cb) - br[0]) * W + np.minimum(ca, cb) - bc[0] + n,
-                           return_inverse=True)
-        ur, uc = uk // W, uk % W - n
-        ek.append((nkeys + np.arange(ks.size)[:, None] * ur.size + np.ravel(li)).ravel())
-        keys.append(((br[:, None] + ur) * n + bc[:, None] + uc).ravel())
-        nkeys += keys[-1].size
-        q.append((ks[:, None] * T + t).ravel())
-        val.append(np.tile(x, ks.size))
-    return ek, q, val, keys
-
-
-def _same_time_pairs(t1, t2):
-    """Index pairs (i, j) with ``t1[i] == t2[j]`` (all pairs of entries at one time)."""
-    o1 = np.argsort(t1, kind="stable")
-    o2 = np.argsort(t2, kind="stable")
-    s1, s2 = t1[o1], t2[o2]
-    T = int(max(s1.max(initial=-1), s2.max(initial=-1))) + 1
-    c1 = np.bincount(s1, minlength=T)
-    c2 = np.bincount(s2, minlength=T)
-    st1 = np.concatenate([[0], np.cumsum(c1)])
-    st2 = np.concatenate([[0], np.cumsum(c2)])
-    npair = c1 * c2
-    tot = int(npair.sum())
-    tt = np.repeat(np.arange(T), npair)
-    within = np.arange(tot) - np.repeat(np.concatenate([[0], np.cumsum(npair)[:-1]]), npair)
-    cc2 = np.repeat(c2, npair)
-    a = within // np.maximum(cc2, 1)
-    b = within % np.maximum(cc2, 1)
-    return o1[st1[tt] + a], o2[st2[tt] + b]
 
 
 class NLP:

@@ -299,26 +299,18 @@ class OptimalControlProblem:
                                    for k in range(system.nstates))
         self.input_symbols = tuple(sympy.Symbol(f"u_{k}", real=True)
                                    for k in range(system.ninputs))
-        # Two passes: every location's expressions first, then all their maps in one build
-        # (one cached library, one compiler run on a miss), then the blocks.
-        pending, specs, taken, row = [], [], set(), 0
+        # every location's expressions, then all maps in one build (one library), then blocks
+        pending, specs, taken, row, blocks, records, functions = [], [], set(), 0, [], [], []
+        coupled = isinstance(system, CoupledFlatSystem)
         for loc in LOCATIONS:
-            T = times[loc].size
-            if isinstance(system, CoupledFlatSystem):
-                sp_, finish, placed = self._coupled_location(loc, costs[loc], cons[loc], T, row,
-                                                            taken)
-            else:
-                sp_, finish, placed = self._location(loc, costs[loc], cons[loc], T, row, taken)
+            sp_, finish, placed = (self._coupled_location if coupled else self._location)(
+                loc, costs[loc], cons[loc], times[loc].size, row, taken)
             taken.update(p[0] for p in placed)
             pending.append((loc, row, finish, placed, slice(len(specs), len(specs) + len(sp_))))
-            specs.extend(sp_)
-            row = placed[-1][2].stop if placed else row
-        maps = pointwise_maps(specs, systems=system.types if isinstance(
-            system, CoupledFlatSystem) else (system,))
-        blocks, records, functions = [], [], []
+            specs, row = specs + sp_, placed[-1][2].stop if placed else row
+        maps = pointwise_maps(specs, systems=system.types if coupled else (system,))
         for loc, first_row, finish, placed, at in pending:
-            T = times[loc].size
-            fun, has_cost, cost, plain = finish(maps[at])
+            T, (fun, plain, has_cost, cost) = times[loc].size, finish(maps[at])
             functions.append((loc, plain) if callable(plain)
                              else LocationFunctions(loc, cost, tuple(plain)))
             blocks.append(CollocationBlock(
@@ -337,8 +329,8 @@ class OptimalControlProblem:
         self.ncons = self.transcription.ncons
 
     def _location(self, loc, cost_fn, constraints, T, row, taken):
-        """A location's map spec ``[(exprs, flag, params)]``, ``finish(maps) -> (map, has-cost,
-        cost, constraints as written)`` and its placed constraints; ``taken``: names so far."""
+        """Map specs, ``finish(maps) -> (map, constraints as written, has-cost, cost)`` and
+        placed constraints of a location (``taken``: earlier names)."""
         exprs, cost = self._cost_expressions(loc, cost_fn)
         placed, plain = [], []  # expressions in x, u, p
         for k, c in enumerate(constraints):
@@ -350,11 +342,8 @@ class OptimalControlProblem:
             plain.extend(gs)
             row += len(ge) * T
         s = self.system
-
-        def finish(maps):
-            return maps[0], bool(cost), cost[0] if cost else None, plain
-
-        return [(exprs, s.flag_variables, s.param_symbols)], finish, placed
+        return ([(exprs, s.flag_variables, s.param_symbols)],
+                lambda maps: (maps[0], plain, bool(cost), cost[0] if cost else None), placed)
 
     def _coupled_location(self, loc, cost_fn, constraints, T, row, taken):
         """:meth:`_location` of a :class:`CoupledFlatSystem`: each type's cost and constraints
@@ -383,18 +372,11 @@ class OptimalControlProblem:
             placed.append((name, slice(nf, nf + total), slice(row, row + total * T),
                            *_bounds(name, c.lb, c.ub, total, T)))
             nf, row = nf + total, row + total * T
-        used = [k for k, m in enumerate(s.members) if m.size]
-
-        def finish(maps):
-            per = [None] * ntypes
-            for k, m in zip(used, maps):
-                per[k] = m
-            fun, lazy = location_map(s, per, [c is not None for c in costs], counts, symbols,
-                                     plain, self.state_symbols, self.input_symbols)
-            return fun, nf0 > 0, None, lazy
-
-        return ([(local[k], s.types[k].flag_variables, s.types[k].param_symbols) for k in used],
-                finish, placed)
+        return ([(local[k], t.flag_variables, t.param_symbols) for k, t in enumerate(s.types)
+                 if s.members[k].size],
+                lambda maps: (*location_map(s, maps, [c is not None for c in costs], counts,
+                                            symbols, plain, self.state_symbols,
+                                            self.input_symbols), nf0 > 0, None), placed)
 
     def _expressions(self, label, fun, system=None, symbols=None):
         """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u
@@ -426,7 +408,7 @@ class OptimalControlProblem:
 
     def _constraint_expressions(self, loc, k, c, taken, placed, system=None, symbols=None):
         """Name and expressions (on the flag, on x, u) of constraint ``c``, the ``k``-th at
-        ``loc`` (``taken``: the names of earlier locations)."""
+        ``loc``."""
         if not isinstance(c, Constraint):
             raise TypeError(f"{loc} constraints must be Constraint objects, got {c!r}")
         if not callable(c.fun):

@@ -5,6 +5,7 @@ import doctest
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 import ntgpy.ocp
 from ntgpy.nlp import NLP, CollocationBlock, Transcription
@@ -65,6 +66,29 @@ def test_sparse_assembly_equals_the_dense_chain_rule(problem, rng):
         for got, ref in ((nlp.gradient(x), grad), (nlp.jacobian_sparse(x).toarray(), jac),
                          (nlp.hessian_sparse(x, lam, sigma).toarray(), hess)):
             np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+def test_class_products_equal_the_product_matrix(monkeypatch, rng):
+    """Above CLASS_PRODUCTS_MIN the Hessian's products are held per class of shifted pairs:
+    the same structure, and the same products summed in another order (equal to rounding,
+    1e-13 of the largest entry), on the paper's centralized problem (3 agents, 2 types)."""
+    from ntgpy.codegen import products
+    from ntgpy.models import chain_rhc
+
+    p = chain_rhc.centralized_problem()
+    tr = p.transcription
+    assert isinstance(tr.hessian_products, sp.csc_array)
+    monkeypatch.setattr(products, "CLASS_PRODUCTS_MIN", 0)
+    tk = Transcription.build(tr.blocks, tr.nvars)
+    assert isinstance(tk.hessian_products, products.ClassProducts)
+    np.testing.assert_array_equal(tk.hessian_rows, tr.hessian_rows)
+    np.testing.assert_array_equal(tk.hessian_cols, tr.hessian_cols)
+    assert tk.hessian_products.nnz < tr.hessian_products.nnz
+    for _ in range(3):
+        r = rng.normal(size=tr.hessian_products.shape[1])
+        ref = tr.hessian_products @ r
+        np.testing.assert_allclose(tk.hessian_products @ r, ref, rtol=0,
+                                   atol=1e-13 * np.abs(ref).max())
 
 
 def test_transcription_is_immutable_and_shared(problem):
