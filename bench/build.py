@@ -279,7 +279,10 @@ def symbolic_comparison():
     funcs = {k: getattr(ca, k) for k in ("sin", "cos", "tan", "atan", "atan2", "sqrt", "exp")}
     out = {}
     for name, s in systems.items():
-        exprs, var = list(s.maps.exprs), list(s.flag_variables)
+        # a coupled system's maps are per type: its global expressions (O(N) SymPy)
+        exprs = (list(s.maps.exprs) if hasattr(s.maps, "exprs")
+                 else list(s.state_exprs) + list(s.input_exprs))
+        var = list(s.flag_variables)
         t = time.perf_counter()
         jac, hess = symbolic.sympy_derivatives(exprs, var)
         t_diff = time.perf_counter() - t

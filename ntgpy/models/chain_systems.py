@@ -9,8 +9,6 @@ laws u_i = −K_i z_i (:func:`terminal_controller`) and the flat outputs from th
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -39,9 +37,9 @@ def centralized_system(setup):
     g = coupling_graph(s.n_agents, s.params, s.coupling)
     types, kinds = centralized_types(s, g)
     nbrs = [tuple(j for j in up if j != i) for i, up in enumerate(g.upstream)]
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # compiled side by side
-        systems = list(pool.map(lambda t: coupled_type_system(
-            t, s.params, s.coupling, s.cross_coupling_only), types))
+    # the types' maps are compiled with a problem's (one library), or on first use
+    systems = [coupled_type_system(t, s.params, s.coupling, s.cross_coupling_only)
+               for t in types]
     return CoupledFlatSystem(systems, kinds, nbrs,
                              name=f"oscillator chain N={s.n_agents} (centralized)")
 
