@@ -13,15 +13,13 @@ with N.
 from __future__ import annotations
 
 import numbers
-import os
-from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 
 import numpy as np
 import sympy
 
 from .codegen.stacked import StackedGroup, StackedMap
-from .flat import FlatSystem, PointwiseMap, flag_symbols, parameter_symbols
+from .flat import FlatSystem, flag_symbols, parameter_symbols
 
 __all__ = ["CoupledFlatSystem", "global_expressions", "local_symbols", "location_map",
            "per_type"]
@@ -93,6 +91,12 @@ class CoupledFlatSystem(FlatSystem):
     >>> pair.inputs_from_flag(F).ravel().tolist()
     [-2.0, 2.0]
     """
+
+    types: tuple
+    members: tuple
+    variable_index: tuple
+    parameter_index: tuple
+    _function_index: tuple
 
     def __init__(self, types, agent_types, neighbours, own_outputs=1, nparams=0,
                  param_index=None, name="coupled"):
@@ -178,15 +182,24 @@ class CoupledFlatSystem(FlatSystem):
                  tuple(f"{prefix}[{k}]" for k in range(cnt)))
         set_(self, "output_names", tuple(f"{t.output_names[j]}{a}" for a, k in enumerate(kinds)
                                          for t in [types[k]] for j in range(own[k])))
-        groups = []
-        for k, t in enumerate(types):
-            m = members[k]
-            if m.size:
-                fi = np.hstack([st_off[m][:, None] + np.arange(t.nstates),
-                                st_off[-1] + in_off[m][:, None] + np.arange(t.ninputs)])
-                groups.append(StackedGroup(t.maps, vidx[k], pind[k], fi))
-        set_(self, "maps", StackedMap(groups, self.flag_variables, self.param_symbols,
-                                      self.nstates + self.ninputs))
+        set_(self, "_function_index", tuple(
+            np.hstack([st_off[m][:, None] + np.arange(t.nstates),
+                       st_off[-1] + in_off[m][:, None] + np.arange(t.ninputs)])
+            for t, m in zip(types, members)))
+
+    @property
+    def maps(self) -> StackedMap:  # type: ignore[override]  # the agents' maps side by side
+        """The states and inputs of all agents, a :class:`StackedMap` of the types' maps
+        (built on first use; the types' maps possibly with a problem's, one library)."""
+        m = self.__dict__.get("_maps")
+        if m is None:
+            groups = [StackedGroup(t.maps, self.variable_index[k], self.parameter_index[k],
+                                   self._function_index[k])
+                      for k, t in enumerate(self.types) if self.members[k].size]
+            m = StackedMap(groups, self.flag_variables, self.param_symbols,
+                           self.nstates + self.ninputs)
+            object.__setattr__(self, "_maps", m)
+        return m
 
     nstates = property(lambda self: self._counts[0])
     ninputs = property(lambda self: self._counts[1])
@@ -226,7 +239,7 @@ class CoupledFlatSystem(FlatSystem):
                 f"ninputs={self.ninputs}, nparams={self.nparams})")
 
 
-def location_map(system, local, has_cost, counts, symbols, plain, states, inputs):
+def location_map(system, maps, has_cost, counts, symbols, plain, states, inputs):
     """The :class:`StackedMap` of one location of a problem on a coupled system, and a
     callable giving its cost and constraints in the global symbols (:func:`global_expressions`,
     O(N) SymPy: left to when they are read).
@@ -234,10 +247,10 @@ def location_map(system, local, has_cost, counts, symbols, plain, states, inputs
     Parameters
     ----------
     system : CoupledFlatSystem
-    local : sequence of list of sympy.Expr
-        Per type: its cost (when ``has_cost[k]``), then its constraints' functions, on its
-        own flag. One :class:`~ntgpy.flat.PointwiseMap` per type, built side by side (the
-        compiler runs release the GIL).
+    maps : sequence of PointwiseMap
+        Per type with agents, in order: the map of its cost (when ``has_cost[k]``), then its
+        constraints' functions, on its own flag. The caller builds them
+        (:func:`ntgpy.flat.pointwise_maps`: one library for all locations and types).
     has_cost : sequence of bool
         Per type.
     counts : sequence of ndarray (N,)
@@ -252,12 +265,9 @@ def location_map(system, local, has_cost, counts, symbols, plain, states, inputs
         constraint's functions agent after agent.
     """
     s = system
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        maps = list(pool.map(lambda e, t, m: PointwiseMap(e, t.flag_variables, t.param_symbols)
-                             if m.size else None, local, s.types, s.members))
     nf0 = int(any(has_cost))
     starts = nf0 + np.concatenate([[0], np.cumsum([int(c.sum()) for c in counts])])
-    groups = []
+    groups, built = [], iter(maps)
     for k, m in enumerate(s.members):
         if not m.size:
             continue
@@ -266,7 +276,7 @@ def location_map(system, local, has_cost, counts, symbols, plain, states, inputs
             at = first + np.concatenate([[0], np.cumsum(cnt)])[m]
             cols.append(at[:, None] + np.arange(cnt[m[0]]))
         fi = np.hstack(cols) if cols else np.zeros((m.size, 0), np.intp)
-        groups.append(StackedGroup(maps[k], s.variable_index[k], s.parameter_index[k], fi))
+        groups.append(StackedGroup(next(built), s.variable_index[k], s.parameter_index[k], fi))
     return (StackedMap(groups, s.flag_variables, s.param_symbols, int(starts[-1])),
             partial(global_expressions, s, symbols, plain, states, inputs))
 

@@ -32,15 +32,18 @@ from __future__ import annotations
 import numbers
 import re
 import traceback
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import sympy
 
 from .codegen.backend import resolve_codegen
-from .codegen.pointwise import pointwise_routines
+from .codegen.pointwise import grouped_routines, pointwise_routines
 
-__all__ = ["FlatSystem", "PointwiseMap", "as_expressions", "flag_symbols", "parameter_symbols"]
+__all__ = ["FlatSystem", "PointwiseMap", "as_expressions", "flag_symbols", "parameter_symbols",
+           "pointwise_maps"]
 
 
 def as_expressions(name, value):
@@ -198,6 +201,11 @@ class PointwiseMap:
     """
 
     def __init__(self, exprs, variables, params=(), codegen=None):
+        self._setup(exprs, variables, params, codegen)
+        self._group = None
+        self._build()
+
+    def _setup(self, exprs, variables, params, codegen):
         resolve_codegen(codegen)  # checks the value
         self.codegen = codegen
         self.exprs = tuple(sympy.sympify(e) for e in exprs)
@@ -211,12 +219,18 @@ class PointwiseMap:
                     f"expression {k} ({e}) reads unknown symbols {sorted(map(str, extra))}; "
                     f"expected only flag variables {[str(v) for v in self.variables]} "
                     f"and parameters {[str(p) for p in self.params]}")
-        self._build()
 
-    def _build(self):
+    def _build(self, routines=None):
         # Cached on the expressions before any symbolic work (ntgpy.codegen.pointwise): a
         # rebuild of the same map (a second run, unpickling in a worker) only loads the entry.
-        r = pointwise_routines(self.exprs, self.variables, self.params, self.codegen)
+        # A map built with others (pointwise_maps) rebuilds their shared entry.
+        if routines is not None:
+            r = routines
+        elif self._group is not None:
+            specs, k = self._group
+            r = grouped_routines(specs, self.codegen)[k]
+        else:
+            r = pointwise_routines(self.exprs, self.variables, self.params, self.codegen)
         self._routines = r
         for k in ("jac_fun", "jac_var", "hess_fun", "hess_var", "hess_var2", "linear",
                   "constant_jacobian", "reads_params", "backend"):
@@ -253,10 +267,11 @@ class PointwiseMap:
     def __getstate__(self):
         # Generated functions do not pickle; the expressions do. Rebuild on unpickling (a cache
         # hit) so that maps can be sent to worker processes (ProcessPoolExecutor, dask).
-        return {k: self.__dict__[k] for k in ("codegen", "exprs", "variables", "params")}
+        return {k: self.__dict__[k] for k in ("codegen", "exprs", "variables", "params",
+                                              "_group")}
 
     def __setstate__(self, state):
-        self.__dict__.update(state)
+        self.__dict__.update({"_group": None, **state})
         self._build()
 
     def _check(self, F, P):
@@ -295,6 +310,58 @@ class PointwiseMap:
         return self._hess(F, P, self._hess.new_buffer(F.shape[1]))
 
 
+def pointwise_maps(specs: Sequence[tuple], codegen: str | None = None,
+                   systems: Sequence[FlatSystem] = ()) -> list[PointwiseMap]:
+    """Several :class:`PointwiseMap` built at once, their routines in one cached library.
+
+    ``[PointwiseMap(e, v, p, codegen) for e, v, p in specs]`` with one cache entry and, for
+    C, one compiler run on a miss and one library load on a hit
+    (:func:`ntgpy.codegen.pointwise.grouped_routines`): a problem's locations, or the agent
+    types of a coupled system, are a handful of small maps, and a compiler start costs about
+    as much as compiling one of them. A map unpickled rebuilds the shared entry (a hit).
+
+    Parameters
+    ----------
+    specs : sequence of (exprs, variables, params)
+        The arguments of each :class:`PointwiseMap`.
+    codegen : {None, "auto", "c", "numpy"}
+        As for :class:`PointwiseMap`.
+    systems : sequence of FlatSystem
+        Systems whose :attr:`FlatSystem.maps` are built here too, in the same library, when
+        not built yet and of the same ``codegen`` (the same maps as on their first use;
+        others, and subclasses with maps of their own, are left alone).
+
+    Returns
+    -------
+    list of PointwiseMap
+        In the order of ``specs``.
+    """
+    todo = []
+    for k, s in enumerate(systems):
+        if not isinstance(s, FlatSystem):
+            raise TypeError(f"systems[{k}] must be a FlatSystem, got {type(s).__name__}")
+        if (type(s).maps is FlatSystem.maps   # not a subclass with maps of its own
+                and s.__dict__.get("_maps") is None and s.codegen == codegen
+                and s not in todo):
+            todo.append(s)
+    maps = []
+    for k, spec in enumerate(list(specs) + [s.maps_spec for s in todo]):
+        try:
+            exprs, variables, params = spec
+        except (TypeError, ValueError):
+            raise ValueError(f"specs[{k}] must be (exprs, variables, params), got "
+                             f"{spec!r}") from None
+        maps.append(PointwiseMap.__new__(PointwiseMap))
+        maps[-1]._setup(exprs, variables, params, codegen)
+    group = tuple((m.exprs, m.variables, m.params) for m in maps)
+    for k, (m, r) in enumerate(zip(maps, grouped_routines(group, codegen))):
+        m._group = (group, k)
+        m._build(r)
+    for s, m in zip(todo, maps[len(maps) - len(todo):]):
+        object.__setattr__(s, "_maps", m)
+    return maps[:len(maps) - len(todo)]
+
+
 @dataclass(frozen=True, eq=False)
 class FlatSystem:
     """A differentially flat system: states and inputs as functions of the flag.
@@ -328,7 +395,9 @@ class FlatSystem:
     flag : tuple of tuple of sympy.Symbol
     param_symbols, flag_variables : tuple of sympy.Symbol
     maps : PointwiseMap
-        The states followed by the inputs, with exact derivatives in the flag.
+        The states followed by the inputs, with exact derivatives in the flag. Built on first
+        use, or with an optimal control problem's maps in its one library
+        (:func:`pointwise_maps` with ``systems``): a problem's build compiles once.
     nstates, ninputs, noutputs, nparams, nflag : int
     nderivs : tuple of int
     backend : {"c", "numpy"}
@@ -366,7 +435,6 @@ class FlatSystem:
     flag: tuple = field(init=False, repr=False)
     param_symbols: tuple = field(init=False, repr=False)
     flag_variables: tuple = field(init=False, repr=False)
-    maps: PointwiseMap = field(init=False, repr=False)
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -409,8 +477,22 @@ class FlatSystem:
             if len(names) != n:
                 raise ValueError(f"{attr} must have {n} entries, got {len(names)}")
             set_(self, attr, names)
-        set_(self, "maps", PointwiseMap(self.states + self.inputs, self.flag_variables, params,
-                                        codegen=self.codegen))
+
+    @property
+    def maps(self) -> PointwiseMap:
+        """The states followed by the inputs as a :class:`PointwiseMap` (built on first use)."""
+        m = self.__dict__.get("_maps")
+        if m is None:
+            exprs, variables, params = self.maps_spec
+            m = PointwiseMap(exprs, variables, params, codegen=self.codegen)
+            object.__setattr__(self, "_maps", m)
+        return m
+
+    @property
+    def maps_spec(self) -> tuple[tuple, tuple, tuple]:
+        """``(exprs, variables, params)`` of :attr:`maps`: states and inputs, flag, params."""
+        states, inputs = cast(tuple, self.states), cast(tuple, self.inputs)
+        return states + inputs, self.flag_variables, self.param_symbols
 
     state_exprs = property(lambda self: self.states, doc="The states' expressions (``states``).")
     input_exprs = property(lambda self: self.inputs, doc="The inputs' expressions (``inputs``).")
