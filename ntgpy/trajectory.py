@@ -67,7 +67,8 @@ class CubicSplineFit:
 
     scipy solves the same banded system with ``dgbsv``, i.e. ``dgbtrf`` then ``dgbtrs``, so
     the coefficients are the same numbers (the collocation matrix from the public
-    :meth:`BSpline.design_matrix`); a fit costs ~30 µs instead of ~170 µs for 601 samples.
+    ``scipy.interpolate.BSpline.design_matrix``); a fit costs ~30 µs instead of ~170 µs for
+    601 samples.
     Written by hand because scipy offers no reusable factorisation of its interpolation.
     """
 
