@@ -25,6 +25,7 @@ driver's copy of the plans (its multipliers are lost: its next SQP solves start 
 
 from __future__ import annotations
 
+import abc
 import logging
 import math
 import time
@@ -195,25 +196,28 @@ class AgentBlock:
                           cpu_s=time.process_time() - c0)
 
 
-class BlockEngine:
-    """Where the blocks live. :meth:`open` builds them, :meth:`step` runs one update on all
-    of them (one call per block), :meth:`reopen` rebuilds a failed one.
+class BlockEngine(abc.ABC):
+    """Where the blocks live (an abstract base: :class:`LocalBlocks`, :class:`DaskBlocks`).
 
-    Subclasses set :attr:`n_blocks` (the blocks the agents are partitioned into).
+    :meth:`open` builds them, :meth:`step` runs one update on all of them (one call per
+    block), :meth:`reopen` rebuilds a failed one. Subclasses set :attr:`n_blocks` (the blocks
+    the agents are partitioned into).
     """
 
     n_blocks: int = 1
 
+    @abc.abstractmethod
     def open(self, specs: list) -> None:
-        raise NotImplementedError
+        """Build one block per :class:`BlockSpec`."""
 
+    @abc.abstractmethod
     def step(self, requests: list, timeout: float | None) -> list:
         """Each block's :class:`BlockReply`, or the exception its call raised (a
         ``TimeoutError`` for a block that missed ``timeout`` wall seconds)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def reopen(self, b: int, spec: BlockSpec) -> None:
-        raise NotImplementedError
+        """Rebuild block ``b`` from ``spec`` (after its call failed)."""
 
     def close(self) -> None:
         """Release the blocks (the engine can be opened again)."""
