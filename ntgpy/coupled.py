@@ -22,6 +22,7 @@ from .codegen.stacked import StackedGroup, StackedMap
 from .flat import FlatSystem, flag_symbols, parameter_symbols
 
 __all__ = ["CoupledFlatSystem", "global_expressions", "local_symbols", "location_map",
+           "location_specs", "MONOLITHIC_MAX_AGENTS",
            "per_type"]
 
 
@@ -322,3 +323,53 @@ def global_expressions(system, symbols, plain, states, inputs):
         for c, exprs in zip(cons, plain[k][1:]):
             c.extend(e.xreplace(sub) for e in exprs)
     return (sympy.Add(*terms) if terms else None), tuple(e for c in cons for e in c)
+
+
+#: Coupled problems of at most this many agents get one monolithic map per location instead of
+#: a :class:`StackedMap`, which pays one routine call and one index gather per agent type and
+#: location. Measured on the chain (cold build / NLP callbacks per IPOPT iteration, monolithic
+#: against stacked, load ~1.3): N = 3 0.39 / 0.22 ms against 0.43 / 0.37 ms; N = 10 0.88 s /
+#: 0.81 ms against 0.59 s / 1.28 ms; N = 20 1.55 s / 2.7 ms against 0.63 s / 3.2 ms. The
+#: monolithic build grows with N, the callbacks' gain shrinks; 10 keeps its build under 1 s.
+MONOLITHIC_MAX_AGENTS = 10
+
+
+def location_specs(system, local, has_cost, counts, symbols, plain, states, inputs):
+    """The map specs of one location of a problem on a coupled system, and
+    ``finish(maps) -> (map, functions, has_cost, None)`` once they are built.
+
+    Up to :data:`MONOLITHIC_MAX_AGENTS` agents, one map of the global flag: each agent's
+    expressions ``local[k]`` with its type's flag and parameters replaced by its global ones,
+    the cost summed over agents, then each constraint's functions agent after agent (the rows
+    of :func:`location_map`, which serves larger systems).
+
+    Parameters
+    ----------
+    system : CoupledFlatSystem
+    local : sequence of list
+        Per type: its cost expression (when ``has_cost[k]``), then its constraints' functions,
+        on its own flag.
+    has_cost, counts, symbols, plain, states, inputs :
+        As :func:`location_map` and :func:`global_expressions`.
+    """
+    s = system
+    functions = partial(global_expressions, s, symbols, plain, states, inputs)
+    if len(s.agent_types) > MONOLITHIC_MAX_AGENTS:
+        specs = [(local[k], t.flag_variables, t.param_symbols) for k, t in enumerate(s.types)
+                 if s.members[k].size]
+        return specs, lambda maps: (location_map(s, maps, has_cost, counts, symbols, plain,
+                                                 states, inputs)[0], functions, any(has_cost),
+                                    None)
+    terms, cons = [], [[] for _ in plain[0][1:]]
+    for a, k in enumerate(s.agent_types):
+        t, i = s.types[k], s.member(a)[1]
+        sub = dict(zip(t.flag_variables, [s.flag_variables[v] for v in s.variable_index[k][i]]))
+        sub.update(zip(t.param_symbols, [s.param_symbols[q] for q in s.parameter_index[k][i]]))
+        exprs = iter(local[k])
+        if has_cost[k]:
+            terms.append(next(exprs).xreplace(sub))
+        for c, fs in zip(cons, plain[k][1:]):
+            c.extend(next(exprs).xreplace(sub) for _ in fs)
+    flat = ([sympy.Add(*terms)] if any(has_cost) else []) + [e for c in cons for e in c]
+    return ([(flat, s.flag_variables, s.param_symbols)],
+            lambda maps: (maps[0], functions, any(has_cost), None))

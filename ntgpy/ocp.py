@@ -30,7 +30,7 @@ import sympy
 from .bspline import BSplineBasis, BSplineProduct, fit_outputs, output_slices
 from .flat import FlatSystem, as_expressions, pointwise_maps, symbolic_call_error
 from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
-from .coupled import CoupledFlatSystem, local_symbols, location_map, per_type
+from .coupled import CoupledFlatSystem, local_symbols, location_specs, per_type
 
 __all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
            "trapezoid_weights", "quadrature_weights"]
@@ -357,7 +357,7 @@ class OptimalControlProblem:
             ce, cs = self._cost_expressions(loc, costs[k], t, symbols[k])
             local.append(ce)
             plain.append([cs[0] if cs else None])
-        nf = nf0 = int(any(c is not None for c in costs))
+        nf = int(any(c is not None for c in costs))
         placed, counts = [], []
         for c_k, c in enumerate(constraints):
             funs = per_type(f"{loc} constraint {c_k}", getattr(c, "fun", c), ntypes)
@@ -372,11 +372,8 @@ class OptimalControlProblem:
             placed.append((name, slice(nf, nf + total), slice(row, row + total * T),
                            *_bounds(name, c.lb, c.ub, total, T)))
             nf, row = nf + total, row + total * T
-        return ([(local[k], t.flag_variables, t.param_symbols) for k, t in enumerate(s.types)
-                 if s.members[k].size],
-                lambda maps: (*location_map(s, maps, [c is not None for c in costs], counts,
-                                            symbols, plain, self.state_symbols,
-                                            self.input_symbols), nf0 > 0, None), placed)
+        return (*location_specs(s, local, [c is not None for c in costs], counts, symbols,
+                                plain, self.state_symbols, self.input_symbols), placed)
 
     def _expressions(self, label, fun, system=None, symbols=None):
         """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u

@@ -18,6 +18,7 @@ import pytest
 import sympy
 
 from ntgpy import BSplineBasis
+import ntgpy.coupled as coupled_module
 from ntgpy.coupled import CoupledFlatSystem
 from ntgpy.flat import FlatSystem
 from ntgpy.models import chain_rhc as cr
@@ -141,7 +142,21 @@ def _problem(system, n, per_type):
         trajectory=[Constraint(lambda x, u, p: list(u), -2.0, 2.0, name="u")], final=[fin])
 
 
-def test_coupled_problem_nlp_equals_the_monolithic_nlp():
+@pytest.fixture(params=["stacked", "monolithic"])
+def location_maps(request, monkeypatch):
+    """Both ways a problem on a coupled system builds its location maps
+    (:func:`ntgpy.coupled.location_specs`), whatever N."""
+    monkeypatch.setattr(coupled_module, "MONOLITHIC_MAX_AGENTS",
+                        0 if request.param == "stacked" else 10**9)
+    return request.param
+
+
+@pytest.fixture
+def stacked_maps(monkeypatch):
+    monkeypatch.setattr(coupled_module, "MONOLITHIC_MAX_AGENTS", 0)
+
+
+def test_coupled_problem_nlp_equals_the_monolithic_nlp(location_maps):
     n = 5
     coupled, mono = _masses(n)
     pc, pm = _problem(coupled, n, True), _problem(mono, n, False)
@@ -167,7 +182,7 @@ def test_coupled_problem_nlp_equals_the_monolithic_nlp():
         assert all(sympy.expand(a - b) == 0 for a, b in zip(fc.constraints, fm.constraints))
 
 
-def test_chain_problem_equals_the_monolithic_problem():
+def test_chain_problem_equals_the_monolithic_problem(location_maps):
     s = oc.ChainSetup(5)
     pc = cr.centralized_problem(s)
     d = chain_data(s)
@@ -196,7 +211,7 @@ def test_chain_problem_equals_the_monolithic_problem():
     _close(nc.hessian_sparse(x, lam, 1.3).toarray(), nm.hessian_sparse(x, lam, 1.3).toarray())
 
 
-def test_code_is_built_per_type_not_per_agent():
+def test_code_is_built_per_type_not_per_agent(stacked_maps):
     # odd N: five agent types (the hip; odd and even knees with two knee neighbours; the two
     # chain ends, a knee with one knee neighbour each), one map each whatever N is: N = 13
     # finds every map built by N = 9
