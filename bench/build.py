@@ -58,6 +58,8 @@ sys.path.insert(0, HERE)
 # The tree measured: this one, or another (``--baseline``, e.g. the main branch, side by side).
 sys.path.insert(0, os.environ.get("NTGPY_BENCH_ROOT", ROOT))
 
+from callbacks import callback_seconds  # noqa: E402  (bench/callbacks.py, on the path above)
+
 CHAIN_N = (3, 10, 30, 100, 300, 1000)
 #: largest chain N built by CasADi too (its N = 100 build took 42 s, N = 30 12 s)
 CASADI_MAX_N = 30
@@ -147,18 +149,8 @@ def callback_time(problem, repeats=5, points=5):
     nlp = problem.nlp(params=params)
     rng = np.random.default_rng(0)
     lam = rng.normal(size=nlp.m)
-    walls = []
-    for _ in range(repeats):
-        X = 0.01 * rng.normal(size=(points, nlp.n))
-        t = time.perf_counter()
-        for x in X:
-            nlp.objective(x)
-            nlp.constraints(x)
-            nlp.gradient(x)
-            nlp.jacobian(x)
-            nlp.hessian(x, lam, 1.0)
-        walls.append((time.perf_counter() - t) / points)
-    return float(np.median(walls))
+    return callback_seconds(nlp, lambda: 0.01 * rng.normal(size=(points, nlp.n)), lam,
+                            repeats)[0]
 
 
 def child(name, casadi, callbacks=False):

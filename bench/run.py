@@ -88,6 +88,7 @@ import numpy as np  # noqa: E402
 from threadpoolctl import threadpool_info, threadpool_limits  # noqa: E402
 
 import ntgpy  # noqa: E402
+from callbacks import callback_seconds  # noqa: E402  (bench/, the script's folder)
 from ntgpy.closed_loop import RunOptions, run  # noqa: E402
 from ntgpy.distributed import DistributedOptions, agent_step  # noqa: E402
 from ntgpy.models import chain_rhc as cr  # noqa: E402
@@ -325,19 +326,9 @@ def callback_time(problem, bounds, params, x, n_points=1000, repeats=5, seed=0):
     nlp = problem.nlp(params=params, bounds=bounds)
     rng = np.random.default_rng(seed)
     lam = rng.normal(size=nlp.m)
-    walls, cpus = [], []
-    for _ in range(repeats):
-        X = x + 1e-3 * rng.normal(size=(n_points, nlp.n))
-        w0, c0 = time.perf_counter(), time.process_time()
-        for xk in X:
-            nlp.objective(xk)
-            nlp.constraints(xk)
-            nlp.gradient(xk)
-            nlp.jacobian(xk)
-            nlp.hessian(xk, lam, 1.0)
-        walls.append((time.perf_counter() - w0) / n_points)
-        cpus.append((time.process_time() - c0) / n_points)
-    return {"wall_s": float(np.median(walls)), "cpu_s": float(np.median(cpus)),
+    wall, cpu = callback_seconds(
+        nlp, lambda: x + 1e-3 * rng.normal(size=(n_points, nlp.n)), lam, repeats)
+    return {"wall_s": wall, "cpu_s": cpu,
             "n_points": n_points, "repeats": repeats, "nvars": nlp.n, "ncons": nlp.m}
 
 
