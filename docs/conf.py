@@ -65,19 +65,10 @@ nitpick_ignore_regex = [
 # another module). Listed in the report of the docs work; delete each line once fixed.
 nitpick_ignore = [
     ("py:meth", "plant_from_agents"),                    # ntgpy/distributed/agents.py
+    ("py:class", "ntgpy.flat.CoupledFlatSystem"),        # ntgpy/codegen/stacked.py
     ("py:attr", "OptimalControlProblem.functions"),      # ntgpy/interop/casadi.py
     ("py:attr", "OptimalControlProblem.state_symbols"),  # ntgpy/ocp.py
-    ("py:data", "ntgpy.models.walking_robot.PAPER"),     # ntgpy/models/oscillator_chain.py
     ("py:attr", "PointwiseMap.jac_fun"),                 # ntgpy/nlp.py
-    # on the branches of this session's other work, seen in a trial merge of all of them:
-    ("py:class", "ntgpy.flat.CoupledFlatSystem"),        # codegen/stacked.py, models/chain_*.py
-    ("py:func", "drift"),                                # ntgpy/models/chain_systems.py
-    ("py:data", "FALLBACK_STYLE"),                       # ntgpy/plot.py
-    ("py:attr", "PlanRecorder.history"),                 # ntgpy/plot.py
-    ("py:attr", "history"),                              # ntgpy/plot.py
-    # a public method of a private base class (ntgpy/bspline.py's _OutputSpaces), which
-    # autodoc does not show on the public subclasses; referenced by ntgpy/nlp.py
-    ("py:meth", "ntgpy.bspline.BSplineBasis.flag_collocation"),
 ]
 
 

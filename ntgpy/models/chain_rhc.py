@@ -93,7 +93,7 @@ def centralized_problem(setup=oc.PAPER_CHAIN, collocation=PAPER_COLLOCATION, dat
     """Minimise Σ_i J_i over the 27 N coefficients (Section V's centralized problem).
 
     On :func:`ntgpy.models.chain_systems.centralized_system` (a
-    :class:`ntgpy.flat.CoupledFlatSystem`): J_i is written once per agent type, its code
+    :class:`ntgpy.coupled.CoupledFlatSystem`): J_i is written once per agent type, its code
     generated once per type and evaluated across the agents of the type.
 
     Constraints: ``"x0"`` (initial state, bounds set per update), ``"u"`` (|u_i| ≤ u_max at

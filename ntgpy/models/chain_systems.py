@@ -29,7 +29,7 @@ def centralized_system(setup):
     """The N oscillators as one flat system: outputs θ_0..θ_{N−1}, states z, inputs u.
 
     u_i = θ̈_i − f_i(θ, θ̇) by flatness (Section V), z agent-major. A
-    :class:`ntgpy.flat.CoupledFlatSystem` of the agent types (:func:`coupled_type_system`),
+    :class:`ntgpy.coupled.CoupledFlatSystem` of the agent types (:func:`coupled_type_system`),
     so its maps are generated once per type (at most five, whatever N is); the
     ``agent_types`` of the result index ``types``, in :func:`centralized_types` order.
     """
@@ -56,7 +56,8 @@ def centralized_types(setup, graph=None):
 def coupled_type_system(atype, params=STANCE, coupling=1.0, cross_coupling_only=False):
     """One agent type of the centralized system: outputs θ_i then its upstream neighbours'
     angles (hip first if read, then the knee neighbours in increasing index; flag up to θ̇),
-    states z_i, input u_i = θ̈_i − f_i (the operations of :func:`drift`, in its order)."""
+    states z_i, input u_i = θ̈_i − f_i (the operations of
+    :func:`ntgpy.models.oscillator_chain.drift`, in its order)."""
     if not isinstance(atype, AgentType):
         raise TypeError(f"atype must be an AgentType, got {type(atype).__name__}")
     te, p = (0.0, None) if atype.kind == "hip" else knee_parameters(

@@ -179,7 +179,8 @@ class ChainSetup:
 
 
 PAPER_CHAIN = ChainSetup()
-"""N = 3: the paper's Section V set-up (equal to :data:`ntgpy.models.walking_robot.PAPER`)."""
+"""N = 3: the paper's Section V set-up (equal to
+:data:`ntgpy.models.walking_robot_linear.PAPER`)."""
 
 
 def check_setup(setup):

@@ -25,7 +25,7 @@ class PlanRecorder:
     :func:`ntgpy.closed_loop.run` records no plan of :class:`ntgpy.distributed.DistributedRHC`
     (its result's ``plans`` are None); run ``PlanRecorder(controller)`` instead of
     ``controller`` to keep, per update, the tuple of every agent's plan (``controller.plans``
-    after the update was applied) in :attr:`history`. Everything else is the wrapped
+    after the update was applied) in ``history``. Everything else is the wrapped
     controller's.
 
     Parameters
@@ -94,7 +94,7 @@ def plot_assumed(result: ClosedLoopResult, coupled: CoupledAgents, agent: int,
     agent : int
         0-based agent index.
     plans : sequence of tuple of Trajectory
-        Every agent's plan after each update (:attr:`PlanRecorder.history`), aligned with
+        Every agent's plan after each update (``PlanRecorder.history``), aligned with
         ``result.updates``.
     updates : sequence of int, optional
         Update indices k ≥ 1 whose trajectories to draw (default: up to 5, evenly spread).

@@ -76,7 +76,7 @@ def plot_closed_loop(result: ClosedLoopResult, *, states: Sequence[int] | None =
     figure : matplotlib.figure.Figure
     axes : dict
         The panels by name. Fallback updates are marked by a vertical line coloured by reason
-        (:data:`FALLBACK_STYLE`).
+        (``ntgpy.plot.FALLBACK_STYLE``).
     """
     if not isinstance(result, ClosedLoopResult):
         raise TypeError(f"result must be a ClosedLoopResult, got {type(result).__name__}")
@@ -167,7 +167,7 @@ def plot_updates(updates: ClosedLoopResult | Sequence[UpdateRecord], *, clock: s
     Updates that solved nothing (Algorithm 1's initial plan, dual mode) are left out. For a
     distributed run each agent is one line (its :class:`~ntgpy.distributed.AgentUpdate`); a
     fallback is a marker at that update's solve time and iterations (0 when nothing was
-    solved), its shape and colour by reason (:data:`FALLBACK_STYLE`), one legend entry per
+    solved), its shape and colour by reason (``ntgpy.plot.FALLBACK_STYLE``), one legend entry per
     reason.
 
     Parameters
