@@ -325,6 +325,17 @@ def _assemble(blocks, n):
         hessian_multiplier_index=_readonly(mult))
 
 
+def _dense_out(out, shape):
+    """``out`` checked as a C-contiguous float array of ``shape``, or a new zero array."""
+    if out is None:
+        return np.zeros(shape)
+    if not isinstance(out, np.ndarray) or out.shape != shape or out.dtype != float \
+            or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous float array of shape {shape}, got "
+                         f"{getattr(out, 'shape', type(out).__name__)}")
+    return out
+
+
 class NLP:
     """Callbacks of a transcribed problem for one solve (cyipopt's ``problem_obj`` protocol).
 
@@ -378,6 +389,7 @@ class NLP:
                 self._cost.append((vb[0], b.cost_weights))
             self._rows.append(vb[int(b.has_cost):])
         self._lam = np.zeros(self.m + 1)
+        self._dense_index = None  # flat indices of the structures in dense arrays, on demand
         self.rebind(block_params, cl, cu)
 
     def rebind(self, block_params, cl, cu) -> "NLP":
@@ -481,6 +493,46 @@ class NLP:
         mu = lam[tr.hessian_multiplier_index]
         mu *= self._hall
         return tr.hessian_products @ (tr.hessian_pair_sum @ mu)
+
+    # -- dense matrices for the SQP back end ----------------------------------------------------
+    def _dense_positions(self):
+        """Flat positions of the Jacobian's nonzeros in an (m, n) array and of the Hessian's
+        lower triangle and its mirrored off-diagonal part in an (n, n) array (each structure
+        holds an entry once: both are built through ``np.unique``), computed once per NLP."""
+        if self._dense_index is None:
+            tr, n = self.transcription, self.n
+            hr, hc = tr.hessian_rows, tr.hessian_cols
+            off = np.flatnonzero(hr != hc)
+            self._dense_index = (tr.jacobian_rows * n + tr.jacobian_cols, hr * n + hc,
+                                 off, hc[off] * n + hr[off])
+        return self._dense_index
+
+    def jacobian_dense(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """The constraint Jacobian as a dense ``(m, n)`` array.
+
+        Parameters
+        ----------
+        x : ndarray (n,)
+        out : ndarray (m, n), optional
+            C-contiguous, filled in place at the structure's positions only: its other
+            entries must be zero (as in an array this method filled before, or ``np.zeros``).
+        """
+        jidx = self._dense_positions()[0]
+        out = _dense_out(out, (self.m, self.n))
+        out.ravel()[jidx] = self.jacobian(x)
+        return out
+
+    def hessian_dense(self, x: np.ndarray, lagrange: np.ndarray, obj_factor: float,
+                      out: np.ndarray | None = None) -> np.ndarray:
+        """The Hessian of the Lagrangian (:meth:`hessian`) as a dense symmetric ``(n, n)``
+        array; ``out`` as for :meth:`jacobian_dense`."""
+        _, lower, off, upper = self._dense_positions()
+        out = _dense_out(out, (self.n, self.n))
+        v = self.hessian(x, lagrange, obj_factor)
+        flat = out.ravel()
+        flat[lower] = v
+        flat[upper] = v[off]
+        return out
 
     # -- sparse matrices for the scipy back ends ------------------------------------------------
     def jacobian_sparse(self, x):

@@ -1,5 +1,5 @@
-"""Dense QP building blocks of the SQP back end (layer 4): dense derivatives from the NLP's
-sparse callbacks, Hessian convexification, and DAQP's QPs (plain and elastic).
+"""Dense QP building blocks of the SQP back end (layer 4): Hessian convexification and DAQP's
+QPs (plain and elastic), on the NLP's dense derivatives (:meth:`ntgpy.nlp.NLP.jacobian_dense`).
 
 See :mod:`ntgpy.solvers.sqp` for the method; DAQP is Arnström, Bemporad & Axehill, "A dual
 active-set solver for embedded quadratic programming using recursive LDLᵀ updates", IEEE TAC
@@ -12,37 +12,12 @@ import time
 
 import numpy as np
 
-__all__ = ["DAQP_EXIT", "DenseDerivatives", "convexify", "violations", "DaqpQP"]
+__all__ = ["DAQP_EXIT", "convexify", "violations", "DaqpQP"]
 
 #: DAQP's exit flags (daqp's constants.h).
 DAQP_EXIT = {1: "optimal", 2: "soft optimal", 4: "optimal (inexact)", -1: "infeasible",
              -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "non-convex",
              -6: "overdetermined initial active set", -7: "time limit"}
-
-
-class DenseDerivatives:
-    """Dense Jacobian and Hessian of the Lagrangian from the NLP's sparse callbacks, through
-    index arrays fixed once per solve (duplicates in a structure are summed)."""
-
-    def __init__(self, nlp):
-        n, m = nlp.n, nlp.m
-        self.nlp, self.n, self.m = nlp, n, m
-        jr, jc = nlp.jacobianstructure()
-        self.jidx = np.asarray(jr) * n + np.asarray(jc)
-        hr, hc = (np.asarray(a) for a in nlp.hessianstructure())
-        off = hr != hc
-        self.hoff = off
-        self.hidx = np.concatenate([hr * n + hc, hc[off] * n + hr[off]])
-
-    def jacobian(self, x):
-        return np.bincount(self.jidx, weights=self.nlp.jacobian(x), minlength=self.m * self.n
-                           ).astype(float, copy=False).reshape(self.m, self.n)
-
-    def hessian(self, x, lam):
-        v = self.nlp.hessian(x, lam, 1.0)
-        return np.bincount(self.hidx, weights=np.concatenate([v, v[self.hoff]]),
-                           minlength=self.n * self.n).astype(float, copy=False
-                                                             ).reshape(self.n, self.n)
 
 
 def convexify(H, Je, min_eigenvalue, allow_range_shift=True):
@@ -83,7 +58,21 @@ def violations(lo, up, r):
 
 
 class DaqpQP:
-    """The QPs of one solve on DAQP: the rows with a finite bound, warm-started duals."""
+    """The QPs of one solve on DAQP: the rows with a finite bound, warm-started duals.
+
+    :meth:`solve` hands DAQP only the rows that can matter (constraint generation, as
+    active-set codes screen far-from-active constraints): the equality rows, the rows with a
+    nonzero warm-start multiplier, the rows violated or active at ``d = 0``, and those the
+    previous QP of the solve needed; the other rows are checked at the solution and, where one
+    is violated, added and the QP re-solved (warm-started). The QP is strictly convex, so its
+    minimiser is unique and the same as on every row (rows satisfied at a minimiser with zero
+    multipliers leave its KKT conditions unchanged); DAQP's set-up (``A R⁻¹``, ``O(m n²)``),
+    the bulk of its time on the paper's problems (366 rows, 27 variables: 88 of 98 µs), shrinks
+    with the rows. A failing screened QP is re-solved on every row, so failures are DAQP's own.
+    """
+
+    #: screened rounds before a QP is solved on every row
+    max_rounds = 4
 
     def __init__(self, cl, cu, qp_iter_limit):
         try:
@@ -97,21 +86,50 @@ class DaqpQP:
         self.eq = self.cl == self.cu
         self.sense = np.where(self.eq, 5, 0).astype(np.int32)
         self.iter_limit = int(qp_iter_limit)
+        self.rows = self.eq.copy()  # the rows the last screened QP needed
         self.iterations = 0
         self.solves = 0
+        self.daqp_calls = 0
         self.seconds = 0.0
+
+    def _daqp(self, H, grad, A, up, lo, sense, dual_start):
+        t0 = time.perf_counter()
+        d, _, flag, info = self.daqp.solve(H, grad, A, up, lo, sense, dual_start=dual_start,
+                                           iter_limit=self.iter_limit, primal_tol=1e-10,
+                                           eps_prox=0.0)
+        self.seconds += time.perf_counter() - t0
+        self.iterations += int(info["iterations"])
+        self.daqp_calls += 1
+        return d, info["lam"], int(flag)
 
     def solve(self, H, grad, J, g, dual_start):
         """The QP at (grad, J, g): ``(d, λ on the kept rows, DAQP exit flag)``."""
-        A, gk = (J, g) if self.all_kept else (np.ascontiguousarray(J[self.keep]), g[self.keep])
-        t0 = time.perf_counter()
-        d, _, flag, info = self.daqp.solve(H, grad, A, self.cu - gk, self.cl - gk, self.sense,
-                                           dual_start=dual_start, iter_limit=self.iter_limit,
-                                           primal_tol=1e-10, eps_prox=0.0)
-        self.seconds += time.perf_counter() - t0
-        self.iterations += int(info["iterations"])
+        A, gk = (J, g) if self.all_kept else (J[self.keep], g[self.keep])
+        up, lo = self.cu - gk, self.cl - gk
         self.solves += 1
-        return np.asarray(d), np.asarray(info["lam"]), int(flag)
+        rows = self.rows | (dual_start != 0) | (up <= 0) | (lo >= 0)
+        start, flag = dual_start, 1
+        for _ in range(self.max_rounds):
+            sub = np.flatnonzero(rows)
+            if 2 * sub.size >= rows.size:
+                break
+            d, ls, flag = self._daqp(H, grad, A[sub], up[sub], lo[sub], self.sense[sub],
+                                     start[sub])
+            if flag <= 0:
+                break
+            r = A @ d
+            add = ((r > up) | (r < lo)) & ~rows
+            lam = np.zeros(rows.size)
+            lam[sub] = ls
+            if not add.any():  # every other row holds: the minimiser of the whole QP
+                self.rows = rows
+                return d, lam, flag
+            rows = rows | add
+            start = lam
+        self.rows = rows
+        d, lam, flag = self._daqp(H, grad, np.ascontiguousarray(A), up, lo, self.sense,
+                                  dual_start if flag <= 0 else start)
+        return d, lam, flag
 
     def solve_elastic(self, H, grad, J, g, weight):
         """Elastic QP: min ½dᵀHd + ∇fᵀd + w Σt + ½εtᵀt s.t. lo − t ≤ Jd ≤ up + t, t ≥ 0.
@@ -139,5 +157,6 @@ class DaqpQP:
         self.seconds += time.perf_counter() - t0
         self.iterations += int(info["iterations"])
         self.solves += 1
+        self.daqp_calls += 1
         lam = np.asarray(info["lam"])
         return np.asarray(z[mk:]), lam[mk:2 * mk] + lam[2 * mk:], np.asarray(z[:mk]), int(flag)

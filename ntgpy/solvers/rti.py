@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from ..ocp import OptimalControlProblem
-from .qp import DAQP_EXIT, DaqpQP, DenseDerivatives, convexify
+from .qp import DAQP_EXIT, DaqpQP, convexify
 from .result import SolveResult, constraint_violation, kkt_residuals
 
 __all__ = ["RealTimeIteration"]
@@ -78,10 +78,9 @@ class RealTimeIteration:
         self.problem, self.params, self.nlp, self.x = problem, params, nlp, x
         self.feasibility_tol = float(feasibility_tol)
         self.rows = np.arange(nlp.m)[problem.constraint_slice(measured)]
-        dense = DenseDerivatives(nlp)
         self.g, self.grad = nlp.constraints(x), nlp.gradient(x)
-        self.J = dense.jacobian(x)
-        H = dense.hessian(x, lam)
+        self.J = nlp.jacobian_dense(x)
+        H = nlp.hessian_dense(x, lam, 1.0)
         self.qp = DaqpQP(nlp.cl, nlp.cu, 2000)
         keep = self.qp.keep
         self.kept_rows = (np.cumsum(keep) - 1)[self.rows]

@@ -49,7 +49,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from .qp import DAQP_EXIT, DaqpQP, DenseDerivatives, convexify, violations
+from .qp import DAQP_EXIT, DaqpQP, convexify, violations
 from .result import BackendOutput, kkt_residuals, time_budget_message
 
 __all__ = ["SQPOptions", "SQP_STATUS", "solve_sqp"]
@@ -149,12 +149,13 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
     w0, c0 = time.perf_counter(), time.process_time()
     deadline = math.inf if time_budget is None else w0 + time_budget
     o = options
-    dense = DenseDerivatives(nlp)
+    Jd, Hd = np.zeros((nlp.m, nlp.n)), np.zeros((nlp.n, nlp.n))  # filled in place
     cl, cu, keep = nlp.cl, nlp.cu, qp.keep
     x = np.array(x0, dtype=float)
     lam = np.zeros(nlp.m) if multipliers is None else np.array(multipliers, dtype=float)
     dual = lam[keep]
     nu = np.zeros(keep.sum())
+    no_viol = np.zeros(keep.sum())  # the linearisation's violations outside elastic QPs
     fixed = o.fixed_iterations
     info = dict(qp_solves=0, qp_iterations=0, convexified_iterations=0, range_shift=0.0,
                 min_hessian_eigenvalue=None, elastic_qps=0, backtracks=0,
@@ -164,10 +165,12 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
     while True:
         t = time.perf_counter()
         f, g, grad = nlp.objective(x), nlp.constraints(x), nlp.gradient(x)
-        J = dense.jacobian(x)
+        J = nlp.jacobian_dense(x, Jd)
         cb += time.perf_counter() - t
-        # one sum is finite iff every term is (or overflows: then also reported)
-        if not math.isfinite(f + float(g.sum()) + float(grad.sum()) + float(J.sum())):
+        # one sum is finite iff every term is (or overflows: then also reported); J's
+        # nonzeros are the sparse Jacobian's values
+        if not math.isfinite(f + float(g.sum()) + float(grad.sum())
+                             + float(nlp.jacobian(x).sum())):
             status = -6
             break
         if fixed is None:
@@ -185,7 +188,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
             status = -4
             break
         t = time.perf_counter()
-        H = dense.hessian(x, lam)
+        H = nlp.hessian_dense(x, lam, 1.0, Hd)
         cb += time.perf_counter() - t
         if not math.isfinite(float(H.sum())):
             status = -6
@@ -203,7 +206,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                 prev = info["min_hessian_eigenvalue"]
                 info["min_hessian_eigenvalue"] = emin if prev is None else min(prev, emin)
             d, lq, flag = qp.solve(Hc, grad, J, g, dual)
-        lin_viol = np.zeros(keep.sum())
+        lin_viol = no_viol
         if flag in (-1, -2):  # infeasible, or cycling (degenerate, typically near-infeasible)
             info["elastic_qps"] += 1
             if sigma:
@@ -291,7 +294,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         x = x + alpha * d
         lam = lam + alpha * (lam_qp - lam)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    info.update(qp_solves=qp.solves, qp_iterations=qp.iterations,
+    info.update(qp_solves=qp.solves, qp_iterations=qp.iterations, daqp_calls=qp.daqp_calls,
                 penalty=float(np.max(nu, initial=0.0)),
                 callbacks_s=cb, qp_s=qp.seconds)
     if status == -4:
