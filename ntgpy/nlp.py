@@ -325,6 +325,16 @@ def _assemble(blocks, n):
         hessian_multiplier_index=_readonly(mult))
 
 
+def _same(x, cached):
+    """Whether ``x`` is the cached point (``None``: none yet); ``np.array_equal`` without its
+    Python overhead for arrays (one callback may check several caches)."""
+    if cached is None:
+        return False
+    if type(x) is not np.ndarray:
+        return np.array_equal(x, cached)
+    return x.shape == cached.shape and bool((x == cached).all())
+
+
 def _dense_out(out, shape):
     """``out`` checked as a C-contiguous float array of ``shape``, or a new zero array."""
     if out is None:
@@ -426,14 +436,14 @@ class NLP:
 
     # -- pointwise evaluation with caches -----------------------------------------------------
     def _flags(self, x):
-        if self._x_flag is None or not np.array_equal(x, self._x_flag):
+        if not _same(x, self._x_flag):
             Fall = self.transcription.flag_matrix @ x
             self._F = [Fall[fs].reshape(-1, T) for fs, T, *_ in self._work]
             self._x_flag = np.array(x, dtype=float)
         return self._F
 
     def _values(self, x):
-        if self._x_val is None or not np.array_equal(x, self._x_val):
+        if not _same(x, self._x_val):
             for F, (_, _, fun, P, vb, _, _) in zip(self._flags(x), self._work):
                 fun.value_routine(F, P, vb)
             self._x_val = self._x_flag
@@ -441,7 +451,7 @@ class NLP:
 
     def _derivatives(self, x):
         """Pointwise first and second derivatives at ``x`` (computed together, cached)."""
-        if self._x_der is None or not np.array_equal(x, self._x_der):
+        if not _same(x, self._x_der):
             for F, (_, _, fun, P, _, jv, hv) in zip(self._flags(x), self._work):
                 fun.derivatives_routine(F, P, jv, hv)
             self._x_der = self._x_flag
@@ -457,7 +467,7 @@ class NLP:
         return total
 
     def _grad_jac(self, x):
-        if self._x_gj is None or not np.array_equal(x, self._x_gj):
+        if not _same(x, self._x_gj):
             self._derivatives(x)
             self._gj = self.transcription.gradient_jacobian @ self._jall
             self._x_gj = self._x_der

@@ -62,7 +62,7 @@ class DaqpQP:
 
     :meth:`solve` hands DAQP only the rows that can matter (constraint generation, as
     active-set codes screen far-from-active constraints): the equality rows, the rows with a
-    nonzero warm-start multiplier, the rows violated or active at ``d = 0``, and those the
+    non-negligible warm-start multiplier, the rows violated or active at ``d = 0``, and those the
     previous QP of the solve needed; the other rows are checked at the solution and, where one
     is violated, added and the QP re-solved (warm-started). The QP is strictly convex, so its
     minimiser is unique and the same as on every row (rows satisfied at a minimiser with zero
@@ -107,10 +107,14 @@ class DaqpQP:
         A, gk = (J, g) if self.all_kept else (J[self.keep], g[self.keep])
         up, lo = self.cu - gk, self.cl - gk
         self.solves += 1
-        rows = self.rows | (dual_start != 0) | (up <= 0) | (lo >= 0)
+        # a warm start from an interior-point solve has every multiplier nonzero: only the
+        # non-negligible ones mark rows
+        big = np.abs(dual_start)
+        big = big > 1e-6 * big.max(initial=1.0)
+        rows = self.rows | big | (up <= 0) | (lo >= 0)
         start, flag = dual_start, 1
         for _ in range(self.max_rounds):
-            sub = np.flatnonzero(rows)
+            sub = rows.nonzero()[0]
             if 2 * sub.size >= rows.size:
                 break
             d, ls, flag = self._daqp(H, grad, A[sub], up[sub], lo[sub], self.sense[sub],

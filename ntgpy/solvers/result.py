@@ -68,7 +68,7 @@ def constraint_violation(cl: np.ndarray, cu: np.ndarray, g: np.ndarray) -> float
     """Largest violation of ``cl <= g <= cu`` (0 if none, or if there are no constraints)."""
     if g.size == 0:
         return 0.0
-    return float(max(np.max(cl - g, initial=0.0), np.max(g - cu, initial=0.0)))
+    return float(max((cl - g).max(initial=0.0), (g - cu).max(initial=0.0)))
 
 
 def kkt_residuals(gradient: np.ndarray, jt_lam: np.ndarray, g: np.ndarray, lam: np.ndarray,
@@ -84,14 +84,16 @@ def kkt_residuals(gradient: np.ndarray, jt_lam: np.ndarray, g: np.ndarray, lam: 
     g, lam, cl, cu : ndarray (m,)
         Constraint values, multipliers and bounds.
     """
-    up, lo = np.maximum(lam, 0.0), np.maximum(-lam, 0.0)
-    with np.errstate(invalid="ignore"):
-        su = np.where(np.isfinite(cu), np.abs(cu - g), 1.0)
-        sl = np.where(np.isfinite(cl), np.abs(g - cl), 1.0)
-    comp = np.where(cl == cu, 0.0, np.maximum(up * su, lo * sl))
-    return KKTResiduals(stationarity=float(np.max(np.abs(gradient + jt_lam), initial=0.0)),
+    # only rows with a multiplier on an inequality contribute: the bound it acts on (upper
+    # for λ > 0), its distance |bound − g|, or 1 for an infinite bound (dual infeasibility)
+    act = ((lam != 0) & (cl != cu)).nonzero()[0]
+    la = lam[act]
+    bound = np.where(la > 0, cu[act], cl[act])
+    dist = np.abs(bound - g[act])
+    dist[np.isinf(bound)] = 1.0
+    return KKTResiduals(stationarity=float(np.abs(gradient + jt_lam).max(initial=0.0)),
                         primal_feasibility=constraint_violation(cl, cu, g),
-                        complementarity=float(np.max(comp, initial=0.0)))
+                        complementarity=float((np.abs(la) * dist).max(initial=0.0)))
 
 
 def time_budget_message(wall_s: float, time_budget: float, detail: str = "") -> str:
