@@ -58,8 +58,8 @@ def ipopt_available() -> bool:
 def _positive_float(name: str, value: object, allow_none: bool = False) -> float:
     """``value`` as a positive finite float, else a ``ValueError`` (saying "or None" when
     None is allowed: the caller passes None through)."""
-    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value) \
-            or value <= 0:
+    if not (type(value) is float or (not isinstance(value, bool) and isinstance(value, Real))) \
+            or not math.isfinite(value) or value <= 0:
         raise ValueError(f"{name} must be a positive finite number{' or None' * allow_none},"
                          f" got {value!r}")
     return float(value)
@@ -183,7 +183,7 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
     x0 = np.zeros(n) if initial_guess is None else np.asarray(initial_guess, dtype=float)
     if x0.shape != (n,):
         raise ValueError(f"initial_guess must have shape ({n},), got {x0.shape}")
-    if not np.all(np.isfinite(x0)):
+    if not np.isfinite(x0).all():
         raise ValueError("initial_guess must be finite")
     if reuse_nlp is None:
         nlp = problem.nlp(params=params, bounds=bounds)
@@ -227,7 +227,7 @@ def _run(nlp: NLP, problem: OptimalControlProblem, solver: str, method: str | No
     ``(backend output, cost, constraint violation, KKT residuals or None)``."""
     if multipliers is not None:
         multipliers = np.asarray(multipliers, dtype=float)
-        if multipliers.shape != (nlp.m,) or not np.all(np.isfinite(multipliers)):
+        if multipliers.shape != (nlp.m,) or not np.isfinite(multipliers).all():
             raise ValueError(f"multipliers must be a finite array of shape ({nlp.m},), got "
                              f"shape {multipliers.shape}")
     if solver == "ipopt":
@@ -239,7 +239,7 @@ def _run(nlp: NLP, problem: OptimalControlProblem, solver: str, method: str | No
         out = solve_sqp(nlp, x0, sqp_options or SQPOptions(), multipliers, time_budget)
     x = out.x
     kkt = None
-    if np.all(np.isfinite(x)):
+    if np.isfinite(x).all():
         cost = nlp.objective(x)
         g = nlp.constraints(x)
         viol = constraint_violation(nlp.cl, nlp.cu, g)

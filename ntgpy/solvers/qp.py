@@ -82,9 +82,9 @@ class DaqpQP:
         self.daqp = daqp
         self.keep = np.isfinite(cl) | np.isfinite(cu)
         self.all_kept = bool(self.keep.all())
-        self.cl, self.cu = cl[self.keep], cu[self.keep]
+        self.cl, self.cu = (cl, cu) if self.all_kept else (cl[self.keep], cu[self.keep])
         self.eq = self.cl == self.cu
-        self.sense = np.where(self.eq, 5, 0).astype(np.int32)
+        self.sense = self.eq.astype(np.int32) * 5  # DAQP's sense: 5 equality, 0 inequality
         self.iter_limit = int(qp_iter_limit)
         self.rows = self.eq.copy()  # the rows the last screened QP needed
         self.iterations = 0

@@ -66,6 +66,23 @@ SQP_STATUS = {
     -5: "QP solver failure",
     -6: "non-finite value in the objective, constraints or derivatives",
 }
+#: the real options and their open ranges
+_RANGES = (("tol", 0, math.inf), ("constraint_tol", 0, math.inf), ("armijo", 0, 0.5),
+           ("backtrack", 0, 1), ("min_step", 0, 1), ("min_eigenvalue", 0, 1),
+           ("elastic_weight", 0, math.inf))
+
+
+def _is_integer(v) -> bool:
+    """An integer that is not a bool (``type(v) is int`` first: the ABC check is slow)."""
+    return type(v) is int or (not isinstance(v, bool) and isinstance(v, Integral))
+
+
+def _is_real(v) -> bool:
+    """A real number that is not a bool."""
+    return type(v) is float or type(v) is int or (not isinstance(v, bool)
+                                                    and isinstance(v, Real))
+
+
 @dataclass(frozen=True)
 class SQPOptions:
     """Options of ``solve(..., solver="sqp")`` (also given as a dict of these fields).
@@ -112,18 +129,15 @@ class SQPOptions:
     def __post_init__(self):
         for name in ("max_iterations", "qp_iter_limit"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, Integral) or v < 1:
+            if not _is_integer(v) or v < 1:
                 raise ValueError(f"SQPOptions.{name} must be a positive integer, got {v!r}")
         v = self.fixed_iterations
-        if v is not None and (isinstance(v, bool) or not isinstance(v, Integral) or v < 1):
+        if v is not None and (not _is_integer(v) or v < 1):
             raise ValueError(f"SQPOptions.fixed_iterations must be None or a positive integer,"
                              f" got {v!r}")
-        ranges = {"tol": (0, math.inf), "constraint_tol": (0, math.inf), "armijo": (0, 0.5),
-                  "backtrack": (0, 1), "min_step": (0, 1), "min_eigenvalue": (0, 1),
-                  "elastic_weight": (0, math.inf)}
-        for name, (lo, hi) in ranges.items():
+        for name, lo, hi in _RANGES:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, Real) or not (lo < v < hi):
+            if not _is_real(v) or not (lo < v < hi):
                 raise ValueError(f"SQPOptions.{name} must be a number in ({lo}, {hi}), got {v!r}")
         if not isinstance(self.second_order_correction, bool):
             raise ValueError("SQPOptions.second_order_correction must be a bool, got "
@@ -295,7 +309,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         lam = lam + alpha * (lam_qp - lam)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     info.update(qp_solves=qp.solves, qp_iterations=qp.iterations, daqp_calls=qp.daqp_calls,
-                penalty=float(np.max(nu, initial=0.0)),
+                penalty=float(nu.max(initial=0.0)),
                 callbacks_s=cb, qp_s=qp.seconds)
     if status == -4:
         message = time_budget_message(wall, time_budget, f"SQP, {k} iterations")
