@@ -218,3 +218,52 @@ def test_real_time_iteration_input_checked():
     rti = RealTimeIteration(far, np.ones(far.nvars), measured="x0")
     with pytest.raises(ValueError, match="finite"):
         rti.feedback([np.nan, 0])
+
+
+def test_screened_qp_is_the_qp_on_every_row():
+    # DaqpQP.solve hands DAQP a subset of the rows and adds the violated ones (constraint
+    # generation): the minimiser of a strictly convex QP is unique, so it must equal DAQP's
+    # on every row; 1e-9: both stop at DAQP's primal tolerance 1e-10 on O(1) data
+    import daqp
+    from ntgpy.solvers.qp import DaqpQP
+    rng = np.random.default_rng(3)
+    n, m = 6, 60
+    Q = rng.normal(size=(n, n))
+    H = Q @ Q.T + n * np.eye(n)
+    grad, J, g = 10 * rng.normal(size=n), rng.normal(size=(m, n)), np.zeros(m)
+    cl, cu = -np.ones(m), np.ones(m)
+    cl[:2] = cu[:2] = 0.3          # two equality rows
+    cu[10:20] = np.inf             # one-sided rows
+    qp = DaqpQP(cl, cu, 2000)
+    d, lam, flag = qp.solve(H, grad, J, g, np.zeros(m))
+    ref, _, ref_flag, info = daqp.solve(H, grad, J, cu - g, cl - g, qp.sense,
+                                        primal_tol=1e-10, eps_prox=0.0)
+    assert flag == ref_flag == 1
+    assert np.count_nonzero(info["lam"]) > 2  # inequality rows active at the minimiser ...
+    assert qp.daqp_calls > qp.solves == 1     # ... that the first screened QP left out
+    np.testing.assert_allclose(d, ref, atol=1e-9)
+    np.testing.assert_allclose(lam, info["lam"], atol=1e-9)
+    # an infeasible QP is DAQP's own verdict on every row
+    cl[5], cu[5] = 50.0, np.inf
+    J[5] = 0.0
+    qp = DaqpQP(cl, cu, 2000)
+    assert qp.solve(H, grad, J, g, np.zeros(m))[2] == -1
+
+
+def test_dense_derivatives_are_the_sparse_ones(paper_instances):
+    # NLP.jacobian_dense / hessian_dense place the sparse values (no arithmetic): exact
+    inst = paper_instances[0]
+    nlp = inst.problem.nlp(params=inst.params, bounds=inst.bounds)
+    x, lam = inst.guess, inst.multipliers
+    J = nlp.jacobian_dense(x)
+    np.testing.assert_array_equal(J, nlp.jacobian_sparse(x).toarray())
+    H = nlp.hessian_dense(x, lam, 1.0)
+    np.testing.assert_array_equal(H, nlp.hessian_sparse(x, lam, 1.0).toarray())
+    # filled in place at the structure's positions: a second point overwrites every value
+    y = x + 1e-2
+    assert nlp.jacobian_dense(y, J) is J
+    np.testing.assert_array_equal(J, nlp.jacobian_sparse(y).toarray())
+    np.testing.assert_array_equal(nlp.hessian_dense(y, lam, 0.5, H),
+                                  nlp.hessian_sparse(y, lam, 0.5).toarray())
+    with pytest.raises(ValueError, match="out must be a C-contiguous float array"):
+        nlp.jacobian_dense(x, np.zeros((nlp.n, nlp.m)).T)
