@@ -32,6 +32,9 @@ Steps are globalised by the weighted ℓ1 merit function
 full step against the Maratos effect (N & W Sections 15.4-15.6, 18.3). DAQP runs with
 ``primal_tol=1e-10`` (its default 1e-6 is coarser than the KKT tolerance) and without
 proximal regularisation (``eps_prox=0``), so that a non-convex QP is reported, not regularised.
+DAQP is handed only the rows that can matter, the others checked at its solution and added
+when violated (:class:`~ntgpy.solvers.qp.DaqpQP`): the QP's minimiser is unchanged, its set-up
+shrinks with the rows.
 
 ``SQPOptions(fixed_iterations=k)`` takes exactly k full QP steps with no line search and no
 convergence test: k = 1 is the real-time iteration of Diehl, Bock & Schlöder (SIAM J. Control
@@ -175,6 +178,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                 min_hessian_eigenvalue=None, elastic_qps=0, backtracks=0,
                 second_order_corrections=0, penalty=0.0, callbacks_s=0.0, qp_s=0.0)
     status, k, detail, r = -1, 0, "", None
+    viol_next = None  # violations at the accepted trial point, the next iterate
     cb = 0.0
     while True:
         t = time.perf_counter()
@@ -259,8 +263,9 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         # l1 merit line search (Armijo), with one second-order correction; Powell's weights
         # ν_i = max(1.1|λ_i|, (ν_i + 1.1|λ_i|)/2) may decrease (Powell 1978, as in SLSQP)
         nu = np.maximum(1.1 * np.abs(lq), 0.5 * (nu + 1.1 * np.abs(lq)))
-        gk = g[keep]
-        viol0 = violations(qp.cl, qp.cu, gk)
+        # at an accepted trial point its violations are known (the same g)
+        viol0 = violations(qp.cl, qp.cu, g[keep]) if viol_next is None else viol_next
+        viol_next, x_next = None, None
         phi0 = f + float(nu @ viol0)
         slope = float(grad @ d) - float(nu @ (viol0 - lin_viol))
         # rounding allowance of φ (as IPOPT's 10 ε |φ| relaxation)
@@ -275,10 +280,10 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
             xt = x + alpha * d
             ft, gt = nlp.objective(xt), nlp.constraints(xt)
             cb += time.perf_counter() - t
-            phit = ft + float(nu @ violations(qp.cl, qp.cu, gt[keep])) if math.isfinite(ft) \
-                else math.inf
+            vt = violations(qp.cl, qp.cu, gt[keep])
+            phit = ft + float(nu @ vt) if math.isfinite(ft) else math.inf
             if phit <= phi0 + o.armijo * alpha * slope + fuzz:
-                accepted = True
+                accepted, viol_next, x_next = True, vt, xt
                 break
             if alpha == 1.0 and o.second_order_correction and not np.any(lin_viol) \
                     and math.isfinite(phit):
@@ -290,9 +295,10 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                     xs = x + d2
                     fs, gs = nlp.objective(xs), nlp.constraints(xs)
                     cb += time.perf_counter() - t
-                    if math.isfinite(fs) and fs + float(nu @ violations(qp.cl, qp.cu, gs[keep])) \
-                            <= phi0 + o.armijo * slope + fuzz:
-                        d = d2
+                    vs = violations(qp.cl, qp.cu, gs[keep])
+                    if math.isfinite(fs) and fs + float(nu @ vs) <= phi0 + o.armijo * slope \
+                            + fuzz:
+                        d, viol_next, x_next = d2, vs, xs
                         if sigma:
                             lam_shift = np.zeros(nlp.m)
                             lam_shift[work] = sigma * (C @ (J[work] @ d2))
@@ -305,7 +311,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         if not accepted:
             status = -4 if time.perf_counter() > deadline else -3
             break
-        x = x + alpha * d
+        x = x + alpha * d if x_next is None else x_next  # (the same sum: x + α d)
         lam = lam + alpha * (lam_qp - lam)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     info.update(qp_solves=qp.solves, qp_iterations=qp.iterations, daqp_calls=qp.daqp_calls,
