@@ -75,7 +75,8 @@ def run_instance(inst, repeat):
                          iterations=res.iterations, cost=res.cost,
                          max_violation=res.max_violation,
                          kkt=None if res.kkt is None else res.kkt.max(),
-                         callbacks_s=res.info.get("callbacks_s"), qp_s=res.info.get("qp_s"))
+                         callbacks_s=res.info.get("callbacks_s"), qp_s=res.info.get("qp_s"),
+                         daqp_calls=res.info.get("daqp_calls"))
     def prepared():
         rti = RealTimeIteration(inst.problem, inst.guess, measured="x0", params=inst.params,
                                 bounds=inst.bounds, multipliers=inst.multipliers,
@@ -111,11 +112,13 @@ def summarise(rows, kind):
                  "median_iterations": med("sqp", "iterations"),
                  "median_callbacks_ms": 1e3 * med("sqp", "callbacks_s"),
                  "median_qp_ms": 1e3 * med("sqp", "qp_s"),
+                 "median_daqp_calls": med("sqp", "daqp_calls"),
                  "n_success": sum(r["sqp"]["success"] for r in rows)},
          "rti": {"median_ms": 1e3 * med("rti", "backend_s"),
                  "median_call_ms": 1e3 * med("rti", "call_s"),
                  "median_callbacks_ms": 1e3 * med("rti", "callbacks_s"),
                  "median_qp_ms": 1e3 * med("rti", "qp_s"),
+                 "median_daqp_calls": med("rti", "daqp_calls"),
                  "max_violation": max(r["rti"]["max_violation"] for r in rows),
                  "median_kkt": med("rti", "kkt"),
                  "n_success_feasibility_tol_1e-4": sum(r["rti"]["success"] for r in rows),

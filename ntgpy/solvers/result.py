@@ -89,7 +89,8 @@ def kkt_residuals(gradient: np.ndarray, jt_lam: np.ndarray, g: np.ndarray, lam: 
     act = ((lam != 0) & (cl != cu)).nonzero()[0]
     la = lam[act]
     bound = np.where(la > 0, cu[act], cl[act])
-    dist = np.abs(bound - g[act])
+    with np.errstate(invalid="ignore"):  # an infinite g at an infinite bound: set just below
+        dist = np.abs(bound - g[act])
     dist[np.isinf(bound)] = 1.0
     return KKTResiduals(stationarity=float(np.abs(gradient + jt_lam).max(initial=0.0)),
                         primal_feasibility=constraint_violation(cl, cu, g),
