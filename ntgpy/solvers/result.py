@@ -89,9 +89,9 @@ def kkt_residuals(gradient: np.ndarray, jt_lam: np.ndarray, g: np.ndarray, lam: 
     act = ((lam != 0) & (cl != cu)).nonzero()[0]
     la = lam[act]
     bound = np.where(la > 0, cu[act], cl[act])
-    with np.errstate(invalid="ignore"):  # an infinite g at an infinite bound: set just below
-        dist = np.abs(bound - g[act])
-    dist[np.isinf(bound)] = 1.0
+    dist = np.ones(act.size)
+    np.subtract(bound, g[act], out=dist, where=np.isfinite(bound))
+    np.abs(dist, out=dist)
     return KKTResiduals(stationarity=float(np.abs(gradient + jt_lam).max(initial=0.0)),
                         primal_feasibility=constraint_violation(cl, cu, g),
                         complementarity=float((np.abs(la) * dist).max(initial=0.0)))
