@@ -430,6 +430,7 @@ class NLP:
         self._x_flag = self._x_val = self._x_der = self._x_gj = None
         self._F = None
         self._gj = None
+        self._g = None  # the constraint vector at _x_val, once asked for
         self.nfev = 0
         self.ndev = 0
         return self
@@ -447,6 +448,7 @@ class NLP:
             for F, (_, _, fun, P, vb, _, _) in zip(self._flags(x), self._work):
                 fun.value_routine(F, P, vb)
             self._x_val = self._x_flag
+            self._g = None
             self.nfev += 1
 
     def _derivatives(self, x):
@@ -477,9 +479,14 @@ class NLP:
         return self._grad_jac(x)[: self.n]
 
     def constraints(self, x):
-        """Constraint values, block by block, function-major and time-minor."""
+        """Constraint values, block by block, function-major and time-minor (read-only: the
+        same array for the same ``x``, a new one at a new ``x``)."""
         self._values(x)
-        return np.concatenate([v.ravel() for v in self._rows]) if self._rows else np.zeros(0)
+        if self._g is None:
+            g = np.concatenate([v.ravel() for v in self._rows]) if self._rows else np.zeros(0)
+            g.setflags(write=False)
+            self._g = g
+        return self._g
 
     def jacobianstructure(self):
         return self.transcription.jacobian_rows, self.transcription.jacobian_cols
