@@ -267,3 +267,7 @@ def test_dense_derivatives_are_the_sparse_ones(paper_instances):
                                   nlp.hessian_sparse(y, lam, 0.5).toarray())
     with pytest.raises(ValueError, match="out must be a C-contiguous float array"):
         nlp.jacobian_dense(x, np.zeros((nlp.n, nlp.m)).T)
+    # the constraint vector is computed once per point and read-only
+    g = nlp.constraints(x)
+    assert nlp.constraints(x.copy()) is g and not g.flags.writeable
+    assert nlp.constraints(y) is not g and np.all(g == nlp.constraints(x))
