@@ -326,24 +326,19 @@ def _assemble(blocks, n):
 
 
 def _same(x, cached):
-    """Whether ``x`` is the cached point (``None``: none yet); ``np.array_equal`` without its
-    Python overhead for arrays (one callback may check several caches)."""
-    if cached is None:
-        return False
-    if type(x) is not np.ndarray:
-        return np.array_equal(x, cached)
+    """Whether ``x`` is the cached point (``None``: none); ``np.array_equal`` less its overhead."""
+    if cached is None or type(x) is not np.ndarray:
+        return cached is not None and np.array_equal(x, cached)
     return x.shape == cached.shape and bool((x == cached).all())
 
 
 def _dense_out(out, shape):
     """``out`` checked as a C-contiguous float array of ``shape``, or a new zero array."""
-    if out is None:
-        return np.zeros(shape)
-    if not isinstance(out, np.ndarray) or out.shape != shape or out.dtype != float \
-            or not out.flags.c_contiguous:
+    if out is not None and not (isinstance(out, np.ndarray) and out.shape == shape
+                                and out.dtype == float and out.flags.c_contiguous):
         raise ValueError(f"out must be a C-contiguous float array of shape {shape}, got "
                          f"{getattr(out, 'shape', type(out).__name__)}")
-    return out
+    return np.zeros(shape) if out is None else out
 
 
 class NLP:
@@ -513,9 +508,8 @@ class NLP:
 
     # -- dense matrices for the SQP back end ----------------------------------------------------
     def _dense_positions(self):
-        """Flat positions of the Jacobian's nonzeros in an (m, n) array and of the Hessian's
-        lower triangle and its mirrored off-diagonal part in an (n, n) array (each structure
-        holds an entry once: both are built through ``np.unique``), computed once per NLP."""
+        """Flat positions of the Jacobian's nonzeros in (m, n), the Hessian's lower triangle
+        and its mirrored off-diagonal part in (n, n), once per NLP (each entry once: np.unique)."""
         if self._dense_index is None:
             tr, n = self.transcription, self.n
             hr, hc = tr.hessian_rows, tr.hessian_cols
@@ -531,12 +525,10 @@ class NLP:
         ----------
         x : ndarray (n,)
         out : ndarray (m, n), optional
-            C-contiguous, filled in place at the structure's positions only: its other
-            entries must be zero (as in an array this method filled before, or ``np.zeros``).
-        """
-        jidx = self._dense_positions()[0]
+            C-contiguous, filled in place at the structure's positions only: its other entries
+            must be zero (an array this method filled before, or ``np.zeros``)."""
         out = _dense_out(out, (self.m, self.n))
-        out.ravel()[jidx] = self.jacobian(x)
+        out.ravel()[self._dense_positions()[0]] = self.jacobian(x)
         return out
 
     def hessian_dense(self, x: np.ndarray, lagrange: np.ndarray, obj_factor: float,
@@ -544,11 +536,8 @@ class NLP:
         """The Hessian of the Lagrangian (:meth:`hessian`) as a dense symmetric ``(n, n)``
         array; ``out`` as for :meth:`jacobian_dense`."""
         _, lower, off, upper = self._dense_positions()
-        out = _dense_out(out, (self.n, self.n))
-        v = self.hessian(x, lagrange, obj_factor)
-        flat = out.ravel()
-        flat[lower] = v
-        flat[upper] = v[off]
+        out, v = _dense_out(out, (self.n, self.n)), self.hessian(x, lagrange, obj_factor)
+        out.ravel()[lower], out.ravel()[upper] = v, v[off]
         return out
 
     # -- sparse matrices for the scipy back ends ------------------------------------------------
