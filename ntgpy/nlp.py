@@ -325,6 +325,22 @@ def _assemble(blocks, n):
         hessian_multiplier_index=_readonly(mult))
 
 
+def _same(x, cached):
+    """Whether ``x`` is the cached point (``None``: none); ``np.array_equal`` less its overhead."""
+    if cached is None or type(x) is not np.ndarray:
+        return cached is not None and np.array_equal(x, cached)
+    return x.shape == cached.shape and bool((x == cached).all())
+
+
+def _dense_out(out, shape):
+    """``out`` checked as a C-contiguous float array of ``shape``, or a new zero array."""
+    if out is not None and not (isinstance(out, np.ndarray) and out.shape == shape
+                                and out.dtype == float and out.flags.c_contiguous):
+        raise ValueError(f"out must be a C-contiguous float array of shape {shape}, got "
+                         f"{getattr(out, 'shape', type(out).__name__)}")
+    return np.zeros(shape) if out is None else out
+
+
 class NLP:
     """Callbacks of a transcribed problem for one solve (cyipopt's ``problem_obj`` protocol).
 
@@ -378,6 +394,7 @@ class NLP:
                 self._cost.append((vb[0], b.cost_weights))
             self._rows.append(vb[int(b.has_cost):])
         self._lam = np.zeros(self.m + 1)
+        self._dense_index = None  # flat indices of the structures in dense arrays, on demand
         self.rebind(block_params, cl, cu)
 
     def rebind(self, block_params, cl, cu) -> "NLP":
@@ -408,28 +425,30 @@ class NLP:
         self._x_flag = self._x_val = self._x_der = self._x_gj = None
         self._F = None
         self._gj = None
+        self._g = None  # the constraint vector at _x_val, once asked for
         self.nfev = 0
         self.ndev = 0
         return self
 
     # -- pointwise evaluation with caches -----------------------------------------------------
     def _flags(self, x):
-        if self._x_flag is None or not np.array_equal(x, self._x_flag):
+        if not _same(x, self._x_flag):
             Fall = self.transcription.flag_matrix @ x
             self._F = [Fall[fs].reshape(-1, T) for fs, T, *_ in self._work]
             self._x_flag = np.array(x, dtype=float)
         return self._F
 
     def _values(self, x):
-        if self._x_val is None or not np.array_equal(x, self._x_val):
+        if not _same(x, self._x_val):
             for F, (_, _, fun, P, vb, _, _) in zip(self._flags(x), self._work):
                 fun.value_routine(F, P, vb)
             self._x_val = self._x_flag
+            self._g = None
             self.nfev += 1
 
     def _derivatives(self, x):
         """Pointwise first and second derivatives at ``x`` (computed together, cached)."""
-        if self._x_der is None or not np.array_equal(x, self._x_der):
+        if not _same(x, self._x_der):
             for F, (_, _, fun, P, _, jv, hv) in zip(self._flags(x), self._work):
                 fun.derivatives_routine(F, P, jv, hv)
             self._x_der = self._x_flag
@@ -445,7 +464,7 @@ class NLP:
         return total
 
     def _grad_jac(self, x):
-        if self._x_gj is None or not np.array_equal(x, self._x_gj):
+        if not _same(x, self._x_gj):
             self._derivatives(x)
             self._gj = self.transcription.gradient_jacobian @ self._jall
             self._x_gj = self._x_der
@@ -455,9 +474,14 @@ class NLP:
         return self._grad_jac(x)[: self.n]
 
     def constraints(self, x):
-        """Constraint values, block by block, function-major and time-minor."""
+        """Constraint values, block by block, function-major and time-minor (read-only: the
+        same array for the same ``x``, a new one at a new ``x``)."""
         self._values(x)
-        return np.concatenate([v.ravel() for v in self._rows]) if self._rows else np.zeros(0)
+        if self._g is None:
+            g = np.concatenate([v.ravel() for v in self._rows]) if self._rows else np.zeros(0)
+            g.setflags(write=False)
+            self._g = g
+        return self._g
 
     def jacobianstructure(self):
         return self.transcription.jacobian_rows, self.transcription.jacobian_cols
@@ -481,6 +505,40 @@ class NLP:
         mu = lam[tr.hessian_multiplier_index]
         mu *= self._hall
         return tr.hessian_products @ (tr.hessian_pair_sum @ mu)
+
+    # -- dense matrices for the SQP back end ----------------------------------------------------
+    def _dense_positions(self):
+        """Flat positions of the Jacobian's nonzeros in (m, n), the Hessian's lower triangle
+        and its mirrored off-diagonal part in (n, n), once per NLP (each entry once: np.unique)."""
+        if self._dense_index is None:
+            tr, n = self.transcription, self.n
+            hr, hc = tr.hessian_rows, tr.hessian_cols
+            off = np.flatnonzero(hr != hc)
+            self._dense_index = (tr.jacobian_rows * n + tr.jacobian_cols, hr * n + hc,
+                                 off, hc[off] * n + hr[off])
+        return self._dense_index
+
+    def jacobian_dense(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """The constraint Jacobian as a dense ``(m, n)`` array.
+
+        Parameters
+        ----------
+        x : ndarray (n,)
+        out : ndarray (m, n), optional
+            C-contiguous, filled in place at the structure's positions only: its other entries
+            must be zero (an array this method filled before, or ``np.zeros``)."""
+        out = _dense_out(out, (self.m, self.n))
+        out.ravel()[self._dense_positions()[0]] = self.jacobian(x)
+        return out
+
+    def hessian_dense(self, x: np.ndarray, lagrange: np.ndarray, obj_factor: float,
+                      out: np.ndarray | None = None) -> np.ndarray:
+        """The Hessian of the Lagrangian (:meth:`hessian`) as a dense symmetric ``(n, n)``
+        array; ``out`` as for :meth:`jacobian_dense`."""
+        _, lower, off, upper = self._dense_positions()
+        out, v = _dense_out(out, (self.n, self.n)), self.hessian(x, lagrange, obj_factor)
+        out.ravel()[lower], out.ravel()[upper] = v, v[off]
+        return out
 
     # -- sparse matrices for the scipy back ends ------------------------------------------------
     def jacobian_sparse(self, x):

@@ -32,6 +32,9 @@ Steps are globalised by the weighted ℓ1 merit function
 full step against the Maratos effect (N & W Sections 15.4-15.6, 18.3). DAQP runs with
 ``primal_tol=1e-10`` (its default 1e-6 is coarser than the KKT tolerance) and without
 proximal regularisation (``eps_prox=0``), so that a non-convex QP is reported, not regularised.
+DAQP is handed only the rows that can matter, the others checked at its solution and added
+when violated (:class:`~ntgpy.solvers.qp.DaqpQP`): the QP's minimiser is unchanged, its set-up
+shrinks with the rows.
 
 ``SQPOptions(fixed_iterations=k)`` takes exactly k full QP steps with no line search and no
 convergence test: k = 1 is the real-time iteration of Diehl, Bock & Schlöder (SIAM J. Control
@@ -49,7 +52,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from .qp import DAQP_EXIT, DaqpQP, DenseDerivatives, convexify, violations
+from .qp import DAQP_EXIT, DaqpQP, convexify, violations
 from .result import BackendOutput, kkt_residuals, time_budget_message
 
 __all__ = ["SQPOptions", "SQP_STATUS", "solve_sqp"]
@@ -66,6 +69,23 @@ SQP_STATUS = {
     -5: "QP solver failure",
     -6: "non-finite value in the objective, constraints or derivatives",
 }
+#: the real options and their open ranges
+_RANGES = (("tol", 0, math.inf), ("constraint_tol", 0, math.inf), ("armijo", 0, 0.5),
+           ("backtrack", 0, 1), ("min_step", 0, 1), ("min_eigenvalue", 0, 1),
+           ("elastic_weight", 0, math.inf))
+
+
+def _is_integer(v) -> bool:
+    """An integer that is not a bool (``type(v) is int`` first: the ABC check is slow)."""
+    return type(v) is int or (not isinstance(v, bool) and isinstance(v, Integral))
+
+
+def _is_real(v) -> bool:
+    """A real number that is not a bool."""
+    return type(v) is float or type(v) is int or (not isinstance(v, bool)
+                                                    and isinstance(v, Real))
+
+
 @dataclass(frozen=True)
 class SQPOptions:
     """Options of ``solve(..., solver="sqp")`` (also given as a dict of these fields).
@@ -112,18 +132,15 @@ class SQPOptions:
     def __post_init__(self):
         for name in ("max_iterations", "qp_iter_limit"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, Integral) or v < 1:
+            if not _is_integer(v) or v < 1:
                 raise ValueError(f"SQPOptions.{name} must be a positive integer, got {v!r}")
         v = self.fixed_iterations
-        if v is not None and (isinstance(v, bool) or not isinstance(v, Integral) or v < 1):
+        if v is not None and (not _is_integer(v) or v < 1):
             raise ValueError(f"SQPOptions.fixed_iterations must be None or a positive integer,"
                              f" got {v!r}")
-        ranges = {"tol": (0, math.inf), "constraint_tol": (0, math.inf), "armijo": (0, 0.5),
-                  "backtrack": (0, 1), "min_step": (0, 1), "min_eigenvalue": (0, 1),
-                  "elastic_weight": (0, math.inf)}
-        for name, (lo, hi) in ranges.items():
+        for name, lo, hi in _RANGES:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, Real) or not (lo < v < hi):
+            if not _is_real(v) or not (lo < v < hi):
                 raise ValueError(f"SQPOptions.{name} must be a number in ({lo}, {hi}), got {v!r}")
         if not isinstance(self.second_order_correction, bool):
             raise ValueError("SQPOptions.second_order_correction must be a bool, got "
@@ -149,31 +166,35 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
     w0, c0 = time.perf_counter(), time.process_time()
     deadline = math.inf if time_budget is None else w0 + time_budget
     o = options
-    dense = DenseDerivatives(nlp)
+    Jd, Hd = np.zeros((nlp.m, nlp.n)), np.zeros((nlp.n, nlp.n))  # filled in place
     cl, cu, keep = nlp.cl, nlp.cu, qp.keep
     x = np.array(x0, dtype=float)
     lam = np.zeros(nlp.m) if multipliers is None else np.array(multipliers, dtype=float)
     dual = lam[keep]
     nu = np.zeros(keep.sum())
+    no_viol = np.zeros(keep.sum())  # the linearisation's violations outside elastic QPs
     fixed = o.fixed_iterations
     info = dict(qp_solves=0, qp_iterations=0, convexified_iterations=0, range_shift=0.0,
                 min_hessian_eigenvalue=None, elastic_qps=0, backtracks=0,
                 second_order_corrections=0, penalty=0.0, callbacks_s=0.0, qp_s=0.0)
     status, k, detail, r = -1, 0, "", None
+    viol_next = None  # violations at the accepted trial point, the next iterate
     cb = 0.0
     while True:
         t = time.perf_counter()
         f, g, grad = nlp.objective(x), nlp.constraints(x), nlp.gradient(x)
-        J = dense.jacobian(x)
+        J = nlp.jacobian_dense(x, Jd)
         cb += time.perf_counter() - t
-        # one sum is finite iff every term is (or overflows: then also reported)
-        if not math.isfinite(f + float(g.sum()) + float(grad.sum()) + float(J.sum())):
+        # one sum is finite iff every term is (or overflows: then also reported); J's
+        # nonzeros are the sparse Jacobian's values
+        if not math.isfinite(f + float(g.sum()) + float(grad.sum())
+                             + float(nlp.jacobian(x).sum())):
             status = -6
             break
         if fixed is None:
             jt_lam = J.T @ lam
             # stationarity first (two operations); the other residuals only when it holds
-            if float(np.max(np.abs(grad + jt_lam), initial=0.0)) <= o.tol:
+            if float(np.abs(grad + jt_lam).max(initial=0.0)) <= o.tol:
                 r = kkt_residuals(grad, jt_lam, g, lam, cl, cu)
                 if r.primal_feasibility <= o.constraint_tol and r.complementarity <= o.tol:
                     status = 0
@@ -185,7 +206,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
             status = -4
             break
         t = time.perf_counter()
-        H = dense.hessian(x, lam)
+        H = nlp.hessian_dense(x, lam, 1.0, Hd)
         cb += time.perf_counter() - t
         if not math.isfinite(float(H.sum())):
             status = -6
@@ -203,7 +224,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                 prev = info["min_hessian_eigenvalue"]
                 info["min_hessian_eigenvalue"] = emin if prev is None else min(prev, emin)
             d, lq, flag = qp.solve(Hc, grad, J, g, dual)
-        lin_viol = np.zeros(keep.sum())
+        lin_viol = no_viol
         if flag in (-1, -2):  # infeasible, or cycling (degenerate, typically near-infeasible)
             info["elastic_qps"] += 1
             if sigma:
@@ -242,8 +263,9 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         # l1 merit line search (Armijo), with one second-order correction; Powell's weights
         # ν_i = max(1.1|λ_i|, (ν_i + 1.1|λ_i|)/2) may decrease (Powell 1978, as in SLSQP)
         nu = np.maximum(1.1 * np.abs(lq), 0.5 * (nu + 1.1 * np.abs(lq)))
-        gk = g[keep]
-        viol0 = violations(qp.cl, qp.cu, gk)
+        # at an accepted trial point its violations are known (the same g)
+        viol0 = violations(qp.cl, qp.cu, g[keep]) if viol_next is None else viol_next
+        viol_next, x_next = None, None
         phi0 = f + float(nu @ viol0)
         slope = float(grad @ d) - float(nu @ (viol0 - lin_viol))
         # rounding allowance of φ (as IPOPT's 10 ε |φ| relaxation)
@@ -258,10 +280,10 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
             xt = x + alpha * d
             ft, gt = nlp.objective(xt), nlp.constraints(xt)
             cb += time.perf_counter() - t
-            phit = ft + float(nu @ violations(qp.cl, qp.cu, gt[keep])) if math.isfinite(ft) \
-                else math.inf
+            vt = violations(qp.cl, qp.cu, gt[keep])
+            phit = ft + float(nu @ vt) if math.isfinite(ft) else math.inf
             if phit <= phi0 + o.armijo * alpha * slope + fuzz:
-                accepted = True
+                accepted, viol_next, x_next = True, vt, xt
                 break
             if alpha == 1.0 and o.second_order_correction and not np.any(lin_viol) \
                     and math.isfinite(phit):
@@ -273,9 +295,10 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                     xs = x + d2
                     fs, gs = nlp.objective(xs), nlp.constraints(xs)
                     cb += time.perf_counter() - t
-                    if math.isfinite(fs) and fs + float(nu @ violations(qp.cl, qp.cu, gs[keep])) \
-                            <= phi0 + o.armijo * slope + fuzz:
-                        d = d2
+                    vs = violations(qp.cl, qp.cu, gs[keep])
+                    if math.isfinite(fs) and fs + float(nu @ vs) <= phi0 + o.armijo * slope \
+                            + fuzz:
+                        d, viol_next, x_next = d2, vs, xs
                         if sigma:
                             lam_shift = np.zeros(nlp.m)
                             lam_shift[work] = sigma * (C @ (J[work] @ d2))
@@ -288,11 +311,11 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         if not accepted:
             status = -4 if time.perf_counter() > deadline else -3
             break
-        x = x + alpha * d
+        x = x + alpha * d if x_next is None else x_next  # (the same sum: x + α d)
         lam = lam + alpha * (lam_qp - lam)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    info.update(qp_solves=qp.solves, qp_iterations=qp.iterations,
-                penalty=float(np.max(nu, initial=0.0)),
+    info.update(qp_solves=qp.solves, qp_iterations=qp.iterations, daqp_calls=qp.daqp_calls,
+                penalty=float(nu.max(initial=0.0)),
                 callbacks_s=cb, qp_s=qp.seconds)
     if status == -4:
         message = time_budget_message(wall, time_budget, f"SQP, {k} iterations")
