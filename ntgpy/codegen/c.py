@@ -13,8 +13,11 @@ Generated C
     ``F`` ``(nvar, T)``, ``P`` ``(nparam, T)`` and ``outK`` ``(len(exprs_K), T)``, all row-major,
     writing ``outK[i*T + t]`` for the non-constant rows ``i`` only. Integer powers ``x**n``
     (``|n| <= 64``) and half-integer powers become multiplications (and one ``sqrt``) instead of
-    ``pow``; everything else is SymPy's C99 printer (``sin``, ``exp``, ``fabs``, ``pow`` for
-    other exponents, ...).
+    ``pow``. Sums, products, numbers and the common functions are printed directly, in the
+    trees' own argument order (``_Printer.code``: SymPy's printer sorts every sum and product,
+    most of its time); everything else is SymPy's C99 printer (``sign``, ``pow`` for other
+    exponents, ...). A library of more than :data:`UNIT_BYTES` of routines is split into
+    translation units, one per core, compiled in parallel and linked into one library.
 
 Compilation
     By :mod:`ntgpy.codegen.cache` (compiler discovery, flags, the disk cache keyed by the source,
@@ -44,6 +47,8 @@ from __future__ import annotations
 
 import ctypes
 import keyword
+import math
+import os
 import re
 
 import numpy as np
@@ -51,7 +56,7 @@ import sympy
 from sympy.printing.c import C99CodePrinter
 
 from .arrays import array_layout, struct_access_c
-from .cache import CodegenError, UnsupportedExpression, compile_library
+from .cache import UNIT_SEPARATOR, CodegenError, UnsupportedExpression, compile_library
 from .numpy_gen import (argument_loads, common_subexpressions, constant_rows, new_buffer_factory,
                         used_symbols)
 
@@ -59,6 +64,10 @@ __all__ = ["C_HEADER", "MATH_MACROS", "c_assignments", "c_name", "generate_c",
            "grouped_library_source", "library_source", "load_library", "load_routine"]
 
 _MAX_INLINE_POWER = 64
+#: Routines of more C than this (bytes) are split into translation units compiled in parallel,
+#: one per core (:data:`ntgpy.codegen.cache.UNIT_SEPARATOR`): gcc at -O1 takes ~10 ms per kB of
+#: these routines, a unit's own compiler start and the link ~20 ms.
+UNIT_BYTES = 16_000
 
 # -- printing -------------------------------------------------------------------------------------
 def _power_chain(n):
@@ -118,6 +127,93 @@ class _Printer(C99CodePrinter):
             return repr(float(expr))
         return super()._print_Integer(expr)
 
+    # -- the fast path ---------------------------------------------------------------------------
+    # SymPy's printers sort every sum and product (``as_ordered_terms``, ``as_ordered_factors``)
+    # and query assumptions on the way: ~80 % of printing time, 0.3 s of a planar VTOL's
+    # build. ``code`` prints the common nodes directly in the trees' own argument order (the
+    # same values to rounding: floating-point sums and products evaluated in another order),
+    # and hands any other node to the printer above.
+    def code(self, expr, rename):
+        """C text of ``expr`` with the symbols in ``rename`` printed as their images.
+
+        Sums, products, powers, numbers, symbols and the functions of :data:`_C_CALLS` are
+        printed here; any other node as :class:`C99CodePrinter` prints it.
+        """
+        if expr.is_Symbol:
+            return self._print(rename.get(expr, expr))
+        if expr.is_Add:
+            out = []
+            for t in expr.args:
+                s = self.code(t, rename)
+                if t.is_Add:
+                    s = f"({s})"
+                if out:
+                    out.append(f" - {s[1:]}" if s[0] == "-" else f" + {s}")
+                else:
+                    out.append(s)
+            return "".join(out)
+        if expr.is_Mul:
+            return self._code_mul(expr, rename)
+        if expr.is_Pow:
+            return self._code_pow(expr.base, expr.exp, rename)
+        if expr.is_Integer:
+            return self._print_Integer(expr)
+        if expr.is_Rational:
+            return f"{_double(expr.p)}/{_double(expr.q)}"
+        if expr.is_Float and expr.is_finite:
+            return repr(float(expr))
+        fn = _C_CALLS.get(type(expr).__name__) if expr.is_Function else None
+        if fn is not None and len(expr.args) == (2 if fn == "atan2" else 1):
+            return f"{fn}({', '.join(self.code(a, rename) for a in expr.args)})"
+        return self.doprint(expr.xreplace(rename))
+
+    def _factor(self, f, rename):
+        s = self.code(f, rename)
+        return f"({s})" if f.is_Add or (f.is_Mul and s[0] == "-") else s
+
+    def _code_mul(self, expr, rename):
+        """A product: ``-a*b/(c*d)`` with the numeric coefficient split into numerator and
+        denominator and factors of negative rational exponents in the denominator (as
+        SymPy's printer)."""
+        sign, num, den = "", [], []
+        for f in expr.args:
+            if f.is_Number and f.is_extended_real:
+                if f.is_negative:
+                    sign, f = ("" if sign else "-"), -f
+                if f.is_Rational:
+                    if f.p != 1:
+                        num.append(_double(f.p))
+                    if f.q != 1:
+                        den.append(_double(f.q))
+                    continue
+            if f.is_Pow and f.exp.is_Rational and f.exp.is_negative:
+                d = self._code_pow(f.base, -f.exp, rename)
+                den.append(f"({d})" if f.exp == -1 and (f.base.is_Add or f.base.is_Mul) else d)
+            else:
+                num.append(self._factor(f, rename))
+        text = "*".join(num) or "1.0"
+        if den:
+            text += "/" + (den[0] if len(den) == 1 else f"({'*'.join(den)})")
+        return sign + text
+
+    def _code_pow(self, b, e, rename):
+        if e.is_Integer and 2 <= abs(int(e)) <= _MAX_INLINE_POWER:
+            s = self._ipow(self.code(b, rename), abs(int(e)))
+            return s if e > 0 else f"(1.0/{s})"
+        if e.is_Rational and e.q == 2 and 3 <= abs(e.p) <= 2 * _MAX_INLINE_POWER + 1:
+            base = self.code(b, rename)
+            s = f"({self._ipow(base, (abs(int(e.p)) - 1) // 2)}*sqrt({base}))"
+            return s if e > 0 else f"(1.0/{s})"
+        if e == 1:
+            return self.code(b, rename)
+        if e == -1:
+            return f"(1.0/{self._factor(b, rename)})"
+        if e == sympy.S.Half:
+            return f"sqrt({self.code(b, rename)})"
+        if e == -sympy.S.Half:
+            return f"(1.0/sqrt({self.code(b, rename)}))"
+        return self.doprint(sympy.Pow(b, e, evaluate=False).xreplace(rename))
+
     def helpers(self):
         out = []
         for n in sorted(self.powers):
@@ -125,6 +221,16 @@ class _Printer(C99CodePrinter):
             body = " ".join(lines)
             out.append(f"static inline double ntg_pow{n}(double x) {{ {body} return {r}; }}")
         return out
+
+
+#: SymPy functions printed as the C99 function of this name (one argument; atan2 two).
+_C_CALLS = {**{k: k for k in ("sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh",
+                              "tanh", "asinh", "acosh", "atanh", "exp", "log")}, "Abs": "fabs"}
+
+
+def _double(n):
+    """An integer as a C double literal (``3.0``), so that ``p/q`` divides in floating point."""
+    return repr(float(n))
 
 
 # The constants SymPy's C printer writes by name (``get_math_macros``), with glibc's values:
@@ -188,10 +294,9 @@ def c_assignments(exprs, targets, rename, name, indent="    ", cse=None):
         reps, reduced = common_subexpressions(exprs, cse)
         try:
             for sym, e in reps:
-                lines.append(f"{indent}const double {sym} = "
-                             f"{printer.doprint(e.xreplace(rename))};")
+                lines.append(f"{indent}const double {sym} = {printer.code(e, rename)};")
             for t, e in zip(targets, reduced):
-                lines.append(f"{indent}{t} = {printer.doprint(e.xreplace(rename))};")
+                lines.append(f"{indent}{t} = {printer.code(e, rename)};")
         except NotImplementedError as exc:  # sympy's PrintMethodNotImplementedError
             raise UnsupportedExpression(f"{name}: no C translation: {exc}") from exc
     return lines, printer.helpers()
@@ -391,12 +496,26 @@ def grouped_library_source(groups, layout=None):
         for cname, outputs in routines.items():
             h, body = _source(outputs, variables, params, cname, layout, cse)
             helpers.update(h)
-            bodies += body
+            bodies.append("\n".join(body))
             names.append(cname)
     parts = [f"/* ntgpy.codegen: {', '.join(names)} */", C_HEADER, *sorted(helpers), ""]
     if layout is not None:
         parts.append(struct_access_c(layout))
-    return "\n".join(parts + bodies) + "\n"
+    head = "\n".join(parts)
+    units = _units([len(b) for b in bodies])
+    return UNIT_SEPARATOR.join("\n".join([head, *(bodies[k] for k in u)]) + "\n" for u in units)
+
+
+def _units(sizes):
+    """Routine indices per translation unit: about :data:`UNIT_BYTES` of C each, at most one
+    unit per core, balanced (largest routine first into the lightest unit), in order."""
+    n = max(1, min(os.cpu_count() or 1, len(sizes), math.ceil(sum(sizes) / UNIT_BYTES)))
+    units, load = [[] for _ in range(n)], [0] * n
+    for k in sorted(range(len(sizes)), key=lambda k: -sizes[k]):
+        j = load.index(min(load))
+        units[j].append(k)
+        load[j] += sizes[k]
+    return [sorted(u) for u in units if u]
 
 
 def _source(outputs, variables, params, cname, layout, cse=None):

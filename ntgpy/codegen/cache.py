@@ -33,7 +33,9 @@ Compiler
     first; flags ``-O1 -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
     -ffp-contract=off`` (no reassociation and no fused multiply-adds, so results match numpy to
     a few ulp; ``-fno-math-errno`` only stops libm from setting ``errno``, which lets ``sqrt``
-    compile to one instruction) plus ``$NTGPY_CFLAGS``.
+    compile to one instruction) plus ``$NTGPY_CFLAGS``. A source of several translation units
+    (:data:`UNIT_SEPARATOR`) is compiled in parallel, one compiler per core, and linked into one
+    library.
 """
 
 from __future__ import annotations
@@ -137,6 +139,58 @@ def _run(cmd):
         return subprocess.run(cmd, capture_output=True, text=True, check=False)
     except OSError as exc:  # not found, not executable
         raise CompilerUnavailable(f"cannot run the C compiler {cmd[0]!r}: {exc}") from exc
+
+
+#: Separates the translation units of one generated source, each a complete C file: they are
+#: compiled in parallel (one compiler per core) and linked into one library.
+UNIT_SEPARATOR = "\n/* ntgpy.codegen: next translation unit */\n"
+
+
+def _compile(cmd, flags, source, tmp_c, tmp_lib):
+    """Run the compiler on ``source`` (already written to ``tmp_c``) into ``tmp_lib``.
+
+    A source of one translation unit is one compiler run. A source of several (joined by
+    :data:`UNIT_SEPARATOR`) is compiled unit by unit to object files, up to ``os.cpu_count()``
+    compilers at once, then linked: gcc's time on a large generated source is mostly register
+    allocation in the big routines, linear in their size, so units of balanced size compiled
+    on two cores take about half the wall time of the whole. The units' files are temporary
+    names of ``tmp_c`` (swept like it after a kill) and removed here. Returns the compiler
+    run that failed, else the last one (``returncode``, ``stderr``, ``args``).
+    """
+    units = source.split(UNIT_SEPARATOR)
+    if len(units) == 1:
+        return _run(cmd + flags + ["-o", tmp_lib, tmp_c, "-lm"])
+    stem = tmp_c[:-2]
+    files = [(f"{stem}.u{k}.c", f"{stem}.u{k}.o") for k in range(len(units))]
+    procs = []
+    try:
+        for (c, _), text in zip(files, units):
+            with open(c, "w") as fh:
+                fh.write(text)
+        jobs, failed = max(1, min(len(files), os.cpu_count() or 1)), None
+        for k in range(0, len(files), jobs):
+            procs.clear()
+            for c, o in files[k:k + jobs]:
+                args = cmd + flags + ["-c", "-o", o, c]
+                try:
+                    procs.append((args, subprocess.Popen(args, stdout=subprocess.DEVNULL,
+                                                         stderr=subprocess.PIPE, text=True)))
+                except OSError as exc:
+                    raise CompilerUnavailable(f"cannot run the C compiler {cmd[0]!r}: "
+                                              f"{exc}") from exc
+            for args, proc in procs:
+                err = proc.communicate()[1]
+                if proc.returncode != 0 and failed is None:
+                    failed = subprocess.CompletedProcess(args, proc.returncode, "", err)
+            if failed is not None:
+                return failed
+        return _run(cmd + flags + ["-o", tmp_lib, *(o for _, o in files), "-lm"])
+    finally:
+        for _, proc in procs:   # interrupted: no compiler left writing into the cache
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        _remove(*(f for pair in files for f in pair))
 
 
 def _check_compiler_works(cmd, flags, directory):
@@ -385,7 +439,7 @@ def build_entry(name: str, metadata: object, source: str | None = None) -> str |
             with open(tmp_c, "w") as fh:
                 fh.write(source)
             w0 = time.perf_counter()
-            res = _run(cmd + flags + ["-o", tmp_lib, tmp_c, "-lm"])
+            res = _compile(cmd, flags, source, tmp_c, tmp_lib)
             build_log.info("compiled %s (%d bytes of C) in %.3g s: %s", name, len(source),
                            time.perf_counter() - w0, "ok" if res.returncode == 0 else "failed")
             if res.returncode != 0:
