@@ -64,7 +64,7 @@ log = logging.getLogger("ntgpy.codegen")
 build_log = logging.getLogger("ntgpy.build")  # INFO: each compiler run and its time
 
 # Bump when the generated code, its interface or the build changes: it is part of every key.
-GENERATOR_VERSION = "4"
+GENERATOR_VERSION = "5"
 # -O1: generated loops run as fast as at -O2 (bench: 19.9 vs 20.0 µs per derivatives call on the
 # paper's map) and compile ~40 % faster (0.19 vs 0.33 s for that map).
 _BASE_CFLAGS = ("-O1", "-std=c99", "-fPIC", "-shared",
