@@ -12,11 +12,13 @@ records in ``bench/build_cold.json`` the medians of:
   translation units where the source is large), ``load_s`` (``dlopen``);
 * ``compiler_cpu_s``: the compilers' CPU seconds (user + system, all units), the machine load
   aside;
-* ``callbacks_s``: one IPOPT iteration's callbacks (objective, constraints, gradient, Jacobian,
-  Hessian at a new point; ``bench/callbacks.py``) of the built problem.
+* ``callbacks_s``, ``callbacks_cpu_s``: one IPOPT iteration's callbacks (objective,
+  constraints, gradient, Jacobian, Hessian at a new point; ``bench/callbacks.py``) of the built
+  problem, wall and CPU seconds.
 
 Variants are extra compiler flags (``$NTGPY_CFLAGS``, after the fixed ones, so ``-O2``
-overrides ``-O1``): ``--variant NAME=FLAGS`` (repeatable; default the fixed flags alone).
+overrides ``-Og``): ``--variant NAME=FLAGS`` (repeatable; default the fixed flags alone), and
+``--baseline TREE``: another ntgpy tree built beside (e.g. the main branch).
 The machine load (``os.getloadavg``) is recorded before and after.
 
 Run ``python bench/build_cold.py [--repeats 5] [--only pvtol car_trailer]
@@ -41,13 +43,15 @@ sys.path.insert(0, HERE)
 sys.path.insert(0, os.environ.get("NTGPY_BENCH_ROOT", ROOT))
 
 PROBLEMS = ("paper_agent", "paper_centralized", "car_lane_change", "pvtol", "car_trailer")
+#: phase -> module and the functions timed (``a|b``: the first that exists, for older trees)
 PHASES = {"symbolic_s": ("ntgpy.codegen.symbolic", "SymbolicMap.__init__", "SymbolicMap.cse"),
           "print_s": ("ntgpy.codegen.c", "c_assignments"),
-          "compile_s": ("ntgpy.codegen.cache", "_compile"),
+          "compile_s": ("ntgpy.codegen.cache", "_compile|_run"),
           "load_s": ("ntgpy.codegen.c", "load_library")}
 
 
 def _timed(acc, key, owner, attr):
+    attr = next(a for a in attr.split("|") if hasattr(owner, a))
     fn = getattr(owner, attr)
 
     def timed(*a, **k):
@@ -81,13 +85,26 @@ def child(name):
            "compiler_cpu_s": (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime),
            "cached": all(getattr(b.functions, "cached", False)
                          for b in problem.transcription.blocks),
-           "callbacks_s": build.callback_time(problem, repeats=7)}
+           **dict(zip(("callbacks_s", "callbacks_cpu_s"), _callbacks(problem)))}
     print(json.dumps(out))
 
 
-def _spawn(name, flags):
+def _callbacks(problem, repeats=9, points=5):
+    """Wall and CPU seconds of one IPOPT iteration's callbacks (as ``bench/build.py``)."""
+    import numpy as np
+    from callbacks import callback_seconds
+
+    params = (np.zeros((problem.system.nparams, problem.timepts.size))
+              if problem.system.nparams else None)
+    nlp = problem.nlp(params=params)
+    rng = np.random.default_rng(0)
+    lam = rng.normal(size=nlp.m)
+    return callback_seconds(nlp, lambda: 0.01 * rng.normal(size=(points, nlp.n)), lam, repeats)
+
+
+def _spawn(name, flags, root=ROOT):
     with tempfile.TemporaryDirectory(prefix="ntgpy-cold-") as cache:
-        env = dict(os.environ, XDG_CACHE_HOME=cache, PYTHONPATH=ROOT, NTGPY_BENCH_ROOT=ROOT,
+        env = dict(os.environ, XDG_CACHE_HOME=cache, PYTHONPATH=root, NTGPY_BENCH_ROOT=root,
                    OPENBLAS_NUM_THREADS="1", NTGPY_CFLAGS=flags)
         for k in ("NTGPY_CODEGEN", "NTGPY_CACHE_DIR"):
             env.pop(k, None)
@@ -104,21 +121,26 @@ def main():
     ap.add_argument("--only", nargs="*", help=f"problems (default: {' '.join(PROBLEMS)})")
     ap.add_argument("--variant", action="append", default=[],
                     help="NAME=FLAGS: extra compiler flags (repeatable)")
+    ap.add_argument("--baseline", help="another ntgpy tree (e.g. /work/main) built beside, "
+                                       "with its own flags, as the variant 'baseline'")
     ap.add_argument("--child")
     ap.add_argument("--output", default=os.path.join(HERE, "build_cold.json"))
     args = ap.parse_args()
     if args.child:
         child(args.child)
         return
-    variants = dict(v.split("=", 1) for v in args.variant) or {"default": ""}
+    variants = {k: (f, ROOT) for k, f in (v.split("=", 1) for v in args.variant)}
+    variants = variants or {"default": ("", ROOT)}
+    if args.baseline:
+        variants["baseline"] = ("", args.baseline)
     names = args.only or list(PROBLEMS)
     record = {"load_before": os.getloadavg(), "repeats": args.repeats, "variants": variants,
               "cpus": os.cpu_count(), "builds": {}}
     runs = {(n, v): [] for n in names for v in variants}
     for _ in range(args.repeats):   # interleaved: the load drifts alike over the variants
         for n in names:
-            for v, flags in variants.items():
-                r = _spawn(n, flags)
+            for v, (flags, root) in variants.items():
+                r = _spawn(n, flags, root)
                 assert not r["cached"], f"{n}: a cold build was a cache hit"
                 runs[n, v].append(r)
     for (n, v), rs in runs.items():
@@ -129,7 +151,8 @@ def main():
         print(f"{n:18s} {v:10s} engine {rec['engine_s']:.3f} s (symbolic "
               f"{rec.get('symbolic_s', 0):.3f}, print {rec.get('print_s', 0):.3f}, compile "
               f"{rec.get('compile_s', 0):.3f} [cpu {rec['compiler_cpu_s']:.3f}], load "
-              f"{rec.get('load_s', 0):.3f}); callbacks {rec['callbacks_s'] * 1e3:.3f} ms",
+              f"{rec.get('load_s', 0):.3f}); callbacks {rec['callbacks_s'] * 1e3:.3f} ms "
+              f"[cpu {rec['callbacks_cpu_s'] * 1e3:.3f}]",
               flush=True)
     record["load_after"] = os.getloadavg()
     with open(args.output, "w") as fh:

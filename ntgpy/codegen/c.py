@@ -223,6 +223,12 @@ class _Printer(C99CodePrinter):
         return out
 
 
+#: gcc's register allocator, the most of its time on large generated routines (``-ftime-report``),
+#: in its cheaper settings: ~15 % less compile time, the routines ~1-4 % slower
+#: (measurements: the comment on the flags in ntgpy/codegen/cache.py). Other compilers skip it.
+_GCC_PRAGMAS = ('#if defined(__GNUC__) && !defined(__clang__)\n'
+                '#pragma GCC optimize ("ira-algorithm=priority", "ira-region=one")\n#endif')
+
 #: SymPy functions printed as the C99 function of this name (one argument; atan2 two).
 _C_CALLS = {**{k: k for k in ("sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh",
                               "tanh", "asinh", "acosh", "atanh", "exp", "log")}, "Abs": "fabs"}
@@ -498,7 +504,8 @@ def grouped_library_source(groups, layout=None):
             helpers.update(h)
             bodies.append("\n".join(body))
             names.append(cname)
-    parts = [f"/* ntgpy.codegen: {', '.join(names)} */", C_HEADER, *sorted(helpers), ""]
+    parts = [f"/* ntgpy.codegen: {', '.join(names)} */", C_HEADER, _GCC_PRAGMAS, *sorted(helpers),
+             ""]
     if layout is not None:
         parts.append(struct_access_c(layout))
     head = "\n".join(parts)

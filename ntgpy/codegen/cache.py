@@ -30,7 +30,7 @@ Size cap
 Compiler
     ``$CC`` (split like a shell command line, so ``"ccache gcc"`` works), else the compiler
     Python was built with (``sysconfig``), ``cc``, ``gcc`` or ``clang``, whichever is found
-    first; flags ``-O1 -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
+    first; flags ``-Og -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
     -ffp-contract=off`` (no reassociation and no fused multiply-adds, so results match numpy to
     a few ulp; ``-fno-math-errno`` only stops libm from setting ``errno``, which lets ``sqrt``
     compile to one instruction) plus ``$NTGPY_CFLAGS``. A source of several translation units
@@ -65,9 +65,13 @@ build_log = logging.getLogger("ntgpy.build")  # INFO: each compiler run and its 
 
 # Bump when the generated code, its interface or the build changes: it is part of every key.
 GENERATOR_VERSION = "5"
-# -O1: generated loops run as fast as at -O2 (bench: 19.9 vs 20.0 µs per derivatives call on the
-# paper's map) and compile ~40 % faster (0.19 vs 0.33 s for that map).
-_BASE_CFLAGS = ("-O1", "-std=c99", "-fPIC", "-shared",
+# -Og (-O1 without a few passes): gcc's time on the large generated routines is mostly register
+# allocation; bench/build_cold.py and interleaved compiles of the same sources (2-core machine,
+# load 4-5, compiler CPU seconds): with the IRA pragma of ntgpy.codegen.c, 0.54-0.65x of -O1's
+# time for the planar VTOL, the car with trailer and the paper's centralized maps, their routines
+# 5-10 % slower per call (min of 15: 101.5 -> 109.4 µs, 112.9 -> 119.1 µs, 15.2 -> 16.8 µs; the
+# NLP callbacks around them ~1-2 %). -O1 had been chosen over -O2: as fast, ~40 % less compile.
+_BASE_CFLAGS = ("-Og", "-std=c99", "-fPIC", "-shared",
                 # -fno-fast-math re-enables errno handling, so -fno-math-errno must follow it.
                 "-fno-fast-math", "-fno-math-errno", "-ffp-contract=off")
 _DEFAULT_MAX_MB = 1024
