@@ -260,9 +260,10 @@ def c_assignments(exprs, targets, rename, name, indent="    ", cse=None):
 
     One common-subexpression pass over ``exprs`` (``cse``, default ``sympy.cse`` with
     ``optimizations="basic"``);
-    the subexpressions become ``const double c0, c1, ...`` locals, then ``target = expr;``
-    for each pair, printed by the C99 printer of :func:`generate_c` (integer powers as
-    multiplications).
+    the subexpressions become ``const double c0, c1, ...`` locals and each pair a
+    ``target = expr;``, printed by the C99 printer of :func:`generate_c` (integer powers as
+    multiplications), each store right after the subexpressions it needs (so the expressions
+    must not read the targets).
 
     Parameters
     ----------
@@ -299,13 +300,46 @@ def c_assignments(exprs, targets, rename, name, indent="    ", cse=None):
     if exprs:
         reps, reduced = common_subexpressions(exprs, cse)
         try:
-            for sym, e in reps:
-                lines.append(f"{indent}const double {sym} = {printer.code(e, rename)};")
-            for t, e in zip(targets, reduced):
-                lines.append(f"{indent}{t} = {printer.code(e, rename)};")
+            defs = {str(sym): f"{indent}const double {sym} = {printer.code(e, rename)};"
+                    for sym, e in reps}
+            stores = [f"{indent}{t} = {printer.code(e, rename)};"
+                      for t, e in zip(targets, reduced)]
         except NotImplementedError as exc:  # sympy's PrintMethodNotImplementedError
             raise UnsupportedExpression(f"{name}: no C translation: {exc}") from exc
+        lines = _demand_order(defs, stores)
     return lines, printer.helpers()
+
+
+_LOCAL = re.compile(r"\bc\d+\b")
+
+
+def _demand_order(defs, stores):
+    """The statements with each store right after the subexpressions it needs, each
+    subexpression just before its first use (depth first): shorter live ranges than all
+    subexpressions first, so gcc spends less time in register allocation (~8 % of its time
+    on a planar VTOL's routines). The values are unchanged: each statement computes what it
+    did, and only the stores' targets are written, which no expression reads."""
+    deps = {k: _LOCAL.findall(v.split("=", 1)[1]) for k, v in defs.items()}
+    out, done = [], set()
+
+    def emit(roots):
+        stack = [(k, False) for k in reversed(roots)]
+        while stack:
+            k, ready = stack.pop()
+            if k in done:
+                continue
+            if ready:
+                done.add(k)
+                out.append(defs[k])
+            else:
+                stack.append((k, True))
+                stack.extend((d, False) for d in reversed(deps[k]) if d not in done)
+
+    for line in stores:
+        emit(_LOCAL.findall(line.split("=", 1)[1]))
+        out.append(line)
+    emit(list(defs))   # any subexpression no store reads, in order
+    return out
 
 
 # -- generator -----------------------------------------------------------------------------------
