@@ -531,13 +531,23 @@ def grouped_library_source(groups, layout=None):
     """
     if layout is None:
         layout = array_layout()
-    helpers, bodies, names = set(), [], []
+    helpers, bodies, names, seen = set(), [], [], {}
     for routines, variables, params, cse in groups:
         for cname, outputs in routines.items():
             h, body = _source(outputs, variables, params, cname, layout, cse)
             helpers.update(h)
-            bodies.append("\n".join(body))
             names.append(cname)
+            text = "\n".join(body)
+            # A routine identical to an earlier one but for its name (a problem's initial and
+            # final constraints on the state, say) calls it instead of being compiled again.
+            key = text.replace(f"ntgpy_{cname}(", "ntgpy_(").replace(f"ntgpy_{cname}_py(",
+                                                                       "ntgpy__py(")
+            if key in seen:
+                first, k = seen[key]
+                bodies[k] += "\n" + _alias(body, cname, first, len(outputs))
+            else:
+                seen[key] = cname, len(bodies)
+                bodies.append(text)
     parts = [f"/* ntgpy.codegen: {', '.join(names)} */", C_HEADER, _GCC_PRAGMAS, *sorted(helpers),
              ""]
     if layout is not None:
@@ -594,6 +604,19 @@ def _source(outputs, variables, params, cname, layout, cse=None):
                   "    T = (long)NTG_DIMS(F)[1];", *checks,
                   f"    ntgpy_{cname}({call});", "    return 0;", "}"]
     return helpers, parts
+
+
+def _alias(body, cname, first, nout):
+    """``ntgpy_<cname>`` (and its Python entry) calling ``ntgpy_<first>``, of the same text
+    ``body`` (the lines of :func:`_source`)."""
+    outs = ", ".join(f"out{j}" for j in range(nout))
+    sig = body[1][:-1]
+    lines = ["", f"{sig};", f"{sig} {{ ntgpy_{first}(T, F, P, {outs}); }}"]
+    pysig = next((ln[:-1] for ln in body if ln.startswith(f"int ntgpy_{cname}_py(")), None)
+    if pysig is not None:
+        pyouts = ", ".join(f"o{j}" for j in range(nout))
+        lines += [f"{pysig};", f"{pysig} {{ return ntgpy_{first}_py(nd, F, P, {pyouts}); }}"]
+    return "\n".join(lines)
 
 
 def _row(i):
