@@ -72,7 +72,8 @@ def test_identical_maps_share_one_compiled_routine(cache_root):
 
 def test_large_library_compiles_in_units_into_one_library(cache_root, monkeypatch):
     monkeypatch.setattr(cgen, "UNIT_BYTES", 100)
-    monkeypatch.setattr(os, "cpu_count", lambda: 3)
+    monkeypatch.setattr(cgen, "parallel_jobs", lambda: 3)
+    monkeypatch.setattr(cache, "parallel_jobs", lambda: 2)   # three units, two at a time
     specs = [([sympy.sin(k * x) * y], [x, y], []) for k in range(1, 5)]
     maps = grouped_routines(specs, "c")
     source = open(maps[0].value.__library__[:-3] + ".c").read()

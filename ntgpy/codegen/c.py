@@ -48,7 +48,6 @@ from __future__ import annotations
 import ctypes
 import keyword
 import math
-import os
 import re
 
 import numpy as np
@@ -56,7 +55,8 @@ import sympy
 from sympy.printing.c import C99CodePrinter
 
 from .arrays import array_layout, struct_access_c
-from .cache import UNIT_SEPARATOR, CodegenError, UnsupportedExpression, compile_library
+from .cache import (UNIT_SEPARATOR, CodegenError, UnsupportedExpression, compile_library,
+                    parallel_jobs)
 from .numpy_gen import (argument_loads, common_subexpressions, constant_rows, new_buffer_factory,
                         used_symbols)
 
@@ -560,7 +560,7 @@ def grouped_library_source(groups, layout=None):
 def _units(sizes):
     """Routine indices per translation unit: about :data:`UNIT_BYTES` of C each, at most one
     unit per core, balanced (largest routine first into the lightest unit), in order."""
-    n = max(1, min(os.cpu_count() or 1, len(sizes), math.ceil(sum(sizes) / UNIT_BYTES)))
+    n = max(1, min(parallel_jobs(), len(sizes), math.ceil(sum(sizes) / UNIT_BYTES)))
     units, load = [[] for _ in range(n)], [0] * n
     for k in sorted(range(len(sizes)), key=lambda k: -sizes[k]):
         j = load.index(min(load))

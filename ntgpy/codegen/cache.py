@@ -58,7 +58,7 @@ from typing import cast
 
 __all__ = ["CodegenError", "CompilerUnavailable", "UnsupportedExpression", "build_entry",
            "c_available", "cache_dir", "cflags", "clear_cache", "compile_library",
-           "compiler_command", "entry_name", "load_entry"]
+           "compiler_command", "entry_name", "load_entry", "parallel_jobs"]
 
 log = logging.getLogger("ntgpy.codegen")
 build_log = logging.getLogger("ntgpy.build")  # INFO: each compiler run and its time
@@ -145,6 +145,14 @@ def _run(cmd):
         raise CompilerUnavailable(f"cannot run the C compiler {cmd[0]!r}: {exc}") from exc
 
 
+def parallel_jobs() -> int:
+    """How many compilers to run at once: the cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:   # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 #: Separates the translation units of one generated source, each a complete C file: they are
 #: compiled in parallel (one compiler per core) and linked into one library.
 UNIT_SEPARATOR = "\n/* ntgpy.codegen: next translation unit */\n"
@@ -154,11 +162,12 @@ def _compile(cmd, flags, source, tmp_c, tmp_lib):
     """Run the compiler on ``source`` (already written to ``tmp_c``) into ``tmp_lib``.
 
     A source of one translation unit is one compiler run. A source of several (joined by
-    :data:`UNIT_SEPARATOR`) is compiled unit by unit to object files, up to ``os.cpu_count()``
-    compilers at once, then linked: gcc's time on a large generated source is mostly register
-    allocation in the big routines, linear in their size, so units of balanced size compiled
-    on two cores take about half the wall time of the whole. The units' files are temporary
-    names of ``tmp_c`` (swept like it after a kill) and removed here. Returns the compiler
+    :data:`UNIT_SEPARATOR`) is compiled unit by unit to object files, up to
+    :func:`parallel_jobs` compilers at once, then linked: gcc's time on a large generated
+    source is mostly register allocation in the big routines, linear in their size, so units
+    of balanced size compiled on two idle cores take about half the wall time of the whole.
+    The units' files are temporary names of ``tmp_c`` (swept like it after a kill) and
+    removed here. Returns the compiler
     run that failed, else the last one (``returncode``, ``stderr``, ``args``).
     """
     units = source.split(UNIT_SEPARATOR)
@@ -171,7 +180,7 @@ def _compile(cmd, flags, source, tmp_c, tmp_lib):
         for (c, _), text in zip(files, units):
             with open(c, "w") as fh:
                 fh.write(text)
-        jobs, failed = max(1, min(len(files), os.cpu_count() or 1)), None
+        jobs, failed = min(len(files), parallel_jobs()), None
         for k in range(0, len(files), jobs):
             procs.clear()
             for c, o in files[k:k + jobs]:
