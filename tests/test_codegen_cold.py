@@ -7,6 +7,7 @@ printer sorts them, and a rational coefficient as ``p*x/q``; each differs by a f
 """
 
 import os
+import shutil
 
 import numpy as np
 import pytest
@@ -91,3 +92,25 @@ def test_a_failing_unit_is_reported_and_leaves_no_temporary(cache_root):
     with pytest.raises(codegen.CodegenError, match="rejected the generated source"):
         cache.compile_library(source, "bad")
     assert not [f for f in os.listdir(cache_root) if ".tmp." in f]
+
+
+def test_large_sources_compile_at_og_with_the_pragma(cache_root, tmp_path, monkeypatch):
+    """-Og and gcc's cheaper register allocation above QUICK_COMPILE_BYTES, -O1 below."""
+    calls = tmp_path / "calls"
+    cc = tmp_path / "cc"
+    real = shutil.which(cache.compiler_command()[0])
+    cc.write_text(f'#!/bin/sh\necho "$@" >> {calls}\nexec {real} "$@"\n')
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+    small = grouped_routines([([x * y], [x, y], [])], "c")[0]
+    assert "ira-algorithm" not in open(small.value.__library__[:-3] + ".c").read()
+    assert all("-O1" in line.split() for line in calls.read_text().splitlines())
+    calls.unlink()
+    monkeypatch.setattr(cgen, "QUICK_COMPILE_BYTES", 100)
+    monkeypatch.setattr(cache, "QUICK_COMPILE_BYTES", 100)
+    large = grouped_routines([([x * y + 1], [x, y], [])], "c")[0]
+    assert "ira-algorithm=priority" in open(large.value.__library__[:-3] + ".c").read()
+    assert all("-Og" in line.split() and "-O1" not in line.split()
+               for line in calls.read_text().splitlines())
+    np.testing.assert_array_equal(large.value(np.array([[2.0], [3.0]]), None,
+                                              large.value.new_buffer(1)), [[7.0]])

@@ -55,8 +55,8 @@ import sympy
 from sympy.printing.c import C99CodePrinter
 
 from .arrays import array_layout, struct_access_c
-from .cache import (UNIT_SEPARATOR, CodegenError, UnsupportedExpression, compile_library,
-                    parallel_jobs)
+from .cache import (QUICK_COMPILE_BYTES, UNIT_SEPARATOR, CodegenError, UnsupportedExpression,
+                    compile_library, parallel_jobs)
 from .numpy_gen import (argument_loads, common_subexpressions, constant_rows, new_buffer_factory,
                         used_symbols)
 
@@ -224,8 +224,9 @@ class _Printer(C99CodePrinter):
 
 
 #: gcc's register allocator, the most of its time on large generated routines (``-ftime-report``),
-#: in its cheaper settings: ~15 % less compile time, the routines ~1-4 % slower
-#: (measurements: the comment on the flags in ntgpy/codegen/cache.py). Other compilers skip it.
+#: in its cheaper settings: ~15 % less compile time, the routines ~1-4 % slower; in libraries of
+#: more than :data:`ntgpy.codegen.cache.QUICK_COMPILE_BYTES` only (compiled at -Og, measurements
+#: there). Other compilers skip it.
 _GCC_PRAGMAS = ('#if defined(__GNUC__) && !defined(__clang__)\n'
                 '#pragma GCC optimize ("ira-algorithm=priority", "ira-region=one")\n#endif')
 
@@ -548,13 +549,20 @@ def grouped_library_source(groups, layout=None):
             else:
                 seen[key] = cname, len(bodies)
                 bodies.append(text)
-    parts = [f"/* ntgpy.codegen: {', '.join(names)} */", C_HEADER, _GCC_PRAGMAS, *sorted(helpers),
-             ""]
-    if layout is not None:
-        parts.append(struct_access_c(layout))
-    head = "\n".join(parts)
     units = _units([len(b) for b in bodies])
-    return UNIT_SEPARATOR.join("\n".join([head, *(bodies[k] for k in u)]) + "\n" for u in units)
+
+    def source(pragmas):
+        parts = [f"/* ntgpy.codegen: {', '.join(names)} */", C_HEADER, *pragmas,
+                 *sorted(helpers), ""]
+        if layout is not None:
+            parts.append(struct_access_c(layout))
+        head = "\n".join(parts)
+        return UNIT_SEPARATOR.join("\n".join([head, *(bodies[k] for k in u)]) + "\n"
+                                   for u in units)
+
+    text = source([])
+    # compiled at -Og (ntgpy.codegen.cache): with gcc's cheaper register allocation too
+    return source([_GCC_PRAGMAS]) if len(text) > QUICK_COMPILE_BYTES else text
 
 
 def _units(sizes):

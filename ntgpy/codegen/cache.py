@@ -30,10 +30,11 @@ Size cap
 Compiler
     ``$CC`` (split like a shell command line, so ``"ccache gcc"`` works), else the compiler
     Python was built with (``sysconfig``), ``cc``, ``gcc`` or ``clang``, whichever is found
-    first; flags ``-Og -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
+    first; flags ``-O1 -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
     -ffp-contract=off`` (no reassociation and no fused multiply-adds, so results match numpy to
     a few ulp; ``-fno-math-errno`` only stops libm from setting ``errno``, which lets ``sqrt``
-    compile to one instruction) plus ``$NTGPY_CFLAGS``. A source of several translation units
+    compile to one instruction) plus ``$NTGPY_CFLAGS``; ``-Og`` instead of ``-O1`` for a source of
+    more than :data:`QUICK_COMPILE_BYTES`. A source of several translation units
     (:data:`UNIT_SEPARATOR`) is compiled in parallel, one compiler per core, and linked into one
     library.
 """
@@ -58,22 +59,28 @@ from typing import cast
 
 __all__ = ["CodegenError", "CompilerUnavailable", "UnsupportedExpression", "build_entry",
            "c_available", "cache_dir", "cflags", "clear_cache", "compile_library",
-           "compiler_command", "entry_name", "load_entry", "parallel_jobs"]
+           "compiler_command", "entry_name", "load_entry", "parallel_jobs",
+           "QUICK_COMPILE_BYTES", "UNIT_SEPARATOR"]
 
 log = logging.getLogger("ntgpy.codegen")
 build_log = logging.getLogger("ntgpy.build")  # INFO: each compiler run and its time
 
 # Bump when the generated code, its interface or the build changes: it is part of every key.
 GENERATOR_VERSION = "5"
-# -Og (-O1 without a few passes): gcc's time on the large generated routines is mostly register
-# allocation; bench/build_cold.py and interleaved compiles of the same sources (2-core machine,
-# load 4-5, compiler CPU seconds): with the IRA pragma of ntgpy.codegen.c, 0.54-0.65x of -O1's
-# time for the planar VTOL, the car with trailer and the paper's centralized maps, their routines
-# 5-10 % slower per call (min of 15: 101.5 -> 109.4 µs, 112.9 -> 119.1 µs, 15.2 -> 16.8 µs; the
-# NLP callbacks around them ~1-2 %). -O1 had been chosen over -O2: as fast, ~40 % less compile.
-_BASE_CFLAGS = ("-Og", "-std=c99", "-fPIC", "-shared",
+# -O1: generated loops run as fast as at -O2 (bench: 19.9 vs 20.0 µs per derivatives call on the
+# paper's map) and compile ~40 % faster (0.19 vs 0.33 s for that map).
+_BASE_CFLAGS = ("-O1", "-std=c99", "-fPIC", "-shared",
                 # -fno-fast-math re-enables errno handling, so -fno-math-errno must follow it.
                 "-fno-fast-math", "-fno-math-errno", "-ffp-contract=off")
+#: Sources of more C than this (bytes) compile at -Og (-O1 without a few passes) instead: gcc's
+#: time on large generated routines is mostly register allocation. Measured (bench/build_cold.py
+#: and interleaved compiles of the same sources, 2-core machine at load 4-5, compiler CPU
+#: seconds): -Og with the register-allocation pragma of ntgpy.codegen.c takes 0.54-0.65x of
+#: -O1's time on a planar VTOL's, a car with trailer's and the paper's centralized maps, and
+#: their routines run 5-10 % slower per call (min of 15: 101.5 -> 109.4 µs, 112.9 -> 119.1 µs,
+#: 15.2 -> 16.8 µs). Below it (the paper's problems, a kinematic car: ~0.1-0.2 s of compiler)
+#: the routines' speed wins.
+QUICK_COMPILE_BYTES = 32_000
 _DEFAULT_MAX_MB = 1024
 _TMP = re.compile(r"\.(?P<host>[^.]+)-(?P<pid>\d+)-[0-9a-f]+\.tmp\.")
 
@@ -161,6 +168,8 @@ UNIT_SEPARATOR = "\n/* ntgpy.codegen: next translation unit */\n"
 def _compile(cmd, flags, source, tmp_c, tmp_lib):
     """Run the compiler on ``source`` (already written to ``tmp_c``) into ``tmp_lib``.
 
+    A source of more than :data:`QUICK_COMPILE_BYTES` compiles at ``-Og`` instead of ``-O1``.
+
     A source of one translation unit is one compiler run. A source of several (joined by
     :data:`UNIT_SEPARATOR`) is compiled unit by unit to object files, up to
     :func:`parallel_jobs` compilers at once, then linked: gcc's time on a large generated
@@ -170,6 +179,8 @@ def _compile(cmd, flags, source, tmp_c, tmp_lib):
     removed here. Returns the compiler
     run that failed, else the last one (``returncode``, ``stderr``, ``args``).
     """
+    if len(source) > QUICK_COMPILE_BYTES:
+        flags = ["-Og" if f == "-O1" else f for f in flags]   # $NTGPY_CFLAGS still last
     units = source.split(UNIT_SEPARATOR)
     if len(units) == 1:
         return _run(cmd + flags + ["-o", tmp_lib, tmp_c, "-lm"])
