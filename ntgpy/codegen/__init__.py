@@ -6,7 +6,8 @@ the compiled code in a disk cache.
 
 * :func:`routine_generator` -- the one choice of back end (``codegen`` = ``"auto"``, ``"c"``,
   ``"numpy"`` or None for ``$NTGPY_CODEGEN``), :mod:`ntgpy.codegen.backend`;
-* :mod:`ntgpy.codegen.c` -- the C generator (printer, ctypes entry points);
+* :mod:`ntgpy.codegen.c` -- the C generator (library sources in translation units compiled in
+  parallel, ctypes entry points); :mod:`ntgpy.codegen.cprint` -- its C printer;
 * :mod:`ntgpy.codegen.numpy_gen` -- the numpy generator;
 * :mod:`ntgpy.codegen.arrays` -- numpy's array struct read from C (fast entry points);
 * :mod:`ntgpy.codegen.pointwise` / :mod:`ntgpy.codegen.symbolic` -- the cached build of a map
