@@ -46,7 +46,7 @@ PROBLEMS = ("paper_agent", "paper_centralized", "car_lane_change", "pvtol", "car
 #: phase -> module and the functions timed (``a|b``: the first that exists, for older trees)
 PHASES = {"symbolic_s": ("ntgpy.codegen.symbolic", "SymbolicMap.__init__", "SymbolicMap.cse"),
           "print_s": ("ntgpy.codegen.c", "c_assignments"),
-          "compile_s": ("ntgpy.codegen.cache", "_compile|_run"),
+          "compile_s": ("ntgpy.codegen.cache", "compile_units|_run"),
           "load_s": ("ntgpy.codegen.c", "load_library")}
 
 

@@ -1,4 +1,4 @@
-"""Tests of the cold build's C generation (ntgpy.codegen.c, ntgpy.codegen.cache): the direct
+"""Tests of the cold build's C generation (ntgpy.codegen.c, ntgpy.codegen.units): the direct
 printer, identical routines compiled once, translation units compiled in parallel.
 
 Tolerance of the printer test: 1e-14 relative, with inputs in [0.5, 2] (no cancellation): the
@@ -15,7 +15,7 @@ import sympy
 
 from ntgpy import codegen
 from ntgpy.codegen import c as cgen
-from ntgpy.codegen import cache
+from ntgpy.codegen import cache, units
 from ntgpy.codegen.numpy_gen import generate_numpy
 from ntgpy.codegen.pointwise import grouped_routines
 
@@ -74,11 +74,11 @@ def test_identical_maps_share_one_compiled_routine(cache_root):
 def test_large_library_compiles_in_units_into_one_library(cache_root, monkeypatch):
     monkeypatch.setattr(cgen, "UNIT_BYTES", 100)
     monkeypatch.setattr(cgen, "parallel_jobs", lambda: 3)
-    monkeypatch.setattr(cache, "parallel_jobs", lambda: 2)   # three units, two at a time
+    monkeypatch.setattr(units, "parallel_jobs", lambda: 2)   # three units, two at a time
     specs = [([sympy.sin(k * x) * y], [x, y], []) for k in range(1, 5)]
     maps = grouped_routines(specs, "c")
     source = open(maps[0].value.__library__[:-3] + ".c").read()
-    assert source.count(cache.UNIT_SEPARATOR) == 2            # three units, one per "core"
+    assert source.count(units.UNIT_SEPARATOR) == 2            # three units, one per "core"
     assert len({m.value.__library__ for m in maps}) == 1       # linked into one library
     F = np.array([[0.3, 0.7], [2.0, 3.0]])
     for k, m in enumerate(maps, start=1):
@@ -88,7 +88,7 @@ def test_large_library_compiles_in_units_into_one_library(cache_root, monkeypatc
 
 
 def test_a_failing_unit_is_reported_and_leaves_no_temporary(cache_root):
-    source = "int ntgpy_ok(void) { return 0; }" + cache.UNIT_SEPARATOR + "this is not C;"
+    source = "int ntgpy_ok(void) { return 0; }" + units.UNIT_SEPARATOR + "this is not C;"
     with pytest.raises(codegen.CodegenError, match="rejected the generated source"):
         cache.compile_library(source, "bad")
     assert not [f for f in os.listdir(cache_root) if ".tmp." in f]
@@ -107,7 +107,7 @@ def test_large_sources_compile_at_og_with_the_pragma(cache_root, tmp_path, monke
     assert all("-O1" in line.split() for line in calls.read_text().splitlines())
     calls.unlink()
     monkeypatch.setattr(cgen, "QUICK_COMPILE_BYTES", 100)
-    monkeypatch.setattr(cache, "QUICK_COMPILE_BYTES", 100)
+    monkeypatch.setattr(units, "QUICK_COMPILE_BYTES", 100)
     large = grouped_routines([([x * y + 1], [x, y], [])], "c")[0]
     assert "ira-algorithm=priority" in open(large.value.__library__[:-3] + ".c").read()
     assert all("-Og" in line.split() and "-O1" not in line.split()

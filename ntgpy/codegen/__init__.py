@@ -12,6 +12,7 @@ the compiled code in a disk cache.
 * :mod:`ntgpy.codegen.arrays` -- numpy's array struct read from C (fast entry points);
 * :mod:`ntgpy.codegen.pointwise` / :mod:`ntgpy.codegen.symbolic` -- the cached build of a map
   with exact derivatives (cache key before any symbolic work; symengine on a miss);
+* :mod:`ntgpy.codegen.units` -- large sources compiled as translation units in parallel;
 * :mod:`ntgpy.codegen.cache` -- compiler discovery and the cache (:func:`cache_dir`,
   :func:`clear_cache`);
 * :func:`compile_rk4` / :class:`RK4` -- the compiled RK4 loop of eq. (6),

@@ -55,23 +55,23 @@ import numpy as np
 import sympy
 
 from .arrays import array_layout, struct_access_c
-from .cache import (QUICK_COMPILE_BYTES, UNIT_SEPARATOR, CodegenError, compile_library,
-                    parallel_jobs)
+from .cache import CodegenError, compile_library
 from .cprint import C_HEADER, MATH_MACROS, c_assignments
 from .numpy_gen import (argument_loads, common_subexpressions, constant_rows, new_buffer_factory,
                         used_symbols)
+from .units import QUICK_COMPILE_BYTES, UNIT_SEPARATOR, parallel_jobs
 
 __all__ = ["C_HEADER", "MATH_MACROS", "c_assignments", "c_name", "generate_c",
            "grouped_library_source", "library_source", "load_library", "load_routine"]
 
 #: Routines of more C than this (bytes) are split into translation units compiled in parallel,
-#: one per core (:data:`ntgpy.codegen.cache.UNIT_SEPARATOR`): gcc at -O1 takes ~10 ms per kB of
+#: one per core (:data:`ntgpy.codegen.units.UNIT_SEPARATOR`): gcc at -O1 takes ~10 ms per kB of
 #: these routines, a unit's own compiler start and the link ~20 ms.
 UNIT_BYTES = 16_000
 
 #: gcc's register allocator, the most of its time on large generated routines (``-ftime-report``),
 #: in its cheaper settings: ~15 % less compile time, the routines ~1-4 % slower; in libraries of
-#: more than :data:`ntgpy.codegen.cache.QUICK_COMPILE_BYTES` only (compiled at -Og, measurements
+#: more than :data:`ntgpy.codegen.units.QUICK_COMPILE_BYTES` only (compiled at -Og, measurements
 #: there). Other compilers skip it.
 _GCC_PRAGMAS = ('#if defined(__GNUC__) && !defined(__clang__)\n'
                 '#pragma GCC optimize ("ira-algorithm=priority", "ira-region=one")\n#endif')
@@ -294,7 +294,7 @@ def grouped_library_source(groups, layout=None):
                                    for u in units)
 
     text = source([])
-    # compiled at -Og (ntgpy.codegen.cache): with gcc's cheaper register allocation too
+    # compiled at -Og (ntgpy.codegen.units): with gcc's cheaper register allocation too
     return source([_GCC_PRAGMAS]) if len(text) > QUICK_COMPILE_BYTES else text
 
 

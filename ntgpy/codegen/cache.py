@@ -33,10 +33,8 @@ Compiler
     first; flags ``-O1 -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
     -ffp-contract=off`` (no reassociation and no fused multiply-adds, so results match numpy to
     a few ulp; ``-fno-math-errno`` only stops libm from setting ``errno``, which lets ``sqrt``
-    compile to one instruction) plus ``$NTGPY_CFLAGS``; ``-Og`` instead of ``-O1`` for a source of
-    more than :data:`QUICK_COMPILE_BYTES`. A source of several translation units
-    (:data:`UNIT_SEPARATOR`) is compiled in parallel, one compiler per core, and linked into one
-    library.
+    compile to one instruction) plus ``$NTGPY_CFLAGS``; a large source compiles at ``-Og``, in
+    translation units at once, linked into one library (:mod:`ntgpy.codegen.units`).
 """
 
 from __future__ import annotations
@@ -57,10 +55,11 @@ import sysconfig
 import time
 from typing import cast
 
+from .units import compile_units
+
 __all__ = ["CodegenError", "CompilerUnavailable", "UnsupportedExpression", "build_entry",
            "c_available", "cache_dir", "cflags", "clear_cache", "compile_library",
-           "compiler_command", "entry_name", "load_entry", "parallel_jobs",
-           "QUICK_COMPILE_BYTES", "UNIT_SEPARATOR"]
+           "compiler_command", "entry_name", "load_entry"]
 
 log = logging.getLogger("ntgpy.codegen")
 build_log = logging.getLogger("ntgpy.build")  # INFO: each compiler run and its time
@@ -72,15 +71,6 @@ GENERATOR_VERSION = "5"
 _BASE_CFLAGS = ("-O1", "-std=c99", "-fPIC", "-shared",
                 # -fno-fast-math re-enables errno handling, so -fno-math-errno must follow it.
                 "-fno-fast-math", "-fno-math-errno", "-ffp-contract=off")
-#: Sources of more C than this (bytes) compile at -Og (-O1 without a few passes) instead: gcc's
-#: time on large generated routines is mostly register allocation. Measured (bench/build_cold.py
-#: and interleaved compiles of the same sources, 2-core machine at load 4-5, compiler CPU
-#: seconds): -Og with the register-allocation pragma of ntgpy.codegen.c takes 0.54-0.65x of
-#: -O1's time on a planar VTOL's, a car with trailer's and the paper's centralized maps, and
-#: their routines run 5-10 % slower per call (min of 15: 101.5 -> 109.4 µs, 112.9 -> 119.1 µs,
-#: 15.2 -> 16.8 µs). Below it (the paper's problems, a kinematic car: ~0.1-0.2 s of compiler)
-#: the routines' speed wins.
-QUICK_COMPILE_BYTES = 32_000
 _DEFAULT_MAX_MB = 1024
 _TMP = re.compile(r"\.(?P<host>[^.]+)-(?P<pid>\d+)-[0-9a-f]+\.tmp\.")
 
@@ -150,71 +140,6 @@ def _run(cmd):
         return subprocess.run(cmd, capture_output=True, text=True, check=False)
     except OSError as exc:  # not found, not executable
         raise CompilerUnavailable(f"cannot run the C compiler {cmd[0]!r}: {exc}") from exc
-
-
-def parallel_jobs() -> int:
-    """How many compilers to run at once: the cores this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:   # not on Linux
-        return max(1, os.cpu_count() or 1)
-
-
-#: Separates the translation units of one generated source, each a complete C file: they are
-#: compiled in parallel (one compiler per core) and linked into one library.
-UNIT_SEPARATOR = "\n/* ntgpy.codegen: next translation unit */\n"
-
-
-def _compile(cmd, flags, source, tmp_c, tmp_lib):
-    """Run the compiler on ``source`` (already written to ``tmp_c``) into ``tmp_lib``.
-
-    A source of more than :data:`QUICK_COMPILE_BYTES` compiles at ``-Og`` instead of ``-O1``.
-
-    A source of one translation unit is one compiler run. A source of several (joined by
-    :data:`UNIT_SEPARATOR`) is compiled unit by unit to object files, up to
-    :func:`parallel_jobs` compilers at once, then linked: gcc's time on a large generated
-    source is mostly register allocation in the big routines, linear in their size, so units
-    of balanced size compiled on two idle cores take about half the wall time of the whole.
-    The units' files are temporary names of ``tmp_c`` (swept like it after a kill) and
-    removed here. Returns the compiler
-    run that failed, else the last one (``returncode``, ``stderr``, ``args``).
-    """
-    if len(source) > QUICK_COMPILE_BYTES:
-        flags = ["-Og" if f == "-O1" else f for f in flags]   # $NTGPY_CFLAGS still last
-    units = source.split(UNIT_SEPARATOR)
-    if len(units) == 1:
-        return _run(cmd + flags + ["-o", tmp_lib, tmp_c, "-lm"])
-    stem = tmp_c[:-2]
-    files = [(f"{stem}.u{k}.c", f"{stem}.u{k}.o") for k in range(len(units))]
-    procs = []
-    try:
-        for (c, _), text in zip(files, units):
-            with open(c, "w") as fh:
-                fh.write(text)
-        jobs, failed = min(len(files), parallel_jobs()), None
-        for k in range(0, len(files), jobs):
-            procs.clear()
-            for c, o in files[k:k + jobs]:
-                args = cmd + flags + ["-c", "-o", o, c]
-                try:
-                    procs.append((args, subprocess.Popen(args, stdout=subprocess.DEVNULL,
-                                                         stderr=subprocess.PIPE, text=True)))
-                except OSError as exc:
-                    raise CompilerUnavailable(f"cannot run the C compiler {cmd[0]!r}: "
-                                              f"{exc}") from exc
-            for args, proc in procs:
-                err = proc.communicate()[1]
-                if proc.returncode != 0 and failed is None:
-                    failed = subprocess.CompletedProcess(args, proc.returncode, "", err)
-            if failed is not None:
-                return failed
-        return _run(cmd + flags + ["-o", tmp_lib, *(o for _, o in files), "-lm"])
-    finally:
-        for _, proc in procs:   # interrupted: no compiler left writing into the cache
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-        _remove(*(f for pair in files for f in pair))
 
 
 def _check_compiler_works(cmd, flags, directory):
@@ -463,7 +388,7 @@ def build_entry(name: str, metadata: object, source: str | None = None) -> str |
             with open(tmp_c, "w") as fh:
                 fh.write(source)
             w0 = time.perf_counter()
-            res = _compile(cmd, flags, source, tmp_c, tmp_lib)
+            res = compile_units(cmd, flags, source, tmp_c, tmp_lib, _run)
             build_log.info("compiled %s (%d bytes of C) in %.3g s: %s", name, len(source),
                            time.perf_counter() - w0, "ok" if res.returncode == 0 else "failed")
             if res.returncode != 0:
