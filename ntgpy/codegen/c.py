@@ -13,8 +13,12 @@ Generated C
     ``F`` ``(nvar, T)``, ``P`` ``(nparam, T)`` and ``outK`` ``(len(exprs_K), T)``, all row-major,
     writing ``outK[i*T + t]`` for the non-constant rows ``i`` only. Integer powers ``x**n``
     (``|n| <= 64``) and half-integer powers become multiplications (and one ``sqrt``) instead of
-    ``pow``; everything else is SymPy's C99 printer (``sin``, ``exp``, ``fabs``, ``pow`` for
-    other exponents, ...).
+    ``pow``. Sums, products, numbers and the common functions are printed directly, in the
+    trees' own argument order (:class:`ntgpy.codegen.cprint.CPrinter`: SymPy's printer sorts
+    every sum and product, most of its time); everything else is SymPy's C99 printer
+    (``sign``, ``pow`` for other exponents, ...). A library of more than :data:`UNIT_BYTES`
+    of routines is split into translation units, one per core, compiled in parallel and
+    linked into one library.
 
 Compilation
     By :mod:`ntgpy.codegen.cache` (compiler discovery, flags, the disk cache keyed by the source,
@@ -44,158 +48,33 @@ from __future__ import annotations
 
 import ctypes
 import keyword
+import math
 import re
 
 import numpy as np
 import sympy
-from sympy.printing.c import C99CodePrinter
 
 from .arrays import array_layout, struct_access_c
-from .cache import CodegenError, UnsupportedExpression, compile_library
+from .cache import CodegenError, compile_library
+from .cprint import C_HEADER, MATH_MACROS, c_assignments
 from .numpy_gen import (argument_loads, common_subexpressions, constant_rows, new_buffer_factory,
                         used_symbols)
+from .units import QUICK_COMPILE_BYTES, UNIT_SEPARATOR, parallel_jobs
 
 __all__ = ["C_HEADER", "MATH_MACROS", "c_assignments", "c_name", "generate_c",
            "grouped_library_source", "library_source", "load_library", "load_routine"]
 
-_MAX_INLINE_POWER = 64
+#: Routines of more C than this (bytes) are split into translation units compiled in parallel,
+#: one per core (:data:`ntgpy.codegen.units.UNIT_SEPARATOR`): gcc at -O1 takes ~10 ms per kB of
+#: these routines, a unit's own compiler start and the link ~20 ms.
+UNIT_BYTES = 16_000
 
-# -- printing -------------------------------------------------------------------------------------
-def _power_chain(n):
-    """C statements computing ``r = x**n`` by repeated squaring (``n >= 2``)."""
-    lines, acc, sq, k = [], None, "x", n
-    step = 0
-    while k:
-        if k & 1:
-            if acc is None:
-                acc = sq
-            else:
-                lines.append(f"const double r{step} = {acc} * {sq};")
-                acc = f"r{step}"
-                step += 1
-        k >>= 1
-        if k:
-            lines.append(f"const double s{step} = {sq} * {sq};")
-            sq = f"s{step}"
-            step += 1
-    return lines, acc
-
-
-class _Printer(C99CodePrinter):
-    """C99 printer with integer and half-integer powers as multiplications.
-
-    ``x**n`` for integer ``2 <= |n| <= 64`` calls a generated ``static inline`` helper
-    ``ntg_pow<n>`` (repeated squaring); ``x**(k + 1/2)`` is ``ntg_pow<k>(x) * sqrt(x)``;
-    negative exponents take the reciprocal. Integers too large for a C ``int`` print as
-    doubles (as numpy converts them).
-    """
-
-    def __init__(self):
-        super().__init__({"strict": True})
-        self.powers = set()
-
-    def _ipow(self, base, n):
-        if n == 1:
-            return base
-        self.powers.add(n)
-        return f"ntg_pow{n}({base})"
-
-    def _print_Pow(self, expr):
-        b, e = expr.base, expr.exp
-        if e.is_Integer and 2 <= abs(int(e)) <= _MAX_INLINE_POWER:
-            s = self._ipow(self._print(b), abs(int(e)))
-            return s if e > 0 else f"(1.0/{s})"
-        if e.is_Rational and e.q == 2 and 3 <= abs(e.p) <= 2 * _MAX_INLINE_POWER + 1:
-            base = self._print(b)
-            s = f"({self._ipow(base, (abs(int(e.p)) - 1) // 2)}*sqrt({base}))"
-            return s if e > 0 else f"(1.0/{s})"
-        if e == sympy.Rational(-1, 2):
-            return f"(1.0/sqrt({self._print(b)}))"
-        return super()._print_Pow(expr)
-
-    def _print_Integer(self, expr):
-        if abs(int(expr)) >= 2**31:
-            return repr(float(expr))
-        return super()._print_Integer(expr)
-
-    def helpers(self):
-        out = []
-        for n in sorted(self.powers):
-            lines, r = _power_chain(n)
-            body = " ".join(lines)
-            out.append(f"static inline double ntg_pow{n}(double x) {{ {body} return {r}; }}")
-        return out
-
-
-# The constants SymPy's C printer writes by name (``get_math_macros``), with glibc's values:
-# C99 (``-std=c99``) does not define them.
-MATH_MACROS = {
-    "M_E": "2.7182818284590452354", "M_LOG2E": "1.4426950408889634074",
-    "M_LOG10E": "0.43429448190325182765", "M_LN2": "0.69314718055994530942",
-    "M_LN10": "2.30258509299404568402", "M_PI": "3.14159265358979323846",
-    "M_PI_2": "1.57079632679489661923", "M_PI_4": "0.78539816339744830962",
-    "M_1_PI": "0.31830988618379067154", "M_2_PI": "0.63661977236758134308",
-    "M_2_SQRTPI": "1.12837916709551257390", "M_SQRT2": "1.41421356237309504880",
-    "M_SQRT1_2": "0.70710678118654752440",
-}
-_MACROS_C = "\n".join(f"#ifndef {k}\n#define {k} {v}\n#endif" for k, v in MATH_MACROS.items())
-#: Includes and math constants every generated source starts with (after its comment line).
-C_HEADER = "\n".join(["#include <math.h>", "#include <stdint.h>", _MACROS_C])
-
-
-def c_assignments(exprs, targets, rename, name, indent="    ", cse=None):
-    """C statements storing SymPy expressions into C lvalues, sharing common subexpressions.
-
-    One common-subexpression pass over ``exprs`` (``cse``, default ``sympy.cse`` with
-    ``optimizations="basic"``);
-    the subexpressions become ``const double c0, c1, ...`` locals, then ``target = expr;``
-    for each pair, printed by the C99 printer of :func:`generate_c` (integer powers as
-    multiplications).
-
-    Parameters
-    ----------
-    exprs : sequence of sympy.Expr
-    targets : sequence of str
-        The C lvalue of each expression (``"out[3]"``).
-    rename : dict of sympy.Symbol to sympy.Symbol
-        Replaces the free symbols by the names of C locals (applied after ``cse``); the
-        locals must not be called ``c<digits>``.
-    name : str
-        For error messages.
-    indent : str
-    cse : callable, optional
-        ``cse(exprs) -> (replacements, reduced)`` as :func:`sympy.cse`, the subexpressions
-        named ``c<digits>``.
-
-    Returns
-    -------
-    lines : list of str
-        The statements.
-    helpers : list of str
-        ``static inline`` power helpers the statements call, to place before the function.
-
-    Raises
-    ------
-    UnsupportedExpression
-        An expression has no C translation.
-    """
-    exprs, targets = list(exprs), list(targets)
-    if len(exprs) != len(targets):
-        raise ValueError(f"{name}: {len(exprs)} expressions for {len(targets)} targets")
-    printer = _Printer()
-    lines = []
-    if exprs:
-        reps, reduced = common_subexpressions(exprs, cse)
-        try:
-            for sym, e in reps:
-                lines.append(f"{indent}const double {sym} = "
-                             f"{printer.doprint(e.xreplace(rename))};")
-            for t, e in zip(targets, reduced):
-                lines.append(f"{indent}{t} = {printer.doprint(e.xreplace(rename))};")
-        except NotImplementedError as exc:  # sympy's PrintMethodNotImplementedError
-            raise UnsupportedExpression(f"{name}: no C translation: {exc}") from exc
-    return lines, printer.helpers()
-
+#: gcc's register allocator, the most of its time on large generated routines (``-ftime-report``),
+#: in its cheaper settings: ~15 % less compile time, the routines ~1-4 % slower; in libraries of
+#: more than :data:`ntgpy.codegen.units.QUICK_COMPILE_BYTES` only (compiled at -Og, measurements
+#: there). Other compilers skip it.
+_GCC_PRAGMAS = ('#if defined(__GNUC__) && !defined(__clang__)\n'
+                '#pragma GCC optimize ("ira-algorithm=priority", "ira-region=one")\n#endif')
 
 # -- generator -----------------------------------------------------------------------------------
 def generate_c(outputs, variables, params, name):
@@ -386,17 +265,49 @@ def grouped_library_source(groups, layout=None):
     """
     if layout is None:
         layout = array_layout()
-    helpers, bodies, names = set(), [], []
+    helpers, bodies, names, seen = set(), [], [], {}
     for routines, variables, params, cse in groups:
         for cname, outputs in routines.items():
             h, body = _source(outputs, variables, params, cname, layout, cse)
             helpers.update(h)
-            bodies += body
             names.append(cname)
-    parts = [f"/* ntgpy.codegen: {', '.join(names)} */", C_HEADER, *sorted(helpers), ""]
-    if layout is not None:
-        parts.append(struct_access_c(layout))
-    return "\n".join(parts + bodies) + "\n"
+            text = "\n".join(body)
+            # A routine identical to an earlier one but for its name (a problem's initial and
+            # final constraints on the state, say) calls it instead of being compiled again.
+            key = text.replace(f"ntgpy_{cname}(", "ntgpy_(").replace(f"ntgpy_{cname}_py(",
+                                                                       "ntgpy__py(")
+            if key in seen:
+                first, k = seen[key]
+                bodies[k] += "\n" + _alias(body, cname, first, len(outputs))
+            else:
+                seen[key] = cname, len(bodies)
+                bodies.append(text)
+    units = _units([len(b) for b in bodies])
+
+    def source(pragmas):
+        parts = [f"/* ntgpy.codegen: {', '.join(names)} */", C_HEADER, *pragmas,
+                 *sorted(helpers), ""]
+        if layout is not None:
+            parts.append(struct_access_c(layout))
+        head = "\n".join(parts)
+        return UNIT_SEPARATOR.join("\n".join([head, *(bodies[k] for k in u)]) + "\n"
+                                   for u in units)
+
+    text = source([])
+    # compiled at -Og (ntgpy.codegen.units): with gcc's cheaper register allocation too
+    return source([_GCC_PRAGMAS]) if len(text) > QUICK_COMPILE_BYTES else text
+
+
+def _units(sizes):
+    """Routine indices per translation unit: about :data:`UNIT_BYTES` of C each, at most one
+    unit per core, balanced (largest routine first into the lightest unit), in order."""
+    n = max(1, min(parallel_jobs(), len(sizes), math.ceil(sum(sizes) / UNIT_BYTES)))
+    units, load = [[] for _ in range(n)], [0] * n
+    for k in sorted(range(len(sizes)), key=lambda k: -sizes[k]):
+        j = load.index(min(load))
+        units[j].append(k)
+        load[j] += sizes[k]
+    return [sorted(u) for u in units if u]
 
 
 def _source(outputs, variables, params, cname, layout, cse=None):
@@ -434,6 +345,19 @@ def _source(outputs, variables, params, cname, layout, cse=None):
                   "    T = (long)NTG_DIMS(F)[1];", *checks,
                   f"    ntgpy_{cname}({call});", "    return 0;", "}"]
     return helpers, parts
+
+
+def _alias(body, cname, first, nout):
+    """``ntgpy_<cname>`` (and its Python entry) calling ``ntgpy_<first>``, of the same text
+    ``body`` (the lines of :func:`_source`)."""
+    outs = ", ".join(f"out{j}" for j in range(nout))
+    sig = body[1][:-1]
+    lines = ["", f"{sig};", f"{sig} {{ ntgpy_{first}(T, F, P, {outs}); }}"]
+    pysig = next((ln[:-1] for ln in body if ln.startswith(f"int ntgpy_{cname}_py(")), None)
+    if pysig is not None:
+        pyouts = ", ".join(f"o{j}" for j in range(nout))
+        lines += [f"{pysig};", f"{pysig} {{ return ntgpy_{first}_py(nd, F, P, {pyouts}); }}"]
+    return "\n".join(lines)
 
 
 def _row(i):

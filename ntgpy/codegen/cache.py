@@ -33,7 +33,8 @@ Compiler
     first; flags ``-O1 -std=c99 -fPIC -shared -fno-fast-math -fno-math-errno
     -ffp-contract=off`` (no reassociation and no fused multiply-adds, so results match numpy to
     a few ulp; ``-fno-math-errno`` only stops libm from setting ``errno``, which lets ``sqrt``
-    compile to one instruction) plus ``$NTGPY_CFLAGS``.
+    compile to one instruction) plus ``$NTGPY_CFLAGS``; a large source compiles at ``-Og``, in
+    translation units at once, linked into one library (:mod:`ntgpy.codegen.units`).
 """
 
 from __future__ import annotations
@@ -54,6 +55,8 @@ import sysconfig
 import time
 from typing import cast
 
+from .units import compile_units
+
 __all__ = ["CodegenError", "CompilerUnavailable", "UnsupportedExpression", "build_entry",
            "c_available", "cache_dir", "cflags", "clear_cache", "compile_library",
            "compiler_command", "entry_name", "load_entry"]
@@ -62,7 +65,7 @@ log = logging.getLogger("ntgpy.codegen")
 build_log = logging.getLogger("ntgpy.build")  # INFO: each compiler run and its time
 
 # Bump when the generated code, its interface or the build changes: it is part of every key.
-GENERATOR_VERSION = "4"
+GENERATOR_VERSION = "5"
 # -O1: generated loops run as fast as at -O2 (bench: 19.9 vs 20.0 µs per derivatives call on the
 # paper's map) and compile ~40 % faster (0.19 vs 0.33 s for that map).
 _BASE_CFLAGS = ("-O1", "-std=c99", "-fPIC", "-shared",
@@ -385,7 +388,7 @@ def build_entry(name: str, metadata: object, source: str | None = None) -> str |
             with open(tmp_c, "w") as fh:
                 fh.write(source)
             w0 = time.perf_counter()
-            res = _run(cmd + flags + ["-o", tmp_lib, tmp_c, "-lm"])
+            res = compile_units(cmd, flags, source, tmp_c, tmp_lib, _run)
             build_log.info("compiled %s (%d bytes of C) in %.3g s: %s", name, len(source),
                            time.perf_counter() - w0, "ok" if res.returncode == 0 else "failed")
             if res.returncode != 0:
