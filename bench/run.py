@@ -969,6 +969,10 @@ def main(argv=None):
                          "and figures/scaling.png from bench/results.json")
     ap.add_argument("--paper-only", action="store_true",
                     help="only the paper's problems (N = 3), no chain (for development)")
+    ap.add_argument("--centralized-only", action="store_true",
+                    help="only the centralized problem at each --n, whatever its predicted time "
+                         "(N = 300 and 1000 take 5-20 min each); writes "
+                         "bench/centralized_large.json")
     args = ap.parse_args(argv)
     if args.full:
         args.build_budget = float("inf")
@@ -1000,6 +1004,9 @@ def main(argv=None):
         print()
         print_table(PAPER_HEAD, paper_rows(paper))
         return
+    if args.centralized_only:
+        centralized_only(Ns, results, t_start)
+        return
     pool = start_pool()
     with threadpool_limits(limits=1):
         results["paper"] = bench_paper(args)
@@ -1020,6 +1027,40 @@ def main(argv=None):
     results["wall_s"] = time.perf_counter() - t_start
     (BENCH / "results.json").write_text(json.dumps(jsonable(results), indent=1) + "\n")
     report(results)
+
+
+def centralized_only(Ns, results, t_start):
+    """The centralized problem at each N (build, one cold and two warm IPOPT solves, each N in a
+    process of its own), beside the agents' IPOPT solves of the same N in bench/results.json
+    (another run: its load is quoted with it), written to bench/centralized_large.json."""
+    try:
+        agents = {r["N"]: r for r in json.loads((BENCH / "results.json").read_text())["chain"]}
+    except (OSError, KeyError, ValueError):
+        agents = {}
+    results["chain"] = []
+    for N in Ns:
+        log(f"N={N}: centralized problem ({27 * N} variables), in a separate process")
+        load = os.getloadavg()
+        with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as one:
+            cen = one.submit(_centralized_job, N, 3).result()
+        rec = {"N": N, "loadavg": load, "loadavg_end": os.getloadavg(), "centralized": cen}
+        a = agents.get(N, {}).get("distributed", {}).get("in_process")
+        if a:
+            rec["agent_ipopt_from_results_json"] = {
+                "solve_wall_s_median": a["solve_wall_s"]["median"],
+                "solve_cpu_s_median": a["solve_cpu_s"]["median"],
+                "loadavg": agents[N].get("loadavg")}
+            rec["ratio_centralized_to_agent"] = (cen["warm_solve_wall_s"]["median"]
+                                                 / a["solve_wall_s"]["median"])
+            rec["ratio_centralized_to_agent_cpu"] = (cen["warm_solve_cpu_s"]["median"]
+                                                     / a["solve_cpu_s"]["median"])
+        log(f"N={N}: built in {cen['build_s']:.1f} s, cold solve {cen['cold_solve_wall_s']:.1f} s, "
+            f"warm {cen['warm_solve_wall_s']['median']:.1f} s wall / "
+            f"{cen['warm_solve_cpu_s']['median']:.1f} s CPU, ratio to an agent (CPU) "
+            f"{rec.get('ratio_centralized_to_agent_cpu', float('nan')):.0f}")
+        results["chain"].append(rec)
+    results["wall_s"] = time.perf_counter() - t_start
+    (BENCH / "centralized_large.json").write_text(json.dumps(jsonable(results), indent=1) + "\n")
 
 
 def report(results):

@@ -16,7 +16,7 @@ Generated C
     ``pow``. Sums, products, numbers and the common functions are printed directly, in the
     trees' own argument order (:class:`ntgpy.codegen.cprint.CPrinter`: SymPy's printer sorts
     every sum and product, most of its time); everything else is SymPy's C99 printer
-    (``sign``, ``pow`` for other exponents, ...). A library of more than :data:`UNIT_BYTES`
+    (``sign``, ``pow`` for other exponents, ...). A library of more than ``UNIT_BYTES``
     of routines is split into translation units, one per core, compiled in parallel and
     linked into one library.
 
@@ -299,7 +299,7 @@ def grouped_library_source(groups, layout=None):
 
 
 def _units(sizes):
-    """Routine indices per translation unit: about :data:`UNIT_BYTES` of C each, at most one
+    """Routine indices per translation unit: about ``UNIT_BYTES`` of C each, at most one
     unit per core, balanced (largest routine first into the lightest unit), in order."""
     n = max(1, min(parallel_jobs(), len(sizes), math.ceil(sum(sizes) / UNIT_BYTES)))
     units, load = [[] for _ in range(n)], [0] * n

@@ -421,7 +421,7 @@ def compile_library(source: str, stem: str) -> tuple[str, bool]:
     Parameters
     ----------
     source : str
-        Complete C source (include :data:`ntgpy.codegen.c.C_HEADER` for ``<math.h>`` and the
+        Complete C source (include ``ntgpy.codegen.cprint.C_HEADER`` for ``<math.h>`` and the
         ``M_*`` constants).
     stem : str
         File-name prefix in the cache.

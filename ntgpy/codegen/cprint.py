@@ -87,8 +87,8 @@ class CPrinter(C99CodePrinter):
     def code(self, expr, rename):
         """C text of ``expr`` with the symbols in ``rename`` printed as their images.
 
-        Sums, products, powers, numbers, symbols and the functions of :data:`_C_CALLS` are
-        printed here; any other node as :class:`C99CodePrinter` prints it.
+        Sums, products, powers, numbers, symbols and the functions of ``_C_CALLS`` are
+        printed here; any other node as :class:`sympy.printing.c.C99CodePrinter` prints it.
         """
         if expr.is_Symbol:
             return self._print(rename.get(expr, expr))
