@@ -137,7 +137,11 @@ def _engine_timer():
     if coupled is not None:
         coupled.CoupledFlatSystem.__init__ = wrap(coupled.CoupledFlatSystem.__init__)
     ocp.OptimalControlProblem.__init__ = wrap(ocp.OptimalControlProblem.__init__)
-    ocp.flag_collocation_matrix = wrap(ocp.flag_collocation_matrix, 1)
+    try:   # the module building the blocks (a cache miss), or an older tree's ocp
+        import ntgpy.transcription_cache as where
+    except ImportError:
+        where = ocp
+    where.flag_collocation_matrix = wrap(where.flag_collocation_matrix, 1)
     return acc
 
 

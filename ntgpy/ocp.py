@@ -29,8 +29,9 @@ import sympy
 
 from .bspline import BSplineBasis, BSplineProduct, fit_outputs, output_slices
 from .flat import FlatSystem, as_expressions, pointwise_maps, symbolic_call_error
-from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
+from .nlp import NLP
 from .coupled import CoupledFlatSystem, local_symbols, location_specs, per_type
+from .transcription_cache import cached_transcription
 
 __all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
            "trapezoid_weights", "quadrature_weights"]
@@ -234,7 +235,11 @@ class OptimalControlProblem:
     constraints : tuple of TranscribedConstraint
         In row order.
     transcription : ntgpy.nlp.Transcription
-        The blocks (initial point, timepts, final point) and the sparse chain rule, built once.
+        The blocks (initial point, timepts, final point) and the sparse chain rule, built once
+        (:func:`ntgpy.transcription_cache.cached_transcription`).
+    transcription_cached : bool
+        Whether the transcription was loaded from the cache (built before with the same
+        basis, timepts, quadrature and the maps' structure) instead of assembled.
     functions : tuple of LocationFunctions
         The costs and constraints per location in symbols ``state_symbols``,
         ``input_symbols`` (tuples of sympy.Symbol) and the system's parameters.
@@ -313,19 +318,17 @@ class OptimalControlProblem:
             T, (fun, plain, has_cost, cost) = times[loc].size, finish(maps[at])
             functions.append((loc, plain) if callable(plain)
                              else LocationFunctions(loc, cost, tuple(plain)))
-            blocks.append(CollocationBlock(
-                name=loc, times=times[loc], flag_matrix=flag_collocation_matrix(basis, system,
-                                                                                times[loc]),
-                functions=fun, has_cost=has_cost,
-                cost_weights=self.weights if loc == "trajectory" else np.ones(T),
-                first_row=first_row))
+            blocks.append((loc, times[loc], fun, has_cost,
+                           self.weights if loc == "trajectory" else np.ones(T), first_row))
             for name, fs, rows, lb, ub in placed:
                 linear = bool(np.all(fun.linear[fs]) and not np.any(fun.reads_params[fs]))
                 records.append(TranscribedConstraint(name, loc, rows, fs, T, lb, ub, linear))
         self._functions = tuple(functions)
         self.constraints = tuple(records)
         self._by_name = {c.name: c for c in records}
-        self.transcription = Transcription.build(blocks, self.nvars)
+        # the blocks' flag matrices and the chain rule, from the cache when there
+        self.transcription, self.transcription_cached = cached_transcription(
+            basis, system, blocks, self.nvars)
         self.ncons = self.transcription.ncons
 
     def _location(self, loc, cost_fn, constraints, T, row, taken):

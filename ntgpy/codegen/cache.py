@@ -4,11 +4,13 @@ Entries
     An entry is ``<cache_dir()>/cgen/<stem>-<digest>.json`` (the *manifest*: metadata such as
     the sparsity structure of a :class:`ntgpy.flat.PointwiseMap`, generated numpy source, and
     the size and SHA-256 of the library) and, for C, ``<stem>-<digest>.so`` (plus its source,
-    ``.c``, kept for reading). The digest is a SHA-256 of the caller's key text, the generator
-    version, the platform and, for C, the compiler command and flags. The manifest is published
-    last, so an entry is complete exactly when its manifest exists; a manifest that does not
-    parse or a library whose size or hash differs from it is *corrupt*: it is reported (logger
-    ``ntgpy.codegen``, warning) and rebuilt.
+    ``.c``, kept for reading) and, for an entry of arrays (:func:`build_entry` with
+    ``arrays``, :func:`load_arrays`), ``<stem>-<digest>.arrays``: the arrays' bytes, each
+    array's dtype, shape and offset in the manifest. The digest is a SHA-256 of the caller's
+    key text, the generator version, the platform and, for C, the compiler command and flags.
+    The manifest is published last, so an entry is complete exactly when its manifest exists;
+    a manifest that does not parse or a library or arrays file whose size or hash differs from
+    it is *corrupt*: it is reported (logger ``ntgpy.codegen``, warning) and rebuilt.
 
 Directory
     ``$NTGPY_CACHE_DIR``, else ``$XDG_CACHE_HOME/ntgpy``, else ``~/.cache/ntgpy`` (the XDG base
@@ -54,9 +56,11 @@ import sysconfig
 import time
 from typing import cast
 
+import numpy as np
+
 __all__ = ["CodegenError", "CompilerUnavailable", "UnsupportedExpression", "build_entry",
            "c_available", "cache_dir", "cflags", "clear_cache", "compile_library",
-           "compiler_command", "entry_name", "load_entry"]
+           "compiler_command", "entry_name", "load_arrays", "load_entry"]
 
 log = logging.getLogger("ntgpy.codegen")
 build_log = logging.getLogger("ntgpy.build")  # INFO: each compiler run and its time
@@ -69,6 +73,7 @@ _BASE_CFLAGS = ("-O1", "-std=c99", "-fPIC", "-shared",
                 # -fno-fast-math re-enables errno handling, so -fno-math-errno must follow it.
                 "-fno-fast-math", "-fno-math-errno", "-ffp-contract=off")
 _DEFAULT_MAX_MB = 1024
+_ALIGN = 64  # bytes: every array of an arrays file starts at a multiple
 _TMP = re.compile(r"\.(?P<host>[^.]+)-(?P<pid>\d+)-[0-9a-f]+\.tmp\.")
 
 
@@ -314,10 +319,33 @@ def load_entry(name: str) -> tuple[str | None, dict] | None:
     """The complete entry ``name``: ``(library path or None, metadata dict)``, or None.
 
     None when there is no manifest (a miss). A corrupt entry (manifest that does not parse, a
-    library missing or of another size or hash than recorded) is reported as a warning on the
-    ``ntgpy.codegen`` logger and also gives None, so that the caller rebuilds it. Never writes,
-    except to refresh the manifest's time for the size cap where that is allowed.
+    library or arrays file missing or of another size or hash than recorded) is reported as a
+    warning on the ``ntgpy.codegen`` logger and also gives None, so that the caller rebuilds
+    it. Never writes, except to refresh the manifest's time for the size cap where that is
+    allowed.
     """
+    hit = _load(name)
+    return None if hit is None else hit[:2]
+
+
+def load_arrays(name: str) -> tuple[dict, dict[str, np.ndarray]] | None:
+    """The complete entry ``name`` of arrays: ``(metadata, {key: read-only array})``, or None.
+
+    As :func:`load_entry` (a miss or a corrupt entry, reported, give None); the arrays are
+    those given to :func:`build_entry`, bit for bit (checked by the file's SHA-256).
+    """
+    hit = _load(name)
+    if hit is None:
+        return None
+    if hit[2] is None:
+        log.warning("ntgpy.codegen cache: corrupt entry %s (no arrays recorded); rebuilding it",
+                    name)
+        return None
+    return hit[1], hit[2]
+
+
+def _load(name):
+    """``(library path, metadata, arrays or None)`` of a complete entry, or None."""
     directory = _entries_dir()
     manifest = os.path.join(directory, name + ".json")
     try:
@@ -328,14 +356,20 @@ def load_entry(name: str) -> tuple[str | None, dict] | None:
     except OSError as exc:
         log.warning("ntgpy.codegen cache: cannot read %s (%s); rebuilding", manifest, exc)
         return None
+    except UnicodeDecodeError:   # a damaged manifest
+        text = None
     try:
+        if text is None:
+            raise ValueError("the manifest is not UTF-8 text")
         record = json.loads(text)
-        meta, lib = record["metadata"], record.get("library")
+        meta, lib, data = record["metadata"], record.get("library"), record.get("data")
         if lib is not None:
             path = os.path.join(directory, lib["file"])
             if os.path.getsize(path) != lib["size"] or _sha256(path) != lib["sha256"]:
                 raise ValueError(f"{lib['file']} differs from its manifest (size or SHA-256)")
             lib = path
+        if data is not None:
+            data = _read_arrays(os.path.join(directory, data["file"]), data)
     except (ValueError, KeyError, TypeError, OSError) as exc:
         log.warning("ntgpy.codegen cache: corrupt entry %s (%s); rebuilding it", name,
                     f"{type(exc).__name__}: {exc}")
@@ -344,14 +378,45 @@ def load_entry(name: str) -> tuple[str | None, dict] | None:
         os.utime(manifest)
     except OSError:  # read-only cache: used as it is
         pass
-    return lib, meta
+    return lib, meta, data
 
 
-def build_entry(name: str, metadata: object, source: str | None = None) -> str | None:
+def _read_arrays(path, record):
+    """The arrays of an arrays file, read-only views of its bytes, checked against ``record``."""
+    with open(path, "rb") as fh:
+        buf = fh.read()
+    if len(buf) != record["size"] or hashlib.sha256(buf).hexdigest() != record["sha256"]:
+        raise ValueError(f"{os.path.basename(path)} differs from its manifest (size or SHA-256)")
+    out = {}
+    for key, (dtype, shape, offset) in record["arrays"].items():
+        dt = np.dtype(dtype)
+        count = int(np.prod(shape, dtype=np.int64))
+        out[key] = np.frombuffer(buf, dt, count, offset).reshape(shape)
+    return out
+
+
+def _arrays_bytes(arrays):
+    """The bytes of an arrays file and its manifest record (without size and hash)."""
+    parts, table, offset = [], {}, 0
+    for key, a in arrays.items():
+        a = np.ascontiguousarray(a)
+        if a.dtype.hasobject:
+            raise TypeError(f"array {key!r} has dtype object; only plain numbers are stored")
+        pad = -offset % _ALIGN
+        parts += [b"\0" * pad, a.tobytes()]
+        offset += pad
+        table[key] = [a.dtype.str, list(a.shape), offset]
+        offset += a.nbytes
+    return b"".join(parts), {"arrays": table}
+
+
+def build_entry(name: str, metadata: object, source: str | None = None,
+                arrays: dict[str, np.ndarray] | None = None) -> str | None:
     """Publish the entry ``name``, compiling ``source`` (C) first when given; its library path.
 
-    ``metadata`` (JSON-serialisable) goes into the manifest, which is written last. Prunes the
-    cache to its size cap afterwards.
+    ``metadata`` (JSON-serialisable) goes into the manifest, which is written last; ``arrays``
+    (numpy arrays of numbers, by key) into the entry's arrays file, read back by
+    :func:`load_arrays`. Prunes the cache to its size cap afterwards.
 
     Returns
     -------
@@ -378,6 +443,7 @@ def build_entry(name: str, metadata: object, source: str | None = None) -> str |
     record = {"metadata": metadata, "library": None}
     tmp_c = _tmp_name(base, "c")
     tmp_lib, tmp_json = tmp_c[:-2] + ".so", tmp_c[:-2] + ".json"
+    tmp_arrays = tmp_c[:-2] + ".arrays"
     lib = None
     try:
         if source is not None:
@@ -400,6 +466,14 @@ def build_entry(name: str, metadata: object, source: str | None = None) -> str |
             os.replace(tmp_c, base + ".c")  # kept for reading; the library is what counts
             os.replace(tmp_lib, base + ".so")
             lib = base + ".so"
+        if arrays is not None:
+            blob, data = _arrays_bytes(arrays)
+            with open(tmp_arrays, "wb") as fh:
+                fh.write(blob)
+            data.update(file=name + ".arrays", size=len(blob),
+                        sha256=hashlib.sha256(blob).hexdigest())
+            record["data"] = data
+            os.replace(tmp_arrays, base + ".arrays")
         with open(tmp_json, "w") as fh:
             json.dump(record, fh)
         os.replace(tmp_json, base + ".json")
@@ -407,7 +481,7 @@ def build_entry(name: str, metadata: object, source: str | None = None) -> str |
         raise CompilerUnavailable(f"cannot write to the cache directory {directory!r}: "
                                   f"{exc}") from exc
     finally:
-        _remove(tmp_c, tmp_lib, tmp_json)
+        _remove(tmp_c, tmp_lib, tmp_json, tmp_arrays)
     _prune(directory, keep=name)
     return lib
 
