@@ -12,12 +12,14 @@ with N.
 
 from __future__ import annotations
 
+import hashlib
 import numbers
 from functools import partial
 
 import numpy as np
 import sympy
 
+from .codegen.pointwise import KeyedExpressions, canonical_key
 from .codegen.stacked import StackedGroup, StackedMap
 from .flat import FlatSystem, flag_symbols, parameter_symbols
 
@@ -306,8 +308,8 @@ def per_type(label, value, ntypes, optional=False):
 def global_expressions(system, symbols, plain, states, inputs):
     """A location's cost (the sum over agents) and constraints (agent after agent) in the
     global plain symbols ``states``, ``inputs`` and the system's parameters, from each type's
-    ``plain = [cost or None, constraint functions...]`` in its ``symbols``
-    (:func:`local_symbols`)."""
+    ``plain = [cost (a sequence of one expression) or None, each constraint's functions...]``
+    in its ``symbols`` (:func:`local_symbols`)."""
     s = system
     terms, cons = [], [[] for _ in plain[0][1:]]
     for a, k in enumerate(s.agent_types):
@@ -319,7 +321,7 @@ def global_expressions(system, symbols, plain, states, inputs):
         sub.update(zip(s.types[k].param_symbols,
                        [s.param_symbols[q] for q in s.parameter_index[k][i]]))
         if plain[k][0] is not None:
-            terms.append(plain[k][0].xreplace(sub))
+            terms.append(plain[k][0][0].xreplace(sub))
         for c, exprs in zip(cons, plain[k][1:]):
             c.extend(e.xreplace(sub) for e in exprs)
     return (sympy.Add(*terms) if terms else None), tuple(e for c in cons for e in c)
@@ -336,7 +338,8 @@ MONOLITHIC_MAX_AGENTS = 10
 
 def location_specs(system, local, has_cost, counts, symbols, plain, states, inputs):
     """The map specs of one location of a problem on a coupled system, and
-    ``finish(maps) -> (map, functions, has_cost, None)`` once they are built.
+    ``finish(maps) -> (map, functions, has_cost)`` once they are built (``functions()``: the
+    location's cost and constraints as written, :func:`global_expressions`).
 
     Up to :data:`MONOLITHIC_MAX_AGENTS` agents, one map of the global flag: each agent's
     expressions ``local[k]`` with its type's flag and parameters replaced by its global ones,
@@ -358,9 +361,44 @@ def location_specs(system, local, has_cost, counts, symbols, plain, states, inpu
         specs = [(local[k], t.flag_variables, t.param_symbols) for k, t in enumerate(s.types)
                  if s.members[k].size]
         return specs, lambda maps: (location_map(s, maps, has_cost, counts, symbols, plain,
-                                                 states, inputs)[0], functions, any(has_cost),
-                                    None)
-    terms, cons = [], [[] for _ in plain[0][1:]]
+                                                 states, inputs)[0], functions, any(has_cost))
+    sizes = [[len(fs) for fs in plain[k][1:]] for k in range(len(s.types))]
+    for k, t in enumerate(s.types):   # what PointwiseMap checks of expressions it is given
+        known = set(t.flag_variables) | set(t.param_symbols)
+        for e in local[k]:
+            extra = e.free_symbols - known
+            if extra:
+                raise ValueError(f"a cost or constraint of agent type {k} ({e}) reads unknown "
+                                 f"symbols {sorted(map(str, extra))}; expected only its flag "
+                                 f"and parameters")
+    count = int(any(has_cost)) + sum(sum(sizes[k]) for k in s.agent_types)
+    flat = KeyedExpressions(_monolithic_key(s, local, has_cost, sizes), count,
+                            partial(_monolithic_expressions, s, local, has_cost, sizes))
+    return ([(flat, s.flag_variables, s.param_symbols)],
+            lambda maps: (maps[0], functions, any(has_cost)))
+
+
+def _monolithic_key(s, local, has_cost, sizes):
+    """Identifies :func:`_monolithic_expressions` of these arguments exactly: each type's
+    expressions (their canonical text), the agents' types and index arrays, the counts, and
+    the code composing them (this file's bytes, SymPy's version)."""
+    h = hashlib.sha256()
+    with open(__file__, "rb") as fh:
+        h.update(fh.read())
+    parts = [sympy.__version__, repr(tuple(s.agent_types)), repr(list(has_cost)), repr(sizes)]
+    for k, t in enumerate(s.types):
+        parts.append(canonical_key(local[k], t.flag_variables, t.param_symbols))
+        for a in (s.variable_index[k], s.parameter_index[k]):
+            parts.append(f"{a.dtype.str}{a.shape}{a.tobytes().hex()}")
+    h.update("\0".join(parts).encode())
+    return "monolithic:" + h.hexdigest()
+
+
+def _monolithic_expressions(s, local, has_cost, sizes):
+    """The monolithic map's expressions: each agent's ``local`` expressions with its type's
+    flag and parameters replaced by its global ones; the cost summed over agents, then each
+    constraint's functions agent after agent."""
+    terms, cons = [], [[] for _ in sizes[0]]
     for a, k in enumerate(s.agent_types):
         t, i = s.types[k], s.member(a)[1]
         sub = dict(zip(t.flag_variables, [s.flag_variables[v] for v in s.variable_index[k][i]]))
@@ -368,8 +406,6 @@ def location_specs(system, local, has_cost, counts, symbols, plain, states, inpu
         exprs = iter(local[k])
         if has_cost[k]:
             terms.append(next(exprs).xreplace(sub))
-        for c, fs in zip(cons, plain[k][1:]):
-            c.extend(next(exprs).xreplace(sub) for _ in fs)
-    flat = ([sympy.Add(*terms)] if any(has_cost) else []) + [e for c in cons for e in c]
-    return ([(flat, s.flag_variables, s.param_symbols)],
-            lambda maps: (maps[0], functions, any(has_cost), None))
+        for c, n in zip(cons, sizes[k]):
+            c.extend(next(exprs).xreplace(sub) for _ in range(n))
+    return ([sympy.Add(*terms)] if any(has_cost) else []) + [e for c in cons for e in c]

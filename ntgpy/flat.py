@@ -40,7 +40,7 @@ import numpy as np
 import sympy
 
 from .codegen.backend import resolve_codegen
-from .codegen.pointwise import grouped_routines, pointwise_routines
+from .codegen.pointwise import KeyedExpressions, grouped_routines, pointwise_routines
 
 __all__ = ["FlatSystem", "PointwiseMap", "as_expressions", "flag_symbols", "parameter_symbols",
            "pointwise_maps"]
@@ -208,9 +208,12 @@ class PointwiseMap:
     def _setup(self, exprs, variables, params, codegen):
         resolve_codegen(codegen)  # checks the value
         self.codegen = codegen
-        self.exprs = tuple(sympy.sympify(e) for e in exprs)
         self.variables = tuple(variables)
         self.params = tuple(params)
+        if isinstance(exprs, KeyedExpressions):   # composed by ntgpy from checked parts
+            self.exprs = exprs                    # (built on first use: not on a cache hit)
+            return
+        self.exprs = tuple(sympy.sympify(e) for e in exprs)
         known = set(self.variables) | set(self.params)
         for k, e in enumerate(self.exprs):
             extra = e.free_symbols - known

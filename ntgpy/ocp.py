@@ -22,7 +22,9 @@ constraint rows (:class:`TranscribedConstraint`). The sparse chain rule to the c
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 import sympy
@@ -204,6 +206,45 @@ def _bounds(name, lb, ub, nfun, T):
     return lb, ub
 
 
+class PlainExpressions(Sequence):
+    """A cost's or constraint's expressions on plain symbols ``x``, ``u``, ``p``, computed on
+    first use.
+
+    Only :attr:`OptimalControlProblem.functions` (exporters, plots) reads them, so a build
+    calls the user's function on plain symbols only then (a build from the cache needs the
+    expressions on the flat maps alone). A function that returns another number of
+    expressions there than on the flat maps (one that inspects its arguments) is a
+    ``ValueError`` when they are read.
+    """
+
+    def __init__(self, label, fun, args, count):
+        self._label, self._fun, self._args, self._count = label, fun, args, int(count)
+        self._values = None
+
+    def _built(self):
+        if self._values is None:
+            try:
+                values = as_expressions(self._label, self._fun(*self._args))
+            except (TypeError, AttributeError) as exc:
+                raise symbolic_call_error(f"{self._label} (x, u, p)", exc) from None
+            if len(values) != self._count:   # a function that inspects its arguments
+                raise ValueError(f"{self._label} returned {self._count} expressions on the "
+                                 f"flat maps but {len(values)} on plain symbols")
+            self._values = tuple(values)
+        return self._values
+
+    def __len__(self):
+        return self._count
+
+    def __getitem__(self, i):
+        return self._built()[i]
+
+
+def _as_written(cost, constraints):
+    """``(cost or None, constraint functions)`` of a location from its PlainExpressions."""
+    return (cost[0] if cost else None), tuple(e for g in constraints for e in g)
+
+
 class OptimalControlProblem:
     """A finite-horizon optimal control problem on a flat system, collocated on timepts.
 
@@ -315,9 +356,8 @@ class OptimalControlProblem:
             specs, row = specs + sp_, placed[-1][2].stop if placed else row
         maps = pointwise_maps(specs, systems=system.types if coupled else (system,))
         for loc, first_row, finish, placed, at in pending:
-            T, (fun, plain, has_cost, cost) = times[loc].size, finish(maps[at])
-            functions.append((loc, plain) if callable(plain)
-                             else LocationFunctions(loc, cost, tuple(plain)))
+            T, (fun, written, has_cost) = times[loc].size, finish(maps[at])
+            functions.append((loc, written))   # LocationFunctions when read
             blocks.append((loc, times[loc], fun, has_cost,
                            self.weights if loc == "trajectory" else np.ones(T), first_row))
             for name, fs, rows, lb, ub in placed:
@@ -332,21 +372,23 @@ class OptimalControlProblem:
         self.ncons = self.transcription.ncons
 
     def _location(self, loc, cost_fn, constraints, T, row, taken):
-        """Map specs, ``finish(maps) -> (map, constraints as written, has-cost, cost)`` and
-        placed constraints of a location (``taken``: earlier names)."""
+        """Map specs, ``finish(maps) -> (map, written, has-cost)`` (``written()``: the cost
+        and constraints as written) and placed constraints of a location (``taken``: earlier
+        names)."""
         exprs, cost = self._cost_expressions(loc, cost_fn)
-        placed, plain = [], []  # expressions in x, u, p
+        placed, plain = [], []  # expressions in x, u, p (PlainExpressions)
         for k, c in enumerate(constraints):
             name, ge, gs = self._constraint_expressions(loc, k, c, taken, placed)
             lb, ub = _bounds(name, c.lb, c.ub, len(ge), T)
             placed.append((name, slice(len(exprs), len(exprs) + len(ge)),
                            slice(row, row + len(ge) * T), lb, ub))
             exprs.extend(ge)
-            plain.extend(gs)
+            plain.append(gs)
             row += len(ge) * T
         s = self.system
+        written = partial(_as_written, cost, plain)
         return ([(exprs, s.flag_variables, s.param_symbols)],
-                lambda maps: (maps[0], plain, bool(cost), cost[0] if cost else None), placed)
+                lambda maps: (maps[0], written, bool(cost)), placed)
 
     def _coupled_location(self, loc, cost_fn, constraints, T, row, taken):
         """:meth:`_location` of a :class:`CoupledFlatSystem`: each type's cost and constraints
@@ -359,7 +401,7 @@ class OptimalControlProblem:
         for k, t in enumerate(s.types):
             ce, cs = self._cost_expressions(loc, costs[k], t, symbols[k])
             local.append(ce)
-            plain.append([cs[0] if cs else None])
+            plain.append([cs if cs else None])
         nf = int(any(c is not None for c in costs))
         placed, counts = [], []
         for c_k, c in enumerate(constraints):
@@ -379,23 +421,21 @@ class OptimalControlProblem:
                                 plain, self.state_symbols, self.input_symbols), placed)
 
     def _expressions(self, label, fun, system=None, symbols=None):
-        """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u
-        (``system``, ``symbols``: an agent type's and its plain ``(x, u, p)``)."""
+        """``fun`` on the flat maps (expressions of the flag) and, as
+        :class:`PlainExpressions`, on plain symbols x, u (``system``, ``symbols``: an agent
+        type's and its plain ``(x, u, p)``)."""
         s = self.system if system is None else system
         xs, us = (self.state_symbols, self.input_symbols) if symbols is None else symbols[:2]
         try:
             on_flag = fun(s.state_exprs, s.input_exprs, s.param_symbols)
-            plain = fun(xs, us, s.param_symbols)
         except (TypeError, AttributeError) as exc:
             raise symbolic_call_error(f"{label} (x, u, p)", exc) from None
-        on_flag, plain = as_expressions(label, on_flag), as_expressions(label, plain)
-        if len(plain) != len(on_flag):  # a function that inspects its arguments
-            raise ValueError(f"{label} returned {len(on_flag)} expressions on the flat maps but "
-                             f"{len(plain)} on plain symbols")
-        return on_flag, plain
+        on_flag = as_expressions(label, on_flag)
+        return on_flag, PlainExpressions(label, fun, (xs, us, s.param_symbols), len(on_flag))
 
     def _cost_expressions(self, loc, cost, system=None, symbols=None):
-        """``[expression]`` of the cost at ``loc`` on the flag and on x, u (``[]`` without)."""
+        """``[expression]`` of the cost at ``loc`` on the flag and on x, u (a
+        :class:`PlainExpressions` of one; ``[]`` without)."""
         if cost is None:
             return [], []
         if not callable(cost):
@@ -420,8 +460,9 @@ class OptimalControlProblem:
 
     @property
     def functions(self):
-        """The costs and constraints per location as written (:class:`LocationFunctions`); on a
-        :class:`CoupledFlatSystem` built on first access (O(N) SymPy)."""
+        """The costs and constraints per location as written (:class:`LocationFunctions`),
+        built on first access (the user's functions called on plain symbols; on a
+        :class:`CoupledFlatSystem` O(N) SymPy)."""
         if not all(isinstance(f, LocationFunctions) for f in self._functions):
             self._functions = tuple(f if isinstance(f, LocationFunctions) else
                                     LocationFunctions(f[0], *f[1]())

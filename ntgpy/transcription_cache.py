@@ -11,7 +11,8 @@ of the car's 16-29 ms. It is a deterministic function of
   its pointwise map (``jac_fun``, ``jac_var``, ``hess_fun``, ``hess_var``, ``hess_var2``, its
   numbers of variables and functions), and ``nvars``;
 * the code that computes it: :mod:`ntgpy.nlp`, :mod:`ntgpy.bspline` and
-  :mod:`ntgpy.codegen.products` (their files' bytes), numpy's and scipy's versions.
+  :mod:`ntgpy.codegen.products` (their files' bytes, every file of a package), numpy's and
+  scipy's versions.
 
 Cache key
     A SHA-256 of exactly those (the arrays' dtypes, shapes and bytes: exact numbers), so any
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import fields
@@ -75,8 +77,8 @@ def transcription_key(basis: BSplineBasis | BSplineProduct, system: FlatSystem,
                 h.update(f"<{it!r}>".encode())
 
     add("transcription", np.__version__, scipy.__version__, sys.version_info[:2])
-    for mod in (nlp, bspline, products):   # the code computing the arrays, byte for byte
-        with open(mod.__file__, "rb") as fh:   # type: ignore[arg-type]
+    for path in _code_files((nlp, bspline, products)):   # the code computing the arrays
+        with open(path, "rb") as fh:
             h.update(hashlib.sha256(fh.read()).digest())
     noutputs = cast(int, system.noutputs)     # an int once the FlatSystem is built
     for b in basis.output_bases(noutputs):
@@ -87,6 +89,18 @@ def transcription_key(basis: BSplineBasis | BSplineProduct, system: FlatSystem,
             np.asarray(weights, dtype=float), int(first_row), len(fun.variables), int(fun.nfun),
             *(np.asarray(getattr(fun, k)) for k in _STRUCTURE))
     return h.hexdigest()
+
+
+def _code_files(modules):
+    """The source files of ``modules``: a module's file, or every file of a package."""
+    for mod in modules:
+        path = str(mod.__file__)
+        if os.path.basename(path).startswith("__init__."):
+            folder = os.path.dirname(path)
+            yield from sorted(os.path.join(folder, f) for f in os.listdir(folder)
+                              if f.endswith(".py"))
+        else:
+            yield path
 
 
 def cached_transcription(basis: BSplineBasis | BSplineProduct, system: FlatSystem,

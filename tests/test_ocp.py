@@ -139,3 +139,25 @@ def test_bad_problem_input():
         pocp.nlp(params=np.full((1, 31), np.inf))
     with pytest.raises(ValueError, match="coefs must have shape"):
         ocp.flag(np.zeros(3), ocp.timepts)
+
+
+def test_functions_as_written_are_built_when_read():
+    """The user's functions are called on plain symbols only when ``functions`` is read (a
+    build needs them on the flat maps alone); one that returns another number of expressions
+    there (it inspects its arguments) is a ValueError then."""
+    calls = []
+
+    def cost(x, u, p):
+        calls.append(u[0].is_Symbol)
+        return u[0]**2
+
+    def odd(x, u, p):   # one expression on plain symbols, two on the flat maps
+        return [u[0]] if u[0].is_Symbol else [u[0], x[0]]
+
+    ocp = OptimalControlProblem(
+        vdp_system(), BSplineBasis.uniform(0, 6, 8, 5, 2), np.linspace(0, 6, 11),
+        integral_cost=cost, trajectory=[Constraint(odd, -1, 1, name="odd")])
+    assert calls == [False] and ocp.ncons == 2 * 11
+    with pytest.raises(ValueError, match="2 expressions on the flat maps but 1 on plain"):
+        ocp.functions   # noqa: B018
+    assert calls == [False, True]

@@ -215,3 +215,26 @@ def test_a_new_process_loads_it(tmp_path):
         runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
     assert not runs[0].pop("cached") and runs[1].pop("cached")
     assert runs[0] == runs[1]   # floats through JSON's repr: bit for bit
+
+
+def test_monolithic_coupled_maps_are_keyed_before_they_are_composed(cache_root):
+    """A small coupled problem's monolithic maps (coupled.location_specs) are keyed on their
+    parts: a cache hit never composes the N-agent expressions; they are composed when read,
+    equal to a miss's; pickled with the key, so a worker's rebuild is a hit."""
+    import pickle
+
+    from ntgpy.codegen.pointwise import KeyedExpressions
+    from ntgpy.models import chain_rhc, oscillator_chain
+
+    cold = chain_rhc.centralized_problem()
+    warm = chain_rhc.centralized_problem()
+    keyed = [b.functions.exprs for b in warm.transcription.blocks]
+    assert all(isinstance(e, KeyedExpressions) for e in keyed)
+    assert all(e._values is None for e in keyed)   # not composed on the hit
+    for b, c in zip(warm.transcription.blocks, cold.transcription.blocks, strict=True):
+        assert b.functions.cached and tuple(b.functions.exprs) == tuple(c.functions.exprs)
+    m = pickle.loads(pickle.dumps(warm.transcription.blocks[1].functions))
+    assert m.cached and m.exprs.key == keyed[1].key
+    # another coupling (the chain of 4) is another key
+    other = chain_rhc.centralized_problem(oscillator_chain.ChainSetup(4))
+    assert other.transcription.blocks[1].functions.exprs.key != keyed[1].key

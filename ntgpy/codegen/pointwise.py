@@ -24,6 +24,7 @@ On a miss
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import sympy
@@ -36,8 +37,8 @@ from .cache import (CodegenError, CompilerUnavailable, UnsupportedExpression, bu
                     entry_name, load_entry)
 from .symbolic import ENGINE, SymbolicMap
 
-__all__ = ["ROUTINES", "PointwiseRoutines", "canonical_key", "grouped_routines",
-           "pointwise_routines"]
+__all__ = ["ROUTINES", "KeyedExpressions", "PointwiseRoutines", "canonical_key",
+           "grouped_routines", "pointwise_routines"]
 
 log = logging.getLogger("ntgpy.codegen")
 
@@ -93,6 +94,57 @@ def _part(derivatives, k):
     return part
 
 
+class KeyedExpressions(Sequence):
+    """Expressions that ntgpy composes from others, built on first use, known before by a key.
+
+    For a deterministic composition (a coupled problem's monolithic map: each agent's
+    expressions with its global flag substituted, :func:`ntgpy.coupled.location_specs`),
+    ``key`` is a text identifying that composition's inputs and code exactly, so
+    :func:`canonical_key` needs neither the composition nor a walk of its (large) result:
+    on a cache hit the expressions are never built.
+
+    Parameters
+    ----------
+    key : str
+        Identifies the expressions exactly (equal keys, equal expressions).
+    count : int
+        Their number.
+    build : callable
+        ``build() -> sequence of sympy.Expr``, called once, on first access.
+    """
+
+    def __init__(self, key: str, count: int, build: Callable[[], Sequence]):
+        self.key, self._count, self._build, self._values = str(key), int(count), build, None
+
+    def _built(self):
+        if self._values is None:
+            values = tuple(self._build())
+            if len(values) != self._count:
+                raise ValueError(f"{len(values)} expressions built, {self._count} announced")
+            self._values = values
+        return self._values
+
+    def __len__(self):
+        return self._count
+
+    def __getitem__(self, i):
+        return self._built()[i]
+
+    def __reduce__(self):   # pickles with its key (a worker's build is a hit), values built
+        values = self._built()
+        return (KeyedExpressions, (self.key, len(values), _Given(values)))
+
+
+class _Given:
+    """A picklable ``build`` returning given values."""
+
+    def __init__(self, values):
+        self.values = tuple(values)
+
+    def __call__(self):
+        return self.values
+
+
 def canonical_key(exprs, variables, params):
     """Text identifying a map before any symbolic work: its canonical form and the engine.
 
@@ -100,12 +152,14 @@ def canonical_key(exprs, variables, params):
     numbers, symbol names and assumptions); arguments are in SymPy's canonical order, so equal
     expressions built in different processes give the same text. Shared subtrees are written
     once per distinct subtree (memo): 50x faster than ``srepr`` of the whole trees on the
-    N = 30 chain's maps (3 ms against 155 ms).
+    N = 30 chain's maps (3 ms against 155 ms). :class:`KeyedExpressions` are written as their
+    key (``keyed:<key>``, which no tree's text can be), unbuilt.
     """
     memo = {}
+    body = ([f"keyed:{exprs.key}"] if isinstance(exprs, KeyedExpressions)
+            else [_canonical(e, memo) for e in exprs])
     return "\n".join(["pointwise", ENGINE, *(_canonical(v, memo) for v in variables), "|",
-                      *(_canonical(p, memo) for p in params), "|",
-                      *(_canonical(e, memo) for e in exprs)])
+                      *(_canonical(p, memo) for p in params), "|", *body])
 
 
 def _canonical(e, memo):
@@ -255,7 +309,8 @@ def grouped_routines(specs, codegen=None):
         each map is built on its own (that one in numpy, with the warning).
     """
     mode = resolve_codegen(codegen)
-    specs = [(tuple(e), tuple(v), tuple(p)) for e, v, p in specs]
+    specs = [(e if isinstance(e, KeyedExpressions) else tuple(e), tuple(v), tuple(p))
+             for e, v, p in specs]
     if not specs:
         return []
     keys = [canonical_key(*spec) for spec in specs]
