@@ -15,7 +15,8 @@ Records, in ``bench/build.json``:
   to ``CASADI_MAX_N``): CasADi's build of the identical NLP (the same maps, collocation
   matrices and rows, as SX, through ``nlpsol`` construction, which forms IPOPT's derivative
   functions), median of the same repeats. ``flag_matrix_s``: the part spent in
-  ``flag_collocation_matrix``, and ``engine_excl_flag_matrix_s`` the rest (the flag matrix
+  ``flag_collocation_matrix`` (0 on a warm build: the assembled transcription, flag matrices
+  included, is loaded from the cache), and ``engine_excl_flag_matrix_s`` the rest (the flag matrix
   was built from noutputs² blocks before it was rewritten in O(nnz): 0.29 s of the chain's
   N = 100 and 2.1 s of its N = 300 cold build then). For the chain, ``callbacks_s``: one
   IPOPT iteration's callbacks (objective, constraints, gradient, Jacobian, Hessian at a new
@@ -30,6 +31,11 @@ Records, in ``bench/build.json``:
   Hessian as SX, an SX Function and its generated C), with whether the sparsity structures
   agree. One run each.
 * the machine load (``os.getloadavg``) before and after.
+
+A warm build's ``engine_s`` is the target's measure: a new process, ntgpy, SymPy, numpy and
+scipy already imported (importing them costs 1.4-2.4 s on the loaded 2-core machine, ``python
+-X importtime``: SymPy ~0.55 s, scipy.interpolate ~0.35 s), the user's own SymPy (calling the
+maps and the costs on symbols) included.
 
 Targets (issue 13): warm rebuild <= 20 ms, cold build of any of these <= 1 s; the chain at
 N = 100 cold <= 3 s, at N = 1000 <= 30 s. A cold build has an empty cache directory
@@ -166,7 +172,10 @@ def child(name, casadi, callbacks=False):
     maps = [b.functions for b in problem.transcription.blocks]
     out = {"total_s": total, "engine_s": acc[0], "flag_matrix_s": acc[1],
            "backend": getattr(problem.system, "backend", None),
-           "cached": all(getattr(m, "cached", False) for m in maps), "nvars": problem.nvars,
+           "cached": all(getattr(m, "cached", False) for m in maps),
+           # the assembled transcription from the cache too (None: a tree without that cache)
+           "transcription_cached": getattr(problem, "transcription_cached", None),
+           "nvars": problem.nvars,
            "ncons": problem.ncons, "maxrss_mb": _maxrss_mb()}
     if callbacks:
         out["callbacks_s"] = callback_time(problem)
@@ -403,7 +412,8 @@ def main():
             with tempfile.TemporaryDirectory(prefix="ntgpy-build-") as cache:
                 cold.append(_spawn(name, cache, casadi=casadi))
                 warm.append(_spawn(name, cache, casadi=False, callbacks=chain_n is not None))
-        assert not any(r["cached"] for r in cold) and all(r["cached"] for r in warm)
+        assert not any(r["cached"] or r["transcription_cached"] for r in cold)
+        assert all(r["cached"] and r["transcription_cached"] is not False for r in warm)
         rec = {"nvars": cold[0]["nvars"], "ncons": cold[0]["ncons"], "repeats": repeats,
                "backend": warm[0]["backend"],
                "cold": {k: _median(cold, k) for k in ("total_s", "engine_s", "flag_matrix_s")},

@@ -238,3 +238,26 @@ def test_monolithic_coupled_maps_are_keyed_before_they_are_composed(cache_root):
     # another coupling (the chain of 4) is another key
     other = chain_rhc.centralized_problem(oscillator_chain.ChainSetup(4))
     assert other.transcription.blocks[1].functions.exprs.key != keyed[1].key
+
+
+def test_arrays_entries_round_trip(cache_root):
+    """cache.build_entry(arrays=...) and load_arrays: every dtype and shape back bit for bit,
+    read-only; an entry without arrays is not one of arrays."""
+    arrays = {"f": np.array([0.1, -0.0, np.inf, np.nan]), "i": np.arange(7, dtype=np.int32),
+              "b": np.array([[True, False], [False, True]]), "e": np.zeros((0, 3)),
+              "t": np.arange(12.0).reshape(3, 4).T}   # not contiguous: stored as C order
+    name = cache.entry_name("test", "round trip", compiled=False)
+    assert cache.load_arrays(name) is None
+    cache.build_entry(name, {"n": 5}, arrays=arrays)
+    meta, got = cache.load_arrays(name)
+    assert meta == {"n": 5} and set(got) == set(arrays)
+    for k, a in arrays.items():
+        assert got[k].dtype == a.dtype and got[k].shape == a.shape
+        assert got[k].tobytes() == np.ascontiguousarray(a).tobytes()
+        assert not got[k].flags.writeable
+    plain = cache.entry_name("test", "no arrays", compiled=False)
+    cache.build_entry(plain, {})
+    assert cache.load_entry(plain) == (None, {}) and cache.load_arrays(plain) is None
+    with pytest.raises(TypeError, match="dtype object"):
+        cache.build_entry(cache.entry_name("test", "objects", compiled=False), {},
+                          arrays={"o": np.array([None])})
