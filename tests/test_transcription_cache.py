@@ -245,7 +245,9 @@ def test_arrays_entries_round_trip(cache_root):
     read-only; an entry without arrays is not one of arrays."""
     arrays = {"f": np.array([0.1, -0.0, np.inf, np.nan]), "i": np.arange(7, dtype=np.int32),
               "b": np.array([[True, False], [False, True]]), "e": np.zeros((0, 3)),
-              "t": np.arange(12.0).reshape(3, 4).T}   # not contiguous: stored as C order
+              "t": np.arange(12.0).reshape(3, 4).T,   # not contiguous: stored as C order
+              "n": np.arange(-3, 3, dtype=np.int64),  # held in 32 bits, given back in 64
+              "w": np.array([1, 2**40], dtype=np.int64)}
     name = cache.entry_name("test", "round trip", compiled=False)
     assert cache.load_arrays(name) is None
     cache.build_entry(name, {"n": 5}, arrays=arrays)

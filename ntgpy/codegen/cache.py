@@ -6,8 +6,9 @@ Entries
     the size and SHA-256 of the library) and, for C, ``<stem>-<digest>.so`` (plus its source,
     ``.c``, kept for reading) and, for an entry of arrays (:func:`build_entry` with
     ``arrays``, :func:`load_arrays`), ``<stem>-<digest>.arrays``: the arrays' bytes, each
-    array's dtype, shape and offset in the manifest. The digest is a SHA-256 of the caller's
-    key text, the generator version, the platform and, for C, the compiler command and flags.
+    array's dtype, shape and offset in the manifest (with its size and CRC-32). The digest is
+    a SHA-256 of the caller's key text, the generator version, the platform and, for C, the
+    compiler command and flags.
     The manifest is published last, so an entry is complete exactly when its manifest exists;
     a manifest that does not parse or a library or arrays file whose size or hash differs from
     it is *corrupt*: it is reported (logger ``ntgpy.codegen``, warning) and rebuilt.
@@ -54,6 +55,7 @@ import subprocess
 import sys
 import sysconfig
 import time
+import zlib
 from typing import cast
 
 import numpy as np
@@ -332,7 +334,7 @@ def load_arrays(name: str) -> tuple[dict, dict[str, np.ndarray]] | None:
     """The complete entry ``name`` of arrays: ``(metadata, {key: read-only array})``, or None.
 
     As :func:`load_entry` (a miss or a corrupt entry, reported, give None); the arrays are
-    those given to :func:`build_entry`, bit for bit (checked by the file's SHA-256).
+    those given to :func:`build_entry`, bit for bit (the file checked by its size and CRC-32).
     """
     hit = _load(name)
     if hit is None:
@@ -382,30 +384,46 @@ def _load(name):
 
 
 def _read_arrays(path, record):
-    """The arrays of an arrays file, read-only views of its bytes, checked against ``record``."""
+    """The arrays of an arrays file, read-only, checked against ``record``.
+
+    The file's check is its size and CRC-32 (zlib; 2.6x faster than SHA-256 here: 0.8 against
+    2.1 ms for the paper's centralized problem's 2 MB): accidental damage, a torn write or a
+    disk error, is what it guards against, as the libraries' hashes do (whoever can write the
+    directory can rewrite a manifest too).
+    """
     with open(path, "rb") as fh:
         buf = fh.read()
-    if len(buf) != record["size"] or hashlib.sha256(buf).hexdigest() != record["sha256"]:
-        raise ValueError(f"{os.path.basename(path)} differs from its manifest (size or SHA-256)")
+    if len(buf) != record["size"] or zlib.crc32(buf) != record["crc32"]:
+        raise ValueError(f"{os.path.basename(path)} differs from its manifest (size or CRC-32)")
     out = {}
-    for key, (dtype, shape, offset) in record["arrays"].items():
-        dt = np.dtype(dtype)
-        count = int(np.prod(shape, dtype=np.int64))
-        out[key] = np.frombuffer(buf, dt, count, offset).reshape(shape)
+    for key, (dtype, shape, offset, stored) in record["arrays"].items():
+        a = np.frombuffer(buf, stored, int(np.prod(shape, dtype=np.int64)), offset)
+        if stored != dtype:   # an integer array held in 32 bits
+            a = a.astype(dtype)
+            a.setflags(write=False)
+        out[key] = a.reshape(shape)
     return out
 
 
 def _arrays_bytes(arrays):
-    """The bytes of an arrays file and its manifest record (without size and hash)."""
+    """The bytes of an arrays file and its manifest record (without size and check).
+
+    64-bit integers that fit in 32 bits are held in 32 (the Hessian products' indices: a
+    fifth of the paper's centralized problem's entry) and given back in 64.
+    """
     parts, table, offset = [], {}, 0
     for key, a in arrays.items():
         a = np.ascontiguousarray(a)
         if a.dtype.hasobject:
             raise TypeError(f"array {key!r} has dtype object; only plain numbers are stored")
+        dtype = a.dtype.str
+        if (a.dtype.kind in "iu" and a.itemsize > 4 and a.size
+                and a.min() >= -2**31 and a.max() < 2**31):
+            a = a.astype(np.int32)
         pad = -offset % _ALIGN
         parts += [b"\0" * pad, a.tobytes()]
         offset += pad
-        table[key] = [a.dtype.str, list(a.shape), offset]
+        table[key] = [dtype, list(a.shape), offset, a.dtype.str]
         offset += a.nbytes
     return b"".join(parts), {"arrays": table}
 
@@ -471,7 +489,7 @@ def build_entry(name: str, metadata: object, source: str | None = None,
             with open(tmp_arrays, "wb") as fh:
                 fh.write(blob)
             data.update(file=name + ".arrays", size=len(blob),
-                        sha256=hashlib.sha256(blob).hexdigest())
+                        crc32=zlib.crc32(blob))
             record["data"] = data
             os.replace(tmp_arrays, base + ".arrays")
         with open(tmp_json, "w") as fh:
