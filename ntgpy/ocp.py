@@ -22,7 +22,6 @@ constraint rows (:class:`TranscribedConstraint`). The sparse chain rule to the c
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import partial
 
@@ -33,6 +32,7 @@ from .bspline import BSplineBasis, BSplineProduct, fit_outputs, output_slices
 from .flat import FlatSystem, as_expressions, pointwise_maps, symbolic_call_error
 from .nlp import NLP
 from .coupled import CoupledFlatSystem, local_symbols, location_specs, per_type
+from .location_functions import LocationFunctions, PlainExpressions, as_written
 from .transcription_cache import cached_transcription
 
 __all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
@@ -118,27 +118,6 @@ def quadrature_weights(timepts, rule="trapezoid"):
     raise ValueError(f"quadrature must be 'trapezoid' or 'simpson', got {rule!r}")
 
 
-@dataclass(frozen=True)
-class LocationFunctions:
-    """The cost and constraint functions of one location as the user wrote them.
-
-    Expressions in :attr:`OptimalControlProblem.state_symbols`, ``input_symbols`` and the
-    system's ``param_symbols``, before the flat maps are substituted (the NLP evaluates them on
-    the flag, ``x = x(flag)``, ``u = u(flag)``). Exporters use them (:mod:`ntgpy.interop`).
-
-    Attributes
-    ----------
-    location : {"initial", "trajectory", "final"}
-    cost : sympy.Expr or None
-    constraints : tuple of sympy.Expr
-        Every constraint function of the location, in row order.
-    """
-
-    location: str
-    cost: object
-    constraints: tuple
-
-
 @dataclass(frozen=True, eq=False)
 class TranscribedConstraint:
     """A named constraint as placed in the NLP (what :meth:`OptimalControlProblem.constraint`
@@ -204,45 +183,6 @@ def _bounds(name, lb, ub, nfun, T):
         raise ValueError(f"bounds of constraint {name!r}: lb > ub at index {i} "
                          f"({lb[i]} > {ub[i]})")
     return lb, ub
-
-
-class PlainExpressions(Sequence):
-    """A cost's or constraint's expressions on plain symbols ``x``, ``u``, ``p``, computed on
-    first use.
-
-    Only :attr:`OptimalControlProblem.functions` (exporters, plots) reads them, so a build
-    calls the user's function on plain symbols only then (a build from the cache needs the
-    expressions on the flat maps alone). A function that returns another number of
-    expressions there than on the flat maps (one that inspects its arguments) is a
-    ``ValueError`` when they are read.
-    """
-
-    def __init__(self, label, fun, args, count):
-        self._label, self._fun, self._args, self._count = label, fun, args, int(count)
-        self._values = None
-
-    def _built(self):
-        if self._values is None:
-            try:
-                values = as_expressions(self._label, self._fun(*self._args))
-            except (TypeError, AttributeError) as exc:
-                raise symbolic_call_error(f"{self._label} (x, u, p)", exc) from None
-            if len(values) != self._count:   # a function that inspects its arguments
-                raise ValueError(f"{self._label} returned {self._count} expressions on the "
-                                 f"flat maps but {len(values)} on plain symbols")
-            self._values = tuple(values)
-        return self._values
-
-    def __len__(self):
-        return self._count
-
-    def __getitem__(self, i):
-        return self._built()[i]
-
-
-def _as_written(cost, constraints):
-    """``(cost or None, constraint functions)`` of a location from its PlainExpressions."""
-    return (cost[0] if cost else None), tuple(e for g in constraints for e in g)
 
 
 class OptimalControlProblem:
@@ -386,7 +326,7 @@ class OptimalControlProblem:
             plain.append(gs)
             row += len(ge) * T
         s = self.system
-        written = partial(_as_written, cost, plain)
+        written = partial(as_written, cost, plain)
         return ([(exprs, s.flag_variables, s.param_symbols)],
                 lambda maps: (maps[0], written, bool(cost)), placed)
 

@@ -161,3 +161,12 @@ def test_functions_as_written_are_built_when_read():
     with pytest.raises(ValueError, match="2 expressions on the flat maps but 1 on plain"):
         ocp.functions   # noqa: B018
     assert calls == [False, True]
+
+
+def test_problem_with_lambdas_pickles():
+    """Its functions as written are pickled as expressions (the lambdas are not)."""
+    import pickle
+
+    p = vdp_problem()
+    q = pickle.loads(pickle.dumps(p))
+    assert q.functions == p.functions and q.ncons == p.ncons
