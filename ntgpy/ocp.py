@@ -23,14 +23,17 @@ constraint rows (:class:`TranscribedConstraint`). The sparse chain rule to the c
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 import sympy
 
 from .bspline import BSplineBasis, BSplineProduct, fit_outputs, output_slices
 from .flat import FlatSystem, as_expressions, pointwise_maps, symbolic_call_error
-from .nlp import NLP, CollocationBlock, Transcription, flag_collocation_matrix
+from .nlp import NLP
 from .coupled import CoupledFlatSystem, local_symbols, location_specs, per_type
+from .location_functions import LocationFunctions, PlainExpressions, as_written
+from .transcription_cache import cached_transcription
 
 __all__ = ["Constraint", "OptimalControlProblem", "LocationFunctions", "TranscribedConstraint",
            "trapezoid_weights", "quadrature_weights"]
@@ -113,27 +116,6 @@ def quadrature_weights(timepts, rule="trapezoid"):
         t = np.asarray(timepts, dtype=float)
         return simpson(np.eye(t.size), x=t, axis=1)
     raise ValueError(f"quadrature must be 'trapezoid' or 'simpson', got {rule!r}")
-
-
-@dataclass(frozen=True)
-class LocationFunctions:
-    """The cost and constraint functions of one location as the user wrote them.
-
-    Expressions in :attr:`OptimalControlProblem.state_symbols`, ``input_symbols`` and the
-    system's ``param_symbols``, before the flat maps are substituted (the NLP evaluates them on
-    the flag, ``x = x(flag)``, ``u = u(flag)``). Exporters use them (:mod:`ntgpy.interop`).
-
-    Attributes
-    ----------
-    location : {"initial", "trajectory", "final"}
-    cost : sympy.Expr or None
-    constraints : tuple of sympy.Expr
-        Every constraint function of the location, in row order.
-    """
-
-    location: str
-    cost: object
-    constraints: tuple
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,7 +216,11 @@ class OptimalControlProblem:
     constraints : tuple of TranscribedConstraint
         In row order.
     transcription : ntgpy.nlp.Transcription
-        The blocks (initial point, timepts, final point) and the sparse chain rule, built once.
+        The blocks (initial point, timepts, final point) and the sparse chain rule, built once
+        (:func:`ntgpy.transcription_cache.cached_transcription`).
+    transcription_cached : bool
+        Whether the transcription was loaded from the cache (built before with the same
+        basis, timepts, quadrature and the maps' structure) instead of assembled.
     functions : tuple of LocationFunctions
         The costs and constraints per location in symbols ``state_symbols``,
         ``input_symbols`` (tuples of sympy.Symbol) and the system's parameters.
@@ -310,40 +296,39 @@ class OptimalControlProblem:
             specs, row = specs + sp_, placed[-1][2].stop if placed else row
         maps = pointwise_maps(specs, systems=system.types if coupled else (system,))
         for loc, first_row, finish, placed, at in pending:
-            T, (fun, plain, has_cost, cost) = times[loc].size, finish(maps[at])
-            functions.append((loc, plain) if callable(plain)
-                             else LocationFunctions(loc, cost, tuple(plain)))
-            blocks.append(CollocationBlock(
-                name=loc, times=times[loc], flag_matrix=flag_collocation_matrix(basis, system,
-                                                                                times[loc]),
-                functions=fun, has_cost=has_cost,
-                cost_weights=self.weights if loc == "trajectory" else np.ones(T),
-                first_row=first_row))
+            T, (fun, written, has_cost) = times[loc].size, finish(maps[at])
+            functions.append((loc, written))   # LocationFunctions when read
+            blocks.append((loc, times[loc], fun, has_cost,
+                           self.weights if loc == "trajectory" else np.ones(T), first_row))
             for name, fs, rows, lb, ub in placed:
                 linear = bool(np.all(fun.linear[fs]) and not np.any(fun.reads_params[fs]))
                 records.append(TranscribedConstraint(name, loc, rows, fs, T, lb, ub, linear))
         self._functions = tuple(functions)
         self.constraints = tuple(records)
         self._by_name = {c.name: c for c in records}
-        self.transcription = Transcription.build(blocks, self.nvars)
+        # the blocks' flag matrices and the chain rule, from the cache when there
+        self.transcription, self.transcription_cached = cached_transcription(
+            basis, system, blocks, self.nvars)
         self.ncons = self.transcription.ncons
 
     def _location(self, loc, cost_fn, constraints, T, row, taken):
-        """Map specs, ``finish(maps) -> (map, constraints as written, has-cost, cost)`` and
-        placed constraints of a location (``taken``: earlier names)."""
+        """Map specs, ``finish(maps) -> (map, written, has-cost)`` (``written()``: the cost
+        and constraints as written) and placed constraints of a location (``taken``: earlier
+        names)."""
         exprs, cost = self._cost_expressions(loc, cost_fn)
-        placed, plain = [], []  # expressions in x, u, p
+        placed, plain = [], []  # expressions in x, u, p (PlainExpressions)
         for k, c in enumerate(constraints):
             name, ge, gs = self._constraint_expressions(loc, k, c, taken, placed)
             lb, ub = _bounds(name, c.lb, c.ub, len(ge), T)
             placed.append((name, slice(len(exprs), len(exprs) + len(ge)),
                            slice(row, row + len(ge) * T), lb, ub))
             exprs.extend(ge)
-            plain.extend(gs)
+            plain.append(gs)
             row += len(ge) * T
         s = self.system
+        written = partial(as_written, cost, plain)
         return ([(exprs, s.flag_variables, s.param_symbols)],
-                lambda maps: (maps[0], plain, bool(cost), cost[0] if cost else None), placed)
+                lambda maps: (maps[0], written, bool(cost)), placed)
 
     def _coupled_location(self, loc, cost_fn, constraints, T, row, taken):
         """:meth:`_location` of a :class:`CoupledFlatSystem`: each type's cost and constraints
@@ -356,7 +341,7 @@ class OptimalControlProblem:
         for k, t in enumerate(s.types):
             ce, cs = self._cost_expressions(loc, costs[k], t, symbols[k])
             local.append(ce)
-            plain.append([cs[0] if cs else None])
+            plain.append([cs if cs else None])
         nf = int(any(c is not None for c in costs))
         placed, counts = [], []
         for c_k, c in enumerate(constraints):
@@ -376,23 +361,21 @@ class OptimalControlProblem:
                                 plain, self.state_symbols, self.input_symbols), placed)
 
     def _expressions(self, label, fun, system=None, symbols=None):
-        """``fun`` on the flat maps (expressions of the flag) and on plain symbols x, u
-        (``system``, ``symbols``: an agent type's and its plain ``(x, u, p)``)."""
+        """``fun`` on the flat maps (expressions of the flag) and, as
+        :class:`PlainExpressions`, on plain symbols x, u (``system``, ``symbols``: an agent
+        type's and its plain ``(x, u, p)``)."""
         s = self.system if system is None else system
         xs, us = (self.state_symbols, self.input_symbols) if symbols is None else symbols[:2]
         try:
             on_flag = fun(s.state_exprs, s.input_exprs, s.param_symbols)
-            plain = fun(xs, us, s.param_symbols)
         except (TypeError, AttributeError) as exc:
             raise symbolic_call_error(f"{label} (x, u, p)", exc) from None
-        on_flag, plain = as_expressions(label, on_flag), as_expressions(label, plain)
-        if len(plain) != len(on_flag):  # a function that inspects its arguments
-            raise ValueError(f"{label} returned {len(on_flag)} expressions on the flat maps but "
-                             f"{len(plain)} on plain symbols")
-        return on_flag, plain
+        on_flag = as_expressions(label, on_flag)
+        return on_flag, PlainExpressions(label, fun, (xs, us, s.param_symbols), len(on_flag))
 
     def _cost_expressions(self, loc, cost, system=None, symbols=None):
-        """``[expression]`` of the cost at ``loc`` on the flag and on x, u (``[]`` without)."""
+        """``[expression]`` of the cost at ``loc`` on the flag and on x, u (a
+        :class:`PlainExpressions` of one; ``[]`` without)."""
         if cost is None:
             return [], []
         if not callable(cost):
@@ -417,8 +400,9 @@ class OptimalControlProblem:
 
     @property
     def functions(self):
-        """The costs and constraints per location as written (:class:`LocationFunctions`); on a
-        :class:`CoupledFlatSystem` built on first access (O(N) SymPy)."""
+        """The costs and constraints per location as written (:class:`LocationFunctions`),
+        built on first access (the user's functions called on plain symbols; on a
+        :class:`CoupledFlatSystem` O(N) SymPy)."""
         if not all(isinstance(f, LocationFunctions) for f in self._functions):
             self._functions = tuple(f if isinstance(f, LocationFunctions) else
                                     LocationFunctions(f[0], *f[1]())
