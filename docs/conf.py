@@ -67,7 +67,6 @@ nitpick_ignore = [
     ("py:meth", "plant_from_agents"),                    # ntgpy/distributed/agents.py
     ("py:class", "ntgpy.flat.CoupledFlatSystem"),        # ntgpy/codegen/stacked.py
     ("py:attr", "OptimalControlProblem.functions"),      # ntgpy/interop/casadi.py
-    ("py:attr", "OptimalControlProblem.state_symbols"),  # ntgpy/ocp.py
     ("py:attr", "PointwiseMap.jac_fun"),                 # ntgpy/nlp.py
 ]
 

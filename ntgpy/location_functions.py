@@ -22,7 +22,7 @@ __all__ = ["LocationFunctions", "PlainExpressions", "as_written"]
 class LocationFunctions:
     """The cost and constraint functions of one location as the user wrote them.
 
-    Expressions in :attr:`ntgpy.ocp.OptimalControlProblem.state_symbols`, ``input_symbols`` and the
+    Expressions in ``OptimalControlProblem.state_symbols``, ``input_symbols`` and the
     system's ``param_symbols``, before the flat maps are substituted (the NLP evaluates them on
     the flag, ``x = x(flag)``, ``u = u(flag)``). Exporters use them (:mod:`ntgpy.interop`).
 
