@@ -35,9 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..trajectory import SampledTrajectory
+from .batch import TrajectoryStack, assumed_stack, row_index
 from .exchange import LinearResponse, assumed_trajectory
 from .executors import LocalProblemCache
-from .update import (AgentTask, AgentUpdate, DistributedOptions, agent_step, built_problem,
+from .update import (AgentUpdate, DistributedOptions, StepMember, agents_step, built_problem,
                      error_location)
 
 __all__ = ["contiguous_blocks", "BlockSpec", "BlockRequest", "BlockReply", "AgentBlock",
@@ -128,72 +129,161 @@ class BlockReply:
 class AgentBlock:
     """The long-lived state of a block of agents on one worker, and its update.
 
-    Holds the agents, their current plans and multipliers, and their built Problems 1 (built
-    here, once, in the block's own cache: one entry per distinct agent, however many).
-    :meth:`step` is Algorithm 1, steps 1(b) and 2, for all its agents.
+    Holds the agents, their current plans (stacked: states, derivatives and inputs as a few
+    arrays, agent-major rows) and multipliers, and their built Problems 1 (built here, once,
+    in the block's own cache: one entry per distinct agent, however many). :meth:`step` is
+    Algorithm 1, steps 1(b) and 2, for all its agents at once
+    (:func:`~ntgpy.distributed.update.agents_step`).
     """
 
     def __init__(self, spec: BlockSpec):
         self.indices = tuple(spec.indices)
         self.agents = dict(zip(self.indices, spec.agents))
-        self.responses = {i: LinearResponse(a.terminal.A_d) for i, a in self.agents.items()}
+        # one linear response per distinct A_di (eq. (4)), shared by the agents of a type
+        by_key = {}
+        self.responses = {i: by_key.setdefault(a.key, LinearResponse(a.terminal.A_d))
+                          for i, a in self.agents.items()}
         self.neighbours = dict(zip(self.indices, spec.neighbours))
         self.upstream = dict(zip(self.indices, spec.upstream))
         self.options = spec.options
-        self.plans = dict(spec.plans)
         self.multipliers = dict(spec.multipliers)
-        # (round, plans, multipliers) of the last reply
-        self.tentative: tuple[int, dict, dict] | None = None
+        plans = [spec.plans[i] for i in self.indices]
+        self.tau = plans[0].tau
+        self.rows, self.urows, r, q = {}, {}, 0, 0
+        for i, p in zip(self.indices, plans):
+            self.rows[i] = slice(r, r + p.x.shape[0])
+            self.urows[i] = slice(q, q + p.u.shape[0])
+            r, q = r + p.x.shape[0], q + p.u.shape[0]
+        self.X = np.vstack([p.x for p in plans])
+        self.Xd = np.vstack([p.xdot for p in plans])
+        self.U = np.vstack([p.u for p in plans])
+        self.t0 = {i: p.t_start for i, p in zip(self.indices, plans)}
+        self.coefs = {i: p.coefs for i, p in zip(self.indices, plans)}
+        # (round, new plans (X, Xd, U, t, coefs, which agents), multipliers) of the last reply
+        self.tentative: tuple | None = None
         keys = {a.key: a for a in spec.agents}
         # per agent key: problem, warm-start fit, NLPs; and the shared spline fits
         self.cache = LocalProblemCache(maxsize=3 * len(keys) + 1)
         for key, a in keys.items():
             built_problem(key, a, self.cache)
 
+    def _commit(self, tent):
+        _, (X, Xd, U, t, coefs, new), mults = tent
+        self.multipliers.update(mults)
+        if all(new):
+            self.X, self.Xd, self.U = X, Xd, U
+            for i in self.indices:
+                self.t0[i] = t
+            self.coefs.update(coefs)
+            return
+        # new arrays: the current ones may be shared with the driver's plans (LocalBlocks)
+        self.X, self.Xd, self.U = self.X.copy(), self.Xd.copy(), self.U.copy()
+        for i, is_new in zip(self.indices, new):
+            if is_new:
+                r, q = self.rows[i], self.urows[i]
+                self.X[r], self.Xd[r], self.U[q] = X[r], Xd[r], U[q]
+                self.t0[i], self.coefs[i] = t, coefs[i]
+
+    def _assumed(self, t, boundary):
+        """Step 1(b): the block's own assumed trajectories (eq. (4), stacked, per group of
+        plans from one t_start) and the boundary's (from the request) in one stack."""
+        own = self.X.shape[0]
+        extra = [(j, boundary[j]) for j in boundary]
+        R = own + sum(a.x.shape[0] for _, a in extra)
+        Z = np.empty((R, self.tau.size))
+        Zd = np.empty_like(Z)
+        rows = dict(self.rows)
+        for t0, idx in self._by_start().items():
+            if len(idx) == len(self.indices):
+                Z[:own], Zd[:own] = assumed_stack(self.X, self.Xd, self.rows, t0, self.tau,
+                                                  self.responses, t)
+                continue
+            ri = row_index(self.rows, idx)
+            sub = {}
+            r = 0
+            for i in idx:
+                n = self.rows[i].stop - self.rows[i].start
+                sub[i] = slice(r, r + n)
+                r += n
+            Z[ri], Zd[ri] = assumed_stack(self.X[ri], self.Xd[ri], sub, t0, self.tau,
+                                          self.responses, t)
+        r = own
+        for j, a in extra:
+            n = a.x.shape[0]
+            Z[r:r + n], Zd[r:r + n] = a.x, a.xdot
+            rows[j] = slice(r, r + n)
+            r += n
+        return TrajectoryStack(t, self.tau, Z, Zd, rows)
+
+    def _by_start(self):
+        groups = {}
+        for i in self.indices:
+            groups.setdefault(self.t0[i], []).append(i)
+        return groups
+
     def step(self, request: BlockRequest) -> BlockReply:
         """Commit or drop the last reply's plans, then update every agent of the block."""
         w0, c0 = time.perf_counter(), time.process_time()
         tent, self.tentative = self.tentative, None
         if tent is not None and request.commit == tent[0]:
-            self.plans.update(tent[1])
-            self.multipliers.update(tent[2])
+            self._commit(tent)
         t = float(request.t)
-        # step 1(b): the block's own assumed trajectories; the others' came with the request
-        assumed = dict(request.boundary)
-        for i in self.indices:
-            assumed[i] = assumed_trajectory(self.plans[i], self.responses[i], t)
-        new_plans, new_mults, records, new = {}, {}, [], []
-        off = 0
-        for i in self.indices:
-            a = self.agents[i]
-            z_i = np.array(request.z[off:off + a.n], dtype=float)
-            off += a.n
-            task = AgentTask(a.key, a, i, self.neighbours[i], t, z_i, self.plans[i],
-                             {j: assumed[j] for j in self.upstream[i]}, self.options,
-                             self.multipliers[i])
+        assumed = self._assumed(t, request.boundary)
+        out = {}
+        for t0, idx in self._by_start().items():
+            members = []
+            off = 0
+            for i in self.indices:
+                a = self.agents[i]
+                if i in idx:
+                    members.append(StepMember(a.key, a, i, self.neighbours[i],
+                                              np.array(request.z[off:off + a.n], dtype=float),
+                                              self.multipliers[i]))
+                off += a.n
+            if len(idx) == len(self.indices):
+                prev = TrajectoryStack(t0, self.tau, self.X, self.Xd, self.rows, self.U,
+                                       self.urows, self.coefs)
+            else:
+                prev = TrajectoryStack.of({i: self._plan(i) for i in idx})
             try:
-                plan, rec, mult = agent_step(task, self.cache)
-            except Exception as exc:  # noqa: BLE001 - this agent keeps its previous plan
-                msg = f"the agent's update raised {error_location(exc)}"
+                res = agents_step(members, t, prev, assumed, self.options, self.cache)
+            except Exception as exc:  # noqa: BLE001 - each agent keeps its previous plan
+                res = [exc] * len(members)
+            out.update(zip(idx, res))
+        X, Xd, U = np.empty_like(self.X), np.empty_like(self.Xd), np.empty_like(self.U)
+        records, new, coefs, mults = [], [], {}, {}
+        for i in self.indices:
+            o = out[i]
+            if isinstance(o, Exception):  # this agent keeps its previous plan
+                msg = f"the agent's update raised {error_location(o)}"
                 records.append(AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
                                            solve_cpu_s=0.0, status=-1, success=False,
                                            fallback=True, fallback_reason="exception",
                                            message=msg, error=msg))
                 new.append(False)
                 continue
-            new_plans[i] = plan
+            r, q = self.rows[i], self.urows[i]
+            X[r], Xd[r], U[q], coefs[i], rec, mult = o
             if mult is not None:
-                new_mults[i] = mult
+                mults[i] = mult
             records.append(rec)
             new.append(True)
-        self.tentative = (request.round, new_plans, new_mults)
-        ps = [new_plans[i] for i in self.indices if i in new_plans]
-        stack = (lambda rows: np.vstack(rows) if rows else np.zeros((0, 0)))
-        return BlockReply(round=request.round, t=t, new=tuple(new),
-                          X=stack([p.x for p in ps]), Xdot=stack([p.xdot for p in ps]),
-                          U=stack([p.u for p in ps]), coefs=tuple(p.coefs for p in ps),
+        self.tentative = (request.round, (X, Xd, U, t, coefs, new), mults)
+        if all(new):
+            Xr, Xdr, Ur = X, Xd, U
+        else:
+            keep = [i for i, n in zip(self.indices, new) if n]
+            Xr, Xdr = (A[row_index(self.rows, keep)] for A in (X, Xd))
+            Ur = U[row_index(self.urows, keep)]
+        return BlockReply(round=request.round, t=t, new=tuple(new), X=Xr, Xdot=Xdr, U=Ur,
+                          coefs=tuple(coefs[i] for i, n in zip(self.indices, new) if n),
                           records=tuple(records), busy_s=time.perf_counter() - w0,
                           cpu_s=time.process_time() - c0)
+
+    def _plan(self, i):
+        r, q = self.rows[i], self.urows[i]
+        return SampledTrajectory(self.t0[i], self.tau, self.X[r], self.Xd[r], self.U[q],
+                                 coefs=self.coefs[i])
 
 
 class BlockEngine(abc.ABC):

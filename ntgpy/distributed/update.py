@@ -17,17 +17,21 @@ from typing import Callable, Mapping
 
 import numpy as np
 
+from scipy.interpolate import make_interp_spline
+
+from ..bspline import BSplineBasis
 from ..codegen import compile_rk4
 from ..rhc import BUILTIN_SOLVERS, WARM_START_IPOPT_OPTIONS, check_solver, frozen_options
 from ..results import verdict
 from ..solvers import solve
 from ..trajectory import CubicSplineFit, SampledTrajectory, SplineTrajectory
-from .exchange import feasible_trajectory
+from .batch import StackParams, TrajectoryStack, row_index, spline_samples
+from .exchange import rk4_fixed_grid
 from .executors import WORKER_CACHE, LocalProblemCache
 from .problem import CONSISTENCY, DEVIATION, local_problem
 
-__all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "agent_step", "built_problem",
-           "error_location"]
+__all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "StepMember", "agent_step",
+           "agents_step", "built_problem", "error_location"]
 
 def _nonneg(name, v):
     if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (0 <= v < math.inf):
@@ -168,21 +172,6 @@ def _fits(_):
     return {}
 
 
-def _input_spline(plan, cache):
-    """``plan.input_interpolant``, the same numbers, from a :class:`CubicSplineFit` of the plan's
-    global grid shared by the agents of one process (their plans share one grid per update)."""
-    if plan.u is None or plan.tau.size < 8:
-        return None
-    fits = cache.get("/cubic-spline-fits", None, _fits)
-    key = plan.time.tobytes()
-    fit = fits.get(key)
-    if fit is None:
-        fit = fits[key] = CubicSplineFit(plan.time)
-        while len(fits) > 2:  # this update's grid and the last one's
-            fits.pop(next(iter(fits)), None)
-    return fit(plan.u)
-
-
 def _nlp_pool(prob):
     """The NLPs of Problem 1 no solve of this agent is using (:func:`agent_step`)."""
     return []
@@ -193,52 +182,6 @@ def _fit_operator(prob):
     coefficients (the warm start's fit, :meth:`OptimalControlProblem.coefs_from_flat_outputs`
     with one matrix product instead of a least-squares solve per update)."""
     return np.linalg.pinv(prob.basis.collocation(prob.timepts).toarray())
-
-
-class _GridParams:
-    """Stacked states of sampled trajectories (one exchange grid, one ``t_start``) at local
-    times: the samples themselves at grid points, where each cubic Hermite interpolant equals
-    its sample exactly (its constant coefficient), except at the grid's last point, where the
-    interpolant evaluates a cubic: that column is evaluated once, here; the interpolants
-    elsewhere. Problem 1's parameters ẑ_{−i}, ẑ_i (eq. (3)) as ``params(tau)``: the same values
-    as the interpolants', without interpolating. One step asks for the same times several
-    times (NLP, sampling, records): each answer is kept (read-only) for its times."""
-
-    def __init__(self, trajs, t_now):
-        self.trajs, self.t_now = trajs, t_now
-        self.tau = trajs[0].tau
-        self.same = all(a.t_start == t_now and (a.tau is self.tau or np.array_equal(a.tau,
-                                                                                 self.tau))
-                        for a in trajs)
-        self.G = None
-        if self.same:
-            last = t_now + self.tau[-1:]
-            self.G = np.hstack([np.vstack([a.x[:, :-1] for a in trajs]),
-                                np.vstack([a.state_interpolant(last) for a in trajs])])
-        self.answers = {}
-
-    def __call__(self, s):
-        s = np.atleast_1d(np.asarray(s, dtype=float))
-        key = s.tobytes()
-        out = self.answers.get(key)
-        if out is None:
-            out = self.answers[key] = self._values(s)
-            out.setflags(write=False)
-        return out
-
-    def _values(self, s):
-        hit = np.zeros(s.shape, dtype=bool)
-        if self.same:
-            idx = np.minimum(np.searchsorted(self.tau, s), self.tau.size - 1)
-            hit = self.tau[idx] == s
-            if hit.all():
-                return self.G[:, idx]
-        out = np.empty((sum(a.x.shape[0] for a in self.trajs), s.size))
-        if hit.any():
-            out[:, hit] = self.G[:, idx[hit]]
-        t = self.t_now + s[~hit]
-        out[:, ~hit] = np.vstack([a.state_interpolant(t) for a in self.trajs])
-        return out
 
 
 def _pnorm2(P, Z):
@@ -259,34 +202,276 @@ def built_problem(key: str, payload, cache: LocalProblemCache = WORKER_CACHE) ->
     return cache.get(key, payload, _build)
 
 
-def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
-    """Algorithm 1, step 2 for one agent at t_k: feasible pair (2(b)), Problem 1 (2(c)).
 
-    Returns ``(plan, AgentUpdate, multipliers)``: the new prediction as a
-    :class:`SampledTrajectory` on the exchange grid, or the feasible pair (ū_i, z̄_i) when the
-    solve fails; the solve's constraint multipliers (None when it failed). The agent's built
-    problem comes from ``cache`` (:func:`built_problem`).
+@dataclass(frozen=True, eq=False)
+class StepMember:
+    """One agent of a group stepped together (:func:`agents_step`): its key and payload (as
+    :class:`AgentTask`), index, neighbours N_i^u \\ {i} (parameter order), measured state and
+    previous multipliers."""
+
+    key: str
+    payload: object
+    index: int
+    neighbours: tuple
+    z_now: np.ndarray
+    multipliers: np.ndarray | None = None
+
+
+def _per_key(fn, groups):
+    """``fn(items)`` for each list of items of one agent key; when a batched call raises, the
+    items one by one (so an error is the agent's own): ``{item id: output or exception}``."""
+    out = {}
+    for items in groups.values():
+        try:
+            for it, o in zip(items, fn(items)):
+                out[id(it)] = o
+        except Exception:  # noqa: BLE001 - find whose: one by one
+            for it in items:
+                try:
+                    out[id(it)] = fn([it])[0]
+                except Exception as exc:  # noqa: BLE001 - recorded for this agent
+                    out[id(it)] = exc
+    return out
+
+
+def _dynamics(items):
+    """ż = f_i(z, ẑ_{−i}, u) for items ``(agent, Z, O, U)`` of one agent type, in one call
+    along the concatenated time axis (eq. (1); pointwise, so the same numbers)."""
+    a = items[0][0]
+    T = [it[1].shape[1] for it in items]
+    D = a.dynamics_value(*(np.hstack([it[k] for it in items]) for k in (1, 2, 3)))
+    return np.split(D, np.cumsum(T)[:-1], axis=1)
+
+
+def _input_values(prev, tgm, head, cache):
+    """The previous plans' input splines (eq. (7)'s ū = u^p(·; t_{k−1})) at ``tgm[head]``,
+    all rows, zero elsewhere: ``plan.input_interpolant`` (``make_interp_spline``), with the
+    not-a-knot fit of the plans' global grid factored once per process
+    (:class:`CubicSplineFit`, the same numbers) when the grid has 8 or more points."""
+    Ugm = np.zeros((prev.u.shape[0], tgm.size))
+    time = prev.time
+    if time.size >= 8:
+        fits = cache.get("/cubic-spline-fits", None, _fits)
+        key = time.tobytes()
+        fit = fits.get(key)
+        if fit is None:
+            fit = fits[key] = CubicSplineFit(time)
+            while len(fits) > 2:  # this update's grid and the last one's
+                fits.pop(next(iter(fits)), None)
+        Ugm[:, head] = fit(prev.u)(tgm[head])
+    else:
+        for r in prev.urows.values():
+            Ugm[r, head] = make_interp_spline(time, prev.u[r], k=3, axis=1)(tgm[head])
+    return Ugm
+
+
+def _feasible(members, built, t_now, prev, assumed, cache):
+    """Step 2(b) for every member: z̄_i, ū_i of eqs. (6)–(7) on the previous plans' grid
+    (:func:`~ntgpy.distributed.feasible_trajectory`'s arithmetic, the interpolants evaluated
+    once for the group). ``{member id: (Z, Zdot, U, O_grid) or exception}``."""
+    tau = prev.tau
+    tg = t_now + tau
+    N = tg.size
+    tm = 0.5 * (tg[:-1] + tg[1:])
+    tgm = np.concatenate((tg, tm))
+    head_gm = tgm <= prev.t_end + 1e-9
+    head_g, head_m = head_gm[:N], np.ascontiguousarray(head_gm[N:])
+    if assumed.t_start == t_now and (assumed.tau is tau or np.array_equal(assumed.tau, tau)):
+        Og_all, Om_all = assumed.grid, assumed.mid  # the interpolants' values at tg, tm
+    else:
+        V = assumed.hermite(tgm)
+        Og_all, Om_all = V[:, :N], V[:, N:]
+    Ugm = _input_values(prev, tgm, head_gm, cache)
+    out, groups = {}, {}
+    for mb in members:
+        agent, prob, rk4 = built[mb.key]
+        try:
+            nb = row_index(assumed.rows, mb.neighbours)
+            Og, Om = np.ascontiguousarray(Og_all[nb]), np.ascontiguousarray(Om_all[nb])
+            ur = prev.urows[mb.index]
+            Ug, Um = np.ascontiguousarray(Ugm[ur, :N]), np.ascontiguousarray(Ugm[ur, N:])
+            z0 = np.asarray(mb.z_now, dtype=float)
+            K = agent.terminal.K
+            if rk4 is not None:
+                Z = rk4(z0, tg, Og, Om, Ug, Um, head_m)
+            else:
+                Z = rk4_fixed_grid(agent.dynamics_value, K, z0, tg, Og, Om, Ug, Um, head_m)
+            U = np.where(head_g, Ug, -K @ Z)
+        except Exception as exc:  # noqa: BLE001 - this agent's step raised
+            out[id(mb)] = exc
+            continue
+        groups.setdefault(mb.key, []).append((agent, Z, Og, U, mb))
+    dyn = _per_key(_dynamics, groups)
+    for items in groups.values():
+        for it in items:
+            d = dyn[id(it)]
+            out[id(it[4])] = d if isinstance(d, Exception) else (it[1], d, it[3], it[2])
+    return out
+
+
+def _candidates(items, built, tau):
+    """States, inputs and their dynamics of solved plans (items ``(member, coefs,
+    params)``) of one agent type on the exchange grid: ``SplineTrajectory(...).sample(tau)``
+    for each, in one spline evaluation and one call of the maps and of the dynamics."""
+    agent, prob, _ = built[items[0][0].key]
+    P = [p(tau) for _, _, p in items]
+    for p in P:
+        if not np.all(np.isfinite(p)):
+            raise ValueError("params(tau) returned non-finite values")
+    if isinstance(prob.basis, BSplineBasis):
+        V = spline_samples(prob.system, prob.basis, [c for _, c, _ in items], tau,
+                           [p if p.shape[0] else None for p in P])
+    else:  # per-output spaces: one trajectory at a time
+        V = []
+        for (_, c, p), Pk in zip(items, P):
+            tr = SplineTrajectory(prob.system, prob.basis, c, 0.0, p).sample(tau)
+            V.append(np.vstack([tr.x, tr.u]))
+    n = agent.n
+    return [(v[:n], v[n:]) for v in V]
+
+
+def agents_step(members, t_now: float, prev, assumed, options: DistributedOptions,
+                cache: LocalProblemCache = WORKER_CACHE) -> list:
+    """Algorithm 1, step 2 at t_k for a group of agents: feasible pairs (2(b)), Problem 1
+    (2(c)), for all of them at once where the arithmetic is shared.
+
+    Parameters
+    ----------
+    members : sequence of StepMember
+    t_now : float
+    prev : TrajectoryStack
+        The members' previous plans (states, derivatives, inputs, coefficients), all from one
+        ``t_start`` on the exchange grid.
+    assumed : TrajectoryStack
+        The assumed trajectories ẑ_j(·; t_k) (eq. (4)) of the members and of every neighbour
+        they read, from ``t_now``.
+    options : DistributedOptions
+    cache : LocalProblemCache
+
+    Returns
+    -------
+    list
+        Per member, ``(X, Xdot, U, coefs, AgentUpdate, multipliers)``: the new plan on the
+        grid (the feasible pair, coefs None, when the solve failed) and the record; or the
+        exception the agent's step raised (it keeps its previous plan).
     """
-    agent, prob, rk4 = built_problem(task.key, task.payload, cache)
-    opt = task.options
-    i, nbrs, t_now, z_now = task.index, task.neighbours, task.t_now, task.z_now
-    prev = task.prev_plan
-    assumed = task.assumed
-    # step 2(b): the feasible pair, eqs. (6)-(7)
-    feas = feasible_trajectory(agent, rk4, nbrs, z_now, t_now, prev, assumed,
-                               _input_spline(prev, cache))
+    opt = options
+    tau = prev.tau
+    if assumed.t_start != t_now:
+        raise ValueError(f"assumed must start at t_now={t_now!r} (eq. (4) at t_k), got "
+                         f"t_start={assumed.t_start!r}")
+    built = {mb.key: built_problem(mb.key, mb.payload, cache) for mb in members}
+    feas = _feasible(members, built, t_now, prev, assumed, cache)
+    good = [mb for mb in members if not isinstance(feas[id(mb)], Exception)]
+    fstack = TrajectoryStack(t_now, tau, *_stack_rows(
+        [(mb.index, feas[id(mb)][0], feas[id(mb)][1]) for mb in good]))
+    builtin = opt.solver in BUILTIN_SOLVERS
+    sopts = dict(opt.solver_options or {})
+    if opt.solver == "ipopt":
+        sopts = {**WARM_START_IPOPT_OPTIONS, **sopts}
+    solve_fn = solve if builtin else opt.solver
+    res_of, solved = {}, {}
+    for mb in good:
+        agent, prob, _ = built[mb.key]
+        try:
+            res_of[id(mb)] = _solve_one(mb, agent, prob, feas[id(mb)], fstack, prev, assumed,
+                                        t_now, opt, sopts, builtin, solve_fn, cache)
+        except Exception as exc:  # noqa: BLE001 - this agent's step raised
+            res_of[id(mb)] = exc
+            continue
+        out = res_of[id(mb)]
+        if out[0]:  # accepted: its candidate is sampled with the others of its type
+            solved.setdefault(mb.key, []).append((mb, out[1], out[2]))
+    cands = _per_key(lambda items: _candidates(items, built, tau), solved)
+    dyn_items = {}
+    for key, items in solved.items():
+        agent = built[key][0]
+        for it in items:
+            c = cands[id(it)]
+            if isinstance(c, Exception) or not (np.all(np.isfinite(c[0]))
+                                                and np.all(np.isfinite(c[1]))):
+                continue
+            dyn_items.setdefault(key, []).append(
+                (agent, c[0], it[2](tau)[:-agent.n], c[1], it))
+    dyn = _per_key(_dynamics, dyn_items)
+    cand_of = {}
+    for key, items in solved.items():
+        for it in items:
+            cand_of[id(it[0])] = cands[id(it)]
+    dyn_of = {id(it[4][0]): (it[1], dyn[id(it)], it[3])
+              for items in dyn_items.values() for it in items}
+    results = []
+    for mb in members:
+        f = feas[id(mb)]
+        if isinstance(f, Exception):
+            results.append(f)
+            continue
+        r = res_of[id(mb)]
+        if isinstance(r, Exception):
+            results.append(r)
+            continue
+        ok, coefs, params, res, reason, msg, fe = r
+        Z, Zd, U, _ = f
+        plan = (Z, Zd, U, None)
+        if ok:
+            c = cand_of[id(mb)]
+            if isinstance(c, Exception):
+                results.append(c)
+                continue
+            d = dyn_of.get(id(mb))
+            if d is None:
+                ok, reason, msg = False, "not finite", "the predicted trajectory is not finite"
+            elif isinstance(d[1], Exception):
+                results.append(d[1])
+                continue
+            else:
+                plan = (d[0], d[1], d[2], coefs)
+        if res is None:  # the solve raised: the feasible pair
+            rec = AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=reason,
+                              solve_cpu_s=math.nan, status=-1, success=False, fallback=True,
+                              fallback_reason="exception", message=msg, error=msg, **fe)
+            results.append((*plan, rec, None))
+            continue
+        rec = AgentUpdate(cost=float(res.cost) if ok else math.nan,
+                          iterations=int(res.iterations), solve_wall_s=float(res.solve_wall_s),
+                          solve_cpu_s=float(res.solve_cpu_s), status=int(res.status),
+                          success=ok, fallback=not ok, fallback_reason=reason, message=msg,
+                          **fe)
+        results.append((*plan, rec, np.asarray(res.multipliers) if ok else None))
+    return results
+
+
+def _stack_rows(items):
+    """``(x, xdot, rows)`` of items ``(index, X, Xdot)`` stacked in order."""
+    rows, r = {}, 0
+    for i, X, _ in items:
+        rows[i] = slice(r, r + X.shape[0])
+        r += X.shape[0]
+    if not items:
+        return np.zeros((0, 0)), np.zeros((0, 0)), rows
+    return np.vstack([it[1] for it in items]), np.vstack([it[2] for it in items]), rows
+
+
+def _solve_one(mb, agent, prob, feas, fstack, prev, assumed, t_now, opt, sopts, builtin,
+               solve_fn, cache):
+    """Bounds (9)–(10), Theorem 1's checks, the warm start and the solve of one member:
+    ``(accepted, coefs, params, result or None, reason, message, checks)`` (a solve that
+    raised: result None, ``reason`` its wall seconds, ``message`` the error)."""
+    i = mb.index
+    Zf, _, Uf, _ = feas
+    z_now = np.asarray(mb.z_now, dtype=float)
     tp = prob.timepts
-    params = _GridParams([assumed[j] for j in nbrs] + [assumed[i]], t_now)
+    params = StackParams(assumed, row_index(assumed.rows, (*mb.neighbours, i)))
     P = agent.terminal.P
-    Zb = _GridParams([feas], t_now)(tp)
+    Zb = fstack.values(tp)[fstack.rows[i]]
     Zh = params(tp)[-agent.n:]
     ub9 = _pnorm2(P, Zb) + opt.deviation_bound
     ub10 = _pnorm2(P, Zb - Zh) + opt.consistency_bound
     # Theorem 1, checked: the feasible pair meets the input bounds and the terminal set on the
     # exchange grid ((9) and (10) hold with equality by construction) ...
     lb, ub = (b.reshape(-1, 1) for b in agent.input_bounds)
-    fe_u = float(np.max(np.abs(feas.u)))
-    fe_T = float(np.sqrt(_pnorm2(P, feas.x[:, -1:])[0]))
+    fe_u = float(np.max(np.abs(Uf)))
+    fe_T = float(np.sqrt(_pnorm2(P, Zf[:, -1:])[0]))
     r = agent.terminal.radius
 
     def viol(U):
@@ -294,33 +479,30 @@ def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
 
     # ... and at the collocation timepts only: ū inherits u^p(·; t_{k−1}), which collocation
     # bounds at the timepts but not between them
-    itp = np.clip(np.searchsorted(feas.tau, tp - tp[0] - 1e-12), 0, feas.tau.size - 1)
-    fe = dict(feasible_violation=viol(feas.u), feasible_violation_timepts=viol(feas.u[:, itp]),
+    tau = prev.tau
+    itp = np.clip(np.searchsorted(tau, tp - tp[0] - 1e-12), 0, tau.size - 1)
+    fe = dict(feasible_violation=viol(Uf), feasible_violation_timepts=viol(Uf[:, itp]),
               feasible_max_abs_u=fe_u, feasible_terminal_norm=fe_T)
     # step 2(c): Problem 1, warm-started from the agent's own assumed trajectory
     guess = None
     if agent.output_map is not None:
         Y = np.asarray(agent.output_map(Zh), dtype=float).reshape(prob.system.noutputs, -1)
-        guess = (cache.get(task.key + "/fit", prob, _fit_operator) @ Y.T).T.ravel()
-    elif prev.coefs is not None:
-        Y = SplineTrajectory(prob.system, prob.basis, prev.coefs, prev.t_start).outputs(t_now + tp)
+        guess = (cache.get(mb.key + "/fit", prob, _fit_operator) @ Y.T).T.ravel()
+    elif prev.coefs is not None and prev.coefs.get(i) is not None:
+        Y = SplineTrajectory(prob.system, prob.basis, prev.coefs[i], prev.t_start).outputs(
+            t_now + tp)
         guess = prob.coefs_from_flat_outputs(tp, Y)
-    builtin = opt.solver in BUILTIN_SOLVERS
-    sopts = dict(opt.solver_options or {})
-    if opt.solver == "ipopt":
-        sopts = {**WARM_START_IPOPT_OPTIONS, **sopts}
     kw = dict(options=sopts, params=params,
               bounds={"x0": (z_now, z_now), DEVIATION: (-np.inf, ub9),
                       CONSISTENCY: (-np.inf, ub10)})
     if builtin:  # the back end is told its budget (IPOPT max_wall_time, ...)
         kw.update(solver=opt.solver, method=opt.method, time_budget=opt.time_budget, warn=False)
-    if opt.solver == "sqp" and task.multipliers is not None:
-        kw["multipliers"] = task.multipliers  # the agent's previous solve's
-    solve_fn = solve if builtin else opt.solver
+    if opt.solver == "sqp" and mb.multipliers is not None:
+        kw["multipliers"] = mb.multipliers  # the agent's previous solve's
     pool = free = None
     if builtin:  # the agent's own NLPs, rebound per solve; one per solve in flight (a late
         # solve still running in another thread keeps its own), list.pop being atomic
-        pool = cache.get(task.key + "/nlp", prob, _nlp_pool)
+        pool = cache.get(mb.key + "/nlp", prob, _nlp_pool)
         try:
             free = pool.pop()
         except IndexError:
@@ -330,12 +512,7 @@ def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
     try:
         res = solve_fn(prob, guess, **kw)
     except Exception as exc:  # noqa: BLE001 - a failed solve applies ū_i (Theorem 1)
-        rec = AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=_time.perf_counter() - w0,
-                          solve_cpu_s=math.nan, status=-1, success=False, fallback=True,
-                          fallback_reason="exception", message=error_location(exc),
-                          error=error_location(exc),
-                          **fe)
-        return feas, rec, None
+        return False, None, params, None, _time.perf_counter() - w0, error_location(exc), fe
     finally:
         if pool is not None and len(pool) < 2:
             pool.append(free)
@@ -345,18 +522,25 @@ def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
         res = replace(res, success=True,
                       message=f"{res.message}; KKT residual {res.kkt.max():.2g}")
     ok, reason, msg = verdict(res, opt.time_budget)
-    plan = feas
-    if ok:
-        coefs = np.asarray(res.coefs, dtype=float)
-        cand = SplineTrajectory(prob.system, prob.basis, coefs, t_now, params).sample(prev.tau)
-        X, U = cand.x, cand.u
-        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
-            ok, reason, msg = False, "not finite", "the predicted trajectory is not finite"
-        else:
-            Zd = agent.dynamics_value(X, params(prev.tau)[:-agent.n], U)
-            plan = SampledTrajectory(t_now, prev.tau, X, Zd, U, coefs=coefs)
-    rec = AgentUpdate(cost=float(res.cost) if ok else math.nan, iterations=int(res.iterations),
-                      solve_wall_s=float(res.solve_wall_s), solve_cpu_s=float(res.solve_cpu_s),
-                      status=int(res.status), success=ok, fallback=not ok,
-                      fallback_reason=reason, message=msg, **fe)
-    return plan, rec, (np.asarray(res.multipliers) if ok else None)
+    coefs = np.asarray(res.coefs, dtype=float) if ok else None
+    return ok, coefs, params, res, reason, msg, fe
+
+
+def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
+    """Algorithm 1, step 2 for one agent at t_k: feasible pair (2(b)), Problem 1 (2(c)).
+
+    Returns ``(plan, AgentUpdate, multipliers)``: the new prediction as a
+    :class:`SampledTrajectory` on the exchange grid, or the feasible pair (ū_i, z̄_i) when the
+    solve fails; the solve's constraint multipliers (None when it failed). The agent's built
+    problem comes from ``cache`` (:func:`built_problem`). :func:`agents_step` for a group of
+    one (the same arithmetic as a block's).
+    """
+    prev = TrajectoryStack.of({task.index: task.prev_plan})
+    assumed = TrajectoryStack.of(task.assumed)
+    mb = StepMember(task.key, task.payload, task.index, tuple(task.neighbours), task.z_now,
+                    task.multipliers)
+    out = agents_step([mb], task.t_now, prev, assumed, task.options, cache)[0]
+    if isinstance(out, Exception):
+        raise out
+    X, Xd, U, coefs, rec, mult = out
+    return SampledTrajectory(task.t_now, prev.tau, X, Xd, U, coefs=coefs), rec, mult

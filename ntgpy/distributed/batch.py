@@ -1,0 +1,224 @@
+"""Several agents' trajectories on one exchange grid, stacked, and what Algorithm 1 computes
+from them for all the agents at once.
+
+Done one agent at a time, the work around each Problem 1 solve (an interpolant built per
+assumed trajectory, per previous plan and per candidate, each evaluated on the grid) cost
+more than the solve itself once the solve takes about a millisecond (SQP). Here it is done
+once per *group* of agents on stacked rows (agent-major: agent j's states are the rows
+``rows[j]``):
+
+* :func:`assumed_stack`: eq. (4) for all the agents whose previous plans share a grid, from
+  one cubic Hermite interpolant of their stacked samples;
+* :class:`TrajectoryStack`: the assumed trajectories ẑ_j(·; t_k) of a group and of the
+  neighbours it reads, with the values at the grid points, at the last one (a cubic of the
+  interpolant) and at the midpoints (eq. (6)'s RK4 stages) evaluated once for all rows;
+  :class:`StackParams` is one agent's Problem 1 parameters (eq. (3)) read from it;
+* :func:`spline_samples`: the candidates' flat outputs and their derivatives from one B-spline
+  evaluation per agent type and their states and inputs from one call of the flat maps.
+
+Every operation here acts per row, or per time column: a row's numbers do not depend on which
+other rows are stacked with it, so a group of one agent (the per-agent executors) and a block
+of many give the same results bit for bit.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+from typing import Mapping, Sequence
+
+import numpy as np
+from scipy.interpolate import BSpline
+
+from ..bspline import BSplineBasis
+from ..trajectory import SampledTrajectory, cubic_hermite
+
+__all__ = ["TrajectoryStack", "assumed_stack", "StackParams", "spline_samples",
+           "row_index"]
+
+
+def row_index(rows: Mapping[int, slice], agents: Sequence[int]) -> np.ndarray:
+    """The stacked row indices of ``agents`` (in order) under the row map ``rows``."""
+    if not agents:
+        return np.zeros(0, dtype=np.intp)
+    return np.concatenate([np.arange(rows[j].start, rows[j].stop) for j in agents])
+
+
+class TrajectoryStack:
+    """Trajectories of several agents on one local grid ``tau`` from one global ``t_start``.
+
+    ``x`` and ``xdot`` are ``(R, len(tau))`` (agent j's rows ``rows[j]``); states between the
+    samples are the cubic Hermite interpolant of each row (:func:`ntgpy.trajectory.cubic_hermite`,
+    the interpolant :class:`SampledTrajectory` uses), whose values are computed once for all
+    rows: :attr:`grid` at the grid points, :attr:`mid` between them. Plans also carry inputs
+    ``u`` (agent j's rows ``urows[j]``) and their spline coefficients ``coefs[j]`` (or None).
+    """
+
+    def __init__(self, t_start: float, tau: np.ndarray, x: np.ndarray, xdot: np.ndarray,
+                 rows: Mapping[int, slice], u: np.ndarray | None = None,
+                 urows: Mapping[int, slice] | None = None, coefs: Mapping | None = None):
+        self.t_start, self.tau = float(t_start), tau
+        self.x, self.xdot, self.rows = x, xdot, dict(rows)
+        self.u, self.urows, self.coefs = u, urows, coefs
+        self._values = {}
+
+    @classmethod
+    def of(cls, trajectories: Mapping[int, SampledTrajectory]) -> "TrajectoryStack":
+        """The stack of ``{agent: trajectory}``, which must share ``t_start`` and ``tau``."""
+        items = list(trajectories.items())
+        t0, tau = items[0][1].t_start, items[0][1].tau
+        for j, a in items:
+            if a.t_start != t0 or not (a.tau is tau or np.array_equal(a.tau, tau)):
+                raise ValueError(f"trajectory of agent {j} is not on the stack's grid (t_start "
+                                 f"{a.t_start} vs {t0})")
+        rows, urows, r, q = {}, {}, 0, 0
+        for j, a in items:
+            rows[j] = slice(r, r + a.x.shape[0])
+            r += a.x.shape[0]
+            if a.u is not None:
+                urows[j] = slice(q, q + a.u.shape[0])
+                q += a.u.shape[0]
+        U = None
+        if len(urows) == len(items):
+            U = np.vstack([a.u for _, a in items])
+        return cls(t0, tau, np.vstack([a.x for _, a in items]),
+                   np.vstack([a.xdot for _, a in items]), rows, U, urows if U is not None
+                   else None, {j: a.coefs for j, a in items})
+
+    @property
+    def time(self) -> np.ndarray:
+        return self.t_start + self.tau
+
+    @property
+    def t_end(self) -> float:
+        return self.t_start + float(self.tau[-1])
+
+    @cached_property
+    def hermite(self):
+        """The rows' cubic Hermite interpolant in global time (one ``PPoly`` for all)."""
+        return cubic_hermite(self.time, self.x, self.xdot)
+
+    @cached_property
+    def grid(self) -> np.ndarray:
+        """Values at the grid points: the samples themselves (each interpolant's constant
+        coefficient there), except at the last point, where the interpolant evaluates a cubic
+        of its last piece (the numbers of ``SampledTrajectory.states`` at the grid)."""
+        t = self.time
+        last = cubic_hermite(t[-2:], self.x[:, -2:], self.xdot[:, -2:])(t[-1:])
+        G = np.hstack([self.x[:, :-1], last])
+        G.setflags(write=False)
+        return G
+
+    @cached_property
+    def mid(self) -> np.ndarray:
+        """Values at the midpoints of the grid steps, ``(R, len(tau) − 1)``."""
+        t = self.time
+        return self.hermite(0.5 * (t[:-1] + t[1:]))
+
+    def values(self, s) -> np.ndarray:
+        """All rows at local times ``s`` (from ``t_start``), read-only, kept per ``s``: at
+        grid points the :attr:`grid` values, elsewhere the interpolants (the values of the
+        trajectories' own interpolants, without interpolating at the grid)."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        key = s.tobytes()
+        out = self._values.get(key)
+        if out is None:
+            tau = self.tau
+            idx = np.minimum(np.searchsorted(tau, s), tau.size - 1)
+            hit = tau[idx] == s
+            if hit.all():
+                out = self.grid[:, idx]
+            else:
+                out = np.empty((self.x.shape[0], s.size))
+                out[:, hit] = self.grid[:, idx[hit]]
+                out[:, ~hit] = self.hermite(self.t_start + s[~hit])
+            out.setflags(write=False)
+            self._values[key] = out
+        return out
+
+    def trajectory(self, j: int) -> SampledTrajectory:
+        """Agent ``j``'s rows as a :class:`SampledTrajectory`."""
+        r = self.rows[j]
+        return SampledTrajectory(self.t_start, self.tau, self.x[r], self.xdot[r])
+
+
+def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.ndarray,
+                  responses: Mapping[int, object], t_next: float):
+    """ẑ_j(·; t_{k+1}) of eq. (4) for every agent of stacked previous plans ``(x, xdot)``
+    (``rows[j]``: agent j's rows, all plans from ``t_start`` on ``tau``), on the same grid from
+    ``t_next``: the numbers of :func:`ntgpy.distributed.assumed_trajectory` agent by agent.
+
+    On [t_{k+1}, t_k + T] the plans' cubic Hermite interpolant, evaluated once for all rows; on
+    [t_k + T, t_{k+1} + T] each agent's linear response ``responses[j]`` (a
+    :class:`~ntgpy.distributed.exchange.LinearResponse`) from its plan's last sample.
+    Returns ``(Z, Zdot)``, shaped like ``x``.
+    """
+    tglob = t_next + tau
+    t_end = t_start + float(tau[-1])
+    head = tglob <= t_end + 1e-12
+    Z = np.empty_like(x)
+    Zd = np.empty_like(x)
+    if head.any():
+        S = cubic_hermite(t_start + tau, x, xdot)
+        Z[:, head] = S(tglob[head])
+        Zd[:, head] = S(tglob[head], 1)
+    tail = ~head
+    if tail.any():
+        s = tglob[tail] - t_end
+        for j, r in rows.items():
+            resp = responses[j]
+            Zt = resp(x[r, -1], s)
+            Z[r, tail] = Zt
+            Zd[r, tail] = resp.A @ Zt
+    return Z, Zd
+
+
+class StackParams:
+    """Problem 1's parameters of one agent, its neighbours' then its own assumed states
+    (ẑ_{−i}, ẑ_i, eq. (3)), read from a :class:`TrajectoryStack` from ``t_now`` at local
+    times: ``params(s) → (len(index), len(s))``, the rows ``index`` of
+    :meth:`TrajectoryStack.values`. Each answer is kept (read-only) for its times: one step
+    asks for the same times several times (NLP, sampling, records).
+    """
+
+    def __init__(self, stack: TrajectoryStack, index: np.ndarray):
+        self.stack, self.index = stack, index
+        self.answers = {}
+
+    def __call__(self, s):
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        key = s.tobytes()
+        out = self.answers.get(key)
+        if out is None:
+            out = self.answers[key] = self.stack.values(s)[self.index]
+            out.setflags(write=False)
+        return out
+
+
+def spline_samples(system, basis, coefs: Sequence[np.ndarray], tau: np.ndarray,
+                   params: Sequence[np.ndarray | None]) -> list:
+    """States and inputs ``(nstates + ninputs, len(tau))`` of several trajectories of one flat
+    system and spline space (``coefs[k]``, stacked output-major, as
+    :class:`~ntgpy.trajectory.SplineTrajectory`) at the local grid ``tau`` (from 0), their
+    parameters ``params[k]`` at ``tau``: ``SplineTrajectory(...).sample(tau)`` for each, with
+    one B-spline evaluation per derivative order and one call of the flat maps for all.
+
+    ``basis`` must be one :class:`~ntgpy.bspline.BSplineBasis` (shared by every output).
+    """
+    if not isinstance(basis, BSplineBasis):
+        raise TypeError(f"basis must be a BSplineBasis, got {type(basis).__name__}")
+    no, nc, K = system.noutputs, basis.ncoef, len(coefs)
+    t0, t1 = basis.interval
+    C = np.hstack([np.asarray(c, dtype=float).reshape(no, nc).T for c in coefs])
+    spl = BSpline.construct_fast(basis.knots, np.ascontiguousarray(C), basis.degree,
+                                 extrapolate=False)
+    loc = np.clip(tau + t0, t0, t1)
+    vals = {d: spl(loc, nu=d) for d in sorted({d for _, d in system.flag_index})}
+    T = tau.size
+    F = np.empty((len(system.flag_index), K * T))
+    for r, (j, d) in enumerate(system.flag_index):
+        F[r] = vals[d][:, j::no].T.ravel()  # agent-major along time
+    P = None
+    if system.nparams:
+        P = np.hstack(params)
+    V = system.maps.value(F, P)
+    return [V[:, k * T:(k + 1) * T] for k in range(K)]
