@@ -313,6 +313,29 @@ class SampledTrajectory:
                                      f"{' like x' if name == 'xdot' else ''}, got {v.shape}")
                 object.__setattr__(self, name, v)
 
+    @classmethod
+    def split(cls, t_start, tau, x, xdot, u, rows, urows, coefs=None) -> list:
+        """Several trajectories from stacked samples on one grid, checked once: trajectory k
+        has the states ``x[rows[k]]`` (and ``xdot[rows[k]]``), the inputs ``u[urows[k]]``
+        and ``coefs[k]`` (``xdot``, ``u``, ``coefs`` may be None); the rows are views.
+
+        The same objects as ``SampledTrajectory(t_start, tau, x[r], ...)`` one by one,
+        without checking the shared grid and shapes again for each (a block of agents returns
+        hundreds of plans per update).
+        """
+        whole = cls(t_start, tau, x, xdot, u)  # checks the grid and the stacked shapes
+        out = []
+        for k, r in enumerate(rows):
+            tr = object.__new__(cls)
+            q = urows[k] if u is not None else None
+            for name, v in (("t_start", whole.t_start), ("tau", whole.tau), ("x", whole.x[r]),
+                            ("xdot", None if xdot is None else whole.xdot[r]),
+                            ("u", None if u is None else whole.u[q]),
+                            ("coefs", None if coefs is None else coefs[k])):
+                object.__setattr__(tr, name, v)
+            out.append(tr)
+        return out
+
     @property
     def t_end(self) -> float:
         return self.t_start + float(self.tau[-1])

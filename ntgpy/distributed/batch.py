@@ -164,11 +164,17 @@ def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.nd
     tail = ~head
     if tail.any():
         s = tglob[tail] - t_end
+        groups = {}  # agents sharing one response (one agent type): one batched call
         for j, r in rows.items():
-            resp = responses[j]
-            Zt = resp(x[r, -1], s)
-            Z[r, tail] = Zt
-            Zd[r, tail] = resp.A @ Zt
+            groups.setdefault(id(responses[j]), []).append(j)
+        cols = np.flatnonzero(tail)
+        for js in groups.values():
+            resp = responses[js[0]]
+            Zt = resp.many(np.stack([x[rows[j], -1] for j in js]), s)
+            Zdt = resp.A @ Zt
+            idx = row_index(rows, js)
+            Z[np.ix_(idx, cols)] = Zt.reshape(-1, s.size)
+            Zd[np.ix_(idx, cols)] = Zdt.reshape(-1, s.size)
     return Z, Zd
 
 

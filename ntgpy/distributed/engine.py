@@ -527,13 +527,19 @@ class BlockDriver:
 
     def _unstack(self, rep, idx, new_plans, recs):
         tau = new_plans[idx[0]].tau  # every plan is on the exchange grid
-        xo = uo = k = 0
+        rows, urows, fresh = [], [], []
+        xo = uo = 0
         for i, is_new, rec in zip(idx, rep.new, rep.records):
             recs[i] = rec
             if not is_new:
                 continue
             n, m = self.sizes[i]
-            new_plans[i] = SampledTrajectory(rep.t, tau, rep.X[xo:xo + n], rep.Xdot[xo:xo + n],
-                                             rep.U[uo:uo + m], coefs=rep.coefs[k])
-            xo, uo, k = xo + n, uo + m, k + 1
-
+            rows.append(slice(xo, xo + n))
+            urows.append(slice(uo, uo + m))
+            fresh.append(i)
+            xo, uo = xo + n, uo + m
+        if fresh:
+            plans = SampledTrajectory.split(rep.t, tau, rep.X, rep.Xdot, rep.U, rows, urows,
+                                            rep.coefs)
+            for i, p in zip(fresh, plans):
+                new_plans[i] = p

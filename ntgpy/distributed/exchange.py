@@ -42,6 +42,18 @@ class LinearResponse:
             return np.real(V @ (np.exp(np.outer(lam, s)) * c[:, None]))
         return np.array([scipy.linalg.expm(self.A * si) @ z0 for si in s]).T
 
+    def many(self, Z0, s) -> np.ndarray:
+        """The responses from each row of ``Z0`` ``(k, n)``, shape ``(k, n, len(s))``: the
+        numbers of ``response(Z0[j], s)`` for every j (the same LAPACK solve per row, the same
+        products), computed together."""
+        Z0 = np.asarray(Z0, dtype=float)
+        s = np.asarray(s, dtype=float)
+        if self.eig is None:
+            return np.stack([self(z0, s) for z0 in Z0])
+        lam, V = self.eig
+        C = np.linalg.solve(V, Z0.astype(complex)[..., None])[..., 0]
+        return np.real(V @ (np.exp(np.outer(lam, s))[None] * C[:, :, None]))
+
 
 def linear_response(A, z0, s) -> np.ndarray:
     """exp(A s_k) z0 for all s_k, shape (n, len(s)): ż = A z in closed form.

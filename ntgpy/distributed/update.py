@@ -23,7 +23,7 @@ from ..bspline import BSplineBasis
 from ..codegen import compile_rk4
 from ..rhc import BUILTIN_SOLVERS, WARM_START_IPOPT_OPTIONS, check_solver, frozen_options
 from ..results import verdict
-from ..solvers import solve
+from ..solvers import SQPOptions, solve
 from ..trajectory import CubicSplineFit, SampledTrajectory, SplineTrajectory
 from .batch import StackParams, TrajectoryStack, row_index, spline_samples
 from .exchange import rk4_fixed_grid
@@ -369,13 +369,25 @@ def agents_step(members, t_now: float, prev, assumed, options: DistributedOption
     sopts = dict(opt.solver_options or {})
     if opt.solver == "ipopt":
         sopts = {**WARM_START_IPOPT_OPTIONS, **sopts}
+    elif opt.solver == "sqp":  # parsed once for the group
+        sopts = SQPOptions.from_value(sopts)
     solve_fn = solve if builtin else opt.solver
+    by_key = {}
+    for mb in good:
+        by_key.setdefault(mb.key, []).append((built[mb.key][0], feas[id(mb)][0],
+                                              feas[id(mb)][2], mb))
+    fe_of = _per_key(lambda items: _checks(items, tau, built[items[0][3].key][1].timepts),
+                     by_key)
+    item_of = {id(it[3]): it for items in by_key.values() for it in items}
     res_of, solved = {}, {}
     for mb in good:
         agent, prob, _ = built[mb.key]
         try:
-            res_of[id(mb)] = _solve_one(mb, agent, prob, feas[id(mb)], fstack, prev, assumed,
-                                        t_now, opt, sopts, builtin, solve_fn, cache)
+            fe = fe_of[id(item_of[id(mb)])]
+            if isinstance(fe, Exception):
+                raise fe
+            res_of[id(mb)] = _solve_one(mb, agent, prob, feas[id(mb)], fe, fstack, prev,
+                                        assumed, t_now, opt, sopts, builtin, solve_fn, cache)
         except Exception as exc:  # noqa: BLE001 - this agent's step raised
             res_of[id(mb)] = exc
             continue
@@ -452,9 +464,33 @@ def _stack_rows(items):
     return np.vstack([it[1] for it in items]), np.vstack([it[2] for it in items]), rows
 
 
-def _solve_one(mb, agent, prob, feas, fstack, prev, assumed, t_now, opt, sopts, builtin,
+def _checks(items, tau, tp):
+    """Theorem 1, checked, for feasible pairs (items ``(agent, Z, U)``) of one agent type:
+    the pair meets the input bounds and the terminal set on the exchange grid ((9) and (10)
+    hold with equality by construction), and at the collocation timepts only (ū inherits
+    u^p(·; t_{k−1}), which collocation bounds at the timepts but not between them). The
+    record's ``feasible_*`` fields per item."""
+    agent = items[0][0]
+    lb, ub = (b.reshape(1, -1, 1) for b in agent.input_bounds)
+    P, r = agent.terminal.P, agent.terminal.radius
+    U3 = np.stack([it[2] for it in items])  # (k, m, T); maxima are exact in any order
+    itp = np.clip(np.searchsorted(tau, tp - tp[0] - 1e-12), 0, tau.size - 1)
+    fe_u = np.abs(U3).max(axis=(1, 2))
+    fe_T = [float(np.sqrt(_pnorm2(P, it[1][:, -1:])[0])) for it in items]
+
+    def viol(U):
+        a, b = (U - ub).max(axis=(1, 2)), (lb - U).max(axis=(1, 2))
+        return [max(0.0, float(a[k]), float(b[k]), fe_T[k] - r) for k in range(len(items))]
+
+    v, vt = viol(U3), viol(U3[:, :, itp])
+    return [dict(feasible_violation=v[k], feasible_violation_timepts=vt[k],
+                 feasible_max_abs_u=float(fe_u[k]), feasible_terminal_norm=fe_T[k])
+            for k in range(len(items))]
+
+
+def _solve_one(mb, agent, prob, feas, fe, fstack, prev, assumed, t_now, opt, sopts, builtin,
                solve_fn, cache):
-    """Bounds (9)–(10), Theorem 1's checks, the warm start and the solve of one member:
+    """Bounds (9)–(10), the warm start and the solve of one member (``fe``: its checks):
     ``(accepted, coefs, params, result or None, reason, message, checks)`` (a solve that
     raised: result None, ``reason`` its wall seconds, ``message`` the error)."""
     i = mb.index
@@ -467,22 +503,6 @@ def _solve_one(mb, agent, prob, feas, fstack, prev, assumed, t_now, opt, sopts, 
     Zh = params(tp)[-agent.n:]
     ub9 = _pnorm2(P, Zb) + opt.deviation_bound
     ub10 = _pnorm2(P, Zb - Zh) + opt.consistency_bound
-    # Theorem 1, checked: the feasible pair meets the input bounds and the terminal set on the
-    # exchange grid ((9) and (10) hold with equality by construction) ...
-    lb, ub = (b.reshape(-1, 1) for b in agent.input_bounds)
-    fe_u = float(np.max(np.abs(Uf)))
-    fe_T = float(np.sqrt(_pnorm2(P, Zf[:, -1:])[0]))
-    r = agent.terminal.radius
-
-    def viol(U):
-        return max(0.0, float(np.max(U - ub)), float(np.max(lb - U)), fe_T - r)
-
-    # ... and at the collocation timepts only: ū inherits u^p(·; t_{k−1}), which collocation
-    # bounds at the timepts but not between them
-    tau = prev.tau
-    itp = np.clip(np.searchsorted(tau, tp - tp[0] - 1e-12), 0, tau.size - 1)
-    fe = dict(feasible_violation=viol(Uf), feasible_violation_timepts=viol(Uf[:, itp]),
-              feasible_max_abs_u=fe_u, feasible_terminal_norm=fe_T)
     # step 2(c): Problem 1, warm-started from the agent's own assumed trajectory
     guess = None
     if agent.output_map is not None:
