@@ -137,6 +137,28 @@ class DistributedRHC:
             raise TypeError("initial must be None, a trajectory (t_start, states(t), inputs(t))"
                             f" or a centralized SolveResult, got {type(initial).__name__}")
         self.initial = initial
+        self._driver = None
+        self.executor = executor  # the setter: an executor, a factory or a BlockEngine
+        self.nstates = coupled.nstates
+        self._gain = _block_gain(coupled)  # diag(K_i), once (a segment per update uses it)
+        self.ninputs = coupled.ninputs
+        self.input_bounds = (np.concatenate([a.input_bounds[0] for a in coupled.agents]),
+                             np.concatenate([a.input_bounds[1] for a in coupled.agents]))
+        self._plans = None
+        self.initial_plan = None
+        self.initial_terminal_norms = None
+
+    @property
+    def executor(self):
+        """Where the agents' updates run (:class:`InProcessExecutor` when a
+        :attr:`engine` holds them). Set it to an executor, a factory returning one, or a
+        :class:`~ntgpy.distributed.engine.BlockEngine` (e.g. after
+        :func:`ntgpy.closed_loop.resume`, whose ``executor=`` lands here: an engine is opened
+        with the current plans at the next update)."""
+        return self._executor
+
+    @executor.setter
+    def executor(self, executor):
         self._factory = None
         self.engine = None
         if isinstance(executor, BlockEngine):
@@ -148,21 +170,15 @@ class DistributedRHC:
                 self._factory = executor
                 executor = executor()
             if not isinstance(executor, Executor):
-                raise TypeError(f"executor must be a concurrent.futures.Executor or a factory "
-                                f"returning one, got {type(executor).__name__}")
-        self.executor = executor
-        self.nstates = coupled.nstates
-        self._gain = _block_gain(coupled)  # diag(K_i), once (a segment per update uses it)
-        self.ninputs = coupled.ninputs
-        self.input_bounds = (np.concatenate([a.input_bounds[0] for a in coupled.agents]),
-                             np.concatenate([a.input_bounds[1] for a in coupled.agents]))
-        self._blobs = {}
-        for i, a in enumerate(coupled.agents):
+                raise TypeError(f"executor must be a concurrent.futures.Executor, a factory "
+                                f"returning one or a BlockEngine, got "
+                                f"{type(executor).__name__}")
+        self._executor = executor
+        self._driver = None  # (re)opened with the current plans at the next update
+        self._blobs = {}  # what a task carries of each agent, for this executor
+        for i, a in enumerate(self.coupled.agents):
             if a.key not in self._blobs:
                 self._blobs[a.key] = self._payload(i, a)
-        self._plans = None
-        self.initial_plan = None
-        self.initial_terminal_norms = None
 
     def _payload(self, i, agent):
         """What a task carries of its agent: the object in-process, else its pickle (sent with
@@ -181,7 +197,7 @@ class DistributedRHC:
         # executors and engines do not pickle (a checkpoint, ntgpy.closed_loop.resume):
         # in-process after a resume unless one is given (an engine's blocks kept the SQP
         # multipliers: the first resumed solves start without them)
-        return {**self.__dict__, "executor": InProcessExecutor(), "_factory": None,
+        return {**self.__dict__, "_executor": InProcessExecutor(), "_factory": None,
                 "engine": None, "_driver": None}
 
     # -- the Controller protocol ---------------------------------------------------------------
@@ -226,8 +242,13 @@ class DistributedRHC:
         self._responses = [LinearResponse(a.terminal.A_d) for a in c.agents]
         self._mult = [None] * c.n_agents
         self._driver = None
-        if self.engine is not None:
-            self._driver = BlockDriver(self.engine, c, self.options)
+        self._open_engine()
+
+    def _open_engine(self):
+        """With an engine and no open driver: open the blocks with the current plans and
+        multipliers (at :meth:`start`, or at the first update after the engine was set)."""
+        if self.engine is not None and self._driver is None:
+            self._driver = BlockDriver(self.engine, self.coupled, self.options)
             self._driver.open(self._plans, self._mult)
 
     def update(self, t, z):
@@ -343,6 +364,7 @@ class DistributedRHC:
         return opt.update_timeout
 
     def _agents_update(self, t, z):
+        self._open_engine()
         if self._driver is not None:
             plans, recs = self._driver.update(t, z, self._plans,
                                               self._timeout(self.coupled.n_agents))
@@ -354,7 +376,8 @@ class DistributedRHC:
             logger.warning("the executor broke (%s); %s and retrying the update once",
                            out[redo[0]], "replacing it" if self._factory else
                            "running in-process")
-            self.executor = self._factory() if self._factory else InProcessExecutor()
+            # (not the property's setter: the factory stays, the payloads are still valid)
+            self._executor = self._factory() if self._factory else InProcessExecutor()
             for k, o in zip(redo, self._run_tasks([tasks[k] for k in redo])):
                 out[k] = o
         plans, recs, mults = [], [], []

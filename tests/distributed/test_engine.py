@@ -187,3 +187,52 @@ def test_real_time_iteration_agents():
     np.testing.assert_array_equal(blocks.states, one.states)
     with pytest.raises(ValueError, match="rti_kkt_threshold"):
         DistributedOptions(rti_kkt_threshold=0.0)
+
+
+class _CountingBlocks(LocalBlocks):
+    """LocalBlocks that count their update calls (class-wide: the engine a resume is given)."""
+
+    steps = 0
+
+    def step(self, requests, timeout=None):
+        type(self).steps += 1
+        return super().step(requests, timeout)
+
+
+class _SigintAt:
+    """``ntgpy.solve`` (SQP, without the previous multipliers: a callable solver gets none)
+    that raises KeyboardInterrupt at its ``at``-th call, once (a marker file)."""
+
+    def __init__(self, marker, at):
+        self.marker, self.at, self.calls = marker, at, 0
+
+    def __call__(self, prob, guess, **kw):
+        self.calls += 1
+        if self.calls == self.at and not os.path.exists(self.marker):
+            open(self.marker, "w").close()
+            raise KeyboardInterrupt
+        return solve(prob, guess, solver="sqp", **kw)
+
+
+def test_resumed_run_uses_the_engine_it_is_given(tmp_path):
+    # A checkpoint drops the engine; resume(..., executor=engine) hands it back and the
+    # controller opens its blocks from the checkpointed plans. The solver here takes no
+    # multipliers (the blocks' are not checkpointed), so the resumed run repeats the
+    # uninterrupted one's arithmetic: identical (tolerance 0).
+    from ntgpy.closed_loop import RunOptions, resume
+
+    ref = cr.run_distributed(CHAIN5, n_updates=5, executor=LocalBlocks(2),
+                             options=DistributedOptions(solver=_SigintAt(str(tmp_path / "x"),
+                                                                         10**9)))
+    ck = tmp_path / "run.ckpt"
+    with pytest.raises(KeyboardInterrupt):
+        cr.run_distributed(CHAIN5, n_updates=5, executor=LocalBlocks(2),
+                           options=DistributedOptions(solver=_SigintAt(str(tmp_path / "f"), 12)),
+                           run_options=RunOptions(checkpoint=str(ck)))
+    _CountingBlocks.steps = 0
+    res = resume(ck, oc.plant_z(CHAIN5), executor=_CountingBlocks(2))
+    assert res.status == "completed" and len(res.updates) == 5 and res.n_fallbacks == 0
+    # the 12th solve is in update 4 (update 1 is the initial plan, 5 solves per update): the
+    # checkpoint holds updates 1-3 and the engine runs updates 4 and 5
+    assert _CountingBlocks.steps == 2
+    np.testing.assert_array_equal(res.states, ref.states)
