@@ -199,19 +199,9 @@ class _CountingBlocks(LocalBlocks):
         return super().step(requests, timeout)
 
 
-class _SigintAt:
-    """``ntgpy.solve`` (SQP, without the previous multipliers: a callable solver gets none)
-    that raises KeyboardInterrupt at its ``at``-th call, once (a marker file)."""
-
-    def __init__(self, marker, at):
-        self.marker, self.at, self.calls = marker, at, 0
-
-    def __call__(self, prob, guess, **kw):
-        self.calls += 1
-        if self.calls == self.at and not os.path.exists(self.marker):
-            open(self.marker, "w").close()
-            raise KeyboardInterrupt
-        return solve(prob, guess, solver="sqp", **kw)
+def _sqp_without_multipliers(prob, guess, **kw):
+    """``ntgpy.solve`` with SQP; as a callable solver it is given no previous multipliers."""
+    return solve(prob, guess, solver="sqp", **kw)
 
 
 def test_resumed_run_uses_the_engine_it_is_given(tmp_path):
@@ -221,18 +211,23 @@ def test_resumed_run_uses_the_engine_it_is_given(tmp_path):
     # uninterrupted one's arithmetic: identical (tolerance 0).
     from ntgpy.closed_loop import RunOptions, resume
 
-    ref = cr.run_distributed(CHAIN5, n_updates=5, executor=LocalBlocks(2),
-                             options=DistributedOptions(solver=_SigintAt(str(tmp_path / "x"),
-                                                                         10**9)))
+    opt = DistributedOptions(solver=_sqp_without_multipliers)
+    plant = oc.plant_z(CHAIN5)
+    ref = cr.run_distributed(CHAIN5, n_updates=5, executor=LocalBlocks(2), options=opt)
     ck = tmp_path / "run.ckpt"
+
+    def interrupted(t, z, u):  # the plant, interrupted in the fourth update's period
+        if 0.5 <= t:
+            raise KeyboardInterrupt
+        return plant(t, z, u)
+
     with pytest.raises(KeyboardInterrupt):
-        cr.run_distributed(CHAIN5, n_updates=5, executor=LocalBlocks(2),
-                           options=DistributedOptions(solver=_SigintAt(str(tmp_path / "f"), 12)),
-                           run_options=RunOptions(checkpoint=str(ck)))
+        run(cr.distributed_rhc(CHAIN5, options=opt, executor=LocalBlocks(2)), interrupted,
+            CHAIN5.z0(), n_updates=5, options=RunOptions(checkpoint=str(ck)))
     _CountingBlocks.steps = 0
-    res = resume(ck, oc.plant_z(CHAIN5), executor=_CountingBlocks(2))
+    res = resume(ck, plant, executor=_CountingBlocks(2))
     assert res.status == "completed" and len(res.updates) == 5 and res.n_fallbacks == 0
-    # the 12th solve is in update 4 (update 1 is the initial plan, 5 solves per update): the
-    # checkpoint holds updates 1-3 and the engine runs updates 4 and 5
+    # updates at t = 0 (the initial plan), 0.15, 0.3: checkpointed after their periods; the
+    # plant stops within the period of t = 0.45; the given engine runs t = 0.45 and 0.6
     assert _CountingBlocks.steps == 2
     np.testing.assert_array_equal(res.states, ref.states)
