@@ -282,14 +282,19 @@ def _feasible(members, built, t_now, prev, assumed, cache):
         V = assumed.hermite(tgm)
         Og_all, Om_all = V[:, :N], V[:, N:]
     Ugm = _input_values(prev, tgm, head_gm, cache)
+    # every member's forcing gathered once, contiguous; each member's rows are views of it
+    nbs = [row_index(assumed.rows, mb.neighbours) for mb in members]
+    ends = np.cumsum([0] + [v.size for v in nbs])
+    big = np.concatenate(nbs) if nbs else np.zeros(0, dtype=np.intp)
+    Og_big, Om_big = Og_all[big], Om_all[big]
+    Ug_all, Um_all = np.ascontiguousarray(Ugm[:, :N]), np.ascontiguousarray(Ugm[:, N:])
     out, groups = {}, {}
-    for mb in members:
+    for k, mb in enumerate(members):
         agent, prob, rk4 = built[mb.key]
         try:
-            nb = row_index(assumed.rows, mb.neighbours)
-            Og, Om = np.ascontiguousarray(Og_all[nb]), np.ascontiguousarray(Om_all[nb])
+            Og, Om = Og_big[ends[k]:ends[k + 1]], Om_big[ends[k]:ends[k + 1]]
             ur = prev.urows[mb.index]
-            Ug, Um = np.ascontiguousarray(Ugm[ur, :N]), np.ascontiguousarray(Ugm[ur, N:])
+            Ug, Um = Ug_all[ur], Um_all[ur]
             z0 = np.asarray(mb.z_now, dtype=float)
             K = agent.terminal.K
             if rk4 is not None:
