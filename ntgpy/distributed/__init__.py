@@ -10,7 +10,8 @@ of each agent's Problem 1 (:func:`local_problem`), and the synchronous parallel 
 (:class:`DistributedRHC`, run by :func:`ntgpy.closed_loop.run`).
 
 Modules: :mod:`.agents` (agents, graph, terminal sets), :mod:`.problem` (Problem 1),
-:mod:`.exchange` (eqs. (4), (6)–(7)), :mod:`.update` (one agent's update on a worker),
+:mod:`.exchange` (eqs. (4), (6)–(7)), :mod:`.update` (the agents' updates on a worker),
+:mod:`.batch` (their trajectories stacked), :mod:`.records` (options, tasks, records),
 :mod:`.algorithm` (the controller), :mod:`.executors` (where the updates run, one task per
 agent), :mod:`.engine` (agents batched in blocks on long-lived workers, e.g. Dask actors).
 """

@@ -36,10 +36,11 @@ from ..closed_loop import ControlSegment, Decision, UpdateRecord
 from ..solvers import SolveResult
 from ..trajectory import SampledTrajectory, SplineTrajectory, Trajectory
 from .agents import AgentsPlant, CoupledAgents
+from .batch import TrajectoryStack, assumed_stack, row_index
 from .engine import BlockDriver, BlockEngine
 from .exchange import LinearResponse, assumed_trajectory
 from .executors import InProcessExecutor
-from .update import AgentTask, AgentUpdate, DistributedOptions, agent_step
+from .update import AgentTask, AgentUpdate, DistributedOptions, StepMember, agent_step, agents_step
 
 __all__ = ["DistributedRHC", "saturated_terminal_plan"]
 
@@ -240,6 +241,10 @@ class DistributedRHC:
         self._dual = False
         self._P = [a.terminal.P for a in c.agents]
         self._responses = [LinearResponse(a.terminal.A_d) for a in c.agents]
+        # one response per agent type for the stacked eq. (4) (the same numbers)
+        by_key = {}
+        self._group_responses = {i: by_key.setdefault(a.key, r) for i, (a, r)
+                                 in enumerate(zip(c.agents, self._responses))}
         self._mult = [None] * c.n_agents
         self._driver = None
         self._open_engine()
@@ -369,6 +374,8 @@ class DistributedRHC:
             plans, recs = self._driver.update(t, z, self._plans,
                                               self._timeout(self.coupled.n_agents))
             return plans, recs, [None] * len(plans)  # the blocks keep the multipliers
+        if type(self._executor) is InProcessExecutor:
+            return self._in_process_update(t, z)
         tasks = self.tasks(t, z)
         out = self._run_tasks(tasks)
         redo = [k for k, o in enumerate(out) if isinstance(o, BrokenExecutor)]
@@ -397,6 +404,48 @@ class DistributedRHC:
                                     solve_cpu_s=0.0, status=-1, success=False, fallback=True,
                                     fallback_reason="time budget" if late else "exception",
                                     message=msg, error=None if late else msg))
+        return plans, recs, mults
+
+    def _in_process_update(self, t, z):
+        """The default executor's update: all agents as one group
+        (:func:`~ntgpy.distributed.update.agents_step`, the arithmetic of
+        :func:`~ntgpy.distributed.agent_step` agent by agent, which is a group of one; the
+        same results, the work around the solves done once for all agents)."""
+        c = self.coupled
+        offs = c.state_offsets
+        starts = {}  # the plans by t_start (one group unless an agent kept an older plan)
+        for i, p in enumerate(self._plans):
+            starts.setdefault(p.t_start, []).append(i)
+        prevs = {t0: TrajectoryStack.of({i: self._plans[i] for i in idx})
+                 for t0, idx in starts.items()}
+        # steps 1(b)-(c): every agent's assumed trajectory (eq. (4)), one stack
+        Z = np.empty((self.nstates, self.tau.size))
+        Zd = np.empty_like(Z)
+        rows = {i: slice(offs[i], offs[i + 1]) for i in range(c.n_agents)}
+        for t0, prev in prevs.items():
+            idx = row_index(rows, starts[t0])
+            Z[idx], Zd[idx] = assumed_stack(prev.x, prev.xdot, prev.rows, t0, prev.tau,
+                                            self._group_responses, t)
+        assumed = TrajectoryStack(t, self.tau, Z, Zd, rows)
+        out = {}
+        for t0, idx in starts.items():
+            members = [StepMember(c.agents[i].key, c.agents[i], i, c.neighbours(i),
+                                  z[offs[i]:offs[i + 1]].copy(), self._mult[i]) for i in idx]
+            out.update(zip(idx, agents_step(members, t, prevs[t0], assumed, self.options)))
+        plans, recs, mults = [], [], []
+        for i in range(c.n_agents):
+            o = out[i]
+            if isinstance(o, Exception):  # the previous plan's remainder (eq. (7))
+                msg = f"the agent's update raised {type(o).__name__}: {o}"
+                plans.append(self._plans[i])
+                recs.append(AgentUpdate.no_solve("exception", msg, msg))
+                mults.append(None)
+                continue
+            X, Xd, U, coefs, rec, mult = o
+            plans.append(SampledTrajectory.split(t, self.tau, X, Xd, U, [slice(None)],
+                                                 [slice(None)], [coefs])[0])
+            recs.append(rec)
+            mults.append(mult)
         return plans, recs, mults
 
     def _run_tasks(self, tasks):

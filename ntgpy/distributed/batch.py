@@ -59,7 +59,7 @@ class TrajectoryStack:
         self.t_start, self.tau = float(t_start), tau
         self.x, self.xdot, self.rows = x, xdot, dict(rows)
         self.u, self.urows, self.coefs = u, urows, coefs
-        self._values = {}
+        self._values: dict = {}
 
     @classmethod
     def of(cls, trajectories: Mapping[int, SampledTrajectory]) -> "TrajectoryStack":
@@ -79,10 +79,11 @@ class TrajectoryStack:
                 q += a.u.shape[0]
         U = None
         if len(urows) == len(items):
-            U = np.vstack([a.u for _, a in items])
-        return cls(t0, tau, np.vstack([a.x for _, a in items]),
-                   np.vstack([a.xdot for _, a in items]), rows, U, urows if U is not None
-                   else None, {j: a.coefs for j, a in items})
+            U = np.vstack([np.asarray(a.u) for _, a in items])
+        X = np.vstack([a.x for _, a in items])
+        Xd = np.vstack([np.asarray(a.xdot) for _, a in items])
+        return cls(t0, tau, X, Xd, rows, U, urows if U is not None else None,
+                   {j: a.coefs for j, a in items})
 
     @property
     def time(self) -> np.ndarray:
@@ -142,7 +143,7 @@ class TrajectoryStack:
 
 
 def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.ndarray,
-                  responses: Mapping[int, object], t_next: float):
+                  responses: Mapping, t_next: float):
     """ẑ_j(·; t_{k+1}) of eq. (4) for every agent of stacked previous plans ``(x, xdot)``
     (``rows[j]``: agent j's rows, all plans from ``t_start`` on ``tau``), on the same grid from
     ``t_next``: the numbers of :func:`ntgpy.distributed.assumed_trajectory` agent by agent.
@@ -164,7 +165,7 @@ def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.nd
     tail = ~head
     if tail.any():
         s = tglob[tail] - t_end
-        groups = {}  # agents sharing one response (one agent type): one batched call
+        groups: dict = {}  # agents sharing one response (one agent type): one batched call
         for j, r in rows.items():
             groups.setdefault(id(responses[j]), []).append(j)
         cols = np.flatnonzero(tail)
@@ -188,7 +189,7 @@ class StackParams:
 
     def __init__(self, stack: TrajectoryStack, index: np.ndarray):
         self.stack, self.index = stack, index
-        self.answers = {}
+        self.answers: dict = {}
 
     def __call__(self, s):
         s = np.atleast_1d(np.asarray(s, dtype=float))
@@ -201,7 +202,7 @@ class StackParams:
 
 
 def spline_samples(system, basis, coefs: Sequence[np.ndarray], tau: np.ndarray,
-                   params: Sequence[np.ndarray | None]) -> list:
+                   params: Sequence) -> list:
     """States and inputs ``(nstates + ninputs, len(tau))`` of several trajectories of one flat
     system and spline space (``coefs[k]``, stacked output-major, as
     :class:`~ntgpy.trajectory.SplineTrajectory`) at the local grid ``tau`` (from 0), their

@@ -140,7 +140,7 @@ class AgentBlock:
         self.indices = tuple(spec.indices)
         self.agents = dict(zip(self.indices, spec.agents))
         # one linear response per distinct A_di (eq. (4)), shared by the agents of a type
-        by_key = {}
+        by_key: dict = {}
         self.responses = {i: by_key.setdefault(a.key, LinearResponse(a.terminal.A_d))
                           for i, a in self.agents.items()}
         self.neighbours = dict(zip(self.indices, spec.neighbours))
@@ -229,7 +229,7 @@ class AgentBlock:
             self._commit(tent)
         t = float(request.t)
         assumed = self._assumed(t, request.boundary)
-        out = {}
+        out: dict = {}
         for t0, idx in self._by_start().items():
             members = []
             off = 0
@@ -256,10 +256,7 @@ class AgentBlock:
             o = out[i]
             if isinstance(o, Exception):  # this agent keeps its previous plan
                 msg = f"the agent's update raised {error_location(o)}"
-                records.append(AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
-                                           solve_cpu_s=0.0, status=-1, success=False,
-                                           fallback=True, fallback_reason="exception",
-                                           message=msg, error=msg))
+                records.append(AgentUpdate.no_solve("exception", msg, msg))
                 new.append(False)
                 continue
             r, q = self.rows[i], self.urows[i]

@@ -1,27 +1,28 @@
-"""One agent's update, Algorithm 1 step 2 (runs on a worker): measure, feasible pair, Problem 1.
+"""Agents' updates, Algorithm 1 step 2 (runs on a worker): measure, feasible pair, Problem 1.
 
-:func:`agent_step` takes an :class:`AgentTask` (plain, picklable data: the agent's state, its
-previous plan and the assumed trajectories of its upstream neighbours) and returns the agent's
-new plan and an :class:`AgentUpdate` record. A failed, late or non-finite solve returns the
-feasible pair (ū_i, z̄_i) of eqs. (6)–(7) instead (Theorem 1), and the record says why.
+:func:`agents_step` updates a group of agents (a block of the engine, or all agents of the
+in-process controller): the feasible pairs of eqs. (6)–(7), the bounds (9)–(10), Theorem 1's
+checks, the warm starts, one Problem 1 solve per agent, and the candidates sampled on the
+exchange grid, with the work around the solves done once for the group on stacked arrays
+(:mod:`ntgpy.distributed.batch`). :func:`agent_step` takes one :class:`AgentTask` (plain,
+picklable data: the agent's state, its previous plan and the assumed trajectories of its
+upstream neighbours), for the per-agent executors: a group of one, hence the same arithmetic.
+A failed, late or non-finite solve returns the feasible pair (ū_i, z̄_i) instead (Theorem 1),
+and the record (:class:`AgentUpdate`) says why.
 """
 
 from __future__ import annotations
 
 import math
-import numbers
 import time as _time
-import traceback
-from dataclasses import asdict, dataclass, field, replace
-from typing import Callable, Mapping
+from dataclasses import dataclass, replace
 
 import numpy as np
-
 from scipy.interpolate import make_interp_spline
 
 from ..bspline import BSplineBasis
 from ..codegen import compile_rk4
-from ..rhc import BUILTIN_SOLVERS, WARM_START_IPOPT_OPTIONS, check_solver, frozen_options
+from ..rhc import BUILTIN_SOLVERS, WARM_START_IPOPT_OPTIONS
 from ..results import verdict
 from ..solvers import SQPOptions, solve
 from ..trajectory import CubicSplineFit, SampledTrajectory, SplineTrajectory
@@ -29,136 +30,10 @@ from .batch import StackParams, TrajectoryStack, row_index, spline_samples
 from .exchange import rk4_fixed_grid
 from .executors import WORKER_CACHE, LocalProblemCache
 from .problem import CONSISTENCY, DEVIATION, local_problem
+from .records import AgentTask, AgentUpdate, DistributedOptions, error_location
 
 __all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "StepMember", "agent_step",
            "agents_step", "built_problem", "error_location"]
-
-def _nonneg(name, v):
-    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (0 <= v < math.inf):
-        raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-    return float(v)
-
-
-@dataclass(frozen=True)
-class DistributedOptions:
-    """Options of :class:`~ntgpy.distributed.DistributedRHC` (Algorithm 1).
-
-    Attributes
-    ----------
-    deviation_bound : float
-        a in constraint (9). The paper ran a = 0.1; the theory's value (≈1e−7 for the paper's
-        example) is :func:`ntgpy.theory.constraint_constants`.
-    consistency_bound : float
-        b in constraint (10) (the paper ran 0.1).
-    solver : str or callable
-        ``"ipopt"``, ``"scipy"``, ``"sqp"`` (warm-started from each agent's previous
-        multipliers; ``solver_options={"fixed_iterations": 1}`` is one SQP step per update),
-        or a callable with :func:`ntgpy.solve`'s signature.
-    method : str, optional
-    solver_options : mapping, optional
-    time_budget : float, optional
-        Wall seconds per agent solve; a slower solve is rejected (the agent applies ū_i).
-    update_timeout : float, optional
-        Wall seconds the controller waits for all agents of one update; a late agent applies
-        its previous plan's remainder (ū_i's first part). Default: ``time_budget × N + 1`` when a
-        budget is set, else no limit.
-    dual_mode : bool
-        Algorithm 1, step 1(a): switch every agent to u_i = −K_i z_i once
-        ‖z‖_P ≤ ``dual_mode_radius`` (P = diag(P_i)). Off by default, as in the paper's figures.
-    dual_mode_radius : float, optional
-        ε of the dual-mode switch (required with ``dual_mode``).
-    sample_step : float
-        Step of the grid on which trajectories are exchanged and eq. (6) is integrated (it is
-        refined to contain the collocation timepts and T − δ).
-    rti_kkt_threshold : float
-        With ``solver="sqp"`` and ``solver_options={"fixed_iterations": k}`` (k = 1: one
-        real-time iteration per update): the largest KKT residual (∞-norm) at which such a
-        step, which leaves the nonlinear constraints violated to second order, is used; a step
-        with a larger residual falls back (ū_i) like a failed solve. As
-        :attr:`ntgpy.rhc.RHCOptions.rti_kkt_threshold`.
-    """
-
-    deviation_bound: float = 0.1
-    consistency_bound: float = 0.1
-    solver: str | Callable = "ipopt"
-    method: str | None = None
-    solver_options: Mapping | None = None
-    time_budget: float | None = None
-    update_timeout: float | None = None
-    dual_mode: bool = False
-    dual_mode_radius: float | None = None
-    sample_step: float = 0.01
-    rti_kkt_threshold: float = 1e-2
-
-    def __post_init__(self):
-        object.__setattr__(self, "deviation_bound", _nonneg("deviation_bound",
-                                                            self.deviation_bound))
-        object.__setattr__(self, "consistency_bound", _nonneg("consistency_bound",
-                                                              self.consistency_bound))
-        check_solver(self.solver)
-        object.__setattr__(self, "solver_options", frozen_options(self.solver_options))
-        for name in ("time_budget", "update_timeout", "dual_mode_radius"):
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, numbers.Real)
-                                  or not (0 < v < math.inf)):
-                raise ValueError(f"{name} must be None or a positive finite number, got {v!r}")
-        if self.dual_mode and self.dual_mode_radius is None:
-            raise ValueError("dual_mode=True needs dual_mode_radius (the ε of step 1(a))")
-        for name in ("sample_step", "rti_kkt_threshold"):
-            h = getattr(self, name)
-            if isinstance(h, bool) or not isinstance(h, numbers.Real) or not (0 < h < math.inf):
-                raise ValueError(f"{name} must be a positive finite number, got {h!r}")
-
-
-@dataclass(frozen=True)
-class AgentUpdate:
-    """Record of one agent at one update (JSON-ready through :meth:`as_dict`).
-
-    ``feasible_violation`` is the largest violation of Problem 1's constraints (input bounds,
-    terminal set; (9) and (10) hold by construction) by the feasible pair (ū_i, z̄_i) of
-    eqs. (6)–(7) on the exchange grid, ``feasible_violation_timepts`` the same at the
-    collocation timepts, where the solver enforced the bounds. Theorem 1 says both are 0.
-    """
-
-    cost: float
-    iterations: int
-    solve_wall_s: float
-    solve_cpu_s: float
-    status: int
-    success: bool
-    fallback: bool
-    feasible_violation: float = math.nan
-    feasible_violation_timepts: float = math.nan
-    feasible_max_abs_u: float = math.nan
-    feasible_terminal_norm: float = math.nan
-    fallback_reason: str | None = None
-    message: str = ""
-    error: str | None = field(default=None)
-
-    def as_dict(self) -> dict:
-        out = {}
-        for k, v in asdict(self).items():
-            if isinstance(v, float) and not math.isfinite(v):
-                v = None
-            out[k] = v
-        return out
-
-
-@dataclass(frozen=True, eq=False)
-class AgentTask:
-    """What one agent's update needs, as plain picklable data (what a network carries)."""
-
-    key: str
-    payload: object
-    index: int
-    neighbours: tuple
-    t_now: float
-    z_now: np.ndarray
-    prev_plan: SampledTrajectory
-    assumed: dict
-    options: DistributedOptions
-    multipliers: np.ndarray | None = None
-
 
 def _build(agent):
     """Problem 1 and the compiled RK4 of eq. (6) for one agent (once per process)."""
@@ -186,14 +61,6 @@ def _fit_operator(prob):
 
 def _pnorm2(P, Z):
     return np.einsum("in,ij,jn->n", Z, P, Z)
-
-
-def error_location(exc: BaseException) -> str:
-    """``"Type: message (file:line in function)"`` of an exception, for a record."""
-    tb = traceback.extract_tb(exc.__traceback__)
-    f = tb[-1] if tb else None
-    loc = f" ({f.filename.rsplit('/', 1)[-1]}:{f.lineno} in {f.name})" if f else ""
-    return f"{type(exc).__name__}: {exc}{loc}"
 
 
 def built_problem(key: str, payload, cache: LocalProblemCache = WORKER_CACHE) -> tuple:
