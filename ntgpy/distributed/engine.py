@@ -111,7 +111,8 @@ class BlockReply:
     ``Xdot`` and inputs ``U`` on the exchange grid from ``t``, and ``coefs`` (None for a
     feasible pair); for every agent its :class:`AgentUpdate` in ``records``. An agent without a
     new plan keeps its previous one (its step raised). ``busy_s`` and ``cpu_s``: the wall and
-    CPU seconds of the block's step on its worker.
+    CPU seconds of the block's step on its worker (the CPU of the thread that ran it, not the
+    worker's other threads).
     """
 
     round: int
@@ -223,7 +224,7 @@ class AgentBlock:
 
     def step(self, request: BlockRequest) -> BlockReply:
         """Commit or drop the last reply's plans, then update every agent of the block."""
-        w0, c0 = time.perf_counter(), time.process_time()
+        w0, c0 = time.perf_counter(), time.thread_time()  # this thread: the block's own CPU
         tent, self.tentative = self.tentative, None
         if tent is not None and request.commit == tent[0]:
             self._commit(tent)
@@ -275,7 +276,7 @@ class AgentBlock:
         return BlockReply(round=request.round, t=t, new=tuple(new), X=Xr, Xdot=Xdr, U=Ur,
                           coefs=tuple(coefs[i] for i, n in zip(self.indices, new) if n),
                           records=tuple(records), busy_s=time.perf_counter() - w0,
-                          cpu_s=time.process_time() - c0)
+                          cpu_s=time.thread_time() - c0)
 
     def _plan(self, i):
         r, q = self.rows[i], self.urows[i]

@@ -231,3 +231,38 @@ def test_resumed_run_uses_the_engine_it_is_given(tmp_path):
     # plant stops within the period of t = 0.45; the given engine runs t = 0.45 and 0.6
     assert _CountingBlocks.steps == 2
     np.testing.assert_array_equal(res.states, ref.states)
+
+
+class _HipStepRaisesOnce:
+    """SQP; the hip's result at its second solve is not a SolveResult, so its step (not its
+    solve) raises: the hip keeps its previous plan, whose start then differs from the
+    others' at the next update (the block's and the in-process groups split by t_start)."""
+
+    def __init__(self):
+        self.hip_calls = 0
+
+    def __call__(self, prob, guess, **kw):
+        res = solve(prob, guess, solver="sqp", **kw)
+        if prob.system.nparams == 2:
+            self.hip_calls += 1
+            if self.hip_calls == 2:
+                return None
+        return res
+
+
+def test_agent_whose_step_raises_keeps_its_plan():
+    # In-process (one group of all agents) and blocks agree bit for bit (same arithmetic),
+    # through the update after the failure, whose previous plans start at two times.
+    per_agent = cr.run_distributed(CHAIN5, n_updates=4,
+                                   options=DistributedOptions(solver=_HipStepRaisesOnce()))
+    blocks = cr.run_distributed(CHAIN5, n_updates=4, executor=LocalBlocks(2),
+                                options=DistributedOptions(solver=_HipStepRaisesOnce()))
+    for res in (per_agent, blocks):
+        assert res.status == "completed"
+        flags = [[r.fallback for r in u.agents] for u in _solved(res)]
+        assert flags == [[False] * 5, [True, False, False, False, False], [False] * 5]
+        bad = _solved(res)[1].agents[0]
+        assert bad.fallback_reason == "exception" and "raised" in bad.message
+    np.testing.assert_array_equal(blocks.states, per_agent.states)
+    np.testing.assert_array_equal([r.cost for u in _solved(blocks) for r in u.agents],
+                                  [r.cost for u in _solved(per_agent) for r in u.agents])
