@@ -87,12 +87,12 @@ def _drive(ctrl, setup, n_updates):
     for k in range(1, n_updates + 1):
         t = k * DELTA
         z = np.concatenate([p.states(t)[:, 0] for p in ctrl.plans])
-        w0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         dec = ctrl.update(t, z)
-        w = time.perf_counter() - w0
+        w, c = time.perf_counter() - w0, time.process_time() - c0
         ctrl.accept(dec)
-        ups.append({"k": k, "wall": w, "recs": dec.record.agents, "busy": ctrl.block_times,
-                    "terminal_active": _terminal_active(ctrl)})
+        ups.append({"k": k, "wall": w, "cpu": c, "recs": dec.record.agents,
+                    "busy": ctrl.block_times, "terminal_active": _terminal_active(ctrl)})
     return ups
 
 
@@ -103,6 +103,7 @@ def _med(v):
 def _solve_stats(recs):
     ok = [r for r in recs if not r.fallback]
     return {"agent_solve_s": _med([r.solve_wall_s for r in ok]),
+            "agent_solve_cpu_s": _med([r.solve_cpu_s for r in ok]),
             "agent_solve_per_iteration_s": _med([r.solve_wall_s / r.iterations for r in ok
                                                  if r.iterations]),
             "agent_iterations": _med([r.iterations for r in recs]),
@@ -116,7 +117,7 @@ def _stats(n, ups, transient):
     timed = [u for u in ups if u["k"] >= 2]
     recs = [r for u in timed for r in u["recs"]]
     row = {"n": n, "update_s": _med([u["wall"] for u in timed]), "updates_timed": len(timed),
-           **_solve_stats(recs)}
+           "update_cpu_s": _med([u["cpu"] for u in timed]), **_solve_stats(recs)}
     for name, sel in (("transient", [u for u in timed if u["k"] <= transient]),
                       ("steady", [u for u in timed if u["k"] > transient])):
         rs = [r for u in sel for r in u["recs"]]
@@ -172,6 +173,9 @@ def per_agent(ns, solver, n_updates, transient):
         ctrl = cr.distributed_rhc(s, options=_options(solver))
         row = _stats(n, _drive(ctrl, s, n_updates), transient)
         row["agent_step_s"] = row["update_s"] / n  # in-process: the agents one after another
+        # CPU seconds (this process's): less sensitive to other processes on the cores
+        row["agent_step_cpu_s"] = row["update_cpu_s"] / n
+        row["step_cpu_over_solve_cpu"] = row["agent_step_cpu_s"] / row["agent_solve_cpu_s"]
         for part in ("transient", "steady"):
             u = row[part]["update_s"]
             row[part]["agent_step_s"] = u / n if u is not None else None
@@ -198,6 +202,14 @@ def distributed_update(ns, solver, n_updates, transient, client, step_in_process
         row["engine_overhead_s"] = float(np.median(walls - b[:, :, 0].max(axis=1)))
         row["blocks_cpu_over_wall"] = float(np.median(b[:, :, 1].sum(axis=1) / b[:, :, 0].sum(
             axis=1)))
+        # the blocks' CPU seconds per agent against the agents' own solve CPU seconds: what
+        # the block step costs around the solves, little affected by other processes' load
+        # (unlike every wall time here); 2 δ / (block CPU per agent) is the N two free cores
+        # could update within δ before the engine's and the driver's own costs
+        per_agent_cpu = float(np.median(b[:, :, 1].sum(axis=1))) / n
+        row["block_cpu_per_agent_s"] = per_agent_cpu
+        row["block_cpu_over_solve_cpu"] = per_agent_cpu / row["agent_solve_cpu_s"]
+        row["n_within_delta_from_block_cpu"] = int(2 * DELTA / per_agent_cpu)
         for part in ("", "transient", "steady"):
             r = row[part] if part else row
             if r["update_s"] is None or r["agent_solve_s"] is None:
@@ -320,7 +332,12 @@ def main(argv=None):
         "real_time_n_sqp": out["real_time_sqp"]["largest_n_within_delta"],
         "real_time_n_rti": out["real_time_rti"]["largest_n_within_delta"],
         "real_time_n_ipopt": out["real_time_ipopt"]["largest_n_within_delta"],
-        "real_time_n_target": 300, "peak_rss_mb": out["peak_rss_mb"], "peak_rss_target_mb": 1024}
+        "real_time_n_target": 300,
+        "block_cpu_over_solve_cpu_nmax_sqp": u1["block_cpu_over_solve_cpu"],
+        "n_within_delta_from_block_cpu": {
+            s: {r["n"]: r["n_within_delta_from_block_cpu"]
+                for r in out[f"update_{s}_dask_blocks"]} for s in ("sqp", "rti")},
+        "peak_rss_mb": out["peak_rss_mb"], "peak_rss_target_mb": 1024}
     out["load_after"] = os.getloadavg()
     out["bench_wall_s"] = time.perf_counter() - w0
     args.out.write_text(json.dumps(out, indent=1) + "\n")
