@@ -36,10 +36,11 @@ from ..closed_loop import ControlSegment, Decision, UpdateRecord
 from ..solvers import SolveResult
 from ..trajectory import SampledTrajectory, SplineTrajectory, Trajectory
 from .agents import AgentsPlant, CoupledAgents
+from .batch import TrajectoryStack, assumed_stack, row_index
 from .engine import BlockDriver, BlockEngine
 from .exchange import LinearResponse, assumed_trajectory
 from .executors import InProcessExecutor
-from .update import AgentTask, AgentUpdate, DistributedOptions, agent_step
+from .update import AgentTask, AgentUpdate, DistributedOptions, StepMember, agent_step, agents_step
 
 __all__ = ["DistributedRHC", "saturated_terminal_plan"]
 
@@ -137,6 +138,28 @@ class DistributedRHC:
             raise TypeError("initial must be None, a trajectory (t_start, states(t), inputs(t))"
                             f" or a centralized SolveResult, got {type(initial).__name__}")
         self.initial = initial
+        self._driver = None
+        self.executor = executor  # the setter: an executor, a factory or a BlockEngine
+        self.nstates = coupled.nstates
+        self._gain = _block_gain(coupled)  # diag(K_i), once (a segment per update uses it)
+        self.ninputs = coupled.ninputs
+        self.input_bounds = (np.concatenate([a.input_bounds[0] for a in coupled.agents]),
+                             np.concatenate([a.input_bounds[1] for a in coupled.agents]))
+        self._plans = None
+        self.initial_plan = None
+        self.initial_terminal_norms = None
+
+    @property
+    def executor(self):
+        """Where the agents' updates run (:class:`InProcessExecutor` when a
+        :attr:`engine` holds them). Set it to an executor, a factory returning one, or a
+        :class:`~ntgpy.distributed.engine.BlockEngine` (e.g. after
+        :func:`ntgpy.closed_loop.resume`, whose ``executor=`` lands here: an engine is opened
+        with the current plans at the next update)."""
+        return self._executor
+
+    @executor.setter
+    def executor(self, executor):
         self._factory = None
         self.engine = None
         if isinstance(executor, BlockEngine):
@@ -148,21 +171,15 @@ class DistributedRHC:
                 self._factory = executor
                 executor = executor()
             if not isinstance(executor, Executor):
-                raise TypeError(f"executor must be a concurrent.futures.Executor or a factory "
-                                f"returning one, got {type(executor).__name__}")
-        self.executor = executor
-        self.nstates = coupled.nstates
-        self._gain = _block_gain(coupled)  # diag(K_i), once (a segment per update uses it)
-        self.ninputs = coupled.ninputs
-        self.input_bounds = (np.concatenate([a.input_bounds[0] for a in coupled.agents]),
-                             np.concatenate([a.input_bounds[1] for a in coupled.agents]))
-        self._blobs = {}
-        for i, a in enumerate(coupled.agents):
+                raise TypeError(f"executor must be a concurrent.futures.Executor, a factory "
+                                f"returning one or a BlockEngine, got "
+                                f"{type(executor).__name__}")
+        self._executor = executor
+        self._driver = None  # (re)opened with the current plans at the next update
+        self._blobs = {}  # what a task carries of each agent, for this executor
+        for i, a in enumerate(self.coupled.agents):
             if a.key not in self._blobs:
                 self._blobs[a.key] = self._payload(i, a)
-        self._plans = None
-        self.initial_plan = None
-        self.initial_terminal_norms = None
 
     def _payload(self, i, agent):
         """What a task carries of its agent: the object in-process, else its pickle (sent with
@@ -181,7 +198,7 @@ class DistributedRHC:
         # executors and engines do not pickle (a checkpoint, ntgpy.closed_loop.resume):
         # in-process after a resume unless one is given (an engine's blocks kept the SQP
         # multipliers: the first resumed solves start without them)
-        return {**self.__dict__, "executor": InProcessExecutor(), "_factory": None,
+        return {**self.__dict__, "_executor": InProcessExecutor(), "_factory": None,
                 "engine": None, "_driver": None}
 
     # -- the Controller protocol ---------------------------------------------------------------
@@ -224,10 +241,19 @@ class DistributedRHC:
         self._dual = False
         self._P = [a.terminal.P for a in c.agents]
         self._responses = [LinearResponse(a.terminal.A_d) for a in c.agents]
+        # one response per agent type for the stacked eq. (4) (the same numbers)
+        by_key = {}
+        self._group_responses = {i: by_key.setdefault(a.key, r) for i, (a, r)
+                                 in enumerate(zip(c.agents, self._responses))}
         self._mult = [None] * c.n_agents
         self._driver = None
-        if self.engine is not None:
-            self._driver = BlockDriver(self.engine, c, self.options)
+        self._open_engine()
+
+    def _open_engine(self):
+        """With an engine and no open driver: open the blocks with the current plans and
+        multipliers (at :meth:`start`, or at the first update after the engine was set)."""
+        if self.engine is not None and self._driver is None:
+            self._driver = BlockDriver(self.engine, self.coupled, self.options)
             self._driver.open(self._plans, self._mult)
 
     def update(self, t, z):
@@ -343,10 +369,13 @@ class DistributedRHC:
         return opt.update_timeout
 
     def _agents_update(self, t, z):
+        self._open_engine()
         if self._driver is not None:
             plans, recs = self._driver.update(t, z, self._plans,
                                               self._timeout(self.coupled.n_agents))
             return plans, recs, [None] * len(plans)  # the blocks keep the multipliers
+        if type(self._executor) is InProcessExecutor:
+            return self._in_process_update(t, z)
         tasks = self.tasks(t, z)
         out = self._run_tasks(tasks)
         redo = [k for k, o in enumerate(out) if isinstance(o, BrokenExecutor)]
@@ -354,7 +383,8 @@ class DistributedRHC:
             logger.warning("the executor broke (%s); %s and retrying the update once",
                            out[redo[0]], "replacing it" if self._factory else
                            "running in-process")
-            self.executor = self._factory() if self._factory else InProcessExecutor()
+            # (not the property's setter: the factory stays, the payloads are still valid)
+            self._executor = self._factory() if self._factory else InProcessExecutor()
             for k, o in zip(redo, self._run_tasks([tasks[k] for k in redo])):
                 out[k] = o
         plans, recs, mults = [], [], []
@@ -374,6 +404,48 @@ class DistributedRHC:
                                     solve_cpu_s=0.0, status=-1, success=False, fallback=True,
                                     fallback_reason="time budget" if late else "exception",
                                     message=msg, error=None if late else msg))
+        return plans, recs, mults
+
+    def _in_process_update(self, t, z):
+        """The default executor's update: all agents as one group
+        (:func:`~ntgpy.distributed.update.agents_step`, the arithmetic of
+        :func:`~ntgpy.distributed.agent_step` agent by agent, which is a group of one; the
+        same results, the work around the solves done once for all agents)."""
+        c = self.coupled
+        offs = c.state_offsets
+        starts = {}  # the plans by t_start (one group unless an agent kept an older plan)
+        for i, p in enumerate(self._plans):
+            starts.setdefault(p.t_start, []).append(i)
+        prevs = {t0: TrajectoryStack.of({i: self._plans[i] for i in idx})
+                 for t0, idx in starts.items()}
+        # steps 1(b)-(c): every agent's assumed trajectory (eq. (4)), one stack
+        Z = np.empty((self.nstates, self.tau.size))
+        Zd = np.empty_like(Z)
+        rows = {i: slice(offs[i], offs[i + 1]) for i in range(c.n_agents)}
+        for t0, prev in prevs.items():
+            idx = row_index(rows, starts[t0])
+            Z[idx], Zd[idx] = assumed_stack(prev.x, prev.xdot, prev.rows, t0, prev.tau,
+                                            self._group_responses, t)
+        assumed = TrajectoryStack(t, self.tau, Z, Zd, rows)
+        out = {}
+        for t0, idx in starts.items():
+            members = [StepMember(c.agents[i].key, c.agents[i], i, c.neighbours(i),
+                                  z[offs[i]:offs[i + 1]].copy(), self._mult[i]) for i in idx]
+            out.update(zip(idx, agents_step(members, t, prevs[t0], assumed, self.options)))
+        plans, recs, mults = [], [], []
+        for i in range(c.n_agents):
+            o = out[i]
+            if isinstance(o, Exception):  # the previous plan's remainder (eq. (7))
+                msg = f"the agent's update raised {type(o).__name__}: {o}"
+                plans.append(self._plans[i])
+                recs.append(AgentUpdate.no_solve("exception", msg, msg))
+                mults.append(None)
+                continue
+            X, Xd, U, coefs, rec, mult = o
+            plans.append(SampledTrajectory.split(t, self.tau, X, Xd, U, [slice(None)],
+                                                 [slice(None)], [coefs])[0])
+            recs.append(rec)
+            mults.append(mult)
         return plans, recs, mults
 
     def _run_tasks(self, tasks):
