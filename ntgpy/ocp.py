@@ -185,6 +185,24 @@ def _bounds(name, lb, ub, nfun, T):
     return lb, ub
 
 
+def _write_bounds(name, lb, ub, nfun, T, cl, cu, rows):
+    """``cl[rows], cu[rows] = lb, ub`` broadcast to ``(nfun, T)``, checked as :func:`_bounds`
+    checks them, through views instead of two checked copies (the per-solve path of
+    :meth:`OptimalControlProblem.constraint_bounds`); any other bound gets its error."""
+    try:
+        a, b = (np.asarray(v, dtype=float) for v in (lb, ub))
+        a, b = (v[:, None] if v.ndim == 1 and nfun > 1 and v.size == nfun else v for v in (a, b))
+        # lb <= ub is False at a NaN too; the assignments raise unless both broadcast
+        if (max(a.ndim, b.ndim) <= 2 and (a <= b).all() and not (a == np.inf).any()
+                and not (b == -np.inf).any()):
+            cl[rows].reshape(nfun, T)[...], cu[rows].reshape(nfun, T)[...] = a, b
+            return
+    except (TypeError, ValueError):
+        pass
+    a, b = _bounds(name, lb, ub, nfun, T)   # raises its error
+    cl[rows], cu[rows] = a.ravel(), b.ravel()
+
+
 class OptimalControlProblem:
     """A finite-horizon optimal control problem on a flat system, collocated on timepts.
 
@@ -444,18 +462,18 @@ class OptimalControlProblem:
         if bounds is not None and not isinstance(bounds, dict):
             raise TypeError(f"bounds must be a dict {{name: (lb, ub)}}, got {bounds!r}")
         bounds = dict(bounds or {})
-        cl = np.empty(self.ncons)
-        cu = np.empty(self.ncons)
+        if "_base_bounds" not in self.__dict__:   # the construction's, once (they are fixed)
+            self._base_bounds = np.empty((2, self.ncons))
+            for c in self.constraints:
+                self._base_bounds[:, c.rows] = c.lb.ravel(), c.ub.ravel()
+        cl, cu = self._base_bounds.copy()
         for c in self.constraints:
-            lb, ub = c.lb, c.ub
             if c.name in bounds:
                 try:
                     blb, bub = bounds.pop(c.name)
                 except (TypeError, ValueError):
                     raise TypeError(f"bounds[{c.name!r}] must be a pair (lb, ub)") from None
-                lb, ub = _bounds(c.name, blb, bub, c.nfun, c.npoints)
-            cl[c.rows] = lb.ravel()
-            cu[c.rows] = ub.ravel()
+                _write_bounds(c.name, blb, bub, c.nfun, c.npoints, cl, cu, c.rows)
         if bounds:
             raise ValueError(f"unknown constraint name(s) in bounds: {sorted(bounds)}; "
                              f"known: {self.constraint_names}")

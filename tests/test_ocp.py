@@ -96,6 +96,34 @@ def test_bounds_per_solve_and_time_varying(rng):
     np.testing.assert_allclose(nlp.cl[ocp.constraint_slice("x0")], [0.3, 0.1])
 
 
+def test_per_solve_bounds_equal_their_broadcast_and_reject_what_construction_rejects(rng):
+    # constraint_bounds writes the given bounds through views (its per-solve path): the vectors
+    # must equal the bounds broadcast to (nfun, T) function-major, exactly (tolerance 0: the
+    # same numbers copied), and every bound the construction rejects must be rejected with
+    # the construction's message
+    ocp = vdp_problem(nparams=0)
+    T = ocp.timepts.size
+    path, x0 = ocp.constraint("path"), ocp.constraint("x0")
+    base_l, base_u = ocp.constraint_bounds()
+    for lb, ub in [(-1.0, 2.0), (-np.ones(path.nfun), np.ones(path.nfun)),
+                   (-np.ones((path.nfun, 1)), 3.0), (-np.linspace(1, 2, T), np.inf),
+                   (-np.inf, rng.uniform(1, 2, (path.nfun, T)))]:
+        cl, cu = ocp.constraint_bounds({"path": (lb, ub), "x0": ([0.3, 0.1], [0.3, 0.2])})
+        want = [np.broadcast_to(np.reshape(v, (-1, 1)) if np.ndim(v) == 1 and np.size(v)
+                                == path.nfun else v, (path.nfun, T)).ravel() for v in (lb, ub)]
+        assert np.array_equal(cl[path.rows], want[0]) and np.array_equal(cu[path.rows], want[1])
+        assert np.array_equal(cl[x0.rows], [0.3, 0.1]) and np.array_equal(cu[x0.rows], [0.3, 0.2])
+        rest = np.ones(ocp.ncons, dtype=bool)
+        rest[path.rows] = rest[x0.rows] = False
+        assert np.array_equal(cl[rest], base_l[rest]) and np.array_equal(cu[rest], base_u[rest])
+    for bad, match in [((1.0, 0.0), "lb > ub"), ((np.nan, 1.0), "NaN"), ((0.0, np.nan), "NaN"),
+                       ((np.inf, np.inf), "lb may not be"), ((-np.inf, -np.inf), "ub -inf"),
+                       ((np.zeros(T + 1), 1.0), "broadcast"),
+                       ((np.zeros((1, 1, T)), 1.0), "broadcast"), (("a", 1.0), "could not")]:
+        with pytest.raises(ValueError, match=match):
+            ocp.constraint_bounds({"path": bad})
+
+
 def test_bad_problem_input():
     sys = vdp_system()
     basis = BSplineBasis.uniform(0, 6, 8, 5, 2)
