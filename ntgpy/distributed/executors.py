@@ -4,7 +4,8 @@ cache of built local problems.
 The default :class:`InProcessExecutor` runs the agents one after another in the calling
 thread (deterministic). A ``ProcessPoolExecutor`` or a ``dask.distributed`` client's
 ``client.get_executor()`` run them in parallel, unchanged: only plain data crosses to a worker
-(:class:`AgentTask`), and each worker process builds an agent's local problem once and keeps it.
+(:class:`ntgpy.distributed.records.AgentTask`), and each worker process builds an agent's local
+problem once and keeps it.
 One task per agent and update suits solves that take far longer than a task's overhead (IPOPT:
 10–25 ms per agent); for millisecond solves (SQP) :mod:`ntgpy.distributed.engine` keeps the
 agents on long-lived workers and sends one call per worker and update.
