@@ -36,9 +36,3 @@ from .product import BSplineProduct, fit_outputs, flag_collocation, output_slice
 
 __all__ = ["BSplineBasis", "BSplineProduct", "uniform_breakpoints", "output_slices",
            "flag_collocation", "fit_outputs"]
-
-# documented, pickled and printed as ntgpy.bspline.<name>, where users import them from
-for _obj in (BSplineBasis, BSplineProduct, uniform_breakpoints, output_slices,
-             flag_collocation, fit_outputs):
-    _obj.__module__ = __name__
-del _obj

@@ -56,6 +56,7 @@ class BSplineProduct:
     --------
     Degree 5 (C²) for the first output, degree 3 (C¹) for the second, on 4 intervals:
 
+    >>> from ntgpy.bspline import uniform_breakpoints
     >>> prod = BSplineProduct.from_values(uniform_breakpoints(0, 2, 4), [5, 3], [2, 1])
     >>> prod.ncoefs, prod.ncoef
     ((15, 10), 25)
