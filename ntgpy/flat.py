@@ -30,8 +30,6 @@ numbers at evaluation time, so changing them never rebuilds anything.
 from __future__ import annotations
 
 import numbers
-import re
-import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import cast
@@ -41,9 +39,15 @@ import sympy
 
 from .codegen.backend import resolve_codegen
 from .codegen.pointwise import KeyedExpressions, grouped_routines, pointwise_routines
+from .codegen.user_errors import symbolic_call_error
 
 __all__ = ["FlatSystem", "PointwiseMap", "as_expressions", "flag_symbols", "parameter_symbols",
            "pointwise_maps"]
+#: A map's attributes read from its routines on first use (a values-only build makes its
+#: derivatives then): own name and the routines' name.
+_DERIVED = (*((k, k) for k in ("jac_fun", "jac_var", "hess_fun", "hess_var", "hess_var2",
+                                "linear", "constant_jacobian", "reads_params")),
+            ("_jac", "jacobian"), ("_hess", "hessian"), ("_derivs", "derivatives"))
 
 
 def as_expressions(name, value):
@@ -72,34 +76,6 @@ def as_expressions(name, value):
         raise TypeError(
             f"{name} must return a SymPy expression or a sequence of them, got {value!r}") from exc
     return exprs
-
-
-def symbolic_call_error(name, exc):
-    """A clear ``TypeError`` for a user function that failed on SymPy symbols.
-
-    Maps are called once on SymPy symbols, so they must be written with ``+ - * / **`` and
-    ``sympy`` functions; ``math.sin``, ``numpy.sin`` or ``if y > 0`` fail there with errors
-    that never mention SymPy. The message names the offending call from the user's source line.
-    """
-    frames = [f for f in traceback.extract_tb(exc.__traceback__)
-              if "/sympy/" not in f.filename and "/numpy/" not in f.filename]
-    line = (frames[-1].line or "").strip() if frames else ""
-    m = re.search(r"\b(math|np|numpy)\.(\w+)", line)
-    if m:
-        what = (f"it calls {m.group(0)}, which cannot take a SymPy symbol: use "
-                f"sympy.{m.group(2).replace('arctan', 'atan').replace('arc', 'a')}")
-    elif "convert expression to float" in str(exc):
-        what = "it calls a math function on a symbol: use the sympy function of that name"
-    elif "ufunc" in str(exc):
-        what = "it calls a numpy function on a symbol: use the sympy function of that name"
-    elif "truth value" in str(exc):
-        what = ("it branches on a symbol (if/and/or/min/max on an expression): use "
-                "sympy.Piecewise, sympy.Min/Max or a smooth formula")
-    else:
-        what = f"{type(exc).__name__}: {exc}"
-    where = f" (at: {line})" if line else ""
-    return TypeError(f"{name} must be written with SymPy (it is called once on SymPy symbols, "
-                     f"then differentiated exactly); {what}{where}")
 
 
 def _call_map(name, fn, flag, params, nderivs, nparams):
@@ -230,18 +206,19 @@ class PointwiseMap:
         if routines is not None:
             r = routines
         elif self._group is not None:
-            specs, k = self._group
-            r = grouped_routines(specs, self.codegen)[k]
+            specs, k, values = self._group
+            r = grouped_routines(specs, self.codegen, values)[k]
         else:
             r = pointwise_routines(self.exprs, self.variables, self.params, self.codegen)
-        self._routines = r
-        for k in ("jac_fun", "jac_var", "hess_fun", "hess_var", "hess_var2", "linear",
-                  "constant_jacobian", "reads_params", "backend"):
-            setattr(self, k, getattr(r, k))
-        self._value, self._jac, self._hess = r.value, r.jacobian, r.hessian
-        # First and second derivatives together, sharing common subexpressions: IPOPT asks
-        # for the Jacobian and the Hessian at the same point in each iteration.
-        self._derivs = r.derivatives
+        self._routines, self.backend, self._value = r, r.backend, r.value
+
+    def __getattr__(self, name):
+        # The derivatives, from the routines (a values-only build: built on first use, kept)
+        attr = dict(_DERIVED).get(name)
+        if attr is None or "_routines" not in self.__dict__:
+            raise AttributeError(f"'PointwiseMap' object has no attribute {name!r}")
+        self.__dict__[name] = value = getattr(self._routines, attr)
+        return value
 
     @property
     def value_routine(self):
@@ -330,9 +307,9 @@ def pointwise_maps(specs: Sequence[tuple], codegen: str | None = None,
     codegen : {None, "auto", "c", "numpy"}
         As for :class:`PointwiseMap`.
     systems : sequence of FlatSystem
-        Systems whose :attr:`FlatSystem.maps` are built here too, in the same library, when
-        not built yet and of the same ``codegen`` (the same maps as on their first use;
-        others, and subclasses with maps of their own, are left alone).
+        Systems whose :attr:`FlatSystem.maps` are built here too, values only, in the same
+        library, when not built yet and of the same ``codegen`` (others, and subclasses with
+        maps of their own, are left alone).
 
     Returns
     -------
@@ -357,8 +334,9 @@ def pointwise_maps(specs: Sequence[tuple], codegen: str | None = None,
         maps.append(PointwiseMap.__new__(PointwiseMap))
         maps[-1]._setup(exprs, variables, params, codegen)
     group = tuple((m.exprs, m.variables, m.params) for m in maps)
-    for k, (m, r) in enumerate(zip(maps, grouped_routines(group, codegen))):
-        m._group = (group, k)
+    values = tuple(range(len(maps) - len(todo), len(maps)))   # the systems' maps
+    for k, (m, r) in enumerate(zip(maps, grouped_routines(group, codegen, values))):
+        m._group = (group, k, values)
         m._build(r)
     for s, m in zip(todo, maps[len(maps) - len(todo):]):
         object.__setattr__(s, "_maps", m)
@@ -398,9 +376,9 @@ class FlatSystem:
     flag : tuple of tuple of sympy.Symbol
     param_symbols, flag_variables : tuple of sympy.Symbol
     maps : PointwiseMap
-        The states followed by the inputs, with exact derivatives in the flag. Built on first
-        use, or with an optimal control problem's maps in its one library
-        (:func:`pointwise_maps` with ``systems``): a problem's build compiles once.
+        The states followed by the inputs, with exact derivatives in the flag. Its values are
+        built on first use, or with an optimal control problem's maps in its one library
+        (:func:`pointwise_maps` with ``systems``), its derivatives on first use of them.
     nstates, ninputs, noutputs, nparams, nflag : int
     nderivs : tuple of int
     backend : {"c", "numpy"}
@@ -483,13 +461,11 @@ class FlatSystem:
 
     @property
     def maps(self) -> PointwiseMap:
-        """The states followed by the inputs as a :class:`PointwiseMap` (built on first use)."""
-        m = self.__dict__.get("_maps")
-        if m is None:
-            exprs, variables, params = self.maps_spec
-            m = PointwiseMap(exprs, variables, params, codegen=self.codegen)
-            object.__setattr__(self, "_maps", m)
-        return m
+        """The states followed by the inputs as a :class:`PointwiseMap` (built on first use;
+        the values only, the derivatives on first use of them)."""
+        if self.__dict__.get("_maps") is None:
+            pointwise_maps((), self.codegen, systems=(self,))
+        return self.__dict__["_maps"]
 
     @property
     def maps_spec(self) -> tuple[tuple, tuple, tuple]:

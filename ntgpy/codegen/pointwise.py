@@ -19,12 +19,21 @@ Cache key
 On a miss
     Derivatives and common subexpressions in symengine (:mod:`ntgpy.codegen.symbolic`), printed
     by the C or numpy printer, one compiler run for the four routines.
+
+Values only
+    A map whose values alone are read (a flat system's states and inputs, built with a
+    problem's maps: :func:`ntgpy.flat.pointwise_maps`) can be built without derivatives
+    (``values_only`` of :func:`grouped_routines`): no ``diff``, no derivative code to compile
+    (about half of the C of a planar VTOL's or a car with trailer's problem). Its derivatives
+    and structure are built on first use, as the complete map's own cache entry
+    (:func:`pointwise_routines`); its values routine is the complete map's (same code).
 """
 
 from __future__ import annotations
 
+import functools
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 
 import numpy as np
 import sympy
@@ -48,6 +57,8 @@ log = logging.getLogger("ntgpy.codegen")
 ROUTINES = {"value": ("out",), "derivatives": ("jout", "hout")}
 _STRUCTURE = ("jac_fun", "jac_var", "hess_fun", "hess_var", "hess_var2")
 _FLAGS = ("linear", "constant_jacobian", "reads_params")
+#: What a values-only build makes on first use (:attr:`PointwiseRoutines.values_only`).
+_DERIVED = ("derivatives", "jacobian", "hessian", *_STRUCTURE, *_FLAGS)
 
 
 class PointwiseRoutines:
@@ -65,18 +76,43 @@ class PointwiseRoutines:
         Whether the build was a cache hit (no symbolic work).
     engine : str or None
         The symbolic engine of a miss (``"symengine"`` or ``"sympy"``); None on a hit.
+    values_only : bool
+        Whether this build made the values alone: the derivatives' routines and structure are
+        then built by ``complete()`` on first access to any of them (and kept).
     """
 
-    def __init__(self, routines, structure, backend, cached, engine):
-        for k, fn in routines.items():
-            setattr(self, k, fn)
+    def __init__(self, routines, structure, backend, cached, engine, complete=None):
+        self.value = routines["value"]
+        self.backend, self.cached, self.engine = backend, cached, engine
+        self._complete = None
+        if structure is None:   # values only
+            if complete is None:
+                raise ValueError("a values-only build needs complete()")
+            self._complete = complete
+            return
+        self.derivatives = routines["derivatives"]
         self.jacobian = _part(self.derivatives, 0)
         self.hessian = _part(self.derivatives, 1)
         for k in _STRUCTURE:
             setattr(self, k, np.asarray(structure[k], dtype=np.intp))
         for k in _FLAGS:
             setattr(self, k, np.asarray(structure[k], dtype=bool))
-        self.backend, self.cached, self.engine = backend, cached, engine
+
+    @property
+    def values_only(self):
+        return "derivatives" not in self.__dict__
+
+    def __getattr__(self, name):
+        # Only for names not set: a values-only build's derivatives, built on first use.
+        complete = self.__dict__.get("_complete")
+        if name not in _DERIVED or complete is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        log.debug("ntgpy.codegen: building the derivatives of a values-only map")
+        full = complete()
+        for k in _DERIVED:
+            setattr(self, k, getattr(full, k))
+        self._complete = None
+        return getattr(self, name)
 
 
 def _part(derivatives, k):
@@ -175,9 +211,14 @@ def _canonical(e, memo):
     return r
 
 
-def _symbolic(exprs, variables, params):
-    """Structure (JSON-ready), the routines' outputs and their cse: the symbolic work of a miss."""
-    sm = SymbolicMap(exprs, variables, params)
+def _symbolic(exprs, variables, params, derivatives=True):
+    """Structure (JSON-ready), the routines' outputs and their cse: the symbolic work of a miss.
+
+    Without ``derivatives``: no structure (None) and the values routine alone.
+    """
+    sm = SymbolicMap(exprs, variables, params, derivatives=derivatives)
+    if not derivatives:
+        return None, {"value": {"out": list(sm.exprs)}}, sm
     nvar = len(variables)
     jac, hess = sm.jac, sm.hess
     hf = {h[0] for h in hess}
@@ -198,26 +239,38 @@ def _symbolic(exprs, variables, params):
 
 def _routine_meta(outputs):
     return {r: {"sizes": [len(outputs[r][k]) for k in ROUTINES[r]],
-                "const": numpy_gen.constant_rows(outputs[r])} for r in ROUTINES}
+                "const": numpy_gen.constant_rows(outputs[r])} for r in outputs}
 
 
-def _load_c(path, meta, specs, cached, engines):
+def _routines_of(structure, routines, backend, cached, engine, spec, codegen):
+    """:class:`PointwiseRoutines`; a values-only one (``structure`` None) completes itself by
+    :func:`pointwise_routines` of ``spec`` (the complete map's own cache entry)."""
+    if set(routines) != (set(ROUTINES) if structure is not None else {"value"}):
+        raise ValueError(f"routines {sorted(routines)} do not match the structure")
+    complete = (None if structure is not None
+                else functools.partial(pointwise_routines, *spec, codegen=codegen))
+    return PointwiseRoutines(routines, structure, backend, cached, engine, complete)
+
+
+def _load_c(path, meta, specs, values, cached, engines, codegen):
     """The routines of every map of a grouped library (one load, one entry per map)."""
     lib = _c.load_library(path)
     fast = meta["fast"]
     if len(meta["maps"]) != len(specs):
         raise ValueError(f"{len(meta['maps'])} maps recorded for {len(specs)}")
     out = []
-    for i, (mm, (_, variables, params), engine) in enumerate(zip(meta["maps"], specs, engines)):
-        routines = {r: _c.load_routine(lib, path, f"m{i}_{r}", len(variables), len(params),
+    for i, (mm, spec, engine) in enumerate(zip(meta["maps"], specs, engines)):
+        if (mm["structure"] is None) != (i in values):
+            raise ValueError(f"map {i}: values only recorded as {mm['structure'] is None}")
+        routines = {r: _c.load_routine(lib, path, f"m{i}_{r}", len(spec[1]), len(spec[2]),
                                        ROUTINES[r], m["sizes"], m["const"], fast,
                                        compiled=not cached)
                     for r, m in mm["routines"].items()}
-        out.append(PointwiseRoutines(routines, mm["structure"], "c", cached, engine))
+        out.append(_routines_of(mm["structure"], routines, "c", cached, engine, spec, codegen))
     return out
 
 
-def _c_routines(keys, specs):
+def _c_routines(keys, specs, values, codegen):
     """C routines of several maps from one cache entry and one library (one compiler run)."""
     fast = array_layout_known()
     name = entry_name("map" if len(specs) == 1 else "maps",
@@ -225,28 +278,28 @@ def _c_routines(keys, specs):
     hit = load_entry(name)
     if hit is not None and hit[0] is not None:
         try:
-            return _load_c(hit[0], hit[1], specs, True, [None] * len(specs))
+            return _load_c(hit[0], hit[1], specs, values, True, [None] * len(specs), codegen)
         except (CodegenError, KeyError, TypeError, ValueError, AttributeError) as exc:
             log.warning("ntgpy.codegen cache: corrupt entry %s (%s); rebuilding it", name, exc)
-    built = [_symbolic(*spec) for spec in specs]
+    built = [_symbolic(*spec, derivatives=i not in values) for i, spec in enumerate(specs)]
     source = _c.grouped_library_source(
-        [({f"m{i}_{r}": outputs[r] for r in ROUTINES}, variables, params, sm.cse)
+        [({f"m{i}_{r}": outputs[r] for r in outputs}, variables, params, sm.cse)
          for i, ((_, variables, params), (_, outputs, sm)) in enumerate(zip(specs, built))])
     meta = {"maps": [{"structure": st, "routines": _routine_meta(outputs)}
                      for st, outputs, _ in built], "fast": fast}
     path = build_entry(name, meta, source)
-    return _load_c(path, meta, specs, False, [sm.engine for _, _, sm in built])
+    return _load_c(path, meta, specs, values, False, [sm.engine for _, _, sm in built], codegen)
 
 
-def _numpy_routines(key, exprs, variables, params):
+def _numpy_routines(key, spec, values_only, codegen):
     name = entry_name("map", key, compiled=False)
     hit = load_entry(name)
     meta, engine = (hit[1], None) if hit is not None else (None, None)
     if meta is None or "sources" not in meta:
-        structure, outputs, sm = _symbolic(exprs, variables, params)
+        structure, outputs, sm = _symbolic(*spec, derivatives=not values_only)
         engine = sm.engine
-        sources = {r: numpy_gen.numpy_source(outputs[r], variables, params, r, cse=sm.cse)
-                   for r in ROUTINES}
+        sources = {r: numpy_gen.numpy_source(outputs[r], spec[1], spec[2], r, cse=sm.cse)
+                   for r in outputs}
         meta = {"structure": structure, "routines": _routine_meta(outputs), "sources": sources}
         build_entry(name, meta)
     routines = {}
@@ -254,7 +307,8 @@ def _numpy_routines(key, exprs, variables, params):
         fn = numpy_gen.load_numpy(meta["sources"][r], r, m["sizes"], m["const"])
         fn.backend = "numpy"
         routines[r] = fn
-    return PointwiseRoutines(routines, meta["structure"], "numpy", engine is None, engine)
+    return _routines_of(meta["structure"], routines, "numpy", engine is None, engine, spec,
+                        codegen)
 
 
 def pointwise_routines(exprs, variables, params=(), codegen=None):
@@ -283,7 +337,7 @@ def pointwise_routines(exprs, variables, params=(), codegen=None):
     return grouped_routines([(exprs, variables, params)], codegen)[0]
 
 
-def grouped_routines(specs, codegen=None):
+def grouped_routines(specs, codegen=None, values_only: Collection[int] = ()):
     """:func:`pointwise_routines` of several maps at once: one cache entry, one library.
 
     With C, the routines of all maps go into one library: one compiler run on a miss (a
@@ -296,6 +350,9 @@ def grouped_routines(specs, codegen=None):
     specs : sequence of (exprs, variables, params)
         Each map, as the arguments of :func:`pointwise_routines`.
     codegen : {None, "auto", "c", "numpy"}
+    values_only : collection of int
+        Indices of the maps built without derivatives (module docstring): their routines
+        build the derivatives on first use of them.
 
     Returns
     -------
@@ -313,18 +370,25 @@ def grouped_routines(specs, codegen=None):
              for e, v, p in specs]
     if not specs:
         return []
-    keys = [canonical_key(*spec) for spec in specs]
+    values = frozenset(values_only)
+    if not values <= set(range(len(specs))):
+        raise ValueError(f"values_only must index the {len(specs)} specs, got {sorted(values)}")
+    # a values-only map's key starts with a line no complete map's key has
+    keys = [("values only\n" if i in values else "") + canonical_key(*spec)
+            for i, spec in enumerate(specs)]
     if mode != "numpy":
         try:
-            return _c_routines(keys, specs)
+            return _c_routines(keys, specs, values, codegen)
         except UnsupportedExpression as exc:
             if mode == "c":
                 raise
             if len(specs) > 1:
-                return [grouped_routines([spec], codegen)[0] for spec in specs]
+                return [grouped_routines([spec], codegen, [0] if i in values else [])[0]
+                        for i, spec in enumerate(specs)]
             warn_fallback(str(exc))
         except CompilerUnavailable as exc:
             if mode == "c":
                 raise
             warn_fallback(str(exc))
-    return [_numpy_routines(key, *spec) for key, spec in zip(keys, specs)]
+    return [_numpy_routines(key, spec, i in values, codegen)
+            for i, (key, spec) in enumerate(zip(keys, specs))]

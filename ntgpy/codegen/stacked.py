@@ -31,6 +31,9 @@ import numpy as np
 import scipy.sparse as sp
 
 __all__ = ["StackedGroup", "StackedMap"]
+#: Made on first use (:meth:`StackedMap._derivative_structure`), in this order.
+_DERIVED = ("jac_fun", "jac_var", "hess_fun", "hess_var", "hess_var2", "linear",
+            "constant_jacobian", "reads_params", "_jslices", "_hslices")
 
 
 def _cat(parts):
@@ -125,32 +128,11 @@ class StackedMap:
         self._structure()
 
     def _structure(self):
-        jf, jv, hf, hv, hw, vrows = [], [], [], [], [], []
-        self._jslices, self._hslices, self._vslices = [], [], []
-        qj = qh = qv = 0
-        lin = np.ones(self._nfun, bool)
-        cjac = np.ones(self._nfun, bool)
-        rpar = np.zeros(self._nfun, bool)
+        vrows, self._vslices, qv = [], [], 0
         for g in self.groups:
-            m, n = g.functions, g.size
-            fi, vi = g.fun_index, g.var_index
-            jf.append(fi[:, m.jac_fun].T.ravel())
-            jv.append(vi[:, m.jac_var].T.ravel())
-            hf.append(fi[:, m.hess_fun].T.ravel())
-            a, b = vi[:, m.hess_var].T.ravel(), vi[:, m.hess_var2].T.ravel()
-            hv.append(np.maximum(a, b))
-            hw.append(np.minimum(a, b))
-            self._jslices.append(slice(qj, qj + m.jac_fun.size * n))
-            self._hslices.append(slice(qh, qh + m.hess_fun.size * n))
-            self._vslices.append(slice(qv, qv + m.nfun * n))
-            qj, qh, qv = qj + m.jac_fun.size * n, qh + m.hess_fun.size * n, qv + m.nfun * n
-            vrows.append(fi.T.ravel())   # local function-major, agent-minor
-            np.logical_and.at(lin, fi.ravel(), np.tile(m.linear, n))
-            np.logical_and.at(cjac, fi.ravel(), np.tile(m.constant_jacobian, n))
-            np.logical_or.at(rpar, fi.ravel(), np.tile(m.reads_params, n))
-        self.jac_fun, self.jac_var = _cat(jf), _cat(jv)
-        self.hess_fun, self.hess_var, self.hess_var2 = _cat(hf), _cat(hv), _cat(hw)
-        self.linear, self.constant_jacobian, self.reads_params = lin, cjac, rpar
+            self._vslices.append(slice(qv, qv + g.functions.nfun * g.size))
+            qv += g.functions.nfun * g.size
+            vrows.append(g.fun_index.T.ravel())   # local function-major, agent-minor
         rows = _cat(vrows)
         if np.unique(rows).size != self._nfun:
             raise ValueError(f"every one of the nfun={self._nfun} functions must receive a "
@@ -163,6 +145,38 @@ class StackedMap:
         backends = {g.functions.backend for g in self.groups}
         self.backend = "c" if backends == {"c"} else "numpy"
         self.cached = all(g.functions.cached for g in self.groups)
+
+    def __getattr__(self, name):
+        # The derivatives' structure, made on first use (the types' maps may be values-only
+        # builds, their derivatives built then: ntgpy.codegen.pointwise)
+        if name not in _DERIVED or "groups" not in self.__dict__:
+            raise AttributeError(f"'StackedMap' object has no attribute {name!r}")
+        self._derivative_structure()
+        return self.__dict__[name]
+
+    def _derivative_structure(self):
+        jf, jv, hf, hv, hw, jsl, hsl = [], [], [], [], [], [], []
+        qj = qh = 0
+        lin = np.ones(self._nfun, bool)
+        cjac = np.ones(self._nfun, bool)
+        rpar = np.zeros(self._nfun, bool)
+        for g in self.groups:
+            m, n = g.functions, g.size
+            fi, vi = g.fun_index, g.var_index
+            jf.append(fi[:, m.jac_fun].T.ravel())
+            jv.append(vi[:, m.jac_var].T.ravel())
+            hf.append(fi[:, m.hess_fun].T.ravel())
+            a, b = vi[:, m.hess_var].T.ravel(), vi[:, m.hess_var2].T.ravel()
+            hv.append(np.maximum(a, b))
+            hw.append(np.minimum(a, b))
+            jsl.append(slice(qj, qj + m.jac_fun.size * n))
+            hsl.append(slice(qh, qh + m.hess_fun.size * n))
+            qj, qh = qj + m.jac_fun.size * n, qh + m.hess_fun.size * n
+            np.logical_and.at(lin, fi.ravel(), np.tile(m.linear, n))
+            np.logical_and.at(cjac, fi.ravel(), np.tile(m.constant_jacobian, n))
+            np.logical_or.at(rpar, fi.ravel(), np.tile(m.reads_params, n))
+        self.__dict__.update(zip(_DERIVED, (
+            _cat(jf), _cat(jv), _cat(hf), _cat(hv), _cat(hw), lin, cjac, rpar, jsl, hsl)))
 
     @property
     def nfun(self):

@@ -141,6 +141,9 @@ class SymbolicMap:
         Differentiate with respect to these.
     params : sequence of sympy.Symbol
         The other free symbols.
+    derivatives : bool
+        False: no derivatives (``jac`` and ``hess`` empty), for a map whose values alone are
+        compiled.
 
     Attributes
     ----------
@@ -153,26 +156,27 @@ class SymbolicMap:
         ``∂²g_f/∂x_v∂x_w``, ``w <= v``, where not identically zero, in the same order.
     """
 
-    def __init__(self, exprs, variables, params=()):
+    def __init__(self, exprs, variables, params=(), derivatives=True):
         self.variables, self.params = tuple(variables), tuple(params)
         exprs = [sympy.sympify(e) for e in exprs]
         if _se is not None:
             try:
-                self._init_symengine(exprs)
+                self._init_symengine(exprs, derivatives)
                 return
             except (TypeError, ValueError, RuntimeError, NotImplementedError, AttributeError):
                 pass
         self.engine, self._tr = "sympy", None
         self.exprs = exprs
-        self.jac, self.hess = sympy_derivatives(exprs, self.variables)
+        self.jac, self.hess = (sympy_derivatives(exprs, self.variables) if derivatives
+                               else ([], []))
         self._index = {s: k for k, s in enumerate(self.variables + self.params)}
 
-    def _init_symengine(self, exprs):
+    def _init_symengine(self, exprs, derivatives):
         tr = _Translation(self.variables + self.params)
         sx = tr.forward(exprs)
         sv = tr.se[:len(self.variables)]
         jac, hess = [], []
-        for f, e in enumerate(sx):
+        for f, e in enumerate(sx if derivatives else ()):
             free = e.free_symbols
             deps = [v for v, s in enumerate(sv) if s in free]
             for v in deps:
