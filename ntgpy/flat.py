@@ -324,6 +324,11 @@ def pointwise_maps(specs: Sequence[tuple], codegen: str | None = None,
                 and s.__dict__.get("_maps") is None and s.codegen == codegen
                 and s not in todo):
             todo.append(s)
+    return _grouped_maps(specs, codegen, todo)
+
+
+def _grouped_maps(specs, codegen, todo):
+    """:func:`pointwise_maps` of ``specs``, the maps of the systems ``todo`` (values only) set."""
     maps = []
     for k, spec in enumerate(list(specs) + [s.maps_spec for s in todo]):
         try:
@@ -464,7 +469,7 @@ class FlatSystem:
         """The states followed by the inputs as a :class:`PointwiseMap` (built on first use;
         the values only, the derivatives on first use of them)."""
         if self.__dict__.get("_maps") is None:
-            pointwise_maps((), self.codegen, systems=(self,))
+            _grouped_maps((), self.codegen, [self])
         return self.__dict__["_maps"]
 
     @property

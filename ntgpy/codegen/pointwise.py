@@ -108,7 +108,10 @@ class PointwiseRoutines:
         if name not in _DERIVED or complete is None:
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
         log.debug("ntgpy.codegen: building the derivatives of a values-only map")
-        full = complete()
+        try:
+            full = complete()
+        except AttributeError as exc:   # not "no such attribute" to the caller
+            raise RuntimeError(f"building the derivatives of a values-only map: {exc}") from exc
         for k in _DERIVED:
             setattr(self, k, getattr(full, k))
         self._complete = None
