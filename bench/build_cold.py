@@ -12,6 +12,7 @@ records in ``bench/build_cold.json`` the medians of:
   translation units where the source is large), ``load_s`` (``dlopen``);
 * ``compiler_cpu_s``: the compilers' CPU seconds (user + system, all units), the machine load
   aside;
+* ``c_bytes``: the bytes of C compiled (all libraries of the build), the load aside too;
 * ``callbacks_s``, ``callbacks_cpu_s``: one IPOPT iteration's callbacks (objective,
   constraints, gradient, Jacobian, Hessian at a new point; ``bench/callbacks.py``) of the built
   problem, wall and CPU seconds.
@@ -76,6 +77,7 @@ def child(name):
         for attr in attrs:
             owner, _, leaf = attr.rpartition(".")
             _timed(acc, key, getattr(mod, owner) if owner else mod, leaf)
+    _count_c_bytes(acc)
     engine = build._engine_timer()
     problem_of = build.problem_builders()[name]
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -87,6 +89,21 @@ def child(name):
                          for b in problem.transcription.blocks),
            **dict(zip(("callbacks_s", "callbacks_cpu_s"), _callbacks(problem)))}
     print(json.dumps(out))
+
+
+def _count_c_bytes(acc):
+    """``acc["c_bytes"]``: the bytes of C source each compiler run of the build compiles."""
+    from ntgpy.codegen import cache
+
+    fn = cache.compile_units if hasattr(cache, "compile_units") else None
+    if fn is None:   # an older tree: no count
+        return
+
+    def counted(cmd, flags, source, *a, **k):
+        acc["c_bytes"] = acc.get("c_bytes", 0) + len(source)
+        return fn(cmd, flags, source, *a, **k)
+
+    cache.compile_units = counted
 
 
 def _callbacks(problem, repeats=9, points=5):
@@ -144,13 +161,14 @@ def main():
                 assert not r["cached"], f"{n}: a cold build was a cache hit"
                 runs[n, v].append(r)
     for (n, v), rs in runs.items():
-        keys = [k for k in rs[0] if k.endswith("_s")]
+        keys = [k for k in rs[0] if k.endswith("_s") or k == "c_bytes"]
         rec = {k: statistics.median(r.get(k, 0.0) for r in rs) for k in keys}
         rec["engine_runs_s"] = [r["engine_s"] for r in rs]
         record["builds"].setdefault(n, {})[v] = rec
         print(f"{n:18s} {v:10s} engine {rec['engine_s']:.3f} s (symbolic "
               f"{rec.get('symbolic_s', 0):.3f}, print {rec.get('print_s', 0):.3f}, compile "
-              f"{rec.get('compile_s', 0):.3f} [cpu {rec['compiler_cpu_s']:.3f}], load "
+              f"{rec.get('compile_s', 0):.3f} [cpu {rec['compiler_cpu_s']:.3f}, "
+              f"{rec.get('c_bytes', 0) / 1e3:.0f} kB of C], load "
               f"{rec.get('load_s', 0):.3f}); callbacks {rec['callbacks_s'] * 1e3:.3f} ms "
               f"[cpu {rec['callbacks_cpu_s'] * 1e3:.3f}]",
               flush=True)
