@@ -155,3 +155,16 @@ def test_lazy_build_is_logged_at_debug(backend, caplog):
         assert not any("values-only" in r.message for r in caplog.records)
         s.maps.jac_fun  # noqa: B018
     assert any("derivatives of a values-only map" in r.message for r in caplog.records)
+
+
+@pytest.mark.parametrize("expr", ["abs", "closed"])
+def test_values_only_uses_the_complete_maps_engine(expr):
+    """Abs of a real symbol: symengine leaves its derivative unevaluated, so the complete map
+    is built by SymPy; the values-only build must be too (the same values code)."""
+    a, b = sympy.symbols("a b", real=True)
+    e = sympy.Abs(a) * b if expr == "abs" else sympy.atan2(b, a) * sympy.exp(a)
+    full = symbolic.SymbolicMap([e], [a, b])
+    vals = symbolic.SymbolicMap([e], [a, b], derivatives=False)
+    assert vals.engine == full.engine == ("sympy" if expr == "abs" else symbolic.ENGINE)
+    assert vals.jac == vals.hess == [] and full.jac
+    assert vals.cse(vals.exprs) == full.cse(full.exprs)

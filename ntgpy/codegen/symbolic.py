@@ -143,7 +143,9 @@ class SymbolicMap:
         The other free symbols.
     derivatives : bool
         False: no derivatives (``jac`` and ``hess`` empty), for a map whose values alone are
-        compiled.
+        compiled. The engine is still the one the map with derivatives would use (so the
+        values code is the same): the derivatives are taken, and dropped, when the map holds
+        a function whose derivative symengine may leave unevaluated.
 
     Attributes
     ----------
@@ -176,7 +178,8 @@ class SymbolicMap:
         sx = tr.forward(exprs)
         sv = tr.se[:len(self.variables)]
         jac, hess = [], []
-        for f, e in enumerate(sx if derivatives else ()):
+        check = derivatives or not all(_closed_form(e, set()) for e in sx)
+        for f, e in enumerate(sx if check else ()):
             free = e.free_symbols
             deps = [v for v, s in enumerate(sv) if s in free]
             for v in deps:
@@ -192,7 +195,8 @@ class SymbolicMap:
         if any(_unevaluated(e, seen) for e in [j[2] for j in jac] + [h[3] for h in hess]):
             raise ValueError("symengine left an unevaluated derivative")
         self.engine, self._tr = "symengine", tr
-        self.exprs, self.jac, self.hess = sx, jac, hess
+        self.exprs, self.jac, self.hess = sx, (jac if derivatives else []), (
+            hess if derivatives else [])
         self._index = {s: k for k, s in enumerate(tr.se)}
 
     def reads(self, e):
@@ -215,6 +219,24 @@ class SymbolicMap:
     def to_sympy(self, exprs):
         """SymPy trees of expressions of this map (unevaluated for symengine's)."""
         return list(exprs) if self._tr is None else self._tr.backward(exprs)
+
+
+#: symengine functions whose derivatives symengine writes in closed form (with sums, products,
+#: powers, numbers, symbols and the constants): values-only maps of these skip the derivatives.
+_CLOSED_FORM = frozenset(("sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh",
+                          "tanh", "asinh", "acosh", "atanh", "log", "sec", "csc", "cot"))
+
+
+def _closed_form(e, seen):
+    """Whether a symengine tree is made of :data:`_CLOSED_FORM` functions and arithmetic."""
+    if e in seen:
+        return True
+    seen.add(e)
+    if e.is_Symbol or e.is_Number or type(e).__name__ in _SE_CONSTANTS:
+        return True
+    if not (e.is_Add or e.is_Mul or e.is_Pow or type(e).__name__ in _CLOSED_FORM):
+        return False
+    return all(_closed_form(a, seen) for a in e.args)
 
 
 def _unevaluated(e, seen):
