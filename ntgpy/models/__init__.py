@@ -14,6 +14,9 @@ Submodules (imported explicitly, not eagerly here):
 ``chain_linear``, ``chain_systems``
     The chain's linearisation, P_i and assumption checks; its flat systems, terminal laws and
     agent dynamics.
+``chain_maps``
+    The flat systems' inputs u_i = θ̈_i − f_i as SymPy expressions built in one pass (the same
+    expressions as the operator forms, cheaper to build).
 ``chain_rhc``
     Its receding horizon control: the centralized problem (81 variables for N = 3), each
     agent of Algorithm 1 (27 variables), the runs of Figs. 2 and 3.

@@ -16,6 +16,7 @@ from ntgpy.coupled import CoupledFlatSystem
 from ntgpy.flat import FlatSystem
 
 from . import walking_robot as wr
+from .chain_maps import hip_input, knee_input
 from .chain_linear import gains
 from .oscillator_chain import (STANCE, AgentType, agent_types, check_coupling_mode,
                                check_setup, coupling_graph, equilibrium, hip_drift, knee_drift,
@@ -65,14 +66,14 @@ def coupled_type_system(atype, params=STANCE, coupling=1.0, cross_coupling_only=
     k = wr.check_coupling(coupling)
     cross_only = check_coupling_mode(cross_coupling_only, k)
 
-    def inputs(y, pr):
+    def inputs(y, pr):   # acc − hip_drift / knee_drift, built in one pass (chain_maps)
         th, w, acc = y[0]
         if atype.kind == "hip":
-            return [acc - hip_drift(th, w)]
+            return [hip_input(acc, th, w)]
         off = 2 if atype.reads_hip else 1
         th1, w1 = (y[1][0], y[1][1]) if atype.reads_hip else (None, None)
         wn = [y[off + m][1] for m in range(atype.n_knee_neighbours)]
-        return [acc - knee_drift(th, w, te, p, th1, w1, wn, k, cross_only)]
+        return [knee_input(acc, th, w, te, p, th1, w1, wn, k, cross_only)]
 
     return FlatSystem(states=lambda y, pr: [y[0][0] - te, y[0][1]], inputs=inputs,
                       nderivs=(2,) + (1,) * atype.n_others,
@@ -133,14 +134,14 @@ def agent_system(atype, params=STANCE, coupling=1.0, cross_coupling_only=False):
     def states(y, pr):
         return [y[0][0] - te, y[0][1]]
 
-    def inputs(y, pr):
+    def inputs(y, pr):   # acc − hip_drift / knee_drift, built in one pass (chain_maps)
         th, w, acc = y[0]
         if atype.kind == "hip":
-            return [acc - hip_drift(th, w)]
+            return [hip_input(acc, th, w)]
         off = 2 if atype.reads_hip else 0
         th1, w1 = (pr[0], pr[1]) if atype.reads_hip else (None, None)
         wn = [pr[off + 2 * m + 1] for m in range(atype.n_knee_neighbours)]
-        return [acc - knee_drift(th, w, te, p, th1, w1, wn, k, cross_only)]
+        return [knee_input(acc, th, w, te, p, th1, w1, wn, k, cross_only)]
 
     name = f"chain agent {atype.kind} (hip={int(atype.reads_hip)}, " \
            f"nbrs={atype.n_knee_neighbours})"

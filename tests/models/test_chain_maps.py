@@ -1,0 +1,100 @@
+"""The chain's one-pass SymPy inputs (ntgpy.models.chain_maps) equal the operator forms exactly.
+
+Tolerance 0: the same trees with the same Float bits (``canonical_key`` writes each Float's
+binary value), so the compiled maps' cache keys, their C and every number computed from
+them are unchanged.
+"""
+
+from __future__ import annotations
+
+import pytest
+import sympy
+
+from ntgpy.codegen.pointwise import canonical_key
+from ntgpy.flat import flag_symbols, parameter_symbols
+from ntgpy.models import chain_systems as cs
+from ntgpy.models import oscillator_chain as oc
+from ntgpy.models.chain_maps import hip_input, knee_input
+from ntgpy.models.walking_robot import STANCE, GaitParameters
+
+OTHER_GAIT = GaitParameters(theta2e=0.3141, theta3e=-1.25, p2=77.7, p3=0.0031)
+
+
+def _same(a, b):
+    """Equal trees and Float bits (and the printed form, for the message)."""
+    assert sympy.srepr(a) == sympy.srepr(b)
+    assert canonical_key([a], (), ()) == canonical_key([b], (), ())
+
+
+def _reference_inputs(atype, params, coupling, cross_only, flag, pr, centralized):
+    """``acc - hip_drift / knee_drift`` with operators (chain_systems' maps before)."""
+    th, w, acc = flag[0]
+    if atype.kind == "hip":
+        return [acc - oc.hip_drift(th, w)]
+    te, p = oc.knee_parameters(1 if atype.kind == "odd" else 2, params)
+    if centralized:
+        off = 2 if atype.reads_hip else 1
+        th1, w1 = (flag[1][0], flag[1][1]) if atype.reads_hip else (None, None)
+        wn = [flag[off + m][1] for m in range(atype.n_knee_neighbours)]
+    else:
+        off = 2 if atype.reads_hip else 0
+        th1, w1 = (pr[0], pr[1]) if atype.reads_hip else (None, None)
+        wn = [pr[off + 2 * m + 1] for m in range(atype.n_knee_neighbours)]
+    return [acc - oc.knee_drift(th, w, te, p, th1, w1, wn, coupling, cross_only)]
+
+
+@pytest.mark.parametrize("params", [STANCE, OTHER_GAIT])
+@pytest.mark.parametrize("coupling, cross_only", [(1.0, False), (1.0, True), (0.37, False),
+                                                  (0.37, True), (-2.9, True), (1e-3, False)])
+def test_type_systems_equal_the_operator_forms(params, coupling, cross_only):
+    """Every agent type of chains N = 2..6: centralized and agent systems' inputs."""
+    setup = oc.ChainSetup(6, params=params, coupling=coupling, cross_coupling_only=cross_only)
+    seen = set()
+    for n in range(2, 7):
+        for t in oc.agent_types(setup.with_n(n)):
+            if t in seen:
+                continue
+            seen.add(t)
+            for centralized in (True, False):
+                build = cs.coupled_type_system if centralized else cs.agent_system
+                s = build(t, params, coupling, cross_only)
+                ref = _reference_inputs(t, params, coupling, cross_only, s.flag,
+                                        s.param_symbols, centralized)
+                _same(s.inputs[0], ref[0])
+    assert {t.kind for t in seen} == {"hip", "odd", "even"}
+    assert {t.n_knee_neighbours for t in seen} == {0, 1, 2}
+
+
+def test_knee_input_cases_and_fallbacks():
+    """Without the hip, several neighbours, and the operator form's cases: symbolic or
+    integer parameters, zero ones, arguments that are not symbols."""
+    y = flag_symbols((2, 1, 1, 1))
+    (th, w, acc), (th1, w1), (_, w2), (_, w3) = y
+    kappa = sympy.Symbol("kappa", real=True)
+    cases = [(-0.227, 6070.0, None, None, [w2, w3], 1.0, True),
+             (0.559, 192.0, th1, w1, [w2, w3], 0.5, True),
+             (0.559, 192.0, th1, w1, [], 0.5, False),
+             (0.559, 192.0, th1, w1, [w2], kappa, False),     # symbolic κ
+             (0.559, 192, th1, w1, [w2], 1.0, False),          # integer p
+             (0.0, 192.0, th1, w1, [w2], 1.0, False),          # θ_e = 0
+             (0.559, 0.0, th1, w1, [w2], 1.0, True)]           # p = 0
+    for te, p, a, b, wn, k, cross in cases:
+        ref = acc - oc.knee_drift(th, w, te, p, a, b, wn, k, cross)
+        _same(knee_input(acc, th, w, te, p, a, b, wn, k, cross), ref)
+    e = th + 2 * w1   # not a symbol: the operator form
+    _same(knee_input(acc, e, w, 0.559, 192.0, th1, w1, [w2], 1.0),
+          acc - oc.knee_drift(e, w, 0.559, 192.0, th1, w1, [w2], 1.0))
+    _same(hip_input(acc, e, w), acc - oc.hip_drift(e, w))
+    p0 = parameter_symbols(1)[0]
+    _same(hip_input(acc, th, p0), acc - oc.hip_drift(th, p0))
+
+
+def test_paper_centralized_problem_keeps_its_cache_key():
+    """The paper's centralized maps are the operator forms' (the cached C is reused)."""
+    s = cs.centralized_system(oc.PAPER_CHAIN)
+    for t in s.types:
+        ref = _reference_inputs(oc.agent_types(oc.PAPER_CHAIN)[
+            [i for i, k in enumerate(s.agent_types) if s.types[k] is t][0]], STANCE, 1.0,
+            False, t.flag, t.param_symbols, True)
+        assert canonical_key(t.maps_spec[0], t.flag_variables, t.param_symbols) == \
+            canonical_key(list(t.states) + ref, t.flag_variables, t.param_symbols)
