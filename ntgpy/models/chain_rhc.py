@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from sympy import Float
 
 from ntgpy import theory
 from ntgpy.bspline import BSplineBasis
@@ -75,9 +76,22 @@ class Collocation:
 PAPER_COLLOCATION = Collocation()
 
 
-def _quad2(z, M):
-    """z^T M z for a 2-vector of expressions (the centralized problem's form)."""
-    return M[0, 0] * z[0]**2 + 2 * M[0, 1] * z[0] * z[1] + M[1, 1] * z[1]**2
+def _form(M):
+    """``(M_00, 2 M_01, M_11)`` of a symmetric 2×2 ``M`` as SymPy Floats, for :func:`_quad2`.
+
+    Made once per problem: SymPy asks each new Float for its assumptions (``is_zero``, ~60 µs
+    the first time), and the agent types share these; the same values as ``M``'s entries
+    (Float of a double is exact), so the same expressions as the entries themselves give.
+    """
+    M = np.asarray(M)
+    m = M[0, 0], 2 * M[0, 1], M[1, 1]
+    return tuple(Float(float(v)) for v in m) if M.dtype == float else m
+
+
+def _quad2(z, m):
+    """z^T M z for a 2-vector of expressions (the centralized problem's form), ``m`` the
+    :func:`_form` of M."""
+    return m[0] * z[0]**2 + m[1] * z[0] * z[1] + m[2] * z[1]**2
 
 
 def input_bounds(setup):
@@ -104,14 +118,15 @@ def centralized_problem(setup=oc.PAPER_CHAIN, collocation=PAPER_COLLOCATION, dat
     d = cl.chain_data(s) if data is None else data
     n = s.n_agents
     sys_ = cs.centralized_system(s)
-    Q, R = d.Q, d.R
+    # SymPy numbers once for all agent types (_form)
+    Q, R = _form(d.Q), (Float(d.R) if isinstance(d.R, float) else d.R)
     r2 = d.terminal_radius**2
     P = []   # P_i of each agent type
     for k, m in enumerate(sys_.members):
         if not all(np.array_equal(d.P[i], d.P[m[0]]) for i in m):
             raise ValueError(f"data.P must be equal for the agents of one type, differs among "
                              f"agents {m.tolist()}")
-        P.append(np.asarray(d.P[m[0]]))
+        P.append(_form(d.P[m[0]]))
 
     def stage(x, u, p):   # J_i's integrand; the problem's cost is the sum over agents
         return _quad2(x, Q) + R * u[0]**2

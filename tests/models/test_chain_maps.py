@@ -7,6 +7,7 @@ them are unchanged.
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import sympy
 
@@ -98,3 +99,33 @@ def test_paper_centralized_problem_keeps_its_cache_key():
             False, t.flag, t.param_symbols, True)
         assert canonical_key(t.maps_spec[0], t.flag_variables, t.param_symbols) == \
             canonical_key(list(t.states) + ref, t.flag_variables, t.param_symbols)
+
+
+def test_centralized_costs_equal_the_operator_forms():
+    """The centralized problem's costs and terminal constraint (SymPy Floats made once,
+    chain_rhc) give the maps of the operator forms on numpy entries: equal keys of each
+    location's monolithic map (its agents' canonical expressions)."""
+    from ntgpy.models import chain_rhc as cr
+    from ntgpy.models.chain_linear import chain_data
+    from ntgpy.ocp import Constraint, OptimalControlProblem
+
+    setup = oc.ChainSetup(4)
+    problem = cr.centralized_problem(setup)
+    d = chain_data(setup)
+    sys_ = problem.system
+    P = [np.asarray(d.P[m[0]]) for m in sys_.members]
+
+    def quad(z, M):
+        return M[0, 0] * z[0]**2 + 2 * M[0, 1] * z[0] * z[1] + M[1, 1] * z[1]**2
+
+    col = cr.PAPER_COLLOCATION
+    ref = OptimalControlProblem(
+        sys_, col.basis(), col.timepts(),
+        integral_cost=lambda x, u, p: quad(x, d.Q) + d.R * u[0]**2,
+        terminal_cost=[lambda x, u, p, Pk=Pk: quad(x, Pk) for Pk in P],
+        initial=[Constraint.equality(lambda x, u, p: list(x), np.zeros(8), name="x0")],
+        trajectory=[Constraint(lambda x, u, p: list(u), -d.u_max, d.u_max, name="u")],
+        final=[Constraint([lambda x, u, p, Pk=Pk: [quad(x, Pk)] for Pk in P], -np.inf,
+                          d.terminal_radius**2, name="terminal")])
+    keys = [[b.functions.exprs.key for b in q.transcription.blocks] for q in (problem, ref)]
+    assert keys[0] == keys[1]
