@@ -379,15 +379,24 @@ def location_specs(system, local, has_cost, counts, symbols, plain, states, inpu
 
 
 def _monolithic_key(s, local, has_cost, sizes):
-    """Identifies :func:`_monolithic_expressions` of these arguments exactly: each type's
+    """Identifies :func:`_monolithic_expressions` of these arguments exactly: the types'
     expressions (their canonical text), the agents' types and index arrays, the counts, and
-    the code composing them (this file's bytes, SymPy's version)."""
+    the code composing them (this file's bytes, SymPy's version).
+
+    One canonical text of all types' expressions, flag variables and parameters, one after
+    the other, with each type's three lengths (so it splits one way only): the types share
+    their flag symbols and many subtrees, written once (0.9 -> 0.5 ms for the paper's
+    centralized problem's three locations)."""
     h = hashlib.sha256()
     with open(__file__, "rb") as fh:
         h.update(fh.read())
-    parts = [sympy.__version__, repr(tuple(s.agent_types)), repr(list(has_cost)), repr(sizes)]
-    for k, t in enumerate(s.types):
-        parts.append(canonical_key(local[k], t.flag_variables, t.param_symbols))
+    parts = [sympy.__version__, repr(tuple(s.agent_types)), repr(list(has_cost)), repr(sizes),
+             repr([(len(local[k]), len(t.flag_variables), len(t.param_symbols))
+                   for k, t in enumerate(s.types)]),
+             canonical_key([e for exprs in local for e in exprs],
+                           [v for t in s.types for v in t.flag_variables],
+                           [q for t in s.types for q in t.param_symbols])]
+    for k in range(len(s.types)):
         for a in (s.variable_index[k], s.parameter_index[k]):
             parts.append(f"{a.dtype.str}{a.shape}{a.tobytes().hex()}")
     h.update("\0".join(parts).encode())

@@ -236,3 +236,25 @@ def test_coupled_system_bad_input():
         _problem_bad = OptimalControlProblem(  # noqa: F841
             coupled, BSplineBasis.uniform(0, 1, 2, 4, 2), np.linspace(0, 1, 5),
             integral_cost=[lambda x, u, p: u[0]**2])
+
+
+def test_monolithic_keys_tell_the_types_expressions_apart():
+    """The monolithic map's key (one canonical text of all types' expressions, with each
+    type's lengths) is equal for equal problems and differs when a type's cost changes or
+    when two types' costs are exchanged (the same expressions, other types)."""
+    coupled, _ = _masses(5)
+
+    def keys(weights):
+        basis = BSplineBasis.uniform(0.0, 2.0, 3, 4, 2)
+        p = OptimalControlProblem(
+            coupled, basis, np.linspace(0.0, 2.0, 11),
+            terminal_cost=[lambda x, u, p, w=w: w * x[0]**2 + x[1]**2 for w in weights],
+            trajectory=[Constraint(lambda x, u, p: list(u), -2.0, 2.0, name="u")])
+        return [b.functions.exprs.key for b in p.transcription.blocks]
+
+    base = keys((1.0, 2.0, 3.0))
+    assert all(k.startswith("monolithic:") for k in base)
+    assert keys((1.0, 2.0, 3.0)) == base
+    assert keys((1.0, 2.0, 3.5))[2] != base[2]
+    assert keys((2.0, 1.0, 3.0))[2] != base[2]
+    assert keys((1.0, 2.0, 3.5))[:2] == base[:2]
