@@ -116,7 +116,8 @@ def problem_builders():
 # -- one build, in this (child) process ------------------------------------------------------
 def _engine_timer():
     """Wrap FlatSystem, CoupledFlatSystem and OptimalControlProblem construction (the
-    accumulated seconds, ``acc[0]``) and ``flag_collocation_matrix`` (``acc[1]``)."""
+    accumulated seconds, ``acc[0]``, and CPU seconds, ``acc[2]``) and
+    ``flag_collocation_matrix`` (``acc[1]``)."""
     import ntgpy.flat as flat
     import ntgpy.ocp as ocp
 
@@ -125,18 +126,19 @@ def _engine_timer():
     except ImportError:   # an older tree (--baseline): no coupled systems
         coupled = None
 
-    acc, depth = [0.0, 0.0], [0]
+    acc, depth = [0.0, 0.0, 0.0], [0]
 
     def wrap(fn, slot=0):
         def timed(*a, **k):
             depth[0] += slot == 0
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             try:
                 return fn(*a, **k)
             finally:
                 depth[0] -= slot == 0
                 if depth[0] == 0 or slot:
                     acc[slot] += time.perf_counter() - t
+                    acc[2] += (time.process_time() - c) * (slot == 0)
         return timed
 
     flat.FlatSystem.__post_init__ = wrap(flat.FlatSystem.__post_init__)
@@ -170,7 +172,8 @@ def child(name, casadi, callbacks=False):
     problem = build()
     total = time.perf_counter() - t
     maps = [b.functions for b in problem.transcription.blocks]
-    out = {"total_s": total, "engine_s": acc[0], "flag_matrix_s": acc[1],
+    out = {"total_s": total, "engine_s": acc[0], "engine_cpu_s": acc[2],
+           "flag_matrix_s": acc[1],
            "backend": getattr(problem.system, "backend", None),
            "cached": all(getattr(m, "cached", False) for m in maps),
            # the assembled transcription from the cache too (None: a tree without that cache)
