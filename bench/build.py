@@ -7,7 +7,8 @@ Records, in ``bench/build.json``:
   cold build), median of ``--repeats`` runs each: ``total_s`` (the model's call, including
   the model's own SymPy work, e.g. the paper's linearisation) and ``engine_s`` (time inside
   ``FlatSystem``, ``CoupledFlatSystem`` and ``OptimalControlProblem`` construction, what
-  ntgpy controls). Problems:
+  ntgpy controls; its CPU seconds, ``engine_cpu_s``, are in each child's output and in
+  ``bench/build_warm.py``'s side-by-side warm runs). Problems:
   the paper's agent problem (Problem 1 of agent 0) and centralized problem, the kinematic car
   lane change, the planar VTOL (4th derivatives), the car with trailer (nested atan/atan2),
   the chain's centralized problem at N = 3, 10, 30, 100, 300, 1000 (a
