@@ -28,7 +28,7 @@ FIGURE_SCRIPTS = paper/conditions.py paper/fig1_limit_cycle.py paper/fig2_centra
 BENCH_FIGURES = paper/fig4_timing.py
 REPORT_SCRIPT = paper/report.py
 BENCH_SCRIPT = bench/run.py
-BENCH_EXTRA = bench/build.py bench/build_cold.py bench/sqp.py bench/long_runs.py bench/distributed_engine.py
+BENCH_EXTRA = bench/build.py bench/build_cold.py bench/build_warm.py bench/sqp.py bench/long_runs.py bench/distributed_engine.py
 STUDY_SCRIPT = paper/coupling_study.py
 PYTEST_ARGS ?=
 

@@ -39,7 +39,8 @@ SECTIONS = [
                                      "ntgpy.interop.control"]),
     ("Models", ["ntgpy.models.walking_robot", "ntgpy.models.walking_robot_linear",
                 "ntgpy.models.oscillator_chain", "ntgpy.models.chain_linear",
-                "ntgpy.models.chain_systems", "ntgpy.models.chain_rhc"]),
+                "ntgpy.models.chain_systems", "ntgpy.models.chain_maps",
+                "ntgpy.models.chain_rhc"]),
 ]
 PACKAGES = {"ntgpy.codegen", "ntgpy.distributed", "ntgpy.solvers", "ntgpy.theory"}
 
