@@ -18,6 +18,10 @@ All in one run, on this machine's two cores:
 * ``peak_rss_mb``: the driving process's peak resident memory (``ru_maxrss``), which includes
   the N = 1000 runs.
 
+The workers start under ``ntgpy.distributed.worker_memory.block_worker_config()`` (heap
+allocations up to 32 MiB; ``--dask-malloc``: Dask's own settings, for the comparison), recorded
+in ``worker_malloc``.
+
 Also the round trip of one call per worker with no work: Dask actors (what ``DaskBlocks``
 uses) against tasks pinned to the workers. Every configuration runs updates k = 1 … 6 (the
 same indices at every N; 4 with IPOPT); k = 1, whose SQP solves start without multipliers, is
@@ -48,6 +52,7 @@ import numpy as np
 
 import ntgpy
 from ntgpy.distributed import DaskBlocks, DistributedOptions
+from ntgpy.distributed.worker_memory import block_worker_config, worker_malloc_settings
 from ntgpy.models import chain_rhc as cr
 from ntgpy.models import oscillator_chain as oc
 
@@ -264,7 +269,11 @@ def main(argv=None):
     ap.add_argument("--transient", type=int, default=3,
                     help="updates 2..TRANSIENT are the transient, later ones the steady state")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--dask-malloc", action="store_true",
+                    help="workers with Dask's own allocator settings (MALLOC_TRIM_THRESHOLD_ "
+                         "only), not block_worker_config()'s")
     args = ap.parse_args(argv)
+    import dask
     import dask.distributed as dd
 
     q = args.quick
@@ -295,8 +304,10 @@ def main(argv=None):
     step = {r["n"]: r["agent_step_s"] for r in out["per_agent_sqp"]}
     step_rti = {r["n"]: r["agent_step_s"] for r in out["per_agent_rti"]}
     step_ip = {r["n"]: r["agent_step_s"] for r in out["per_agent_ipopt"]}
-    with dd.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                         dashboard_address=None) as cluster, dd.Client(cluster) as client:
+    with dask.config.set({} if args.dask_malloc else block_worker_config()), \
+            dd.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                            dashboard_address=None) as cluster, dd.Client(cluster) as client:
+        out["worker_malloc"] = worker_malloc_settings(client)
         out["round_trip"] = round_trips(client)
         for solver, ns, steps, probes, ku in (
                 ("sqp", n_update, step, 3, k),

@@ -13,7 +13,8 @@ Modules: :mod:`.agents` (agents, graph, terminal sets), :mod:`.problem` (Problem
 :mod:`.exchange` (eqs. (4), (6)–(7)), :mod:`.update` (the agents' updates on a worker),
 :mod:`.batch` (their trajectories stacked), :mod:`.records` (options, tasks, records),
 :mod:`.algorithm` (the controller), :mod:`.executors` (where the updates run, one task per
-agent), :mod:`.engine` (agents batched in blocks on long-lived workers, e.g. Dask actors).
+agent), :mod:`.engine` (agents batched in blocks on long-lived workers, e.g. Dask actors),
+:mod:`.worker_memory` (the allocator settings of the workers that hold them).
 """
 
 from .agents import (Agent, AgentsPlant, CoupledAgents, TerminalSet, quadratic_form,

@@ -40,6 +40,7 @@ from .exchange import LinearResponse, assumed_trajectory
 from .executors import LocalProblemCache
 from .update import (AgentUpdate, DistributedOptions, StepMember, agents_step, built_problem,
                      error_location)
+from .worker_memory import worker_malloc_settings
 
 __all__ = ["contiguous_blocks", "BlockSpec", "BlockRequest", "BlockReply", "AgentBlock",
            "BlockEngine", "LocalBlocks", "DaskBlocks", "BlockDriver"]
@@ -355,7 +356,9 @@ class DaskBlocks(BlockEngine):
     scheduler (measured on this machine, two workers: ~3 ms for a round of two actor calls,
     ~10–18 ms for two pinned tasks; ``bench/distributed_engine.py``) and the actor is the state's
     natural owner. A worker runs its actors' calls one at a time (one actor thread), so a
-    late block's next call waits for the late one, which it then drops.
+    late block's next call waits for the late one, which it then drops. Start the workers
+    under :func:`~ntgpy.distributed.worker_memory.block_worker_config` (with Dask's default
+    allocator settings the blocks' steps are ~1.3× slower; :meth:`open` warns).
 
     Parameters
     ----------
@@ -396,6 +399,14 @@ class DaskBlocks(BlockEngine):
         futs = [self.client.submit(AgentBlock, s, actor=True, workers=[w], pure=False)
                 for s, w in zip(specs, self.workers)]
         self.actors = [f.result() for f in futs]
+        try:  # a note, never a failure (a cluster may refuse client.run)
+            slow = [w for w, s in worker_malloc_settings(self.client).items() if s["slow"]]
+        except Exception:  # noqa: BLE001
+            slow = []
+        if slow:
+            logger.warning("Dask workers %s: MALLOC_TRIM_THRESHOLD_ set without "
+                           "MALLOC_MMAP_THRESHOLD_ (the blocks' steps ~1.3x slower); start them "
+                           "under ntgpy.distributed.worker_memory.block_worker_config()", slow)
 
     def step(self, requests, timeout=None):
         timeout = self.timeout if timeout is None else timeout

@@ -13,6 +13,7 @@ import pytest
 from ntgpy import solve
 from ntgpy.closed_loop import run
 from ntgpy.distributed import (DaskBlocks, DistributedOptions, LocalBlocks, contiguous_blocks)
+from ntgpy.distributed.worker_memory import block_worker_config, worker_malloc_settings
 from ntgpy.models import chain_rhc as cr
 from ntgpy.models import oscillator_chain as oc
 
@@ -32,8 +33,10 @@ def client():
     import cloudpickle
     # the workers unpickle this module's solver callables by value (they cannot import tests/)
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    with dd.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                         dashboard_address=None) as cluster, dd.Client(cluster) as c:
+    import dask
+    with dask.config.set(block_worker_config()), \
+            dd.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                            dashboard_address=None) as cluster, dd.Client(cluster) as c:
         yield c
 
 
@@ -49,6 +52,24 @@ def test_contiguous_blocks():
         contiguous_blocks(5, 0)
     with pytest.raises(ValueError, match="n_blocks"):
         LocalBlocks(0)
+
+
+def test_block_worker_config():
+    cfg = block_worker_config({"MALLOC_TRIM_THRESHOLD_": 65536, "OMP_NUM_THREADS": 1})
+    env = cfg["distributed.nanny.pre-spawn-environ"]
+    assert env == {"MALLOC_TRIM_THRESHOLD_": 65536, "OMP_NUM_THREADS": 1,
+                   "MALLOC_MMAP_THRESHOLD_": str(32 * 2 ** 20)}  # Dask's own entries kept
+    with pytest.raises(TypeError, match="config must be a mapping"):
+        block_worker_config(3)
+
+
+def test_block_workers_start_with_the_mmap_threshold(client):
+    # the fixture's workers are spawned under block_worker_config(): glibc's variables are set
+    # in each worker process (what DaskBlocks.open checks, warning when they are not)
+    settings = worker_malloc_settings(client)
+    assert len(settings) == 2
+    for s in settings.values():
+        assert s["MALLOC_MMAP_THRESHOLD_"] == str(32 * 2 ** 20) and not s["slow"]
 
 
 def test_engines_give_identical_results(reference, client):
