@@ -20,7 +20,8 @@ agent), :mod:`.engine` (agents batched in blocks on long-lived workers, e.g. Das
 from .agents import (Agent, AgentsPlant, CoupledAgents, TerminalSet, quadratic_form,
                      terminal_set_from_linearization)
 from .algorithm import DistributedRHC, saturated_terminal_plan
-from .engine import BlockEngine, DaskBlocks, LocalBlocks, contiguous_blocks
+from .dask_engine import DaskBlocks
+from .engine import BlockEngine, LocalBlocks, contiguous_blocks
 from .exchange import assumed_trajectory, feasible_trajectory, linear_response
 from .executors import InProcessExecutor
 from .problem import CONSISTENCY, DEVIATION, local_problem

@@ -104,7 +104,7 @@ class DistributedRHC:
         Where the agents' updates run (default :class:`InProcessExecutor`): one task per agent
         and update on an executor (a zero-argument callable returning one lets a broken pool be
         replaced), or, with a :class:`~ntgpy.distributed.engine.BlockEngine` (e.g.
-        :class:`~ntgpy.distributed.engine.DaskBlocks`), agents held in contiguous blocks by
+        :class:`~ntgpy.distributed.dask_engine.DaskBlocks`), agents held in contiguous blocks by
         long-lived workers, one call per block and update. Same arithmetic, same results.
     """
 

@@ -15,8 +15,9 @@ arithmetic, as the per-agent executors), and returns the new plans in one
 :class:`BlockReply`: a few contiguous arrays rather than N small objects (measured with Dask:
 1000 plans as separate arrays ≈ 0.3 s per update, stacked ≈ 0.04 s).
 
-Engines: :class:`LocalBlocks` (in the calling process, deterministic) and :class:`DaskBlocks`
-(one Dask actor per block, each pinned to a worker). Failures never end a run: an agent whose
+Engines: :class:`LocalBlocks` (in the calling process, deterministic) and
+:class:`~ntgpy.distributed.dask_engine.DaskBlocks` (one Dask actor per block, each pinned to a
+worker). Failures never end a run: an agent whose
 step raises keeps its previous plan (eq. (7)'s first part, as with the executors); a block
 that raises, dies with its worker or misses the deadline gives every agent of the block the
 same fallback, recorded with the reason; a lost block is rebuilt on a live worker from the
@@ -40,10 +41,9 @@ from .exchange import LinearResponse, assumed_trajectory
 from .executors import LocalProblemCache
 from .update import (AgentUpdate, DistributedOptions, StepMember, agents_step, built_problem,
                      error_location)
-from .worker_memory import worker_malloc_settings
 
 __all__ = ["contiguous_blocks", "BlockSpec", "BlockRequest", "BlockReply", "AgentBlock",
-           "BlockEngine", "LocalBlocks", "DaskBlocks", "BlockDriver"]
+           "BlockEngine", "LocalBlocks", "BlockDriver"]
 
 logger = logging.getLogger("ntgpy.distributed")
 
@@ -286,7 +286,8 @@ class AgentBlock:
 
 
 class BlockEngine(abc.ABC):
-    """Where the blocks live (an abstract base: :class:`LocalBlocks`, :class:`DaskBlocks`).
+    """Where the blocks live (an abstract base: :class:`LocalBlocks`,
+    :class:`~ntgpy.distributed.dask_engine.DaskBlocks`).
 
     :meth:`open` builds them, :meth:`step` runs one update on all of them (one call per
     block), :meth:`reopen` rebuilds a failed one. Subclasses set :attr:`n_blocks` (the blocks
@@ -347,101 +348,6 @@ class LocalBlocks(BlockEngine):
 
     def __getstate__(self):
         return {"n_blocks": self.n_blocks, "blocks": []}
-
-
-class DaskBlocks(BlockEngine):
-    """One Dask actor per block, each on its own worker (round robin over the workers).
-
-    Actors rather than worker-resident data reached by plain tasks: an actor call skips the
-    scheduler (measured on this machine, two workers: ~3 ms for a round of two actor calls,
-    ~10–18 ms for two pinned tasks; ``bench/distributed_engine.py``) and the actor is the state's
-    natural owner. A worker runs its actors' calls one at a time (one actor thread), so a
-    late block's next call waits for the late one, which it then drops. Start the workers
-    under :func:`~ntgpy.distributed.worker_memory.block_worker_config` (with Dask's default
-    allocator settings the blocks' steps are ~1.3× slower; :meth:`open` warns).
-
-    Parameters
-    ----------
-    client : dask.distributed.Client
-    n_blocks : int, optional
-        Default: the number of workers when the engine is opened.
-    timeout : float, optional
-        Wall seconds to wait for one update's replies when the controller's options give none
-        (``DistributedOptions.update_timeout``); None waits for ever (a dead worker is still
-        noticed at once: its actor's call raises).
-    """
-
-    def __init__(self, client, n_blocks: int | None = None, timeout: float | None = None):
-        if not (hasattr(client, "submit") and hasattr(client, "scheduler_info")):
-            raise TypeError(f"client must be a dask.distributed.Client, got "
-                            f"{type(client).__name__}")
-        if n_blocks is not None and (isinstance(n_blocks, bool) or not isinstance(n_blocks, int)
-                                     or n_blocks < 1):
-            raise ValueError(f"n_blocks must be None or a positive integer, got {n_blocks!r}")
-        if timeout is not None and not (0 < timeout < math.inf):
-            raise ValueError(f"timeout must be None or a positive number, got {timeout!r}")
-        self.client = client
-        self.timeout = timeout
-        self._requested = n_blocks
-        self.n_blocks = n_blocks or max(1, len(self._workers()))
-        self.actors: list = []
-        self.workers: list[str] = []
-
-    def _workers(self):
-        return sorted(self.client.scheduler_info()["workers"])
-
-    def open(self, specs):
-        ws = self._workers()
-        if not ws:
-            raise RuntimeError("the Dask cluster has no workers")
-        self.n_blocks = len(specs)
-        self.workers = [ws[b % len(ws)] for b in range(len(specs))]
-        futs = [self.client.submit(AgentBlock, s, actor=True, workers=[w], pure=False)
-                for s, w in zip(specs, self.workers)]
-        self.actors = [f.result() for f in futs]
-        try:  # a note, never a failure (a cluster may refuse client.run)
-            slow = [w for w, s in worker_malloc_settings(self.client).items() if s["slow"]]
-        except Exception:  # noqa: BLE001
-            slow = []
-        if slow:
-            logger.warning("Dask workers %s: MALLOC_TRIM_THRESHOLD_ set without "
-                           "MALLOC_MMAP_THRESHOLD_ (the blocks' steps ~1.3x slower); start them "
-                           "under ntgpy.distributed.worker_memory.block_worker_config()", slow)
-
-    def step(self, requests, timeout=None):
-        timeout = self.timeout if timeout is None else timeout
-        futs = []
-        for actor, req in zip(self.actors, requests):
-            try:
-                futs.append(actor.step(req))
-            except Exception as exc:  # noqa: BLE001 - e.g. the actor's worker is gone
-                futs.append(exc)
-        out = []
-        for f in futs:  # the calls run in parallel; the deadline is one for all
-            if isinstance(f, Exception):
-                out.append(f)
-                continue
-            try:
-                out.append(f.result(timeout=timeout))
-            except FuturesTimeout as exc:
-                out.append(exc)
-            except Exception as exc:  # noqa: BLE001 - a lost worker, or the step raised
-                out.append(exc)
-        return out
-
-    def reopen(self, b, spec):
-        """Rebuild block ``b`` on a live worker other than its last (the least used one)."""
-        failed = self.workers[b]
-        ws = [w for w in self._workers() if w != failed]
-        if not ws:
-            raise RuntimeError("no live Dask worker to rebuild the block on")
-        worker = min(ws, key=self.workers.count)
-        fut = self.client.submit(AgentBlock, spec, actor=True, workers=[worker], pure=False)
-        self.actors[b] = fut.result(timeout=self.timeout or 60.0)
-        self.workers[b] = worker
-
-    def close(self):
-        self.actors, self.workers = [], []
 
 
 class BlockDriver:

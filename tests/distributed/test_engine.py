@@ -87,6 +87,27 @@ def test_engines_give_identical_results(reference, client):
             [r.cost for u in _solved(reference) for r in u.agents]
 
 
+def test_replies_through_shared_memory_are_the_same(reference, client):
+    # the blocks write their replies' arrays into /dev/shm and the driver reads them back (one
+    # copy each way): the same numbers as replies carried by Dask (tolerance 0); the files go
+    # at close
+    runs = {}
+    for shared in (True, False):
+        eng = DaskBlocks(client, shared_replies=shared)
+        runs[shared] = cr.run_distributed(CHAIN5, n_updates=4, options=SQP, executor=eng)
+        assert eng.shared == [shared] * 2 and len(eng.paths) == 2
+        paths = list(eng.paths)
+        assert all(os.path.exists(p) for p in paths) if shared else paths == [None, None]
+        eng.close()
+        assert not any(p and os.path.exists(p) for p in paths)
+    for res in runs.values():
+        assert res.n_fallbacks == 0
+        np.testing.assert_array_equal(res.states, reference.states)
+        np.testing.assert_array_equal(res.inputs, reference.inputs)
+    with pytest.raises(TypeError, match="shared_replies"):
+        DaskBlocks(client, shared_replies=1)
+
+
 class _HipRaises:
     """``ntgpy.solve`` except for the hip agent (its Problem 1 reads no neighbour), which raises."""
 

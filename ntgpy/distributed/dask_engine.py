@@ -1,0 +1,242 @@
+"""Agent blocks on Dask workers (:class:`DaskBlocks`), their replies through shared memory.
+
+One Dask actor per block (:class:`~ntgpy.distributed.engine.AgentBlock`), each pinned to a
+worker. A block's reply is mostly its agents' new plans on the exchange grid (states,
+derivatives, inputs: ≈ 3.7 MB for 150 agents of the chain), and Dask carries that over TCP at
+~0.5 GB/s on this machine (a round of two actor calls returning 3.7 MB each: ~15 ms, against
+~4 ms for 0.7 MB; ``bench/distributed_engine.py``). When a worker shares the driver's
+``/dev/shm`` (checked once per block: the worker reads a token the driver wrote there), the block
+writes those arrays into its own file there and the actor's reply carries only the records and
+the arrays' shapes (:class:`SharedReply`); the driver reads the file back (one copy each way, the
+same numbers). Otherwise, or if a write fails, the arrays travel in the reply as before.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import secrets
+import weakref
+from concurrent.futures import TimeoutError as FuturesTimeout
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .engine import AgentBlock, BlockEngine, BlockReply, BlockRequest, BlockSpec
+from .worker_memory import worker_malloc_settings
+
+__all__ = ["DaskBlocks", "SharedReply", "SharedReplyBlock"]
+
+logger = logging.getLogger("ntgpy.distributed")
+
+_SHM = "/dev/shm"
+
+
+@dataclass(frozen=True, eq=False)
+class SharedReply:
+    """A :class:`~ntgpy.distributed.engine.BlockReply` whose arrays ``X``, ``Xdot``, ``U``
+    (empty in ``reply``) are in the block's shared-memory file, contiguous, in that order, with
+    the shapes ``shapes``."""
+
+    reply: BlockReply
+    shapes: tuple
+
+
+class SharedReplyBlock(AgentBlock):
+    """An :class:`~ntgpy.distributed.engine.AgentBlock` that writes its replies' arrays into
+    the file ``path`` (in ``/dev/shm``) when it can read ``token`` there (the driver wrote it:
+    the worker and the driver share the file), else replies as the plain block."""
+
+    def __init__(self, spec: BlockSpec, path: str | None = None, token: bytes = b""):
+        super().__init__(spec)
+        self._fd = None
+        if path is not None and token:
+            try:
+                fd = os.open(path, os.O_RDWR)
+            except OSError:
+                return
+            if os.pread(fd, len(token), 0) == token:
+                self._fd = fd
+            else:
+                os.close(fd)
+
+    def __del__(self):
+        if getattr(self, "_fd", None) is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def step(self, request: BlockRequest):
+        rep = super().step(request)
+        if self._fd is None:
+            return rep
+        arrays = [np.ascontiguousarray(a, dtype=float) for a in (rep.X, rep.Xdot, rep.U)]
+        try:
+            off = 0
+            for a in arrays:
+                view = a.data.cast("B")
+                while view.nbytes:  # pwrite may write less than asked
+                    k = os.pwrite(self._fd, view, off)
+                    view, off = view[k:], off + k
+        except OSError as exc:  # e.g. /dev/shm full: this reply inline
+            logger.warning("block reply through shared memory failed (%s); sent inline", exc)
+            return rep
+        empty = np.empty(0)
+        return SharedReply(replace(rep, X=empty, Xdot=empty, U=empty),
+                           tuple(a.shape for a in arrays))
+
+
+def _read_shared(path, r: SharedReply) -> BlockReply:
+    """The reply ``r`` with its arrays read back from ``path``."""
+    sizes = [math.prod(s) for s in r.shapes]
+    with open(path, "rb") as f:
+        buf = np.fromfile(f, dtype=float, count=sum(sizes))
+    if buf.size != sum(sizes):
+        raise RuntimeError(f"the block's reply file {path} holds {buf.size} of {sum(sizes)} "
+                           "numbers")
+    ends = np.cumsum([0] + sizes)
+    X, Xd, U = (buf[a:b].reshape(s) for a, b, s in zip(ends[:-1], ends[1:], r.shapes))
+    return replace(r.reply, X=X, Xdot=Xd, U=U)
+
+
+def _unlink(paths):
+    for p in paths:
+        if p is not None:
+            try:
+                os.unlink(p)
+            except OSError:
+                pass
+
+
+class DaskBlocks(BlockEngine):
+    """One Dask actor per block, each on its own worker (round robin over the workers).
+
+    Actors rather than worker-resident data reached by plain tasks: an actor call skips the
+    scheduler (measured on this machine, two workers: ~3 ms for a round of two actor calls,
+    ~10–18 ms for two pinned tasks; ``bench/distributed_engine.py``) and the actor is the state's
+    natural owner. A worker runs its actors' calls one at a time (one actor thread), so a
+    late block's next call waits for the late one, which it then drops. Start the workers
+    under :func:`~ntgpy.distributed.worker_memory.block_worker_config` (with Dask's default
+    allocator settings the blocks' steps are ~1.3× slower; :meth:`open` warns).
+
+    Parameters
+    ----------
+    client : dask.distributed.Client
+    n_blocks : int, optional
+        Default: the number of workers when the engine is opened.
+    timeout : float, optional
+        Wall seconds to wait for one update's replies when the controller's options give none
+        (``DistributedOptions.update_timeout``); None waits for ever (a dead worker is still
+        noticed at once: its actor's call raises).
+    shared_replies : bool
+        Replies' arrays through ``/dev/shm`` for the workers that share it (the module's
+        docstring); False: always in the reply.
+    """
+
+    def __init__(self, client, n_blocks: int | None = None, timeout: float | None = None,
+                 shared_replies: bool = True):
+        if not (hasattr(client, "submit") and hasattr(client, "scheduler_info")):
+            raise TypeError(f"client must be a dask.distributed.Client, got "
+                            f"{type(client).__name__}")
+        if n_blocks is not None and (isinstance(n_blocks, bool) or not isinstance(n_blocks, int)
+                                     or n_blocks < 1):
+            raise ValueError(f"n_blocks must be None or a positive integer, got {n_blocks!r}")
+        if timeout is not None and not (0 < timeout < math.inf):
+            raise ValueError(f"timeout must be None or a positive number, got {timeout!r}")
+        self.client = client
+        self.timeout = timeout
+        self._requested = n_blocks
+        self.n_blocks = n_blocks or max(1, len(self._workers()))
+        if not isinstance(shared_replies, bool):
+            raise TypeError(f"shared_replies must be a bool, got {shared_replies!r}")
+        self.shared_replies = shared_replies
+        self.actors: list = []
+        self.workers: list[str] = []
+        #: each block's reply file (None: replies inline); removed at close or when collected
+        self.paths: list = []
+        #: whether each block's last reply came through its file
+        self.shared: list[bool] = []
+        weakref.finalize(self, _unlink, self.paths)
+
+    def _new_path(self):
+        """A fresh reply file holding a token (None when there is no /dev/shm)."""
+        if not (self.shared_replies and os.path.isdir(_SHM)):
+            return None, b""
+        token = secrets.token_bytes(16)
+        path = os.path.join(_SHM, f"ntgpy-block-{os.getpid()}-{token.hex()}")
+        try:
+            with open(path, "xb") as f:
+                f.write(token)
+        except OSError:
+            return None, b""
+        return path, token
+
+    def _workers(self):
+        return sorted(self.client.scheduler_info()["workers"])
+
+    def open(self, specs):
+        ws = self._workers()
+        if not ws:
+            raise RuntimeError("the Dask cluster has no workers")
+        self.n_blocks = len(specs)
+        self.workers = [ws[b % len(ws)] for b in range(len(specs))]
+        _unlink(self.paths)
+        files = [self._new_path() for _ in specs]
+        self.paths[:] = [p for p, _ in files]
+        self.shared = [False] * len(specs)
+        futs = [self.client.submit(SharedReplyBlock, s, p, tok, actor=True, workers=[w],
+                                   pure=False)
+                for s, w, (p, tok) in zip(specs, self.workers, files)]
+        self.actors = [f.result() for f in futs]
+        try:  # a note, never a failure (a cluster may refuse client.run)
+            slow = [w for w, s in worker_malloc_settings(self.client).items() if s["slow"]]
+        except Exception:  # noqa: BLE001
+            slow = []
+        if slow:
+            logger.warning("Dask workers %s: MALLOC_TRIM_THRESHOLD_ set without "
+                           "MALLOC_MMAP_THRESHOLD_ (the blocks' steps ~1.3x slower); start them "
+                           "under ntgpy.distributed.worker_memory.block_worker_config()", slow)
+
+    def step(self, requests, timeout=None):
+        timeout = self.timeout if timeout is None else timeout
+        futs = []
+        for actor, req in zip(self.actors, requests):
+            try:
+                futs.append(actor.step(req))
+            except Exception as exc:  # noqa: BLE001 - e.g. the actor's worker is gone
+                futs.append(exc)
+        out = []
+        for b, f in enumerate(futs):  # the calls run in parallel; the deadline is one for all
+            if isinstance(f, Exception):
+                out.append(f)
+                continue
+            try:
+                r = f.result(timeout=timeout)
+                self.shared[b] = isinstance(r, SharedReply)
+                out.append(_read_shared(self.paths[b], r) if self.shared[b] else r)
+            except FuturesTimeout as exc:
+                out.append(exc)
+            except Exception as exc:  # noqa: BLE001 - a lost worker, the step raised, or the
+                out.append(exc)  # reply's file could not be read: the block is rebuilt
+        return out
+
+    def reopen(self, b, spec):
+        """Rebuild block ``b`` on a live worker other than its last (the least used one)."""
+        failed = self.workers[b]
+        ws = [w for w in self._workers() if w != failed]
+        if not ws:
+            raise RuntimeError("no live Dask worker to rebuild the block on")
+        worker = min(ws, key=self.workers.count)
+        _unlink([self.paths[b]])
+        self.paths[b], token = self._new_path()
+        fut = self.client.submit(SharedReplyBlock, spec, self.paths[b], token, actor=True,
+                                 workers=[worker], pure=False)
+        self.actors[b] = fut.result(timeout=self.timeout or 60.0)
+        self.workers[b] = worker
+
+    def close(self):
+        _unlink(self.paths)
+        self.actors, self.workers, self.shared = [], [], []
+        self.paths.clear()
+
+
