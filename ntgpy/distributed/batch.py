@@ -38,9 +38,9 @@ __all__ = ["TrajectoryStack", "assumed_stack", "StackParams", "spline_samples",
 
 def row_index(rows: Mapping[int, slice], agents: Sequence[int]) -> np.ndarray:
     """The stacked row indices of ``agents`` (in order) under the row map ``rows``."""
-    if not agents:
-        return np.zeros(0, dtype=np.intp)
-    return np.concatenate([np.arange(rows[j].start, rows[j].stop) for j in agents])
+    # a list of ints, not one arange per agent: a few agents' rows per call, once per agent
+    return np.array([r for j in agents for r in range(rows[j].start, rows[j].stop)],
+                    dtype=np.intp)
 
 
 class TrajectoryStack:
@@ -131,10 +131,23 @@ class TrajectoryStack:
             else:
                 out = np.empty((self.x.shape[0], s.size))
                 out[:, hit] = self.grid[:, idx[hit]]
-                out[:, ~hit] = self.hermite(self.t_start + s[~hit])
+                out[:, ~hit] = self._between(s[~hit])
             out.setflags(write=False)
             self._values[key] = out
         return out
+
+    def _between(self, s):
+        """All rows at local times ``s`` off the grid: :attr:`hermite`'s values. Unless it is
+        built already, from the interpolant of only the grid steps that hold an ``s`` (the
+        same coefficients of those steps, the same breakpoint each value is measured from,
+        hence the same numbers; a few timepts need a few of the 600 steps)."""
+        t, x = self.time, self.t_start + s
+        if "hermite" in self.__dict__ or 4 * s.size >= t.size:
+            return self.hermite(x)
+        # the step PPoly evaluates each x in: t_k <= x < t_k+1 (the first / last beyond the ends)
+        k = np.clip(np.searchsorted(t, x, side="right") - 1, 0, t.size - 2)
+        pts = np.unique(np.concatenate((k, k + 1)))
+        return cubic_hermite(t[pts], self.x[:, pts], self.xdot[:, pts])(x)
 
     def trajectory(self, j: int) -> SampledTrajectory:
         """Agent ``j``'s rows as a :class:`SampledTrajectory`."""
