@@ -20,7 +20,8 @@ All in one run, on this machine's two cores:
 
 The workers start under ``ntgpy.distributed.worker_memory.block_worker_config()`` (heap
 allocations up to 32 MiB; ``--dask-malloc``: Dask's own settings, for the comparison), recorded
-in ``worker_malloc``.
+in ``worker_malloc``; the blocks' replies come through ``/dev/shm`` (``replies_shared`` per
+block: ``ntgpy.distributed.dask_engine``).
 
 Also the round trip of one call per worker with no work: Dask actors (what ``DaskBlocks``
 uses) against tasks pinned to the workers. Every configuration runs updates k = 1 … 6 (the
@@ -198,6 +199,7 @@ def distributed_update(ns, solver, n_updates, transient, client, step_in_process
                                   executor=DaskBlocks(client))
         ups = _drive(ctrl, s, n_updates)
         row = _stats(n, ups, transient)
+        row["replies_shared"] = list(ctrl.engine.shared)  # through /dev/shm (dask_engine)
         # the blocks' own time on their workers: the update's wall less the slowest block's
         # is what the engine and the driver add (load-independent, unlike the ratios)
         timed = [u for u in ups if u["k"] >= 2]
