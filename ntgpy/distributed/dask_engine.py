@@ -67,6 +67,7 @@ class SharedReplyBlock(AgentBlock):
             self._fd = None
 
     def step(self, request: BlockRequest):
+        """:meth:`AgentBlock.step`, its reply's arrays written to the file when shared."""
         rep = super().step(request)
         if self._fd is None:
             return rep

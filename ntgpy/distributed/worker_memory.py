@@ -1,5 +1,5 @@
-"""The memory allocator of the Dask workers that hold agent blocks (:class:`~ntgpy.distributed.
-dask_engine.DaskBlocks`).
+"""The memory allocator of the Dask workers that hold agent blocks
+(:class:`~ntgpy.distributed.dask_engine.DaskBlocks`).
 
 Dask's nanny starts every worker process with ``MALLOC_TRIM_THRESHOLD_=65536`` (its
 configuration ``distributed.nanny.pre-spawn-environ``, to return freed memory to the OS).
