@@ -325,11 +325,12 @@ def _assemble(blocks, n):
         hessian_multiplier_index=_readonly(mult))
 
 
-def _same(x, cached):
-    """Whether ``x`` is the cached point (``None``: none); ``np.array_equal`` less its overhead."""
-    if cached is None or type(x) is not np.ndarray:
-        return cached is not None and np.array_equal(x, cached)
-    return x.shape == cached.shape and bool((x == cached).all())
+def _point_key(x):
+    """``(x as a float array, its cache key)``: its bytes (and shape unless 1-D), equal iff the
+    points are (~50 ns, against ~1.3 µs for ``(x == cached).all()`` at 27 variables)."""
+    if type(x) is not np.ndarray or x.dtype != np.float64:
+        x = np.asarray(x, dtype=float)
+    return x, (x.tobytes() if x.ndim == 1 else (x.shape, x.tobytes()))
 
 
 def _dense_out(out, shape):
@@ -422,36 +423,38 @@ class NLP:
         # per block: (flag slice, T, functions, P, values, jac view, hess view)
         self._work = [(fs, b.npoints, b.functions, P, *buf) for b, P, fs, buf in
                       zip(tr.blocks, block_params, tr.flag_slices, self._buffers)]
-        self._x_flag = self._x_val = self._x_der = self._x_gj = None
+        # cache keys (_point_key) of the last points of flags, values, derivatives, products
+        self._k_flag = self._k_val = self._k_der = self._k_gj = None
         self._F = None
         self._gj = None
-        self._g = None  # the constraint vector at _x_val, once asked for
+        self._g = None  # the constraint vector at _k_val, once asked for
         self.nfev = 0
         self.ndev = 0
         return self
 
     # -- pointwise evaluation with caches -----------------------------------------------------
-    def _flags(self, x):
-        if not _same(x, self._x_flag):
+    def _flags(self, x, k):
+        if k != self._k_flag:
             Fall = self.transcription.flag_matrix @ x
             self._F = [Fall[fs].reshape(-1, T) for fs, T, *_ in self._work]
-            self._x_flag = np.array(x, dtype=float)
+            self._k_flag = k
         return self._F
 
     def _values(self, x):
-        if not _same(x, self._x_val):
-            for F, (_, _, fun, P, vb, _, _) in zip(self._flags(x), self._work):
+        x, k = _point_key(x)
+        if k != self._k_val:
+            for F, (_, _, fun, P, vb, _, _) in zip(self._flags(x, k), self._work):
                 fun.value_routine(F, P, vb)
-            self._x_val = self._x_flag
+            self._k_val = k
             self._g = None
             self.nfev += 1
 
-    def _derivatives(self, x):
+    def _derivatives(self, x, k):
         """Pointwise first and second derivatives at ``x`` (computed together, cached)."""
-        if not _same(x, self._x_der):
-            for F, (_, _, fun, P, _, jv, hv) in zip(self._flags(x), self._work):
+        if k != self._k_der:
+            for F, (_, _, fun, P, _, jv, hv) in zip(self._flags(x, k), self._work):
                 fun.derivatives_routine(F, P, jv, hv)
-            self._x_der = self._x_flag
+            self._k_der = k
             self.ndev += 1
 
     # -- callbacks ----------------------------------------------------------------------------
@@ -464,10 +467,11 @@ class NLP:
         return total
 
     def _grad_jac(self, x):
-        if not _same(x, self._x_gj):
-            self._derivatives(x)
+        x, k = _point_key(x)
+        if k != self._k_gj:
+            self._derivatives(x, k)
             self._gj = self.transcription.gradient_jacobian @ self._jall
-            self._x_gj = self._x_der
+            self._k_gj = k
         return self._gj
 
     def gradient(self, x):
@@ -498,7 +502,7 @@ class NLP:
         tr = self.transcription
         if tr.nhessian_values == 0:
             return np.zeros(tr.hessian_products.shape[0])
-        self._derivatives(x)
+        self._derivatives(*_point_key(x))
         lam = self._lam
         lam[: self.m] = lagrange
         lam[self.m] = obj_factor

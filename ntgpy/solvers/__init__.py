@@ -240,8 +240,11 @@ def _run(nlp: NLP, problem: OptimalControlProblem, solver: str, method: str | No
     x = out.x
     kkt = None
     if np.isfinite(x).all():
-        cost = nlp.objective(x)
-        g = nlp.constraints(x)
+        if out.values is not None and out.values[0] is x:
+            # the back end's own evaluation at this very array (BackendOutput.values)
+            cost, g = out.values[1], out.values[2]
+        else:
+            cost, g = nlp.objective(x), nlp.constraints(x)
         viol = constraint_violation(nlp.cl, nlp.cu, g)
         if out.kkt is not None:  # the back end's own final check, at this x and multipliers
             kkt = out.kkt

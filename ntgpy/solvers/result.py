@@ -117,6 +117,10 @@ class BackendOutput:
     multipliers: np.ndarray | None
     info: dict = field(default_factory=dict)
     kkt: KKTResiduals | None = None  # at x with these multipliers, when the back end has them
+    #: ``(x, objective, constraints)`` the back end evaluated at the very array it returns as
+    #: ``x`` (read-only), or None: :func:`ntgpy.solvers.solve` uses them only when ``values[0]
+    #: is x`` and evaluates the NLP at ``x`` otherwise
+    values: tuple | None = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -177,7 +177,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
     info = dict(qp_solves=0, qp_iterations=0, convexified_iterations=0, range_shift=0.0,
                 min_hessian_eigenvalue=None, elastic_qps=0, backtracks=0,
                 second_order_corrections=0, penalty=0.0, callbacks_s=0.0, qp_s=0.0)
-    status, k, detail, r = -1, 0, "", None
+    status, k, detail, r, at = -1, 0, "", None, None
     viol_next = None  # violations at the accepted trial point, the next iterate
     cb = 0.0
     while True:
@@ -185,6 +185,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         f, g, grad = nlp.objective(x), nlp.constraints(x), nlp.gradient(x)
         J = nlp.jacobian_dense(x, Jd)
         cb += time.perf_counter() - t
+        at = (x, f, g)  # the values at this x (never written in place: x is rebound below)
         # one sum is finite iff every term is (or overflows: then also reported); J's
         # nonzeros are the sparse Jacobian's values
         if not math.isfinite(f + float(g.sum()) + float(grad.sum())
@@ -325,4 +326,5 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         message = SQP_STATUS[status] + detail
     return BackendOutput(x=x, status=status, ok=status in (0, 1), message=message,
                          iterations=k, wall=wall, cpu=cpu, multipliers=lam, info=info,
-                         kkt=r if status == 0 else None)
+                         kkt=r if status == 0 else None,
+                         values=at if at is not None and at[0] is x else None)

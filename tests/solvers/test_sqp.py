@@ -271,3 +271,43 @@ def test_dense_derivatives_are_the_sparse_ones(paper_instances):
     g = nlp.constraints(x)
     assert nlp.constraints(x.copy()) is g and not g.flags.writeable
     assert nlp.constraints(y) is not g and np.all(g == nlp.constraints(x))
+
+
+def test_reported_values_are_those_of_the_returned_coefs(paper_instances, monkeypatch):
+    # solve() takes the SQP back end's final objective and constraints only when they were
+    # evaluated at the very array it returns (BackendOutput.values); otherwise it evaluates
+    # the NLP at the returned coefs. Tolerance 0: the same compiled evaluation of the same x.
+    import dataclasses
+
+    import ntgpy.solvers as solvers
+    from ntgpy.solvers.result import constraint_violation
+
+    inst = next(i for i in paper_instances if i.kind == "agent")
+    kw = dict(solver="sqp", params=inst.params, bounds=inst.bounds,
+              multipliers=inst.multipliers)
+
+    def at_coefs(res):
+        nlp = inst.problem.nlp(params=inst.params, bounds=inst.bounds)
+        return nlp.objective(res.coefs), constraint_violation(nlp.cl, nlp.cu,
+                                                              nlp.constraints(res.coefs))
+
+    ref = solve(inst.problem, inst.guess, **kw)
+    assert ref.status == 0 and (ref.cost, ref.max_violation) == at_coefs(ref)
+    # one step (status 1): x + d was never evaluated by the back end
+    rti = solve(inst.problem, inst.guess, options=SQPOptions(fixed_iterations=1),
+                feasibility_tol=1e-4, **kw)
+    assert rti.status == 1 and rti.max_violation > 0
+    assert (rti.cost, rti.max_violation) == at_coefs(rti)
+    # a back end whose values belong to another point: not trusted
+    real = solvers.solve_sqp
+
+    def stale(nlp, x0, *args):
+        out = real(nlp, x0, *args)
+        y = out.x + 1e-2
+        f, g = nlp.objective(y), np.array(nlp.constraints(y))
+        return dataclasses.replace(out, values=(out.x.copy(), f, g))
+
+    monkeypatch.setattr(solvers, "solve_sqp", stale)
+    res = solve(inst.problem, inst.guess, **kw)
+    assert np.array_equal(res.coefs, ref.coefs)
+    assert (res.cost, res.max_violation) == (ref.cost, ref.max_violation) == at_coefs(res)
