@@ -220,16 +220,24 @@ def theory_ab(init):
     return out
 
 
-#: what the profile of a Fig. 3 run reports: (label, function name, file suffix)
+#: what the profile of a Fig. 3 run reports: (label, function name, file suffix); the
+#: in-process controller steps its agents as one group (agents_step), the per-agent executors
+#: one at a time (agent_step). bench/fig3_profile.py measures the phases without cProfile.
 _PROFILED = (("plant integration (ntgpy.integration.integrate)", "integrate", "integration.py"),
+             ("  RK23 steps (ntgpy.integration._rk23)", "_rk23", "integration.py"),
              ("  plant right-hand side", "__call__", "oscillator_chain.py"),
-             ("agent updates (Algorithm 1 step 2, agent_step)", "agent_step", "update.py"),
+             ("agents' updates (Algorithm 1 step 2, agents_step)", "agents_step", "update.py"),
+             ("agent updates, one at a time (agent_step)", "agent_step", "update.py"),
+             ("  feasible pairs, eqs. (6)-(7)", "_feasible", "update.py"),
+             ("  bounds, warm start and solve of each agent", "_solve_one", "update.py"),
              ("  solve (NLP set-up, SQP, result)", "solve", "solvers/__init__.py"),
              ("    SQP back end", "solve_sqp", "sqp.py"),
              ("    per-solve NLP set-up (problem.nlp)", "nlp", "ocp.py"),
-             ("  feasible pair, eqs. (6)-(7)", "feasible_trajectory", "exchange.py"),
+             ("  candidates sampled on the exchange grid", "_candidates", "update.py"),
+             ("  feasible pair, eqs. (6)-(7) (per agent)", "feasible_trajectory", "exchange.py"),
              ("  warm start fit", "coefs_from_flat_outputs", "ocp.py"),
              ("  prediction sampled", "sample", "trajectory.py"),
+             ("assumed trajectories, eq. (4) (stacked)", "assumed_stack", "batch.py"),
              ("assumed trajectories, eq. (4)", "assumed_trajectory", "exchange.py"),
              ("interpolant constructions (cubic Hermite)", "cubic_hermite", "trajectory.py"),
              ("interpolant constructions (make_interp_spline)", "make_interp_spline",

@@ -112,20 +112,26 @@ def _dynamics(items):
 
 def _input_values(prev, tgm, head, cache):
     """The previous plans' input splines (eq. (7)'s ū = u^p(·; t_{k−1})) at ``tgm[head]``,
-    all rows, zero elsewhere: ``plan.input_interpolant`` (``make_interp_spline``), with the
-    not-a-knot fit of the plans' global grid factored once per process
-    (:class:`CubicSplineFit`, the same numbers) when the grid has 8 or more points."""
+    all rows, zero elsewhere: ``plan.input_interpolant`` (``make_interp_spline``), for all
+    rows at once; a grid of 8 or more points that a second group of this process steps on has
+    its not-a-knot fit factored (:class:`CubicSplineFit`, the same numbers)."""
     Ugm = np.zeros((prev.u.shape[0], tgm.size))
     time = prev.time
     if time.size >= 8:
         fits = cache.get("/cubic-spline-fits", None, _fits)
         key = time.tobytes()
-        fit = fits.get(key)
-        if fit is None:
-            fit = fits[key] = CubicSplineFit(time)
+        if key not in fits:  # a grid seen first: scipy's fit costs less than factoring it
+            # (0.35 ms against 0.43 + 0.08 ms at 601 points)
+            fits[key] = None
             while len(fits) > 2:  # this update's grid and the last one's
                 fits.pop(next(iter(fits)), None)
-        Ugm[:, head] = fit(prev.u)(tgm[head])
+            spl = make_interp_spline(time, prev.u, k=3, axis=1)
+        else:
+            fit = fits[key]
+            if fit is None:
+                fit = fits[key] = CubicSplineFit(time)
+            spl = fit(prev.u)
+        Ugm[:, head] = spl(tgm[head])
     else:
         for r in prev.urows.values():
             Ugm[r, head] = make_interp_spline(time, prev.u[r], k=3, axis=1)(tgm[head])

@@ -168,6 +168,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
     o = options
     Jd, Hd = np.zeros((nlp.m, nlp.n)), np.zeros((nlp.n, nlp.n))  # filled in place
     cl, cu, keep = nlp.cl, nlp.cu, qp.keep
+    every = qp.all_kept  # then the rows DAQP sees are all rows: no masked copies
     x = np.array(x0, dtype=float)
     lam = np.zeros(nlp.m) if multipliers is None else np.array(multipliers, dtype=float)
     dual = lam[keep]
@@ -263,9 +264,12 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
             continue
         # l1 merit line search (Armijo), with one second-order correction; Powell's weights
         # ν_i = max(1.1|λ_i|, (ν_i + 1.1|λ_i|)/2) may decrease (Powell 1978, as in SLSQP)
-        nu = np.maximum(1.1 * np.abs(lq), 0.5 * (nu + 1.1 * np.abs(lq)))
+        a = 1.1 * np.abs(lq)
+        nu = np.maximum(a, 0.5 * (nu + a))
         # at an accepted trial point its violations are known (the same g)
-        viol0 = violations(qp.cl, qp.cu, g[keep]) if viol_next is None else viol_next
+        viol0 = viol_next
+        if viol0 is None:
+            viol0 = violations(qp.cl, qp.cu, g if every else g[keep])
         viol_next, x_next = None, None
         phi0 = f + float(nu @ viol0)
         slope = float(grad @ d) - float(nu @ (viol0 - lin_viol))
@@ -281,7 +285,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
             xt = x + alpha * d
             ft, gt = nlp.objective(xt), nlp.constraints(xt)
             cb += time.perf_counter() - t
-            vt = violations(qp.cl, qp.cu, gt[keep])
+            vt = violations(qp.cl, qp.cu, gt if every else gt[keep])
             phit = ft + float(nu @ vt) if math.isfinite(ft) else math.inf
             if phit <= phi0 + o.armijo * alpha * slope + fuzz:
                 accepted, viol_next, x_next = True, vt, xt
@@ -296,7 +300,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
                     xs = x + d2
                     fs, gs = nlp.objective(xs), nlp.constraints(xs)
                     cb += time.perf_counter() - t
-                    vs = violations(qp.cl, qp.cu, gs[keep])
+                    vs = violations(qp.cl, qp.cu, gs if every else gs[keep])
                     if math.isfinite(fs) and fs + float(nu @ vs) <= phi0 + o.armijo * slope \
                             + fuzz:
                         d, viol_next, x_next = d2, vs, xs
