@@ -162,6 +162,17 @@ def test_callbacks_count_pointwise_evaluations(problem, rng):
     assert (nlp.nfev, nlp.ndev) == (1, 1)
     nlp.gradient(x + 1.0)
     assert (nlp.nfev, nlp.ndev) == (1, 2)
+    # the caches follow the point's value, not the array: an equal copy (or a list) hits them,
+    # the same array written in place misses them (tolerance 0: the same evaluation)
+    f, g = nlp.objective(x), nlp.constraints(x)
+    assert nlp.objective(x.copy()) == f and nlp.constraints(list(x)) is g
+    assert nlp.nfev == 1
+    y = x.copy()
+    nlp.objective(y)
+    y += 0.5
+    assert nlp.objective(y) == nlp.objective(x + 0.5) and nlp.nfev == 2
+    assert np.array_equal(nlp.gradient(y), nlp.gradient(x + 0.5))
+    assert not np.array_equal(nlp.constraints(y), g)
 
 
 def test_ocp_docstring_examples():
