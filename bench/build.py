@@ -41,7 +41,7 @@ maps and the costs on symbols) included.
 Targets (issue 13): warm rebuild <= 20 ms, cold build of any of these <= 1 s; the chain at
 N = 100 cold <= 3 s, at N = 1000 <= 30 s. A cold build has an empty cache directory
 (``XDG_CACHE_HOME``).
-Run ``python bench/build.py [--repeats 3] [--solve-n 300] [--baseline /work/main]`` (~7 min
+Run ``python bench/build.py [--repeats 5] [--solve-n 300] [--baseline /work/main]`` (~7 min
 on the 2-core machine, quiet).
 """
 
@@ -358,7 +358,7 @@ def _median(runs, key):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--repeats-large", type=int, default=1,
                     help="repeats for the chain at N >= 30 (a cold build there takes ~30 s)")
     ap.add_argument("--only", nargs="*", help="problem names (default: all)")
