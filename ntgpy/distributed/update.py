@@ -48,8 +48,10 @@ def _fits(_):
 
 
 def _nlp_pool(prob):
-    """The NLPs of Problem 1 no solve of this agent is using (:func:`agent_step`)."""
-    return []
+    """The NLPs of Problem 1 no solve of this agent is using (:func:`agent_step`), and the
+    rows whose bounds each update sets (:func:`_bound_rows`): ``(pool, rows)``, one cache
+    entry (the engine sizes its cache for three per agent)."""
+    return [], _bound_rows(prob)
 
 
 def _fit_operator(prob):
@@ -57,6 +59,32 @@ def _fit_operator(prob):
     coefficients (the warm start's fit, :meth:`OptimalControlProblem.coefs_from_flat_outputs`
     with one matrix product instead of a least-squares solve per update)."""
     return np.linalg.pinv(prob.basis.collocation(prob.timepts).toarray())
+
+
+def _bound_rows(prob):
+    """Problem 1's construction bounds ``(cl, cu)`` and, of the constraints whose bounds each
+    update sets (x(t_k) = z_i(t_k), (9), (10)), ``(rows, functions, timepts)``."""
+    cons = [prob.constraint(name) for name in ("x0", DEVIATION, CONSISTENCY)]
+    return (*prob.constraint_bounds(), tuple((c.rows, c.nfun, c.npoints) for c in cons))
+
+
+def _nlp_bounds(prob, rows, bounds):
+    """``prob.constraint_bounds(bounds)`` for an update's ``bounds`` (:func:`_solve_one`), the
+    same numbers written into a copy of the construction's bounds (``rows``:
+    :func:`_bound_rows`) after the same checks (finite x(t_k), (9)–(10) upper bounds not NaN
+    or −inf, the shapes); anything else goes the general way, which raises its own error."""
+    cl, cu, ((r0, n0, t0), (r9, n9, t9), (r10, n10, t10)) = rows
+    z, _ = bounds["x0"]
+    ub9, ub10 = bounds[DEVIATION][1], bounds[CONSISTENCY][1]
+    if not (t0 == 1 and z.shape == (n0,) and n9 == n10 == 1 and ub9.shape == (t9,)
+            and ub10.shape == (t10,) and np.isfinite(z).all()
+            and not (np.isnan(ub9).any() or np.isnan(ub10).any())
+            and ub9.min(initial=np.inf) > -np.inf and ub10.min(initial=np.inf) > -np.inf):
+        return prob.constraint_bounds(bounds)
+    cl, cu = cl.copy(), cu.copy()
+    cl[r0] = cu[r0] = z
+    cl[r9], cu[r9], cl[r10], cu[r10] = -np.inf, ub9, -np.inf, ub10
+    return cl, cu
 
 
 def _pnorm2(P, Z):
@@ -390,29 +418,33 @@ def _solve_one(mb, agent, prob, feas, fe, fstack, prev, assumed, t_now, opt, sop
         Y = SplineTrajectory(prob.system, prob.basis, prev.coefs[i], prev.t_start).outputs(
             t_now + tp)
         guess = prob.coefs_from_flat_outputs(tp, Y)
-    kw = dict(options=sopts, params=params,
-              bounds={"x0": (z_now, z_now), DEVIATION: (-np.inf, ub9),
-                      CONSISTENCY: (-np.inf, ub10)})
+    bounds = {"x0": (z_now, z_now), DEVIATION: (-np.inf, ub9), CONSISTENCY: (-np.inf, ub10)}
+    kw = dict(options=sopts, params=params)
     if builtin:  # the back end is told its budget (IPOPT max_wall_time, ...)
         kw.update(solver=opt.solver, method=opt.method, time_budget=opt.time_budget, warn=False)
+    else:
+        kw["bounds"] = bounds
     if opt.solver == "sqp" and mb.multipliers is not None:
         kw["multipliers"] = mb.multipliers  # the agent's previous solve's
     pool = free = None
-    if builtin:  # the agent's own NLPs, rebound per solve; one per solve in flight (a late
-        # solve still running in another thread keeps its own), list.pop being atomic
-        pool = cache.get(mb.key + "/nlp", prob, _nlp_pool)
-        try:
-            free = pool.pop()
-        except IndexError:
-            free = prob.nlp(params=params, bounds=kw["bounds"])
-        kw["reuse_nlp"] = free
     w0 = _time.perf_counter()
     try:
+        if builtin:  # the agent's own NLPs, rebound per solve; one per solve in flight (a
+            # late solve still running in another thread keeps its own), list.pop atomic
+            pool, rows = cache.get(mb.key + "/nlp", prob, _nlp_pool)
+            try:
+                free = pool.pop()
+            except IndexError:
+                free = prob.nlp(params=params, bounds=bounds)
+            else:
+                free.rebind([prob.params_at(params, b.times) for b in prob.transcription.blocks],
+                            *_nlp_bounds(prob, rows, bounds))
+            kw["bound_nlp"] = free
         res = solve_fn(prob, guess, **kw)
     except Exception as exc:  # noqa: BLE001 - a failed solve applies ū_i (Theorem 1)
         return False, None, params, None, _time.perf_counter() - w0, error_location(exc), fe
     finally:
-        if pool is not None and len(pool) < 2:
+        if free is not None and len(pool) < 2:
             pool.append(free)
     if (opt.solver == "sqp" and not res.success and res.status == 1 and res.kkt is not None
             and res.kkt.max() <= opt.rti_kkt_threshold):

@@ -72,7 +72,8 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
           options: dict | SQPOptions | None = None,
           multipliers: ArrayLike | None = None, derivatives: str = "exact",
           feasibility_tol: float = 1e-6, time_budget: float | None = None,
-          warn: bool = True, reuse_nlp: NLP | None = None) -> SolveResult:
+          warn: bool = True, reuse_nlp: NLP | None = None,
+          bound_nlp: NLP | None = None) -> SolveResult:
     """Solve an :class:`~ntgpy.ocp.OptimalControlProblem`.
 
     Parameters
@@ -120,6 +121,12 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
         other solve is using: rebound to this solve's ``params`` and ``bounds``
         (:meth:`ntgpy.nlp.NLP.rebind`) instead of building a new one. The agents of
         :class:`~ntgpy.distributed.DistributedRHC` keep theirs.
+    bound_nlp : ntgpy.nlp.NLP, optional
+        An NLP of ``problem`` already bound to this solve's parameters and bounds (built by
+        :meth:`~ntgpy.ocp.OptimalControlProblem.nlp` or rebound by its caller), solved as it
+        is: ``params`` is then only recorded in the result, and ``bounds`` and ``reuse_nlp``
+        must be None. For callers that set many solves' bounds faster than the general
+        ``bounds`` dict does (the agents of a block, :mod:`ntgpy.distributed.update`).
 
     Returns
     -------
@@ -185,7 +192,14 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
         raise ValueError(f"initial_guess must have shape ({n},), got {x0.shape}")
     if not np.isfinite(x0).all():
         raise ValueError("initial_guess must be finite")
-    if reuse_nlp is None:
+    if bound_nlp is not None:
+        if reuse_nlp is not None or bounds is not None:
+            raise ValueError("bound_nlp is solved as it is bound: pass neither reuse_nlp nor "
+                             "bounds with it")
+        if not isinstance(bound_nlp, NLP) or bound_nlp.transcription is not problem.transcription:
+            raise ValueError("bound_nlp must be an NLP of this problem (from problem.nlp())")
+        nlp = bound_nlp
+    elif reuse_nlp is None:
         nlp = problem.nlp(params=params, bounds=bounds)
     else:  # the caller's NLP of this problem, rebound (the same NLP as problem.nlp's)
         if not isinstance(reuse_nlp, NLP) or reuse_nlp.transcription is not problem.transcription:
