@@ -43,6 +43,14 @@ def row_index(rows: Mapping[int, slice], agents: Sequence[int]) -> np.ndarray:
                     dtype=np.intp)
 
 
+def _times(s) -> np.ndarray:
+    """``np.atleast_1d(np.asarray(s, dtype=float))``, without the two calls when ``s`` is a 1-D
+    float array already (the timepts and grids a step asks for, ~6 times per agent)."""
+    if type(s) is np.ndarray and s.ndim == 1 and s.dtype == np.float64:
+        return s
+    return np.atleast_1d(np.asarray(s, dtype=float))
+
+
 class TrajectoryStack:
     """Trajectories of several agents on one local grid ``tau`` from one global ``t_start``.
 
@@ -119,7 +127,7 @@ class TrajectoryStack:
         """All rows at local times ``s`` (from ``t_start``), read-only, kept per ``s``: at
         grid points the :attr:`grid` values, elsewhere the interpolants (the values of the
         trajectories' own interpolants, without interpolating at the grid)."""
-        s = np.atleast_1d(np.asarray(s, dtype=float))
+        s = _times(s)
         key = s.tobytes()
         out = self._values.get(key)
         if out is None:
@@ -205,7 +213,7 @@ class StackParams:
         self.answers: dict = {}
 
     def __call__(self, s):
-        s = np.atleast_1d(np.asarray(s, dtype=float))
+        s = _times(s)
         key = s.tobytes()
         out = self.answers.get(key)
         if out is None:

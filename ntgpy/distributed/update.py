@@ -222,7 +222,7 @@ def _candidates(items, built, tau):
     agent, prob, _ = built[items[0][0].key]
     P = [p(tau) for _, _, p in items]
     for p in P:
-        if not np.all(np.isfinite(p)):
+        if not np.isfinite(p).all():
             raise ValueError("params(tau) returned non-finite values")
     if isinstance(prob.basis, BSplineBasis):
         V = spline_samples(prob.system, prob.basis, [c for _, c, _ in items], tau,
@@ -306,8 +306,8 @@ def agents_step(members, t_now: float, prev, assumed, options: DistributedOption
         agent = built[key][0]
         for it in items:
             c = cands[id(it)]
-            if isinstance(c, Exception) or not (np.all(np.isfinite(c[0]))
-                                                and np.all(np.isfinite(c[1]))):
+            if isinstance(c, Exception) or not (np.isfinite(c[0]).all()
+                                                and np.isfinite(c[1]).all()):
                 continue
             dyn_items.setdefault(key, []).append(
                 (agent, c[0], it[2](tau)[:-agent.n], c[1], it))
