@@ -30,7 +30,6 @@ from concurrent.futures import TimeoutError as FuturesTimeout
 import numpy as np
 import scipy.sparse
 from scipy.integrate import solve_ivp
-from scipy.interpolate import make_interp_spline
 
 from ..closed_loop import ControlSegment, Decision, UpdateRecord
 from ..solvers import SolveResult
@@ -38,7 +37,7 @@ from ..trajectory import SampledTrajectory, SplineTrajectory, Trajectory
 from .agents import AgentsPlant, CoupledAgents
 from .batch import TrajectoryStack, assumed_stack, row_index
 from .engine import BlockDriver, BlockEngine
-from .exchange import LinearResponse, assumed_trajectory
+from .exchange import LinearResponse, assumed_trajectory, input_spline
 from .executors import InProcessExecutor
 from .update import AgentTask, AgentUpdate, DistributedOptions, StepMember, agent_step, agents_step
 
@@ -283,7 +282,8 @@ class DistributedRHC:
             cost=float(np.sum(costs)) if all(ok) else math.nan,
             solve_wall_s=max(r.solve_wall_s for r in recs),
             solve_cpu_s=float(np.nansum([r.solve_cpu_s for r in recs])), agents=tuple(recs))
-        return Decision(self._segment(plans), rec, memo=("plans", (plans, mults)))
+        pre = None if self._driver is None else self._driver.segment_spline
+        return Decision(self._segment(plans, pre), rec, memo=("plans", (plans, mults)))
 
     def fallback(self, t, z, reason, message):
         recs = tuple(AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
@@ -320,13 +320,17 @@ class DistributedRHC:
         return math.sqrt(sum(float(z[offs[i]:offs[i + 1]] @ P @ z[offs[i]:offs[i + 1]])
                              for i, P in enumerate(self._P)))
 
-    def _segment(self, plans):
-        """All agents' planned controls as one interpolant (the same as each plan's)."""
+    def _segment(self, plans, pre=None):
+        """All agents' planned controls as one interpolant (the same as each plan's);
+        ``pre``: the engine's ``(time, spline)`` of these plans' inputs, fitted block by
+        block as the replies arrived (the same numbers)."""
         p0 = plans[0]
         if all(p.t_start == p0.t_start and (p.tau is p0.tau or np.array_equal(p.tau, p0.tau))
                for p in plans):
-            Uall = make_interp_spline(p0.time, np.vstack([p.u for p in plans]), k=3, axis=1)
-            ol = Uall
+            if pre is not None and np.array_equal(pre[0], p0.time):
+                ol = pre[1]
+            else:
+                ol = input_spline(p0.time, np.vstack([p.u for p in plans]))
         else:
             its = [p.input_interpolant for p in plans]
 

@@ -16,7 +16,9 @@ from __future__ import annotations
 import logging
 import math
 import os
+import queue
 import secrets
+import time
 import weakref
 from concurrent.futures import TimeoutError as FuturesTimeout
 from dataclasses import dataclass, replace
@@ -98,6 +100,15 @@ def _read_shared(path, r: SharedReply) -> BlockReply:
     ends = np.cumsum([0] + sizes)
     X, Xd, U = (buf[a:b].reshape(s) for a, b, s in zip(ends[:-1], ends[1:], r.shapes))
     return replace(r.reply, X=X, Xdot=Xd, U=U)
+
+
+async def _deliver(arrived, b, fut):
+    """On the client's event loop: put block ``b``'s reply (or what its call raised) into
+    ``arrived`` when it comes."""
+    try:
+        arrived.put((b, await fut))
+    except BaseException as exc:  # noqa: BLE001 - handed to the driver, which falls back
+        arrived.put((b, exc))
 
 
 def _unlink(paths):
@@ -199,27 +210,48 @@ class DaskBlocks(BlockEngine):
                            "under ntgpy.distributed.worker_memory.block_worker_config()", slow)
 
     def step(self, requests, timeout=None):
-        timeout = self.timeout if timeout is None else timeout
-        futs = []
-        for actor, req in zip(self.actors, requests):
-            try:
-                futs.append(actor.step(req))
-            except Exception as exc:  # noqa: BLE001 - e.g. the actor's worker is gone
-                futs.append(exc)
-        out = []
-        for b, f in enumerate(futs):  # the calls run in parallel; the deadline is one for all
-            if isinstance(f, Exception):
-                out.append(f)
-                continue
-            try:
-                r = f.result(timeout=timeout)
-                self.shared[b] = isinstance(r, SharedReply)
-                out.append(_read_shared(self.paths[b], r) if self.shared[b] else r)
-            except FuturesTimeout as exc:
-                out.append(exc)
-            except Exception as exc:  # noqa: BLE001 - a lost worker, the step raised, or the
-                out.append(exc)  # reply's file could not be read: the block is rebuilt
+        out: list = [None] * len(requests)
+        for b, r in self.arrivals(requests, timeout):
+            out[b] = r
         return out
+
+    def arrivals(self, requests, timeout=None):
+        """Each block's reply (or the exception its call raised, a ``TimeoutError`` when it
+        missed the deadline, one for all the calls) as it arrives: the calls run in
+        parallel, and each reply is handed over (its file read) while the others still
+        run."""
+        timeout = self.timeout if timeout is None else timeout
+        arrived: queue.SimpleQueue = queue.SimpleQueue()
+        failed, pending = [], set()
+        for b, (actor, req) in enumerate(zip(self.actors, requests)):
+            try:
+                fut = actor.step(req)
+            except Exception as exc:  # noqa: BLE001 - e.g. the actor's worker is gone
+                failed.append((b, exc))
+                continue
+            pending.add(b)
+            self.client.loop.add_callback(_deliver, arrived, b, fut)
+        yield from failed
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while pending:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            try:
+                b, r = arrived.get(timeout=left)
+            except queue.Empty:
+                break
+            pending.discard(b)
+            yield b, self._received(b, r)
+        for b in sorted(pending):  # late: dropped when it comes (the queue is this call's)
+            yield b, FuturesTimeout(f"block {b} missed the update's deadline")
+
+    def _received(self, b, r):
+        if isinstance(r, BaseException):  # a lost worker, or the step raised
+            return r
+        self.shared[b] = isinstance(r, SharedReply)
+        try:
+            return _read_shared(self.paths[b], r) if self.shared[b] else r
+        except Exception as exc:  # noqa: BLE001 - the reply's file could not be read: the
+            return exc  # block is rebuilt
 
     def reopen(self, b, spec):
         """Rebuild block ``b`` on a live worker other than its last (the least used one)."""

@@ -34,10 +34,11 @@ from concurrent.futures import TimeoutError as FuturesTimeout
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import BSpline
 
-from ..trajectory import SampledTrajectory
+from ..trajectory import CubicSplineFit, SampledTrajectory
 from .batch import TrajectoryStack, assumed_stack, row_index
-from .exchange import LinearResponse, assumed_trajectory
+from .exchange import LinearResponse, assumed_trajectory, input_spline
 from .executors import LocalProblemCache
 from .update import (AgentUpdate, DistributedOptions, StepMember, agents_step, built_problem,
                      error_location)
@@ -305,6 +306,13 @@ class BlockEngine(abc.ABC):
         """Each block's :class:`BlockReply`, or the exception its call raised (a
         ``TimeoutError`` for a block that missed ``timeout`` wall seconds)."""
 
+    def arrivals(self, requests: list, timeout: float | None):
+        """``(block, reply)`` pairs, each as soon as that block's reply is in (so the driver
+        can work on it while the others still run), every block once: :meth:`step`'s
+        replies, in block order here; an engine whose blocks run in parallel yields them
+        in arrival order."""
+        yield from enumerate(self.step(requests, timeout))
+
     @abc.abstractmethod
     def reopen(self, b: int, spec: BlockSpec) -> None:
         """Rebuild block ``b`` from ``spec`` (after its call failed)."""
@@ -376,6 +384,12 @@ class BlockDriver:
         self.pending = None
         #: (wall, CPU) seconds of each block's step at the last update, as its worker measured
         self.last_busy = ()
+        #: ``(time, spline)``: the last update's plans' inputs on the grid ``time`` as one
+        #: interpolant when every agent has a new plan from ``t``
+        #: (:func:`~ntgpy.distributed.exchange.input_spline`, each block's rows fitted as its
+        #: reply arrived), else None
+        self.segment_spline = None
+        self._uoffs = np.concatenate([[0], np.cumsum([a.m for a in coupled.agents])])
 
     def spec(self, b, plans, multipliers):
         c = self.coupled
@@ -395,33 +409,44 @@ class BlockDriver:
         c = self.coupled
         offs = c.state_offsets
         self.round += 1
+        self.segment_spline = None
         A = {j: assumed_trajectory(plans[j], c.agents[j].terminal.A_d, t)
              for j in set().union(*map(set, self.boundary))}
         reqs = [BlockRequest(round=self.round, commit=self.adopted[b], t=t,
                              z=np.concatenate([z[offs[i]:offs[i + 1]] for i in idx]),
                              boundary={j: A[j] for j in self.boundary[b]})
                 for b, idx in enumerate(self.blocks)]
-        replies = self.engine.step(reqs, timeout)
+        replies: list = [None] * len(self.blocks)
         new_plans, recs = list(plans), [None] * c.n_agents
         ok = [False] * len(self.blocks)
         lost = []
-        for b, (idx, rep) in enumerate(zip(self.blocks, replies)):
+        fit, coef, fitted = None, None, 0  # fitted: -1 once a block's rows cannot be
+        for b, rep in self.engine.arrivals(reqs, timeout):
+            replies[b] = rep
+            idx = self.blocks[b]
             if isinstance(rep, BlockReply) and rep.round == self.round:
                 ok[b] = True
                 self._unstack(rep, idx, new_plans, recs)
+                if not all(rep.new):
+                    fitted = -1
+                elif fitted == 0:  # this block's rows of the control segment, fitted while
+                    try:  # the other blocks still run (same numbers as one fit of all rows)
+                        if fit is None:
+                            tg = new_plans[idx[0]].time
+                            fit = CubicSplineFit(tg)
+                            coef = np.empty((tg.size, self._uoffs[-1]))
+                        u0, u1 = self._uoffs[idx[0]], self._uoffs[idx[-1] + 1]
+                        input_spline(tg, rep.U, fit, coef[:, u0:u1])
+                    except Exception:  # noqa: BLE001 - the controller fits all rows again
+                        fitted = -1
                 continue
-            late = isinstance(rep, FuturesTimeout)
-            why = (error_location(rep) if isinstance(rep, BaseException)
-                   else f"a reply of another round ({type(rep).__name__})")
-            msg = ("no reply from the agent's block before the update's deadline" if late else
-                   f"the agent's block (worker call) failed: {why}")
-            for i in idx:
-                recs[i] = AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
-                                      solve_cpu_s=0.0, status=-1, success=False, fallback=True,
-                                      fallback_reason="time budget" if late else "exception",
-                                      message=msg, error=None if late else msg)
-            if not late:
-                lost.append(b)
+            fitted = -1
+            self._failed(b, rep, recs, lost)
+        for b in [b for b, r in enumerate(replies) if r is None]:  # never came: as late
+            fitted, replies[b] = -1, FuturesTimeout()
+            self._failed(b, replies[b], recs, lost)
+        self.segment_spline = ((tg, BSpline.construct_fast(fit.knots, coef, 3, axis=1))
+                               if fitted == 0 and fit is not None and all(ok) else None)
         self.pending = (self.round, ok)
         self.last_busy = tuple((r.busy_s, r.cpu_s) if isinstance(r, BlockReply)
                                else (math.nan, math.nan) for r in replies)
@@ -431,6 +456,21 @@ class BlockDriver:
             except Exception as exc:  # noqa: BLE001 - it fails again, and is retried, next time
                 logger.warning("could not rebuild block %d (%s); retrying next update", b, exc)
         return new_plans, recs
+
+    def _failed(self, b, rep, recs, lost):
+        """Block ``b``'s call failed or was late (``rep``): every agent of it falls back."""
+        late = isinstance(rep, FuturesTimeout)
+        why = (error_location(rep) if isinstance(rep, BaseException)
+               else f"a reply of another round ({type(rep).__name__})")
+        msg = ("no reply from the agent's block before the update's deadline" if late else
+               f"the agent's block (worker call) failed: {why}")
+        for i in self.blocks[b]:
+            recs[i] = AgentUpdate(cost=math.nan, iterations=-1, solve_wall_s=0.0,
+                                  solve_cpu_s=0.0, status=-1, success=False, fallback=True,
+                                  fallback_reason="time budget" if late else "exception",
+                                  message=msg, error=None if late else msg)
+        if not late:
+            lost.append(b)
 
     def accept(self, adopted: bool):
         """The last update's plans were adopted (or not): tell each block at its next call."""

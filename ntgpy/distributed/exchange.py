@@ -7,6 +7,7 @@
   its neighbours' assumed trajectories and by ū_i: the previous prediction's remainder, then
   the terminal law −K_i z̄_i. Theorem 1: (ū_i, z̄_i) is feasible for Problem 1; it is the
   control an agent applies when its solve fails.
+* :func:`input_spline`: the planned inputs' interpolant (the control the plant applies).
 
 All trajectories here are :class:`ntgpy.trajectory.SampledTrajectory` on one local grid
 (what a network would carry).
@@ -16,11 +17,12 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+from scipy.interpolate import BSpline, make_interp_spline
 
-from ..trajectory import SampledTrajectory
+from ..trajectory import CubicSplineFit, SampledTrajectory
 
 __all__ = ["assumed_trajectory", "feasible_trajectory", "linear_response", "LinearResponse",
-           "rk4_fixed_grid", "neighbour_states"]
+           "rk4_fixed_grid", "neighbour_states", "input_spline", "SPLINE_CHUNK"]
 
 
 class LinearResponse:
@@ -184,3 +186,32 @@ def feasible_trajectory(agent, rk4, neighbours, z_now, t_now, prev_plan, assumed
     U = np.where(head_g, Ug, -K @ Z)
     Zd = agent.dynamics_value(Z, Og, U)
     return SampledTrajectory(t_now, tau, Z, Zd, U)
+
+
+#: rows per right-hand-side chunk of :func:`input_spline`'s fit
+SPLINE_CHUNK = 128
+
+
+def input_spline(time, U, fit: CubicSplineFit | None = None, out=None) -> BSpline:
+    """``make_interp_spline(time, U, k=3, axis=1)``, the same numbers, for many rows ``U``
+    (the control segment: every agent's planned inputs in one interpolant).
+
+    The not-a-knot fit of all agents' planned inputs (N = 1000: 1000 rows × 601 samples) is
+    one banded solve with a right-hand side per row, and LAPACK's ``dgbtrs`` treats each
+    right-hand side with the same operations however many there are (scipy's fit is
+    ``dgbsv``: ``dgbtrf``, then ``dgbtrs``). Solving :data:`SPLINE_CHUNK` rows at a time with
+    the factored matrix (:class:`~ntgpy.trajectory.CubicSplineFit`) keeps a chunk's
+    right-hand sides in cache: ~13 ms against ~17–25 ms at N = 1000, ~4 against ~6–9 ms at
+    N = 300 (CPU, this machine); and rows fitted apart (a block's, as its reply arrives: the
+    coefficients written into ``out``'s columns, ``(len(time), rows)``) are the same numbers
+    as fitted together. ``fit``: the grid's factored fit, when already made.
+    ``tests/distributed/test_segment.py`` checks the equality (tolerance 0).
+    """
+    U = np.asarray(U, dtype=float)
+    if fit is None and out is None and (U.shape[0] <= SPLINE_CHUNK or time.size < 8):
+        return make_interp_spline(time, U, k=3, axis=1)
+    fit = CubicSplineFit(time) if fit is None else fit
+    c = np.empty((time.size, U.shape[0])) if out is None else out
+    for a in range(0, U.shape[0], SPLINE_CHUNK):
+        c[:, a:a + SPLINE_CHUNK] = fit(U[a:a + SPLINE_CHUNK]).c
+    return BSpline.construct_fast(fit.knots, c, 3, axis=1)
