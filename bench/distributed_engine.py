@@ -20,8 +20,9 @@ All in one run, on this machine's two cores:
 
 The workers start under ``ntgpy.distributed.worker_memory.block_worker_config()`` (heap
 allocations up to 32 MiB; ``--dask-malloc``: Dask's own settings, for the comparison), recorded
-in ``worker_malloc``; the blocks' replies come through ``/dev/shm`` (``replies_shared`` per
-block: ``ntgpy.distributed.dask_engine``).
+in ``worker_malloc``, and the cluster under ``quiet_cluster_config()`` (less background work;
+``--dask-background``: Dask's own), both in ``cluster_config``; the blocks' replies come
+through ``/dev/shm`` (``replies_shared`` per block: ``ntgpy.distributed.dask_engine``).
 
 Also the round trip of one call per worker with no work: Dask actors (what ``DaskBlocks``
 uses) against tasks pinned to the workers. Every configuration runs updates k = 1 … 6 (the
@@ -53,7 +54,8 @@ import numpy as np
 
 import ntgpy
 from ntgpy.distributed import DaskBlocks, DistributedOptions
-from ntgpy.distributed.worker_memory import block_worker_config, worker_malloc_settings
+from ntgpy.distributed.worker_memory import (block_worker_config, quiet_cluster_config,
+                                             worker_malloc_settings)
 from ntgpy.models import chain_rhc as cr
 from ntgpy.models import oscillator_chain as oc
 
@@ -274,6 +276,9 @@ def main(argv=None):
     ap.add_argument("--dask-malloc", action="store_true",
                     help="workers with Dask's own allocator settings (MALLOC_TRIM_THRESHOLD_ "
                          "only), not block_worker_config()'s")
+    ap.add_argument("--dask-background", action="store_true",
+                    help="Dask's own background work (profiler, tick and system monitors, "
+                         "work stealing), not quiet_cluster_config()'s")
     args = ap.parse_args(argv)
     import dask
     import dask.distributed as dd
@@ -306,7 +311,10 @@ def main(argv=None):
     step = {r["n"]: r["agent_step_s"] for r in out["per_agent_sqp"]}
     step_rti = {r["n"]: r["agent_step_s"] for r in out["per_agent_rti"]}
     step_ip = {r["n"]: r["agent_step_s"] for r in out["per_agent_ipopt"]}
-    with dask.config.set({} if args.dask_malloc else block_worker_config()), \
+    config = {**({} if args.dask_malloc else block_worker_config()),
+              **({} if args.dask_background else quiet_cluster_config())}
+    out["cluster_config"] = {k: v for k, v in config.items()}
+    with dask.config.set(config), \
             dd.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                             dashboard_address=None) as cluster, dd.Client(cluster) as client:
         out["worker_malloc"] = worker_malloc_settings(client)

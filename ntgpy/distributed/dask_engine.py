@@ -129,7 +129,9 @@ class DaskBlocks(BlockEngine):
     natural owner. A worker runs its actors' calls one at a time (one actor thread), so a
     late block's next call waits for the late one, which it then drops. Start the workers
     under :func:`~ntgpy.distributed.worker_memory.block_worker_config` (with Dask's default
-    allocator settings the blocks' steps are ~1.3× slower; :meth:`open` warns).
+    allocator settings the blocks' steps are ~1.3× slower; :meth:`open` warns), and the
+    cluster under :func:`~ntgpy.distributed.worker_memory.quiet_cluster_config` (less
+    background work taking the cores from the blocks).
 
     Parameters
     ----------

@@ -14,6 +14,14 @@ makes them ~25–45 % slower (CPU), and raising ``M_MMAP_THRESHOLD`` as well res
 :func:`block_worker_config` is the Dask configuration that starts workers with both variables
 (it must be set before the workers are spawned: glibc reads them at process start);
 :func:`worker_malloc_settings` reads them back from running workers.
+
+:func:`quiet_cluster_config` turns off what a Dask cluster does in the background while the
+blocks compute and that a block engine does not use: the workers' statistical profiler (it
+samples every thread's stack every 10 ms, taking the GIL from the block's step), the event
+loops' 20 ms tick monitor, the 0.5 s system monitor and work stealing (the blocks are actors
+pinned to their workers). Measured on this machine (two workers spinning in actor calls, the
+scheduler in the driver's process as with ``LocalCluster``): the driver's CPU while it waits
+~50 → ~19 ms per second, the workers' threads' share of their cores ~0.93 → ~0.98.
 """
 
 from __future__ import annotations
@@ -22,7 +30,7 @@ import os
 from types import MappingProxyType
 
 __all__ = ["BLOCK_WORKER_ENVIRONMENT", "block_worker_config", "worker_malloc_settings",
-           "malloc_settings"]
+           "malloc_settings", "QUIET_CLUSTER_SETTINGS", "quiet_cluster_config"]
 
 #: Environment of a worker process that holds agent blocks: allocations up to 32 MiB (glibc's
 #: largest mmap threshold on 64-bit hosts) from the heap, freed memory at the heap's top still
@@ -30,6 +38,28 @@ __all__ = ["BLOCK_WORKER_ENVIRONMENT", "block_worker_config", "worker_malloc_set
 BLOCK_WORKER_ENVIRONMENT = MappingProxyType({"MALLOC_MMAP_THRESHOLD_": str(32 * 2 ** 20)})
 
 _VARIABLES = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_")
+
+#: Dask settings of a cluster that holds agent blocks, with less background work (the
+#: module's docstring): what :func:`quiet_cluster_config` returns.
+QUIET_CLUSTER_SETTINGS = MappingProxyType({
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.scheduler.work-stealing": False})
+
+
+def quiet_cluster_config() -> dict:
+    """Dask settings (for ``dask.config.set``, before the cluster is made, beside
+    :func:`block_worker_config`) under which the scheduler and the workers do less in the
+    background while the blocks compute: no worker profiler (Dask's dashboard then shows no
+    profiles), a 1 s event-loop tick monitor, a 5 s system monitor, no work stealing.
+
+    Examples
+    --------
+    >>> quiet_cluster_config()["distributed.worker.profile.enabled"]
+    False
+    """
+    return dict(QUIET_CLUSTER_SETTINGS)
 
 
 def block_worker_config(config=None) -> dict:

@@ -13,7 +13,8 @@ import pytest
 from ntgpy import solve
 from ntgpy.closed_loop import run
 from ntgpy.distributed import (DaskBlocks, DistributedOptions, LocalBlocks, contiguous_blocks)
-from ntgpy.distributed.worker_memory import block_worker_config, worker_malloc_settings
+from ntgpy.distributed.worker_memory import (block_worker_config, quiet_cluster_config,
+                                             worker_malloc_settings)
 from ntgpy.models import chain_rhc as cr
 from ntgpy.models import oscillator_chain as oc
 
@@ -34,7 +35,7 @@ def client():
     # the workers unpickle this module's solver callables by value (they cannot import tests/)
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
     import dask
-    with dask.config.set(block_worker_config()), \
+    with dask.config.set({**block_worker_config(), **quiet_cluster_config()}), \
             dd.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                             dashboard_address=None) as cluster, dd.Client(cluster) as c:
         yield c
@@ -61,6 +62,17 @@ def test_block_worker_config():
                    "MALLOC_MMAP_THRESHOLD_": str(32 * 2 ** 20)}  # Dask's own entries kept
     with pytest.raises(TypeError, match="config must be a mapping"):
         block_worker_config(3)
+
+
+def test_quiet_cluster_config():
+    dask = pytest.importorskip("dask")
+
+    cfg = quiet_cluster_config()
+    with dask.config.set(cfg):
+        assert dask.config.get("distributed.worker.profile.enabled") is False
+        assert dask.config.get("distributed.scheduler.work-stealing") is False
+    cfg["distributed.admin.tick.interval"] = "x"  # a copy: the module's settings stay
+    assert quiet_cluster_config()["distributed.admin.tick.interval"] == "1s"
 
 
 def test_block_workers_start_with_the_mmap_threshold(client):
