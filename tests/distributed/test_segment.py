@@ -43,3 +43,41 @@ def test_rows_fitted_apart_are_the_rows_fitted_together():
         assert np.shares_memory(part.c, c)
     ref = make_interp_spline(time, U, k=3, axis=1)
     assert np.array_equal(c, ref.c)
+
+
+def test_engine_segment_is_the_plans_fit_and_none_after_a_failed_block():
+    # the control segment assembled from the blocks' rows (each fitted as its reply came) is
+    # the fit of all the plans' inputs, tolerance 0; a block without new plans leaves the
+    # controller to fit them all again (segment_spline None)
+    from ntgpy.distributed import DistributedOptions, LocalBlocks
+    from ntgpy.models import chain_rhc as cr
+    from ntgpy.models import oscillator_chain as oc
+
+    class Flaky(LocalBlocks):
+        fail = False
+
+        def step(self, requests, timeout=None):
+            out = super().step(requests, timeout)
+            if self.fail:
+                out[-1] = RuntimeError("injected")
+            return out
+
+    s = oc.ChainSetup(7)
+    eng = Flaky(3)
+    ctrl = cr.distributed_rhc(s, options=DistributedOptions(solver="sqp"), executor=eng)
+    z = s.z0()
+    ctrl.start(0.0, z)
+    ctrl.accept(ctrl.update(0.0, z))
+    t = oc.PAPER_CHAIN.delta
+    z = np.concatenate([p.states(t)[:, 0] for p in ctrl.plans])
+    dec = ctrl.update(t, z)
+    time, spl = ctrl._driver.segment_spline
+    plans = dec.memo[1][0]
+    ref = make_interp_spline(plans[0].time, np.vstack([p.u for p in plans]), k=3, axis=1)
+    assert np.array_equal(time, plans[0].time) and np.array_equal(spl.c, ref.c)
+    assert dec.control.open_loop is spl
+    ctrl.accept(dec)
+    eng.fail = True
+    z = np.concatenate([p.states(2 * t)[:, 0] for p in ctrl.plans])
+    dec = ctrl.update(2 * t, z)
+    assert dec.record.fallback and ctrl._driver.segment_spline is None
