@@ -17,6 +17,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -30,6 +31,9 @@ import ntgpy.solvers as solvers  # noqa: E402
 from ntgpy.distributed import DistributedOptions  # noqa: E402
 from ntgpy.models import chain_rhc as cr  # noqa: E402
 from ntgpy.models import oscillator_chain as oc  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fig3_profile import wrap_phases  # noqa: E402
 
 #: (label, module or class, attribute)
 PHASES = (
@@ -48,16 +52,8 @@ PHASES = (
 
 
 def instrument(acc: dict) -> None:
-    for label, owner, name in PHASES:
-        fn = getattr(owner, name)
-
-        def timed(*a, _fn=fn, _label=label, **k):
-            t0 = time.process_time()
-            try:
-                return _fn(*a, **k)
-            finally:
-                acc[_label] = acc.get(_label, 0.0) + time.process_time() - t0
-        setattr(owner, name, timed)
+    """Wrap every phase in a CPU-time accumulator."""
+    wrap_phases(acc, PHASES, time.process_time)
 
 
 def main(argv=None):

@@ -57,18 +57,24 @@ PHASES = (
 )
 
 
-def instrument(acc: dict) -> None:
-    """Wrap every phase (and the feasible stack's interpolants) in a wall-time accumulator."""
-    for label, owner, name in PHASES:
+def wrap_phases(acc: dict, phases, clock=time.perf_counter) -> None:
+    """Wrap each ``(label, owner, attribute)`` of ``phases`` in an accumulator of ``clock``
+    seconds, ``acc[label]`` (also used by ``bench/blockstep_profile.py``)."""
+    for label, owner, name in phases:
         fn = getattr(owner, name)
 
         def timed(*a, _fn=fn, _label=label, **k):
-            t0 = time.perf_counter()
+            t0 = clock()
             try:
                 return _fn(*a, **k)
             finally:
-                acc[_label] = acc.get(_label, 0.0) + time.perf_counter() - t0
+                acc[_label] = acc.get(_label, 0.0) + clock() - t0
         setattr(owner, name, timed)
+
+
+def instrument(acc: dict) -> None:
+    """Wrap every phase (and the feasible stack's interpolants) in a wall-time accumulator."""
+    wrap_phases(acc, PHASES)
     for name in ("hermite", "grid", "mid"):  # TrajectoryStack's lazily built interpolants
         fn = batch.TrajectoryStack.__dict__[name].func
         label = f"      stacks' interpolant values (TrajectoryStack.{name})"
