@@ -58,9 +58,10 @@ class DistributedOptions:
     rti_kkt_threshold : float
         With ``solver="sqp"`` and ``solver_options={"fixed_iterations": k}`` (k = 1: one
         real-time iteration per update): the largest KKT residual (∞-norm) at which such a
-        step, which leaves the nonlinear constraints violated to second order, is used; a step
-        with a larger residual falls back (ū_i) like a failed solve. As
-        :attr:`ntgpy.rhc.RHCOptions.rti_kkt_threshold`.
+        step, which leaves the nonlinear constraints violated to second order, is used; after a
+        step with a larger residual the agent's problem is solved to convergence from the same
+        start (within what is left of ``time_budget``), and only a failure of that falls back
+        (ū_i). As :attr:`ntgpy.rhc.RHCOptions.rti_kkt_threshold`.
     """
 
     deviation_bound: float = 0.1

@@ -441,19 +441,42 @@ def _solve_one(mb, agent, prob, feas, fe, fstack, prev, assumed, t_now, opt, sop
                             *_nlp_bounds(prob, rows, bounds))
             kw["bound_nlp"] = free
         res = solve_fn(prob, guess, **kw)
+        if opt.solver == "sqp" and not res.success and res.status == 1:
+            res = _real_time_step(res, prob, guess, kw, opt, sopts, w0)
     except Exception as exc:  # noqa: BLE001 - a failed solve applies ū_i (Theorem 1)
         return False, None, params, None, _time.perf_counter() - w0, error_location(exc), fe
     finally:
         if free is not None and len(pool) < 2:
             pool.append(free)
-    if (opt.solver == "sqp" and not res.success and res.status == 1 and res.kkt is not None
-            and res.kkt.max() <= opt.rti_kkt_threshold):
-        # a fixed number of SQP steps (real-time iteration), accepted on its KKT residual
-        res = replace(res, success=True,
-                      message=f"{res.message}; KKT residual {res.kkt.max():.2g}")
     ok, reason, msg = verdict(res, opt.time_budget)
     coefs = np.asarray(res.coefs, dtype=float) if ok else None
     return ok, coefs, params, res, reason, msg, fe
+
+
+def _real_time_step(res, prob, guess, kw, opt, sopts, w0):
+    """A fixed number of SQP steps (``fixed_iterations``; 1: a real-time iteration) that did
+    not converge: accepted on its KKT residual (∞-norm ≤ ``rti_kkt_threshold``; one step leaves
+    the nonlinear constraints violated to second order), else converged fully from the same
+    start within what is left of the time budget (as :class:`ntgpy.rhc.CentralizedRHC`); the
+    full solve's result carries both solves' times and iterations."""
+    kkt = None if res.kkt is None else float(res.kkt.max())
+    if kkt is not None and kkt <= opt.rti_kkt_threshold:
+        return replace(res, success=True, message=f"{res.message}; KKT residual {kkt:.2g}")
+    if sopts.fixed_iterations is None:
+        return res
+    kw = {**kw, "options": replace(sopts, fixed_iterations=None)}
+    if opt.time_budget is not None:
+        left = opt.time_budget - (_time.perf_counter() - w0)
+        if left <= 0:
+            return res
+        kw["time_budget"] = left
+    full = solve(prob, guess, **kw)
+    why = "no KKT residual" if kkt is None else f"KKT residual {kkt:.2g}"
+    return replace(full, iterations=res.iterations + full.iterations,
+                   solve_wall_s=res.solve_wall_s + full.solve_wall_s,
+                   solve_cpu_s=res.solve_cpu_s + full.solve_cpu_s,
+                   message=f"real-time iteration not accepted ({why}); full solve: "
+                           f"{full.message}")
 
 
 def agent_step(task: AgentTask, cache: LocalProblemCache = WORKER_CACHE):
