@@ -38,7 +38,8 @@ SECTIONS = [
     ("Plots, exports and adapters", ["ntgpy.plot", "ntgpy.interop", "ntgpy.interop.casadi",
                                      "ntgpy.interop.control"]),
     ("Models", ["ntgpy.models.walking_robot", "ntgpy.models.walking_robot_linear",
-                "ntgpy.models.oscillator_chain", "ntgpy.models.chain_linear",
+                "ntgpy.models.oscillator_chain", "ntgpy.models.chain_plant",
+                "ntgpy.models.chain_linear",
                 "ntgpy.models.chain_systems", "ntgpy.models.chain_maps",
                 "ntgpy.models.chain_rhc"]),
 ]

@@ -208,7 +208,7 @@ def test_distributed_run_n5_completes():
                                                 (9, 0.7, False), (60, 1.3, True)])
 def test_plant_one_state_equals_the_vectorised_plant_bit_for_bit(n, coupling, cross):
     # solve_ivp asks for one state at a time: small chains evaluate it on Python floats
-    # (_Plant._eval_column) with the vectorised plant's operations in its order, so the
+    # (ChainPlant._eval_column) with the vectorised plant's operations in its order, so the
     # numbers are identical (tolerance 0), with and without an input; n = 60 is vectorised
     s = oc.ChainSetup(n, coupling=coupling, cross_coupling_only=cross)
     plant = oc.plant_z(s)
