@@ -71,7 +71,7 @@ class ChainPlant:
     """ẋ = (θ̇, f(θ, θ̇) + u), vectorised over the N agents (and columns); picklable.
 
     One state of a chain of at most ``_SCALAR_MAX_N`` agents (each call of ``solve_ivp``) is
-    evaluated on Python floats with the same numbers (:meth:`_eval_column`).
+    evaluated on Python floats with the same numbers (``_eval_column``).
 
     Parameters
     ----------
