@@ -32,7 +32,7 @@ from scipy.interpolate import BSpline
 from ..bspline import BSplineBasis
 from ..trajectory import SampledTrajectory, cubic_hermite
 
-__all__ = ["TrajectoryStack", "assumed_stack", "StackParams", "spline_samples",
+__all__ = ["TrajectoryStack", "assumed_stack", "StackParams", "ParamsGroup", "spline_samples",
            "row_index"]
 
 
@@ -208,8 +208,9 @@ class StackParams:
     asks for the same times several times (NLP, sampling, records).
     """
 
-    def __init__(self, stack: TrajectoryStack, index: np.ndarray):
+    def __init__(self, stack: TrajectoryStack, index: np.ndarray, group=None):
         self.stack, self.index = stack, index
+        self.group = group  # (ParamsGroup, this member's position in it), or None
         self.answers: dict = {}
 
     def __call__(self, s):
@@ -217,8 +218,49 @@ class StackParams:
         key = s.tobytes()
         out = self.answers.get(key)
         if out is None:
+            if self.group is not None:  # every member of the group at once
+                g, k = self.group
+                out = self.answers[key] = g.values(s)[k]
+                return out
             out = self.answers[key] = self.stack.values(s)[self.index]
             out.setflags(write=False)
+        return out
+
+
+class ParamsGroup:
+    """The :class:`StackParams` of several agents with the same number of parameter rows
+    (``indices``: each one's rows of ``stack``), answered together: a time grid asked of one
+    member (:attr:`members`) is gathered for all in one row gather of
+    :meth:`TrajectoryStack.values` (the same numbers as each alone), each member's answer a
+    read-only view of it. (The members refer to the group, not the group to them: no
+    reference cycle keeps a step's arrays alive after it.)"""
+
+    def __init__(self, stack: TrajectoryStack, indices: Sequence[np.ndarray]):
+        self.stack = stack
+        self.count = len(indices)
+        self.index = np.concatenate(indices) if self.count else np.zeros(0, dtype=np.intp)
+        self.nrows = indices[0].size if self.count else 0
+        if any(v.size != self.nrows for v in indices):
+            raise ValueError("indices must all have the same length")
+        self._answers: dict = {}
+
+    @property
+    def members(self) -> list:
+        """New :class:`StackParams` of the members, in order."""
+        n = self.nrows
+        return [StackParams(self.stack, self.index[k * n:(k + 1) * n], (self, k))
+                for k in range(self.count)]
+
+    def values(self, s) -> np.ndarray:
+        """All members' parameters at local times ``s``: ``(members, rows, len(s))``,
+        read-only, kept per ``s``."""
+        s = _times(s)
+        key = s.tobytes()
+        out = self._answers.get(key)
+        if out is None:
+            V = self.stack.values(s)[self.index]
+            V.setflags(write=False)
+            out = self._answers[key] = V.reshape(self.count, self.nrows, s.size)
         return out
 
 

@@ -26,10 +26,11 @@ from ..rhc import BUILTIN_SOLVERS, WARM_START_IPOPT_OPTIONS
 from ..results import verdict
 from ..solvers import SQPOptions, solve
 from ..trajectory import CubicSplineFit, SampledTrajectory, SplineTrajectory
-from .batch import StackParams, TrajectoryStack, row_index, spline_samples
+from .batch import TrajectoryStack, row_index, spline_samples
 from .exchange import rk4_fixed_grid
 from .executors import WORKER_CACHE, LocalProblemCache
 from .problem import CONSISTENCY, DEVIATION, local_problem
+from .step_prep import bound_rows, pnorm2, prepare_group
 from .records import AgentTask, AgentUpdate, DistributedOptions, error_location
 
 __all__ = ["DistributedOptions", "AgentTask", "AgentUpdate", "StepMember", "agent_step",
@@ -49,9 +50,9 @@ def _fits(_):
 
 def _nlp_pool(prob):
     """The NLPs of Problem 1 no solve of this agent is using (:func:`agent_step`), and the
-    rows whose bounds each update sets (:func:`_bound_rows`): ``(pool, rows)``, one cache
-    entry (the engine sizes its cache for three per agent)."""
-    return [], _bound_rows(prob)
+    rows whose bounds each update sets (:func:`~ntgpy.distributed.step_prep.bound_rows`):
+    ``(pool, rows)``, one cache entry (the engine sizes its cache for three per agent)."""
+    return [], bound_rows(prob)
 
 
 def _fit_operator(prob):
@@ -59,36 +60,6 @@ def _fit_operator(prob):
     coefficients (the warm start's fit, :meth:`OptimalControlProblem.coefs_from_flat_outputs`
     with one matrix product instead of a least-squares solve per update)."""
     return np.linalg.pinv(prob.basis.collocation(prob.timepts).toarray())
-
-
-def _bound_rows(prob):
-    """Problem 1's construction bounds ``(cl, cu)`` and, of the constraints whose bounds each
-    update sets (x(t_k) = z_i(t_k), (9), (10)), ``(rows, functions, timepts)``."""
-    cons = [prob.constraint(name) for name in ("x0", DEVIATION, CONSISTENCY)]
-    return (*prob.constraint_bounds(), tuple((c.rows, c.nfun, c.npoints) for c in cons))
-
-
-def _nlp_bounds(prob, rows, bounds):
-    """``prob.constraint_bounds(bounds)`` for an update's ``bounds`` (:func:`_solve_one`), the
-    same numbers written into a copy of the construction's bounds (``rows``:
-    :func:`_bound_rows`) after the same checks (finite x(t_k), (9)–(10) upper bounds not NaN
-    or −inf, the shapes); anything else goes the general way, which raises its own error."""
-    cl, cu, ((r0, n0, t0), (r9, n9, t9), (r10, n10, t10)) = rows
-    z, _ = bounds["x0"]
-    ub9, ub10 = bounds[DEVIATION][1], bounds[CONSISTENCY][1]
-    if not (t0 == 1 and z.shape == (n0,) and n9 == n10 == 1 and ub9.shape == (t9,)
-            and ub10.shape == (t10,) and np.isfinite(z).all()
-            and not (np.isnan(ub9).any() or np.isnan(ub10).any())
-            and ub9.min(initial=np.inf) > -np.inf and ub10.min(initial=np.inf) > -np.inf):
-        return prob.constraint_bounds(bounds)
-    cl, cu = cl.copy(), cu.copy()
-    cl[r0] = cu[r0] = z
-    cl[r9], cu[r9], cl[r10], cu[r10] = -np.inf, ub9, -np.inf, ub10
-    return cl, cu
-
-
-def _pnorm2(P, Z):
-    return np.einsum("in,ij,jn->n", Z, P, Z)
 
 
 def built_problem(key: str, payload, cache: LocalProblemCache = WORKER_CACHE) -> tuple:
@@ -285,15 +256,22 @@ def agents_step(members, t_now: float, prev, assumed, options: DistributedOption
     fe_of = _per_key(lambda items: _checks(items, tau, built[items[0][3].key][1].timepts),
                      by_key)
     item_of = {id(it[3]): it for items in by_key.values() for it in items}
+    # per agent type: parameters, (9)-(10) and the NLP's bounds of every member at once
+    prep_in = {key: [(it[3], np.asarray(it[3].z_now, dtype=float)) for it in items]
+               for key, items in by_key.items()}
+    prep_of = _per_key(lambda items: _prepare(items, built, fstack, assumed, opt, cache),
+                       prep_in)
+    prep_of = {id(it[0]): prep_of[id(it)] for items in prep_in.values() for it in items}
     res_of, solved = {}, {}
     for mb in good:
         agent, prob, _ = built[mb.key]
         try:
-            fe = fe_of[id(item_of[id(mb)])]
-            if isinstance(fe, Exception):
-                raise fe
-            res_of[id(mb)] = _solve_one(mb, agent, prob, feas[id(mb)], fe, fstack, prev,
-                                        assumed, t_now, opt, sopts, builtin, solve_fn, cache)
+            fe, prep = fe_of[id(item_of[id(mb)])], prep_of[id(mb)]
+            for x in (fe, prep):
+                if isinstance(x, Exception):
+                    raise x
+            res_of[id(mb)] = _solve_one(mb, agent, prob, prep, fe, prev, t_now, opt, sopts,
+                                        builtin, solve_fn, cache)
         except Exception as exc:  # noqa: BLE001 - this agent's step raised
             res_of[id(mb)] = exc
             continue
@@ -382,7 +360,7 @@ def _checks(items, tau, tp):
     U3 = np.stack([it[2] for it in items])  # (k, m, T); maxima are exact in any order
     itp = np.clip(np.searchsorted(tau, tp - tp[0] - 1e-12), 0, tau.size - 1)
     fe_u = np.abs(U3).max(axis=(1, 2))
-    fe_T = [float(np.sqrt(_pnorm2(P, it[1][:, -1:])[0])) for it in items]
+    fe_T = [float(np.sqrt(pnorm2(P, it[1][:, -1:])[0])) for it in items]
 
     def viol(U):
         a, b = (U - ub).max(axis=(1, 2)), (lb - U).max(axis=(1, 2))
@@ -394,21 +372,25 @@ def _checks(items, tau, tp):
             for k in range(len(items))]
 
 
-def _solve_one(mb, agent, prob, feas, fe, fstack, prev, assumed, t_now, opt, sopts, builtin,
-               solve_fn, cache):
-    """Bounds (9)–(10), the warm start and the solve of one member (``fe``: its checks):
+def _prepare(items, built, fstack, assumed, opt, cache):
+    """:func:`~ntgpy.distributed.step_prep.prepare_group` for items ``(member, z_now)`` of one
+    agent type."""
+    key = items[0][0].key
+    agent, prob, _ = built[key]
+    rows = cache.get(key + "/nlp", prob, _nlp_pool)[1]
+    return prepare_group(items, prob, rows, fstack, assumed, agent.terminal.P,
+                         opt.deviation_bound, opt.consistency_bound)
+
+
+def _solve_one(mb, agent, prob, prep, fe, prev, t_now, opt, sopts, builtin, solve_fn, cache):
+    """The warm start and the solve of one member (``prep``: its parameters and bounds
+    (9)–(10), :class:`~ntgpy.distributed.step_prep.PreparedSolve`; ``fe``: its checks):
     ``(accepted, coefs, params, result or None, reason, message, checks)`` (a solve that
     raised: result None, ``reason`` its wall seconds, ``message`` the error)."""
     i = mb.index
-    Zf, _, Uf, _ = feas
     z_now = np.asarray(mb.z_now, dtype=float)
     tp = prob.timepts
-    params = StackParams(assumed, row_index(assumed.rows, (*mb.neighbours, i)))
-    P = agent.terminal.P
-    Zb = fstack.values(tp)[fstack.rows[i]]
-    Zh = params(tp)[-agent.n:]
-    ub9 = _pnorm2(P, Zb) + opt.deviation_bound
-    ub10 = _pnorm2(P, Zb - Zh) + opt.consistency_bound
+    params, Zh = prep.params, prep.own
     # step 2(c): Problem 1, warm-started from the agent's own assumed trajectory
     guess = None
     if agent.output_map is not None:
@@ -418,7 +400,8 @@ def _solve_one(mb, agent, prob, feas, fe, fstack, prev, assumed, t_now, opt, sop
         Y = SplineTrajectory(prob.system, prob.basis, prev.coefs[i], prev.t_start).outputs(
             t_now + tp)
         guess = prob.coefs_from_flat_outputs(tp, Y)
-    bounds = {"x0": (z_now, z_now), DEVIATION: (-np.inf, ub9), CONSISTENCY: (-np.inf, ub10)}
+    bounds = {"x0": (z_now, z_now), DEVIATION: (-np.inf, prep.ub9),
+              CONSISTENCY: (-np.inf, prep.ub10)}
     kw = dict(options=sopts, params=params)
     if builtin:  # the back end is told its budget (IPOPT max_wall_time, ...)
         kw.update(solver=opt.solver, method=opt.method, time_budget=opt.time_budget, warn=False)
@@ -431,14 +414,17 @@ def _solve_one(mb, agent, prob, feas, fe, fstack, prev, assumed, t_now, opt, sop
     try:
         if builtin:  # the agent's own NLPs, rebound per solve; one per solve in flight (a
             # late solve still running in another thread keeps its own), list.pop atomic
-            pool, rows = cache.get(mb.key + "/nlp", prob, _nlp_pool)
+            pool = cache.get(mb.key + "/nlp", prob, _nlp_pool)[0]
             try:
                 free = pool.pop()
             except IndexError:
                 free = prob.nlp(params=params, bounds=bounds)
-            else:
-                free.rebind([prob.params_at(params, b.times) for b in prob.transcription.blocks],
-                            *_nlp_bounds(prob, rows, bounds))
+            else:  # the general ways where the group's checks did not pass: their errors
+                blocks = prep.block_params
+                if blocks is None:
+                    blocks = [prob.params_at(params, b.times) for b in prob.transcription.blocks]
+                free.rebind(blocks, *((prep.cl, prep.cu) if prep.cl is not None
+                                      else prob.constraint_bounds(bounds)))
             kw["bound_nlp"] = free
         res = solve_fn(prob, guess, **kw)
         if opt.solver == "sqp" and not res.success and res.status == 1:
