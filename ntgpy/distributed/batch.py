@@ -119,9 +119,14 @@ class TrajectoryStack:
 
     @cached_property
     def mid(self) -> np.ndarray:
-        """Values at the midpoints of the grid steps, ``(R, len(tau) − 1)``."""
+        """Values at the midpoints of the grid steps, ``(R, len(tau) − 1)``: :attr:`hermite`'s
+        numbers (:func:`_hermite_midpoints`, without building it when it is not built)."""
         t = self.time
-        return self.hermite(0.5 * (t[:-1] + t[1:]))
+        tm = 0.5 * (t[:-1] + t[1:])
+        if "hermite" in self.__dict__ or not np.array_equal(
+                np.searchsorted(t, tm, side="right"), np.arange(1, t.size)):
+            return self.hermite(tm)  # (a midpoint rounded onto a grid point: not seen)
+        return _hermite_midpoints(t, self.x, self.xdot, tm)
 
     def values(self, s) -> np.ndarray:
         """All rows at local times ``s`` (from ``t_start``), read-only, kept per ``s``: at
@@ -161,6 +166,27 @@ class TrajectoryStack:
         """Agent ``j``'s rows as a :class:`SampledTrajectory`."""
         r = self.rows[j]
         return SampledTrajectory(self.t_start, self.tau, self.x[r], self.xdot[r])
+
+
+def _hermite_midpoints(t, x, xdot, tm):
+    """The values of ``cubic_hermite(t, x, xdot)`` at ``tm`` (``tm[k]`` strictly inside step
+    k), by the same operations: the coefficients as :func:`ntgpy.trajectory.cubic_hermite`
+    computes them and scipy's ``PPoly`` evaluation of each piece (``res = 0; z = 1; res += c_j
+    z; z *= s`` from the constant term up, ``s = tm[k] − t[k]``), for all rows at once instead
+    of the (4, steps, rows) coefficient array and a search per point (about half the time for
+    the chain's 600 rows). ``tests/distributed/test_batch_values.py`` checks the equality with
+    the interpolant (tolerance 0)."""
+    dx = np.diff(t)
+    slope = np.diff(x, axis=1) / dx
+    d0, d1 = xdot[:, :-1], xdot[:, 1:]
+    c3 = (d0 + d1 - 2 * slope) / dx
+    s = tm - t[:-1]
+    z2 = s * s
+    res = 0.0 + x[:, :-1]
+    res += d0 * s
+    res += ((slope - d0) / dx - c3) * z2
+    res += (c3 / dx) * (z2 * s)
+    return res
 
 
 def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.ndarray,

@@ -30,3 +30,23 @@ def test_row_index():
     rows = {0: slice(0, 2), 1: slice(2, 5), 2: slice(5, 6)}
     np.testing.assert_array_equal(row_index(rows, (2, 0)), [5, 0, 1])
     assert row_index(rows, ()).dtype == np.intp and row_index(rows, ()).size == 0
+
+
+def test_midpoint_values_match_the_interpolant():
+    # The midpoints' values by the interpolant's own operations, without building it: the
+    # same numbers as the cubic Hermite PPoly evaluated there (tolerance 0), on the exchange
+    # grid from several starts, on a refined (non-uniform) grid, with signed zeros and
+    # huge/tiny values.
+    rng = np.random.default_rng(5)
+    grids = (TAU, np.union1d(TAU, np.linspace(0.0, 6.0, 121) + 1e-4), TAU[:3])
+    for trial in range(40):
+        tau = grids[trial % len(grids)]
+        t0 = 0.15 * trial if trial % 2 else float(rng.uniform(0.0, 500.0))
+        X, Xd = rng.normal(size=(2, 9, tau.size)) * 10.0 ** rng.integers(-8, 8, size=(9, 1))
+        X[0, :5], Xd[0, :5] = -0.0, 0.0
+        st = TrajectoryStack(t0, tau, X, Xd, {0: slice(0, 9)})
+        mid = st.mid
+        t = t0 + tau
+        want = TrajectoryStack(t0, tau, X, Xd, {0: slice(0, 9)}).hermite(0.5 * (t[:-1] + t[1:]))
+        np.testing.assert_array_equal(mid, want)
+        assert np.array_equal(np.signbit(mid), np.signbit(want))
