@@ -33,7 +33,7 @@ from ..bspline import BSplineBasis
 from ..trajectory import SampledTrajectory, cubic_hermite
 
 __all__ = ["TrajectoryStack", "assumed_stack", "StackParams", "ParamsGroup", "spline_samples",
-           "row_index"]
+           "row_index", "rows_of"]
 
 
 def row_index(rows: Mapping[int, slice], agents: Sequence[int]) -> np.ndarray:
@@ -41,6 +41,24 @@ def row_index(rows: Mapping[int, slice], agents: Sequence[int]) -> np.ndarray:
     # a list of ints, not one arange per agent: a few agents' rows per call, once per agent
     return np.array([r for j in agents for r in range(rows[j].start, rows[j].stop)],
                     dtype=np.intp)
+
+
+def rows_of(rows: Mapping[int, slice], lists: Sequence[Sequence[int]]):
+    """:func:`row_index` of each list of agents in ``lists``, concatenated: ``(index, ends)``,
+    list k's rows ``index[ends[k]:ends[k + 1]]`` (one array operation for a group's members
+    instead of one list per member)."""
+    flat = [j for a in lists for j in a]
+    cum = np.zeros(len(lists) + 1, dtype=np.intp)
+    np.cumsum([len(a) for a in lists], out=cum[1:])
+    if not flat:
+        return np.zeros(0, dtype=np.intp), np.zeros(len(lists) + 1, dtype=np.intp)
+    st = np.fromiter((rows[j].start for j in flat), np.intp, len(flat))
+    ln = np.fromiter((rows[j].stop for j in flat), np.intp, len(flat)) - st
+    ln = np.maximum(ln, 0)
+    ends = np.zeros(len(flat) + 1, dtype=np.intp)
+    np.cumsum(ln, out=ends[1:])
+    index = np.arange(ends[-1], dtype=np.intp) + np.repeat(st - ends[:-1], ln)
+    return index, ends[cum]
 
 
 def _times(s) -> np.ndarray:
@@ -111,11 +129,26 @@ class TrajectoryStack:
         """Values at the grid points: the samples themselves (each interpolant's constant
         coefficient there), except at the last point, where the interpolant evaluates a cubic
         of its last piece (the numbers of ``SampledTrajectory.states`` at the grid)."""
-        t = self.time
-        last = cubic_hermite(t[-2:], self.x[:, -2:], self.xdot[:, -2:])(t[-1:])
-        G = np.hstack([self.x[:, :-1], last])
+        G = np.hstack([self.x[:, :-1], self._last])
         G.setflags(write=False)
         return G
+
+    @cached_property
+    def _last(self) -> np.ndarray:
+        """:attr:`grid`'s last column, ``(R, 1)``."""
+        t = self.time
+        return cubic_hermite(t[-2:], self.x[:, -2:], self.xdot[:, -2:])(t[-1:])
+
+    def _at_grid(self, idx) -> np.ndarray:
+        """``grid[:, idx]``, without building :attr:`grid` when it is not built (the samples,
+        and the last column where ``idx`` asks for it)."""
+        if "grid" in self.__dict__:
+            return self.grid[:, idx]
+        out = self.x[:, idx]
+        end = idx == self.tau.size - 1
+        if end.any():
+            out[:, end] = self._last
+        return out
 
     @cached_property
     def mid(self) -> np.ndarray:
@@ -140,10 +173,10 @@ class TrajectoryStack:
             idx = np.minimum(np.searchsorted(tau, s), tau.size - 1)
             hit = tau[idx] == s
             if hit.all():
-                out = self.grid[:, idx]
+                out = self._at_grid(idx)
             else:
                 out = np.empty((self.x.shape[0], s.size))
-                out[:, hit] = self.grid[:, idx[hit]]
+                out[:, hit] = self._at_grid(idx[hit])
                 out[:, ~hit] = self._between(s[~hit])
             out.setflags(write=False)
             self._values[key] = out
@@ -254,20 +287,19 @@ class StackParams:
 
 
 class ParamsGroup:
-    """The :class:`StackParams` of several agents with the same number of parameter rows
-    (``indices``: each one's rows of ``stack``), answered together: a time grid asked of one
-    member (:attr:`members`) is gathered for all in one row gather of
+    """The :class:`StackParams` of ``count`` agents with the same number of parameter rows
+    (``index``: their rows of ``stack``, concatenated in order), answered together: a time
+    grid asked of one member (:attr:`members`) is gathered for all in one row gather of
     :meth:`TrajectoryStack.values` (the same numbers as each alone), each member's answer a
     read-only view of it. (The members refer to the group, not the group to them: no
     reference cycle keeps a step's arrays alive after it.)"""
 
-    def __init__(self, stack: TrajectoryStack, indices: Sequence[np.ndarray]):
-        self.stack = stack
-        self.count = len(indices)
-        self.index = np.concatenate(indices) if self.count else np.zeros(0, dtype=np.intp)
-        self.nrows = indices[0].size if self.count else 0
-        if any(v.size != self.nrows for v in indices):
-            raise ValueError("indices must all have the same length")
+    def __init__(self, stack: TrajectoryStack, index: np.ndarray, count: int):
+        self.stack, self.index, self.count = stack, index, int(count)
+        if self.count < 1 or index.size % self.count:
+            raise ValueError(f"index must hold count={count!r} members' rows of one length, "
+                             f"got {index.size} rows")
+        self.nrows = index.size // self.count
         self._answers: dict = {}
 
     @property

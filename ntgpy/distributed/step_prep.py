@@ -23,11 +23,11 @@ agents of one type (one Problem 1, one parameter count) at once, on stacked arra
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from .batch import ParamsGroup, StackParams, row_index
+from .batch import ParamsGroup, StackParams, rows_of
 from .problem import CONSISTENCY, DEVIATION
 
 __all__ = ["PreparedSolve", "prepare_group", "bound_rows", "pnorm2"]
@@ -47,11 +47,11 @@ def bound_rows(prob):
     return (*prob.constraint_bounds(), tuple((c.rows, c.nfun, c.npoints) for c in cons))
 
 
-@dataclass(frozen=True, eq=False)
-class PreparedSolve:
+class PreparedSolve(NamedTuple):
     """One agent's Problem 1 data at t_k: its parameters, (9)–(10)'s upper bounds, its own
     assumed state at the timepts, and, when the checks passed, the NLP's block parameters and
-    bound vectors (else None: the general path, which raises its error)."""
+    bound vectors (else None: the general path, which raises its error). (A named tuple: one
+    per agent and update.)"""
 
     params: StackParams
     ub9: np.ndarray
@@ -70,19 +70,19 @@ def prepare_group(items, prob, rows, fstack, assumed, P, a, b) -> list:
     n = P.shape[0]
     tp = prob.timepts
     npar = prob.system.nparams
-    idx = [row_index(assumed.rows, (*mb.neighbours, mb.index)) for mb, _ in items]
-    fit = all(v.size == npar for v in idx)
+    K = len(items)
+    idx, ends = rows_of(assumed.rows, [(*mb.neighbours, mb.index) for mb, _ in items])
+    fit = bool((np.diff(ends) == npar).all())
     if fit:
-        group = ParamsGroup(assumed, idx)
+        group = ParamsGroup(assumed, idx, K)
         params = group.members
         Zh = group.values(tp)[:, -n:]                      # (k, n, T)
     else:  # some agent's parameter count is wrong: each alone (params_at raises for it)
-        params = [StackParams(assumed, v) for v in idx]
+        params = [StackParams(assumed, idx[ends[k]:ends[k + 1]]) for k in range(K)]
         Zh = np.stack([p(tp)[-n:] for p in params])
     Zb = np.stack([fstack.values(tp)[fstack.rows[mb.index]] for mb, _ in items])
     ub9 = pnorm2(P, Zb) + a
     ub10 = pnorm2(P, Zb - Zh) + b
-    K = len(items)
     Znow = np.stack([z for _, z in items]) if K else np.zeros((0, n))
     cl0, cu0, ((r0, n0, t0), (r9, n9, t9), (r10, n10, t10)) = rows
     ok = np.zeros(K, dtype=bool)

@@ -26,7 +26,7 @@ from ..rhc import BUILTIN_SOLVERS, WARM_START_IPOPT_OPTIONS
 from ..results import verdict
 from ..solvers import SQPOptions, solve
 from ..trajectory import CubicSplineFit, SampledTrajectory, SplineTrajectory
-from .batch import TrajectoryStack, row_index, spline_samples
+from .batch import TrajectoryStack, rows_of, spline_samples
 from .exchange import rk4_fixed_grid
 from .executors import WORKER_CACHE, LocalProblemCache
 from .problem import CONSISTENCY, DEVIATION, local_problem
@@ -155,9 +155,7 @@ def _feasible(members, built, t_now, prev, assumed, cache):
         Og_all, Om_all = V[:, :N], V[:, N:]
     Ugm = _input_values(prev, tgm, head_gm, cache)
     # every member's forcing gathered once, contiguous; each member's rows are views of it
-    nbs = [row_index(assumed.rows, mb.neighbours) for mb in members]
-    ends = np.cumsum([0] + [v.size for v in nbs])
-    big = np.concatenate(nbs) if nbs else np.zeros(0, dtype=np.intp)
+    big, ends = rows_of(assumed.rows, [mb.neighbours for mb in members])
     Og_big, Om_big = Og_all[big], Om_all[big]
     Ug_all, Um_all = np.ascontiguousarray(Ugm[:, :N]), np.ascontiguousarray(Ugm[:, N:])
     out, groups = {}, {}

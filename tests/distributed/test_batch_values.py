@@ -3,7 +3,7 @@ only the steps that hold them are the full interpolant's numbers (tolerance 0)."
 
 import numpy as np
 
-from ntgpy.distributed.batch import TrajectoryStack, row_index
+from ntgpy.distributed.batch import TrajectoryStack, row_index, rows_of
 
 TAU = np.arange(601) * 0.01  # the chain's exchange grid
 
@@ -30,6 +30,14 @@ def test_row_index():
     rows = {0: slice(0, 2), 1: slice(2, 5), 2: slice(5, 6)}
     np.testing.assert_array_equal(row_index(rows, (2, 0)), [5, 0, 1])
     assert row_index(rows, ()).dtype == np.intp and row_index(rows, ()).size == 0
+    lists = [(2, 0), (), (1,), (0, 1, 2), (2,)]
+    index, ends = rows_of(rows, lists)
+    assert index.dtype == np.intp and ends.size == len(lists) + 1
+    for k, a in enumerate(lists):
+        np.testing.assert_array_equal(index[ends[k]:ends[k + 1]], row_index(rows, a))
+    for lists in ([], [()], [(), ()]):
+        index, ends = rows_of(rows, lists)
+        assert index.size == 0 and ends.tolist() == [0] * (len(lists) + 1)
 
 
 def test_midpoint_values_match_the_interpolant():
@@ -50,3 +58,17 @@ def test_midpoint_values_match_the_interpolant():
         want = TrajectoryStack(t0, tau, X, Xd, {0: slice(0, 9)}).hermite(0.5 * (t[:-1] + t[1:]))
         np.testing.assert_array_equal(mid, want)
         assert np.array_equal(np.signbit(mid), np.signbit(want))
+
+
+def test_values_at_grid_points_without_the_grid():
+    # values() at grid points (the last one included) before and after the grid is built
+    rng = np.random.default_rng(7)
+    X, Xd = rng.normal(size=(2, 6, TAU.size))
+    s = TAU[[0, 5, 100, 600, 600, 599]]
+    a = TrajectoryStack(0.3, TAU, X, Xd, {0: slice(0, 6)})
+    b = TrajectoryStack(0.3, TAU, X, Xd, {0: slice(0, 6)})
+    b.grid  # built first
+    np.testing.assert_array_equal(a.values(s), b.values(s))
+    np.testing.assert_array_equal(a.values(s), b.grid[:, [0, 5, 100, 600, 600, 599]])
+    mixed = np.array([0.0, 0.005, 6.0])
+    np.testing.assert_array_equal(a.values(mixed), b.values(mixed))

@@ -125,8 +125,8 @@ def test_failed_checks_leave_the_general_path_and_its_error(prob, bad):
 def test_params_group_checks_lengths():
     st = TrajectoryStack(0.0, TAU, np.zeros((4, TAU.size)), np.zeros((4, TAU.size)),
                          {0: slice(0, 2), 1: slice(2, 4)})
-    with pytest.raises(ValueError, match="same length"):
-        ParamsGroup(st, [np.arange(2), np.arange(3)])
+    with pytest.raises(ValueError, match="of one length"):
+        ParamsGroup(st, np.arange(5), 2)
 
 
 def test_solve_bound_nlp_same_result_and_checks(prob):
