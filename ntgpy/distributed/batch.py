@@ -329,6 +329,8 @@ def spline_samples(system, basis, coefs: Sequence[np.ndarray], tau: np.ndarray,
     :class:`~ntgpy.trajectory.SplineTrajectory`) at the local grid ``tau`` (from 0), their
     parameters ``params[k]`` at ``tau``: ``SplineTrajectory(...).sample(tau)`` for each, with
     one B-spline evaluation per derivative order and one call of the flat maps for all.
+    ``params`` may also be all of them stacked already, ``(nparams, len(coefs) · len(tau))``
+    (trajectory-major along time).
 
     ``basis`` must be one :class:`~ntgpy.bspline.BSplineBasis` (shared by every output).
     """
@@ -347,6 +349,6 @@ def spline_samples(system, basis, coefs: Sequence[np.ndarray], tau: np.ndarray,
         F[r] = vals[d][:, j::no].T.ravel()  # agent-major along time
     P = None
     if system.nparams:
-        P = np.hstack(params)
+        P = params if isinstance(params, np.ndarray) else np.hstack(params)
     V = system.maps.value(F, P)
     return [V[:, k * T:(k + 1) * T] for k in range(K)]

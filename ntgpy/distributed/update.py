@@ -104,9 +104,9 @@ def _dynamics(items):
     """ż = f_i(z, ẑ_{−i}, u) for items ``(agent, Z, O, U)`` of one agent type, in one call
     along the concatenated time axis (eq. (1); pointwise, so the same numbers)."""
     a = items[0][0]
-    T = [it[1].shape[1] for it in items]
-    D = a.dynamics_value(*(np.hstack([it[k] for it in items]) for k in (1, 2, 3)))
-    return np.split(D, np.cumsum(T)[:-1], axis=1)
+    ends = np.cumsum([0] + [it[1].shape[1] for it in items]).tolist()
+    D = a.dynamics_value(*(np.concatenate([it[k] for it in items], axis=1) for k in (1, 2, 3)))
+    return [D[:, ends[k]:ends[k + 1]] for k in range(len(items))]
 
 
 def _input_values(prev, tgm, head, cache):
@@ -185,24 +185,36 @@ def _feasible(members, built, t_now, prev, assumed, cache):
 
 
 def _candidates(items, built, tau):
-    """States, inputs and their dynamics of solved plans (items ``(member, coefs,
-    params)``) of one agent type on the exchange grid: ``SplineTrajectory(...).sample(tau)``
-    for each, in one spline evaluation and one call of the maps and of the dynamics."""
+    """States and inputs of solved plans (items ``(member, coefs, params)``) of one agent
+    type on the exchange grid: ``SplineTrajectory(...).sample(tau)`` for each, in one spline
+    evaluation and one call of the maps; ``(X, U, finite)`` per item."""
     agent, prob, _ = built[items[0][0].key]
-    P = [p(tau) for _, _, p in items]
-    for p in P:
-        if not np.isfinite(p).all():
-            raise ValueError("params(tau) returned non-finite values")
+    groups = {id(p.group[0]) if p.group is not None else None for _, _, p in items}
+    if len(items) > 1 and len(groups) == 1 and None not in groups:  # one ParamsGroup's
+        # members: their values at tau stacked trajectory-major along time in one copy
+        g = items[0][2].group[0]
+        P3 = g.values(tau)[[p.group[1] for _, _, p in items]]
+        if not np.isfinite(P3).all():
+            raise ValueError("params(tau) returned non-finite values")  # (found one by one)
+        P = list(P3)
+        stacked = np.ascontiguousarray(P3.transpose(1, 0, 2)).reshape(P3.shape[1], -1)
+    else:
+        P = [p(tau) for _, _, p in items]
+        for p in P:
+            if not np.isfinite(p).all():
+                raise ValueError("params(tau) returned non-finite values")
+        stacked = [p if p.shape[0] else None for p in P]
     if isinstance(prob.basis, BSplineBasis):
-        V = spline_samples(prob.system, prob.basis, [c for _, c, _ in items], tau,
-                           [p if p.shape[0] else None for p in P])
+        V = spline_samples(prob.system, prob.basis, [c for _, c, _ in items], tau, stacked)
+        fin = np.isfinite(np.stack(V)).all(axis=(1, 2)).tolist()
     else:  # per-output spaces: one trajectory at a time
         V = []
         for (_, c, p), Pk in zip(items, P):
             tr = SplineTrajectory(prob.system, prob.basis, c, 0.0, p).sample(tau)
             V.append(np.vstack([tr.x, tr.u]))
+        fin = [bool(np.isfinite(v).all()) for v in V]
     n = agent.n
-    return [(v[:n], v[n:]) for v in V]
+    return [(v[:n], v[n:], f) for v, f in zip(V, fin)]
 
 
 def agents_step(members, t_now: float, prev, assumed, options: DistributedOptions,
@@ -235,7 +247,10 @@ def agents_step(members, t_now: float, prev, assumed, options: DistributedOption
     if assumed.t_start != t_now:
         raise ValueError(f"assumed must start at t_now={t_now!r} (eq. (4) at t_k), got "
                          f"t_start={assumed.t_start!r}")
-    built = {mb.key: built_problem(mb.key, mb.payload, cache) for mb in members}
+    built: dict = {}
+    for mb in members:  # once per agent type
+        if mb.key not in built:
+            built[mb.key] = built_problem(mb.key, mb.payload, cache)
     feas = _feasible(members, built, t_now, prev, assumed, cache)
     good = [mb for mb in members if not isinstance(feas[id(mb)], Exception)]
     fstack = TrajectoryStack(t_now, tau, *_stack_rows(
@@ -282,8 +297,7 @@ def agents_step(members, t_now: float, prev, assumed, options: DistributedOption
         agent = built[key][0]
         for it in items:
             c = cands[id(it)]
-            if isinstance(c, Exception) or not (np.isfinite(c[0]).all()
-                                                and np.isfinite(c[1]).all()):
+            if isinstance(c, Exception) or not c[2]:  # (c[2]: states and inputs finite)
                 continue
             dyn_items.setdefault(key, []).append(
                 (agent, c[0], it[2](tau)[:-agent.n], c[1], it))
