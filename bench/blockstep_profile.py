@@ -44,6 +44,7 @@ PHASES = (
     ("checks (_checks)", update, "_checks"),
     ("bounds, warm start, solve (_solve_one)", update, "_solve_one"),
     ("StackParams(...)", update, "StackParams"),
+    ("parameters, (9)-(10), bounds per type (_prepare)", update, "_prepare"),
     ("solve()", update, "solve"),
     ("SQP back end (solve_sqp)", solvers, "solve_sqp"),
     ("candidates (_candidates)", update, "_candidates"),
@@ -52,8 +53,9 @@ PHASES = (
 
 
 def instrument(acc: dict) -> None:
-    """Wrap every phase in a CPU-time accumulator."""
-    wrap_phases(acc, PHASES, time.process_time)
+    """Wrap every phase in a CPU-time accumulator (the phases the tree has: the same script
+    runs on trees before and after a phase was added or removed)."""
+    wrap_phases(acc, [p for p in PHASES if hasattr(p[1], p[2])], time.process_time)
 
 
 def main(argv=None):
@@ -84,7 +86,9 @@ def main(argv=None):
             per.append(dict(acc))
             cpu.append(c)
     us = {lab: 1e6 * float(np.median([p.get(lab, 0.0) for p in per])) / a.n
-          for lab, _, _ in PHASES}
+          for lab, owner, name in PHASES if hasattr(owner, name)}
+    us["outside solve() (step - solve())"] = 1e6 * float(np.median(
+        [p.get("step (agents_step)", 0.0) - p.get("solve()", 0.0) for p in per])) / a.n
     out = {"tree": str(Path(ntgpy.__file__).parent.parent), "n": a.n, "solver": a.solver,
            "load_avg": os.getloadavg(),
            "update_cpu_us_per_agent": 1e6 * float(np.median(cpu)) / a.n,

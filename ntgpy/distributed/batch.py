@@ -267,20 +267,22 @@ class StackParams:
     asks for the same times several times (NLP, sampling, records).
     """
 
+    __slots__ = ("stack", "index", "group", "answers")
+
     def __init__(self, stack: TrajectoryStack, index: np.ndarray, group=None):
         self.stack, self.index = stack, index
-        self.group = group  # (ParamsGroup, this member's position in it), or None
-        self.answers: dict = {}
+        # (ParamsGroup, this member's position in it), whose answers are kept; or None
+        self.group = group
+        self.answers: dict | None = {} if group is None else None
 
     def __call__(self, s):
+        if self.group is not None:  # every member of the group at once, kept by the group
+            g, k = self.group
+            return g.values(s)[k]
         s = _times(s)
         key = s.tobytes()
         out = self.answers.get(key)
         if out is None:
-            if self.group is not None:  # every member of the group at once
-                g, k = self.group
-                out = self.answers[key] = g.values(s)[k]
-                return out
             out = self.answers[key] = self.stack.values(s)[self.index]
             out.setflags(write=False)
         return out

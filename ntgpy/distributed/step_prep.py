@@ -80,7 +80,11 @@ def prepare_group(items, prob, rows, fstack, assumed, P, a, b) -> list:
     else:  # some agent's parameter count is wrong: each alone (params_at raises for it)
         params = [StackParams(assumed, idx[ends[k]:ends[k + 1]]) for k in range(K)]
         Zh = np.stack([p(tp)[-n:] for p in params])
-    Zb = np.stack([fstack.values(tp)[fstack.rows[mb.index]] for mb, _ in items])
+    fidx, fends = rows_of(fstack.rows, [(mb.index,) for mb, _ in items])
+    if (np.diff(fends) == n).all():  # the feasible pairs' states, one row gather
+        Zb = fstack.values(tp)[fidx].reshape(K, n, tp.size)
+    else:  # (some state count not the type's: each as it is)
+        Zb = np.stack([fstack.values(tp)[fstack.rows[mb.index]] for mb, _ in items])
     ub9 = pnorm2(P, Zb) + a
     ub10 = pnorm2(P, Zb - Zh) + b
     Znow = np.stack([z for _, z in items]) if K else np.zeros((0, n))
