@@ -172,7 +172,9 @@ class TrajectoryStack:
             tau = self.tau
             idx = np.minimum(np.searchsorted(tau, s), tau.size - 1)
             hit = tau[idx] == s
-            if hit.all():
+            if s is tau or (s.size == tau.size and np.array_equal(s, tau)):
+                out = self.grid  # the whole grid (the candidates' parameters)
+            elif hit.all():
                 out = self._at_grid(idx)
             else:
                 out = np.empty((self.x.shape[0], s.size))

@@ -72,3 +72,7 @@ def test_values_at_grid_points_without_the_grid():
     np.testing.assert_array_equal(a.values(s), b.grid[:, [0, 5, 100, 600, 600, 599]])
     mixed = np.array([0.0, 0.005, 6.0])
     np.testing.assert_array_equal(a.values(mixed), b.values(mixed))
+    np.testing.assert_array_equal(a.values(TAU.copy()), b.grid)
+    shuffled = TAU.copy()
+    shuffled[[3, 4]] = shuffled[[4, 3]]  # all grid points, not the grid
+    np.testing.assert_array_equal(a.values(shuffled), b.grid[:, np.argsort(np.argsort(shuffled))])
