@@ -4,9 +4,10 @@
 in-process controller): the feasible pairs of eqs. (6)–(7), the bounds (9)–(10), Theorem 1's
 checks, the warm starts, one Problem 1 solve per agent, and the candidates sampled on the
 exchange grid, with the work around the solves done once for the group on stacked arrays
-(:mod:`ntgpy.distributed.batch`). :func:`agent_step` takes one :class:`AgentTask` (plain,
-picklable data: the agent's state, its previous plan and the assumed trajectories of its
-upstream neighbours), for the per-agent executors: a group of one, hence the same arithmetic.
+(:mod:`ntgpy.distributed.batch`; per agent type, :mod:`ntgpy.distributed.step_prep`).
+:func:`agent_step` takes one :class:`AgentTask` (plain, picklable data: the agent's state, its
+previous plan and the assumed trajectories of its upstream neighbours), for the per-agent
+executors: a group of one, hence the same arithmetic.
 A failed, late or non-finite solve returns the feasible pair (ū_i, z̄_i) instead (Theorem 1),
 and the record (:class:`AgentUpdate`) says why.
 """
