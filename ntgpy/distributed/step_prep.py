@@ -5,14 +5,17 @@ For each agent i of a group stepped together, each update needs its parameters �
 (eq. (3)) at the collocation timepts, at each transcription block's times and at the exchange
 grid; the right-hand sides of (9)–(10) from its feasible pair; and the NLP's bound vectors with
 x(t_k) = z_i(t_k), (9) and (10) written in. Done agent by agent, these small array operations
-and their checks cost more than an RTI step's QP. :func:`prepare_group` does them for all
-agents of one type (one Problem 1, one parameter count) at once, on stacked arrays:
+and their checks (with the warm start) cost ~100–140 µs CPU per agent and update at N = 300,
+about half an RTI step's back end. :func:`prepare_group` does them for all agents of one type
+(one Problem 1, one parameter count) at once, on stacked arrays:
 
 * the parameters are row gathers from the stacked assumed trajectories
   (:class:`~ntgpy.distributed.batch.StackParams` of one
   :class:`~ntgpy.distributed.batch.ParamsGroup`): the same numbers as agent by agent;
 * ‖z‖²_P of (9)–(10) is one ``einsum`` over the agents with the same sum order per agent
-  (``tests/distributed/test_step_prep.py`` checks the equality, tolerance 0);
+  (``tests/distributed/test_step_prep.py`` checks the equality, tolerance 0; not so for a
+  single time column, where numpy sums in another order: the terminal norms of
+  ``update._checks`` stay per agent);
 * the bound vectors are one copy of the construction's bounds per agent with the three
   constraints' rows written in: the numbers :meth:`OptimalControlProblem.constraint_bounds`
   writes. An agent whose state or bounds it would reject (a non-finite x(t_k), a NaN or −∞
