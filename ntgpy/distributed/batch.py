@@ -32,8 +32,8 @@ from scipy.interpolate import BSpline
 from ..bspline import BSplineBasis
 from ..trajectory import SampledTrajectory, cubic_hermite
 
-__all__ = ["TrajectoryStack", "assumed_stack", "StackParams", "spline_samples",
-           "row_index"]
+__all__ = ["TrajectoryStack", "assumed_stack", "StackParams", "ParamsGroup", "spline_samples",
+           "row_index", "rows_of"]
 
 
 def row_index(rows: Mapping[int, slice], agents: Sequence[int]) -> np.ndarray:
@@ -41,6 +41,24 @@ def row_index(rows: Mapping[int, slice], agents: Sequence[int]) -> np.ndarray:
     # a list of ints, not one arange per agent: a few agents' rows per call, once per agent
     return np.array([r for j in agents for r in range(rows[j].start, rows[j].stop)],
                     dtype=np.intp)
+
+
+def rows_of(rows: Mapping[int, slice], lists: Sequence[Sequence[int]]):
+    """:func:`row_index` of each list of agents in ``lists``, concatenated: ``(index, ends)``,
+    list k's rows ``index[ends[k]:ends[k + 1]]`` (one array operation for a group's members
+    instead of one list per member)."""
+    flat = [j for a in lists for j in a]
+    cum = np.zeros(len(lists) + 1, dtype=np.intp)
+    np.cumsum([len(a) for a in lists], out=cum[1:])
+    if not flat:
+        return np.zeros(0, dtype=np.intp), np.zeros(len(lists) + 1, dtype=np.intp)
+    st = np.fromiter((rows[j].start for j in flat), np.intp, len(flat))
+    ln = np.fromiter((rows[j].stop for j in flat), np.intp, len(flat)) - st
+    ln = np.maximum(ln, 0)
+    ends = np.zeros(len(flat) + 1, dtype=np.intp)
+    np.cumsum(ln, out=ends[1:])
+    index = np.arange(ends[-1], dtype=np.intp) + np.repeat(st - ends[:-1], ln)
+    return index, ends[cum]
 
 
 def _times(s) -> np.ndarray:
@@ -111,17 +129,37 @@ class TrajectoryStack:
         """Values at the grid points: the samples themselves (each interpolant's constant
         coefficient there), except at the last point, where the interpolant evaluates a cubic
         of its last piece (the numbers of ``SampledTrajectory.states`` at the grid)."""
-        t = self.time
-        last = cubic_hermite(t[-2:], self.x[:, -2:], self.xdot[:, -2:])(t[-1:])
-        G = np.hstack([self.x[:, :-1], last])
+        G = np.hstack([self.x[:, :-1], self._last])
         G.setflags(write=False)
         return G
 
     @cached_property
-    def mid(self) -> np.ndarray:
-        """Values at the midpoints of the grid steps, ``(R, len(tau) − 1)``."""
+    def _last(self) -> np.ndarray:
+        """:attr:`grid`'s last column, ``(R, 1)``."""
         t = self.time
-        return self.hermite(0.5 * (t[:-1] + t[1:]))
+        return cubic_hermite(t[-2:], self.x[:, -2:], self.xdot[:, -2:])(t[-1:])
+
+    def _at_grid(self, idx) -> np.ndarray:
+        """``grid[:, idx]``, without building :attr:`grid` when it is not built (the samples,
+        and the last column where ``idx`` asks for it)."""
+        if "grid" in self.__dict__:
+            return self.grid[:, idx]
+        out = self.x[:, idx]
+        end = idx == self.tau.size - 1
+        if end.any():
+            out[:, end] = self._last
+        return out
+
+    @cached_property
+    def mid(self) -> np.ndarray:
+        """Values at the midpoints of the grid steps, ``(R, len(tau) − 1)``: :attr:`hermite`'s
+        numbers (:func:`_hermite_midpoints`, without building it when it is not built)."""
+        t = self.time
+        tm = 0.5 * (t[:-1] + t[1:])
+        if "hermite" in self.__dict__ or not np.array_equal(
+                np.searchsorted(t, tm, side="right"), np.arange(1, t.size)):
+            return self.hermite(tm)  # (a midpoint rounded onto a grid point: not seen)
+        return _hermite_midpoints(t, self.x, self.xdot, tm)
 
     def values(self, s) -> np.ndarray:
         """All rows at local times ``s`` (from ``t_start``), read-only, kept per ``s``: at
@@ -134,11 +172,13 @@ class TrajectoryStack:
             tau = self.tau
             idx = np.minimum(np.searchsorted(tau, s), tau.size - 1)
             hit = tau[idx] == s
-            if hit.all():
-                out = self.grid[:, idx]
+            if s is tau or (s.size == tau.size and np.array_equal(s, tau)):
+                out = self.grid  # the whole grid (the candidates' parameters)
+            elif hit.all():
+                out = self._at_grid(idx)
             else:
                 out = np.empty((self.x.shape[0], s.size))
-                out[:, hit] = self.grid[:, idx[hit]]
+                out[:, hit] = self._at_grid(idx[hit])
                 out[:, ~hit] = self._between(s[~hit])
             out.setflags(write=False)
             self._values[key] = out
@@ -161,6 +201,27 @@ class TrajectoryStack:
         """Agent ``j``'s rows as a :class:`SampledTrajectory`."""
         r = self.rows[j]
         return SampledTrajectory(self.t_start, self.tau, self.x[r], self.xdot[r])
+
+
+def _hermite_midpoints(t, x, xdot, tm):
+    """The values of ``cubic_hermite(t, x, xdot)`` at ``tm`` (``tm[k]`` strictly inside step
+    k), by the same operations: the coefficients as :func:`ntgpy.trajectory.cubic_hermite`
+    computes them and scipy's ``PPoly`` evaluation of each piece (``res = 0; z = 1; res += c_j
+    z; z *= s`` from the constant term up, ``s = tm[k] − t[k]``), for all rows at once instead
+    of the (4, steps, rows) coefficient array and a search per point (about half the time for
+    the chain's 600 rows). ``tests/distributed/test_batch_values.py`` checks the equality with
+    the interpolant (tolerance 0)."""
+    dx = np.diff(t)
+    slope = np.diff(x, axis=1) / dx
+    d0, d1 = xdot[:, :-1], xdot[:, 1:]
+    c3 = (d0 + d1 - 2 * slope) / dx
+    s = tm - t[:-1]
+    z2 = s * s
+    res = 0.0 + x[:, :-1]
+    res += d0 * s
+    res += ((slope - d0) / dx - c3) * z2
+    res += (c3 / dx) * (z2 * s)
+    return res
 
 
 def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.ndarray,
@@ -208,17 +269,60 @@ class StackParams:
     asks for the same times several times (NLP, sampling, records).
     """
 
-    def __init__(self, stack: TrajectoryStack, index: np.ndarray):
+    __slots__ = ("stack", "index", "group", "answers")
+
+    def __init__(self, stack: TrajectoryStack, index: np.ndarray, group=None):
         self.stack, self.index = stack, index
-        self.answers: dict = {}
+        # (ParamsGroup, this member's position in it), whose answers are kept; or None
+        self.group = group
+        self.answers: dict | None = {} if group is None else None
 
     def __call__(self, s):
+        if self.group is not None:  # every member of the group at once, kept by the group
+            g, k = self.group
+            return g.values(s)[k]
         s = _times(s)
         key = s.tobytes()
         out = self.answers.get(key)
         if out is None:
             out = self.answers[key] = self.stack.values(s)[self.index]
             out.setflags(write=False)
+        return out
+
+
+class ParamsGroup:
+    """The :class:`StackParams` of ``count`` agents with the same number of parameter rows
+    (``index``: their rows of ``stack``, concatenated in order), answered together: a time
+    grid asked of one member (:attr:`members`) is gathered for all in one row gather of
+    :meth:`TrajectoryStack.values` (the same numbers as each alone), each member's answer a
+    read-only view of it. (The members refer to the group, not the group to them: no
+    reference cycle keeps a step's arrays alive after it.)"""
+
+    def __init__(self, stack: TrajectoryStack, index: np.ndarray, count: int):
+        self.stack, self.index, self.count = stack, index, int(count)
+        if self.count < 1 or index.size % self.count:
+            raise ValueError(f"index must hold count={count!r} members' rows of one length, "
+                             f"got {index.size} rows")
+        self.nrows = index.size // self.count
+        self._answers: dict = {}
+
+    @property
+    def members(self) -> list:
+        """New :class:`StackParams` of the members, in order."""
+        n = self.nrows
+        return [StackParams(self.stack, self.index[k * n:(k + 1) * n], (self, k))
+                for k in range(self.count)]
+
+    def values(self, s) -> np.ndarray:
+        """All members' parameters at local times ``s``: ``(members, rows, len(s))``,
+        read-only, kept per ``s``."""
+        s = _times(s)
+        key = s.tobytes()
+        out = self._answers.get(key)
+        if out is None:
+            V = self.stack.values(s)[self.index]
+            V.setflags(write=False)
+            out = self._answers[key] = V.reshape(self.count, self.nrows, s.size)
         return out
 
 
@@ -229,6 +333,8 @@ def spline_samples(system, basis, coefs: Sequence[np.ndarray], tau: np.ndarray,
     :class:`~ntgpy.trajectory.SplineTrajectory`) at the local grid ``tau`` (from 0), their
     parameters ``params[k]`` at ``tau``: ``SplineTrajectory(...).sample(tau)`` for each, with
     one B-spline evaluation per derivative order and one call of the flat maps for all.
+    ``params`` may also be all of them stacked already, ``(nparams, len(coefs) · len(tau))``
+    (trajectory-major along time).
 
     ``basis`` must be one :class:`~ntgpy.bspline.BSplineBasis` (shared by every output).
     """
@@ -247,6 +353,6 @@ def spline_samples(system, basis, coefs: Sequence[np.ndarray], tau: np.ndarray,
         F[r] = vals[d][:, j::no].T.ravel()  # agent-major along time
     P = None
     if system.nparams:
-        P = np.hstack(params)
+        P = params if isinstance(params, np.ndarray) else np.hstack(params)
     V = system.maps.value(F, P)
     return [V[:, k * T:(k + 1) * T] for k in range(K)]
