@@ -28,6 +28,7 @@ import scipy.sparse as sp
 from .bspline import BSplineBasis, BSplineProduct, flag_collocation
 from .codegen.products import ClassProducts, hessian_products, pair_classes
 from .flat import FlatSystem, PointwiseMap
+from .nlp_callbacks import SparseMatvec, TransposeProduct, dense_out, point_key
 
 __all__ = ["CollocationBlock", "Transcription", "NLP", "flag_collocation_matrix"]
 
@@ -325,23 +326,6 @@ def _assemble(blocks, n):
         hessian_multiplier_index=_readonly(mult))
 
 
-def _point_key(x):
-    """``(x as a float array, its cache key)``: its bytes (and shape unless 1-D), equal iff the
-    points are (~50 ns, against ~1.3 µs for ``(x == cached).all()`` at 27 variables)."""
-    if type(x) is not np.ndarray or x.dtype != np.float64:
-        x = np.asarray(x, dtype=float)
-    return x, (x.tobytes() if x.ndim == 1 else (x.shape, x.tobytes()))
-
-
-def _dense_out(out, shape):
-    """``out`` checked as a C-contiguous float array of ``shape``, or a new zero array."""
-    if out is not None and not (isinstance(out, np.ndarray) and out.shape == shape
-                                and out.dtype == float and out.flags.c_contiguous):
-        raise ValueError(f"out must be a C-contiguous float array of shape {shape}, got "
-                         f"{getattr(out, 'shape', type(out).__name__)}")
-    return np.zeros(shape) if out is None else out
-
-
 class NLP:
     """Callbacks of a transcribed problem for one solve (cyipopt's ``problem_obj`` protocol).
 
@@ -395,6 +379,13 @@ class NLP:
                 self._cost.append((vb[0], b.cost_weights))
             self._rows.append(vb[int(b.has_cost):])
         self._lam = np.zeros(self.m + 1)
+        # the fixed products, bitwise scipy's ``@`` without its dispatch (ntgpy.nlp_callbacks)
+        self._flag_mv, self._gj_mv = (SparseMatvec(tr.flag_matrix),
+                                      SparseMatvec(tr.gradient_jacobian))
+        self._B_mv, self._R_mv = (SparseMatvec(tr.hessian_products),
+                                  SparseMatvec(tr.hessian_pair_sum))
+        self._pairs = np.empty(tr.hessian_pair_sum.shape[0])  # R (h ⊙ μ)
+        self._jt = TransposeProduct(tr.jacobian_rows, tr.jacobian_cols, (self.m, self.n))
         self._dense_index = None  # flat indices of the structures in dense arrays, on demand
         self.rebind(block_params, cl, cu)
 
@@ -423,7 +414,7 @@ class NLP:
         # per block: (flag slice, T, functions, P, values, jac view, hess view)
         self._work = [(fs, b.npoints, b.functions, P, *buf) for b, P, fs, buf in
                       zip(tr.blocks, block_params, tr.flag_slices, self._buffers)]
-        # cache keys (_point_key) of the last points of flags, values, derivatives, products
+        # cache keys (point_key) of the last points of flags, values, derivatives, products
         self._k_flag = self._k_val = self._k_der = self._k_gj = None
         self._F = None
         self._gj = None
@@ -435,13 +426,13 @@ class NLP:
     # -- pointwise evaluation with caches -----------------------------------------------------
     def _flags(self, x, k):
         if k != self._k_flag:
-            Fall = self.transcription.flag_matrix @ x
+            Fall = self._flag_mv(x)
             self._F = [Fall[fs].reshape(-1, T) for fs, T, *_ in self._work]
             self._k_flag = k
         return self._F
 
     def _values(self, x):
-        x, k = _point_key(x)
+        x, k = point_key(x)
         if k != self._k_val:
             for F, (_, _, fun, P, vb, _, _) in zip(self._flags(x, k), self._work):
                 fun.value_routine(F, P, vb)
@@ -467,10 +458,10 @@ class NLP:
         return total
 
     def _grad_jac(self, x):
-        x, k = _point_key(x)
+        x, k = point_key(x)
         if k != self._k_gj:
             self._derivatives(x, k)
-            self._gj = self.transcription.gradient_jacobian @ self._jall
+            self._gj = self._gj_mv(self._jall)
             self._k_gj = k
         return self._gj
 
@@ -494,6 +485,11 @@ class NLP:
         """Nonzeros of the constraint Jacobian, in :meth:`jacobianstructure` order."""
         return self._grad_jac(x)[self.n:]
 
+    def jacobian_transpose(self, x, v):
+        """``J(x)ᵀ v`` for ``v`` of length m: ``np.bincount(cols, weights=self.jacobian(x) *
+        v[rows], minlength=n)`` (rows, cols of :meth:`jacobianstructure`), bitwise, faster."""
+        return self._jt(self.jacobian(x), np.asarray(v, dtype=float))
+
     def hessianstructure(self):
         return self.transcription.hessian_rows, self.transcription.hessian_cols
 
@@ -502,13 +498,13 @@ class NLP:
         tr = self.transcription
         if tr.nhessian_values == 0:
             return np.zeros(tr.hessian_products.shape[0])
-        self._derivatives(*_point_key(x))
+        self._derivatives(*point_key(x))
         lam = self._lam
         lam[: self.m] = lagrange
         lam[self.m] = obj_factor
         mu = lam[tr.hessian_multiplier_index]
         mu *= self._hall
-        return tr.hessian_products @ (tr.hessian_pair_sum @ mu)
+        return self._B_mv(self._R_mv.into(mu, self._pairs))
 
     # -- dense matrices for the SQP back end ----------------------------------------------------
     def _dense_positions(self):
@@ -531,7 +527,7 @@ class NLP:
         out : ndarray (m, n), optional
             C-contiguous, filled in place at the structure's positions only: its other entries
             must be zero (an array this method filled before, or ``np.zeros``)."""
-        out = _dense_out(out, (self.m, self.n))
+        out = dense_out(out, (self.m, self.n))
         out.ravel()[self._dense_positions()[0]] = self.jacobian(x)
         return out
 
@@ -540,7 +536,7 @@ class NLP:
         """The Hessian of the Lagrangian (:meth:`hessian`) as a dense symmetric ``(n, n)``
         array; ``out`` as for :meth:`jacobian_dense`."""
         _, lower, off, upper = self._dense_positions()
-        out, v = _dense_out(out, (self.n, self.n)), self.hessian(x, lagrange, obj_factor)
+        out, v = dense_out(out, (self.n, self.n)), self.hessian(x, lagrange, obj_factor)
         out.ravel()[lower], out.ravel()[upper] = v, v[off]
         return out
 

@@ -263,10 +263,8 @@ def _run(nlp: NLP, problem: OptimalControlProblem, solver: str, method: str | No
         if out.kkt is not None:  # the back end's own final check, at this x and multipliers
             kkt = out.kkt
         elif out.multipliers is not None and np.isfinite(cost):
-            jr, jc = nlp.jacobianstructure()
-            jt_lam = np.bincount(jc, weights=nlp.jacobian(x) * out.multipliers[jr],
-                                 minlength=nlp.n)
-            kkt = kkt_residuals(nlp.gradient(x), jt_lam, g, out.multipliers, nlp.cl, nlp.cu)
+            kkt = kkt_residuals(nlp.gradient(x), nlp.jacobian_transpose(x, out.multipliers), g,
+                                out.multipliers, nlp.cl, nlp.cu)
     else:
         cost, viol = np.inf, np.inf
     return out, cost, viol, kkt

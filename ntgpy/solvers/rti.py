@@ -129,9 +129,7 @@ class RealTimeIteration:
         g = nlp.constraints(x)
         cost = nlp.objective(x)
         viol = constraint_violation(cl, cu, g)
-        jr, jc = nlp.jacobianstructure()
-        kkt = kkt_residuals(nlp.gradient(x), np.bincount(jc, weights=nlp.jacobian(x) * lam[jr],
-                                                         minlength=nlp.n), g, lam, cl, cu)
+        kkt = kkt_residuals(nlp.gradient(x), nlp.jacobian_transpose(x, lam), g, lam, cl, cu)
         ok = bool(flag > 0 and np.isfinite(cost) and viol <= self.feasibility_tol)
         return SolveResult(
             success=ok, status=1 if flag > 0 else -5, message=message, cost=float(cost),

@@ -1,0 +1,125 @@
+"""The fixed sparse products of the NLP callbacks, without scipy's dispatch (layer 2.85).
+
+Each callback of :class:`ntgpy.nlp.NLP` is one pointwise evaluation and one product of a
+fixed sparse matrix with a vector. On the distributed chain's agent problem (27 variables,
+366 constraints) scipy's ``A @ x`` spends 4–5 µs in Python (shape and scalar checks,
+dtype upcasting, dispatch) around kernels of 3–13 µs, and an SQP iteration makes four such
+products. :class:`SparseMatvec` calls the kernel that ``A @ x`` ends in
+(``scipy.sparse._sparsetools.csr_matvec`` or ``csc_matvec``, with a zeroed result) directly:
+the same arithmetic in the same order, so every value is bitwise the one of ``A @ x``
+(IPOPT's iterates and the paper's figures do not move). scipy offers no public call without
+the dispatch, hence this small wrapper; without the private module (a future scipy) it falls
+back to ``A @ x``.
+
+:class:`TransposeProduct` is ``Jᵀ v`` for the constraint Jacobian's nonzeros, row-sorted: the
+same products summed in the same order as ``np.bincount(cols, weights=values * v[rows])``
+(the reference expression of the back ends' KKT check) without its two temporaries.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:  # the kernels behind scipy.sparse's ``@`` (see the module docstring)
+    from scipy.sparse import _sparsetools
+except ImportError:  # pragma: no cover - a scipy without the private module
+    _sparsetools = None
+
+__all__ = ["SparseMatvec", "TransposeProduct", "dense_out", "point_key"]
+
+
+class SparseMatvec:
+    """``A @ x`` for a fixed sparse matrix ``A``, bitwise as scipy computes it.
+
+    Parameters
+    ----------
+    matrix : sparse array or object with ``@``
+        A float CSR or CSC array takes the direct kernel; anything else (another format, a
+        :class:`~ntgpy.codegen.products.ClassProducts`) is multiplied with ``@``.
+    """
+
+    __slots__ = ("matrix", "shape", "_kernel", "_args")
+
+    def __init__(self, matrix):
+        self.matrix = matrix
+        self.shape = tuple(matrix.shape)
+        fmt = getattr(matrix, "format", None)
+        direct = (_sparsetools is not None and fmt in ("csr", "csc")
+                  and getattr(matrix, "dtype", None) == np.float64 and len(self.shape) == 2)
+        self._kernel = getattr(_sparsetools, f"{fmt}_matvec") if direct else None
+        self._args = ((*self.shape, matrix.indptr, matrix.indices, matrix.data) if direct
+                      else None)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """``A @ x`` for an array ``x`` (a vector of length ``A.shape[1]`` takes the kernel),
+        as a new array."""
+        if self._kernel is None or x.ndim != 1:
+            return self.matrix @ x
+        out = np.zeros(self.shape[0])
+        self._kernel(*self._args, x, out)
+        return out
+
+    def into(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """``A @ x`` written into ``out`` (a float array of length ``A.shape[0]``)."""
+        if self._kernel is None:
+            out[...] = self.matrix @ x
+            return out
+        out.fill(0.0)
+        self._kernel(*self._args, x, out)
+        return out
+
+
+class TransposeProduct:
+    """``Jᵀ v`` from the nonzeros of a sparse ``(m, n)`` matrix ``J`` given by structure.
+
+    Parameters
+    ----------
+    rows, cols : ndarray of int
+        The nonzeros' positions, in the order of the values passed to :meth:`__call__`.
+    shape : (int, int)
+        ``(m, n)``.
+
+    Notes
+    -----
+    With the rows sorted (the NLP's Jacobian structure is), the values are ``J``'s CSR data,
+    i.e. ``Jᵀ``'s CSC data, and scipy's ``csc_matvec`` adds ``values[k] * v[rows[k]]`` into
+    entry ``cols[k]`` in increasing ``k``: what ``np.bincount(cols, weights=values *
+    v[rows], minlength=n)`` adds, in the same order. Unsorted rows use that expression.
+    """
+
+    __slots__ = ("rows", "cols", "n", "_args")
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, shape: tuple):
+        m, n = (int(s) for s in shape)
+        self.rows, self.cols, self.n = rows, cols, n
+        self._args = None
+        if _sparsetools is not None and (rows.size == 0 or bool(np.all(rows[1:] >= rows[:-1]))):
+            indptr = np.searchsorted(rows, np.arange(m + 1)).astype(np.intp)
+            self._args = (n, m, indptr, np.asarray(cols, dtype=np.intp))
+
+    def __call__(self, values: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``Jᵀ v`` with ``values`` the nonzeros of ``J``, ``v`` of length ``m``."""
+        if self._args is None:
+            return np.bincount(self.cols, weights=values * v[self.rows], minlength=self.n)
+        out = np.zeros(self.n)
+        _sparsetools.csc_matvec(*self._args, values, v, out)
+        return out
+
+
+def dense_out(out, shape):
+    """``out`` checked as a C-contiguous float array of ``shape``, or a new zero array."""
+    if out is None:
+        return np.zeros(shape)
+    if not (isinstance(out, np.ndarray) and out.shape == shape and out.dtype == np.float64
+            and out.flags.c_contiguous):
+        raise ValueError(f"out must be a C-contiguous float array of shape {shape}, got "
+                         f"{getattr(out, 'shape', type(out).__name__)}")
+    return out
+
+
+def point_key(x):
+    """``(x as a float array, its cache key)``: its bytes (and shape unless 1-D), equal iff the
+    points are (~50 ns, against ~1.3 µs for ``(x == cached).all()`` at 27 variables)."""
+    if type(x) is not np.ndarray or x.dtype != np.float64:
+        x = np.asarray(x, dtype=float)
+    return x, (x.tobytes() if x.ndim == 1 else (x.shape, x.tobytes()))
