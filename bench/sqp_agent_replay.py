@@ -6,7 +6,8 @@ the SQP back end, nominal: the state is the previous plans' prediction) and capt
 agent solve of updates 2 … ``--updates`` (update 1 left out, as bench/blockstep_profile.py
 does): problem, guess, multipliers, the bound NLP's parameters and bounds. Then it solves each
 captured instance ``--repeat`` times with the same arguments, converged and with
-``fixed_iterations=1``, and reports the ``time.process_time`` of ``solve()`` and of its back end
+``fixed_iterations=1`` (as :class:`SQPOptions`, which the distributed update passes), and
+reports the ``time.process_time`` of ``solve()`` and of its back end
 (``SolveResult.solve_cpu_s``): min over the repeats, median over the instances, in µs.
 ``--dump`` writes the results (coefficients, multipliers, costs, KKT residuals, iterations) to
 an ``.npz`` file; ``--compare`` prints the largest differences between two trees' dumps.
@@ -35,6 +36,7 @@ from ntgpy.distributed import DistributedOptions  # noqa: E402
 from ntgpy.models import chain_rhc as cr  # noqa: E402
 from ntgpy.models import oscillator_chain as oc  # noqa: E402
 from ntgpy.nlp import NLP  # noqa: E402
+from ntgpy.solvers import SQPOptions  # noqa: E402
 
 
 def capture(n, updates, first=2):
@@ -107,7 +109,7 @@ def main(argv=None):
     out = {"tree": str(Path(ntgpy.__file__).parent.parent), "n": a.n,
            "instances": len(inst), "load_avg_start": os.getloadavg()}
     dump = {}
-    for name, opts in (("sqp", None), ("rti", {"fixed_iterations": 1})):
+    for name, opts in (("sqp", SQPOptions()), ("rti", SQPOptions(fixed_iterations=1))):
         calls, backs, res = replay(inst, opts, a.repeat)
         out[name] = {"solve_cpu_us_median": 1e6 * float(np.median(calls)),
                      "backend_cpu_us_median": 1e6 * float(np.median(backs)),

@@ -62,8 +62,10 @@ class DaqpQP:
 
     :meth:`solve` hands DAQP only the rows that can matter (constraint generation, as
     active-set codes screen far-from-active constraints): the equality rows, the rows with a
-    non-negligible warm-start multiplier, the rows violated or active at ``d = 0``, and those the
-    previous QP of the solve needed; the other rows are checked at the solution and, where one
+    non-negligible warm-start multiplier and their neighbours (the same constraint at the
+    adjacent points, where a time-shifted active set moves: on the chain's agents this spares
+    half the first QPs a second DAQP call), the rows violated or active at ``d = 0``, and
+    those the previous QP of the solve needed; the other rows are checked at the solution and, where one
     is violated, added and the QP re-solved (warm-started). The QP is strictly convex, so its
     minimiser is unique and the same as on every row (rows satisfied at a minimiser with zero
     multipliers leave its KKT conditions unchanged); DAQP's set-up (``A R⁻¹``, ``O(m n²)``),
@@ -111,7 +113,12 @@ class DaqpQP:
         # non-negligible ones mark rows
         big = np.abs(dual_start)
         big = big > 1e-6 * big.max(initial=1.0)
+        # and their neighbours: a row's neighbour is the same constraint at the next point
+        # (rows are function-major, time-minor), where a shifted warm start's active
+        # constraint tends to be now
         rows = self.rows | big | (up <= 0) | (lo >= 0)
+        rows[1:] |= big[:-1]
+        rows[:-1] |= big[1:]
         start, flag = dual_start, 1
         for _ in range(self.max_rounds):
             sub = rows.nonzero()[0]
