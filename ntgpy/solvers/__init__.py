@@ -259,12 +259,13 @@ def _run(nlp: NLP, problem: OptimalControlProblem, solver: str, method: str | No
             cost, g = out.values[1], out.values[2]
         else:
             cost, g = nlp.objective(x), nlp.constraints(x)
-        viol = constraint_violation(nlp.cl, nlp.cu, g)
         if out.kkt is not None:  # the back end's own final check, at this x and multipliers
             kkt = out.kkt
         elif out.multipliers is not None and np.isfinite(cost):
             kkt = kkt_residuals(nlp.gradient(x), nlp.jacobian_transpose(x, out.multipliers), g,
                                 out.multipliers, nlp.cl, nlp.cu)
+        # the KKT check's primal feasibility is this very violation (same g and bounds)
+        viol = constraint_violation(nlp.cl, nlp.cu, g) if kkt is None else kkt.primal_feasibility
     else:
         cost, viol = np.inf, np.inf
     return out, cost, viol, kkt

@@ -64,11 +64,15 @@ class KKTResiduals:
         return max(self.stationarity, self.primal_feasibility, self.complementarity)
 
 
+#: ``a.max(initial=...)`` without ndarray.max's Python wrapper (the same reduction)
+_max = np.maximum.reduce
+
+
 def constraint_violation(cl: np.ndarray, cu: np.ndarray, g: np.ndarray) -> float:
     """Largest violation of ``cl <= g <= cu`` (0 if none, or if there are no constraints)."""
     if g.size == 0:
         return 0.0
-    return float(max((cl - g).max(initial=0.0), (g - cu).max(initial=0.0)))
+    return float(max(_max(cl - g, initial=0.0), _max(g - cu, initial=0.0)))
 
 
 def kkt_residuals(gradient: np.ndarray, jt_lam: np.ndarray, g: np.ndarray, lam: np.ndarray,
@@ -86,15 +90,16 @@ def kkt_residuals(gradient: np.ndarray, jt_lam: np.ndarray, g: np.ndarray, lam: 
     """
     # only rows with a multiplier on an inequality contribute: the bound it acts on (upper
     # for λ > 0), its distance |bound − g|, or 1 for an infinite bound (dual infeasibility)
-    act = ((lam != 0) & (cl != cu)).nonzero()[0]
+    act = lam.nonzero()[0]
+    act = act[cl[act] != cu[act]]
     la = lam[act]
     bound = np.where(la > 0, cu[act], cl[act])
     dist = np.ones(act.size)
     np.subtract(bound, g[act], out=dist, where=np.isfinite(bound))
     np.abs(dist, out=dist)
-    return KKTResiduals(stationarity=float(np.abs(gradient + jt_lam).max(initial=0.0)),
+    return KKTResiduals(stationarity=float(_max(np.abs(gradient + jt_lam), initial=0.0)),
                         primal_feasibility=constraint_violation(cl, cu, g),
-                        complementarity=float((np.abs(la) * dist).max(initial=0.0)))
+                        complementarity=float(_max(np.abs(la) * dist, initial=0.0)))
 
 
 def time_budget_message(wall_s: float, time_budget: float, detail: str = "") -> str:
