@@ -28,7 +28,8 @@ import scipy.sparse as sp
 from .bspline import BSplineBasis, BSplineProduct, flag_collocation
 from .codegen.products import ClassProducts, hessian_products, pair_classes
 from .flat import FlatSystem, PointwiseMap
-from .nlp_callbacks import SparseMatvec, TransposeProduct, dense_out, point_key
+from .nlp_callbacks import (SparseMatvec, TransposeProduct, dense_out, dense_positions,
+                            point_key)
 
 __all__ = ["CollocationBlock", "Transcription", "NLP", "flag_collocation_matrix"]
 
@@ -385,6 +386,9 @@ class NLP:
         self._B_mv, self._R_mv = (SparseMatvec(tr.hessian_products),
                                   SparseMatvec(tr.hessian_pair_sum))
         self._pairs = np.empty(tr.hessian_pair_sum.shape[0])  # R (h ⊙ μ)
+        self._Fall = np.empty(tr.flag_matrix.shape[0])  # the flags at a point, and per block
+        self._Fblocks = [self._Fall[fs].reshape(-1, b.npoints)
+                         for b, fs in zip(tr.blocks, tr.flag_slices)]
         self._jt = TransposeProduct(tr.jacobian_rows, tr.jacobian_cols, (self.m, self.n))
         self._dense_index = None  # flat indices of the structures in dense arrays, on demand
         self.rebind(block_params, cl, cu)
@@ -426,8 +430,12 @@ class NLP:
     # -- pointwise evaluation with caches -----------------------------------------------------
     def _flags(self, x, k):
         if k != self._k_flag:
-            Fall = self._flag_mv(x)
-            self._F = [Fall[fs].reshape(-1, T) for fs, T, *_ in self._work]
+            if x.ndim == 1:  # into the buffer the block views see (read right after this)
+                self._F = self._Fblocks
+                self._flag_mv.into(x, self._Fall)
+            else:
+                Fall = self._flag_mv(x)
+                self._F = [Fall[fs].reshape(-1, T) for fs, T, *_ in self._work]
             self._k_flag = k
         return self._F
 
@@ -508,14 +516,10 @@ class NLP:
 
     # -- dense matrices for the SQP back end ----------------------------------------------------
     def _dense_positions(self):
-        """Flat positions of the Jacobian's nonzeros in (m, n), the Hessian's lower triangle
-        and its mirrored off-diagonal part in (n, n), once per NLP (each entry once: np.unique)."""
-        if self._dense_index is None:
-            tr, n = self.transcription, self.n
-            hr, hc = tr.hessian_rows, tr.hessian_cols
-            off = np.flatnonzero(hr != hc)
-            self._dense_index = (tr.jacobian_rows * n + tr.jacobian_cols, hr * n + hc,
-                                 off, hc[off] * n + hr[off])
+        if self._dense_index is None:  # once per NLP (ntgpy.nlp_callbacks.dense_positions)
+            tr = self.transcription
+            self._dense_index = dense_positions(tr.jacobian_rows, tr.jacobian_cols,
+                                                tr.hessian_rows, tr.hessian_cols, self.n)
         return self._dense_index
 
     def jacobian_dense(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:

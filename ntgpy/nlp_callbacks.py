@@ -25,7 +25,7 @@ try:  # the kernels behind scipy.sparse's ``@`` (see the module docstring)
 except ImportError:  # pragma: no cover - a scipy without the private module
     _sparsetools = None
 
-__all__ = ["SparseMatvec", "TransposeProduct", "dense_out", "point_key"]
+__all__ = ["SparseMatvec", "TransposeProduct", "dense_out", "dense_positions", "point_key"]
 
 
 class SparseMatvec:
@@ -115,6 +115,15 @@ def dense_out(out, shape):
         raise ValueError(f"out must be a C-contiguous float array of shape {shape}, got "
                          f"{getattr(out, 'shape', type(out).__name__)}")
     return out
+
+
+def dense_positions(jac_rows, jac_cols, hess_rows, hess_cols, n):
+    """Flat positions of the Jacobian's nonzeros in a dense ``(m, n)`` array, of the Hessian's
+    lower triangle in ``(n, n)``, the indices of its off-diagonal entries and their mirrored
+    positions (each structure lists an entry once: ``np.unique``)."""
+    off = np.flatnonzero(hess_rows != hess_cols)
+    return (jac_rows * n + jac_cols, hess_rows * n + hess_cols, off,
+            hess_cols[off] * n + hess_rows[off])
 
 
 def point_key(x):

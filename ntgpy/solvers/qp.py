@@ -14,6 +14,8 @@ import numpy as np
 
 __all__ = ["DAQP_EXIT", "convexify", "violations", "DaqpQP"]
 
+_max = np.maximum.reduce  # ndarray.max without its Python wrapper
+
 #: DAQP's exit flags (daqp's constants.h).
 DAQP_EXIT = {1: "optimal", 2: "soft optimal", 4: "optimal (inexact)", -1: "infeasible",
              -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "non-convex",
@@ -65,12 +67,13 @@ class DaqpQP:
     non-negligible warm-start multiplier and their neighbours (the same constraint at the
     adjacent points, where a time-shifted active set moves: on the chain's agents this spares
     half the first QPs a second DAQP call), the rows violated or active at ``d = 0``, and
-    those the previous QP of the solve needed; the other rows are checked at the solution and, where one
-    is violated, added and the QP re-solved (warm-started). The QP is strictly convex, so its
-    minimiser is unique and the same as on every row (rows satisfied at a minimiser with zero
-    multipliers leave its KKT conditions unchanged); DAQP's set-up (``A R⁻¹``, ``O(m n²)``),
-    the bulk of its time on the paper's problems (366 rows, 27 variables: 88 of 98 µs), shrinks
-    with the rows. A failing screened QP is re-solved on every row, so failures are DAQP's own.
+    those the previous QP of the solve needed; the other rows are checked at the solution
+    and, where one is violated, added and the QP re-solved (warm-started). The QP is strictly
+    convex, so its minimiser is unique and the same as on every row (rows satisfied at a
+    minimiser with zero multipliers leave its KKT conditions unchanged); DAQP's set-up
+    (``A R⁻¹``, ``O(m n²)``), the bulk of its time on the paper's problems (366 rows, 27
+    variables: 88 of 98 µs), shrinks with the rows. A failing screened QP is re-solved on
+    every row, so failures are DAQP's own.
     """
 
     #: screened rounds before a QP is solved on every row
@@ -82,7 +85,8 @@ class DaqpQP:
         except ImportError as exc:  # pragma: no cover - installation problem
             raise ImportError("solver='sqp' needs DAQP: `pip install daqp`") from exc
         self.daqp = daqp
-        self.keep = np.isfinite(cl) | np.isfinite(cu)
+        self.keep = np.isfinite(cl)
+        self.keep |= np.isfinite(cu)
         self.all_kept = bool(self.keep.all())
         self.cl, self.cu = (cl, cu) if self.all_kept else (cl[self.keep], cu[self.keep])
         self.eq = self.cl == self.cu
@@ -112,11 +116,13 @@ class DaqpQP:
         # a warm start from an interior-point solve has every multiplier nonzero: only the
         # non-negligible ones mark rows
         big = np.abs(dual_start)
-        big = big > 1e-6 * big.max(initial=1.0)
+        big = big > 1e-6 * _max(big, initial=1.0)
         # and their neighbours: a row's neighbour is the same constraint at the next point
         # (rows are function-major, time-minor), where a shifted warm start's active
         # constraint tends to be now
-        rows = self.rows | big | (up <= 0) | (lo >= 0)
+        rows = self.rows | big
+        rows |= up <= 0
+        rows |= lo >= 0
         rows[1:] |= big[:-1]
         rows[:-1] |= big[1:]
         start, flag = dual_start, 1
@@ -129,7 +135,9 @@ class DaqpQP:
             if flag <= 0:
                 break
             r = A @ d
-            add = ((r > up) | (r < lo)) & ~rows
+            add = r > up
+            add |= r < lo
+            add[sub] = False  # the rows DAQP had
             lam = np.zeros(rows.size)
             lam[sub] = ls
             if not add.any():  # every other row holds: the minimiser of the whole QP

@@ -57,6 +57,8 @@ from .result import BackendOutput, kkt_residuals, time_budget_message
 
 __all__ = ["SQPOptions", "SQP_STATUS", "solve_sqp"]
 
+_sum = np.add.reduce  # ndarray.sum without its Python wrapper (the same sum)
+
 #: SQP status codes and their meaning.
 SQP_STATUS = {
     0: "converged: KKT residuals below tolerance",
@@ -172,8 +174,8 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
     x = np.array(x0, dtype=float)
     lam = np.zeros(nlp.m) if multipliers is None else np.array(multipliers, dtype=float)
     dual = lam[keep]
-    nu = np.zeros(keep.sum())
-    no_viol = np.zeros(keep.sum())  # the linearisation's violations outside elastic QPs
+    nu = np.zeros(dual.size)
+    no_viol = np.zeros(dual.size)  # the linearisation's violations outside elastic QPs
     fixed = o.fixed_iterations
     info = dict(qp_solves=0, qp_iterations=0, convexified_iterations=0, range_shift=0.0,
                 min_hessian_eigenvalue=None, elastic_qps=0, backtracks=0,
@@ -189,8 +191,8 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         at = (x, f, g)  # the values at this x (never written in place: x is rebound below)
         # one sum is finite iff every term is (or overflows: then also reported); J's
         # nonzeros are the sparse Jacobian's values
-        if not math.isfinite(f + float(g.sum()) + float(grad.sum())
-                             + float(nlp.jacobian(x).sum())):
+        if not math.isfinite(f + float(_sum(g)) + float(_sum(grad))
+                             + float(_sum(nlp.jacobian(x)))):
             status = -6
             break
         if fixed is None:
@@ -210,7 +212,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         t = time.perf_counter()
         H = nlp.hessian_dense(x, lam, 1.0, Hd)
         cb += time.perf_counter() - t
-        if not math.isfinite(float(H.sum())):
+        if not math.isfinite(float(_sum(H, axis=None))):
             status = -6
             break
         # DAQP factors H itself and reports -5 if it is not positive definite: only then
