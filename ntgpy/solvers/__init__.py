@@ -46,6 +46,8 @@ __all__ = ["SolveResult", "KKTResiduals", "SQPOptions", "SQP_STATUS", "RealTimeI
 #: The back ends of :func:`solve` and their methods ("auto" picks "ipopt" or "sqp").
 SOLVERS = {"auto": (None,), "ipopt": (None,), "scipy": SCIPY_METHODS, "sqp": (None,)}
 
+_all = np.logical_and.reduce  # ndarray.all of a vector without its Python wrapper
+
 log = logging.getLogger("ntgpy.solve")
 fallback_log = logging.getLogger("ntgpy.fallback")
 
@@ -190,7 +192,7 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
     x0 = np.zeros(n) if initial_guess is None else np.asarray(initial_guess, dtype=float)
     if x0.shape != (n,):
         raise ValueError(f"initial_guess must have shape ({n},), got {x0.shape}")
-    if not np.isfinite(x0).all():
+    if not _all(np.isfinite(x0)):
         raise ValueError("initial_guess must be finite")
     if bound_nlp is not None:
         if reuse_nlp is not None or bounds is not None:
@@ -241,7 +243,7 @@ def _run(nlp: NLP, problem: OptimalControlProblem, solver: str, method: str | No
     ``(backend output, cost, constraint violation, KKT residuals or None)``."""
     if multipliers is not None:
         multipliers = np.asarray(multipliers, dtype=float)
-        if multipliers.shape != (nlp.m,) or not np.isfinite(multipliers).all():
+        if multipliers.shape != (nlp.m,) or not _all(np.isfinite(multipliers)):
             raise ValueError(f"multipliers must be a finite array of shape ({nlp.m},), got "
                              f"shape {multipliers.shape}")
     if solver == "ipopt":
@@ -253,7 +255,7 @@ def _run(nlp: NLP, problem: OptimalControlProblem, solver: str, method: str | No
         out = solve_sqp(nlp, x0, sqp_options or SQPOptions(), multipliers, time_budget)
     x = out.x
     kkt = None
-    if np.isfinite(x).all():
+    if _all(np.isfinite(x)):
         if out.values is not None and out.values[0] is x:
             # the back end's own evaluation at this very array (BackendOutput.values)
             cost, g = out.values[1], out.values[2]

@@ -85,12 +85,13 @@ class DaqpQP:
         except ImportError as exc:  # pragma: no cover - installation problem
             raise ImportError("solver='sqp' needs DAQP: `pip install daqp`") from exc
         self.daqp = daqp
-        self.keep = np.isfinite(cl)
-        self.keep |= np.isfinite(cu)
-        self.all_kept = bool(self.keep.all())
-        self.cl, self.cu = (cl, cu) if self.all_kept else (cl[self.keep], cu[self.keep])
+        self.keep = keep = np.isfinite(cl)
+        keep |= np.isfinite(cu)
+        self.all_kept = bool(np.logical_and.reduce(keep))
+        self.cl, self.cu = (cl, cu) if self.all_kept else (cl[keep], cu[keep])
         self.eq = self.cl == self.cu
-        self.sense = self.eq.astype(np.int32) * 5  # DAQP's sense: 5 equality, 0 inequality
+        self.sense = self.eq.astype(np.int32)
+        self.sense *= 5  # DAQP's sense: 5 equality, 0 inequality
         self.iter_limit = int(qp_iter_limit)
         self.rows = self.eq.copy()  # the rows the last screened QP needed
         self.iterations = 0

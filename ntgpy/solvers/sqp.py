@@ -322,7 +322,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         lam = lam + alpha * (lam_qp - lam)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     info.update(qp_solves=qp.solves, qp_iterations=qp.iterations, daqp_calls=qp.daqp_calls,
-                penalty=float(nu.max(initial=0.0)),
+                penalty=float(np.maximum.reduce(nu, initial=0.0)),
                 callbacks_s=cb, qp_s=qp.seconds)
     if status == -4:
         message = time_budget_message(wall, time_budget, f"SQP, {k} iterations")
