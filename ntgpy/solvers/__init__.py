@@ -213,14 +213,14 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
                                 sqp_options if solver == "sqp" else None, multipliers,
                                 derivatives, time_budget)
     m, x = nlp.m, out.x
-    ok = bool(out.ok and np.isfinite(cost) and viol <= feasibility_tol)
+    ok = bool(out.ok and math.isfinite(cost) and viol <= feasibility_tol)
     mult = np.zeros(m) if out.multipliers is None else out.multipliers
     log.debug("solver=%s: status %s (%s), %d iterations, %.4g s, cost %.10g, violation %.3g",
               solver, out.status, out.message, out.iterations, out.wall, cost, viol)
-    if not ok:
+    if not ok and (warn or log.isEnabledFor(logging.INFO)):  # (the reason said only if heard)
         if not out.ok:
             why = f"status {out.status}: {out.message}"
-        elif not np.isfinite(cost):
+        elif not math.isfinite(cost):
             why = f"{out.message}, but the cost is not finite"
         else:
             why = (f"{out.message}, but the constraint violation {viol:.3g} exceeds "

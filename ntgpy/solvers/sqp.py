@@ -254,8 +254,11 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
             lam_shift = np.zeros(nlp.m)
             lam_shift[work] = sigma * (C @ (J[work] @ d))
             lq += lam_shift[keep]
-        lam_qp = np.zeros(nlp.m)
-        lam_qp[keep] = lq
+        if every:  # lq is a new array on every row
+            lam_qp = lq
+        else:
+            lam_qp = np.zeros(nlp.m)
+            lam_qp[keep] = lq
         dual = lq
         k += 1
         if fixed is not None:
