@@ -198,7 +198,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         if fixed is None:
             jt_lam = J.T @ lam
             # stationarity first (two operations); the other residuals only when it holds
-            if float(np.abs(grad + jt_lam).max(initial=0.0)) <= o.tol:
+            if float(np.maximum.reduce(np.abs(grad + jt_lam), initial=0.0)) <= o.tol:
                 r = kkt_residuals(grad, jt_lam, g, lam, cl, cu)
                 if r.primal_feasibility <= o.constraint_tol and r.complementarity <= o.tol:
                     status = 0
