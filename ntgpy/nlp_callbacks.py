@@ -27,6 +27,10 @@ except ImportError:  # pragma: no cover - a scipy without the private module
 
 __all__ = ["SparseMatvec", "TransposeProduct", "dense_out", "dense_positions", "point_key"]
 
+#: the kernels of ``A @ x`` by sparse format (none without the private module)
+_KERNELS = ({} if _sparsetools is None else
+            {"csr": _sparsetools.csr_matvec, "csc": _sparsetools.csc_matvec})
+
 
 class SparseMatvec:
     """``A @ x`` for a fixed sparse matrix ``A``, bitwise as scipy computes it.
@@ -43,12 +47,11 @@ class SparseMatvec:
     def __init__(self, matrix):
         self.matrix = matrix
         self.shape = tuple(matrix.shape)
-        fmt = getattr(matrix, "format", None)
-        direct = (_sparsetools is not None and fmt in ("csr", "csc")
-                  and getattr(matrix, "dtype", None) == np.float64 and len(self.shape) == 2)
-        self._kernel = getattr(_sparsetools, f"{fmt}_matvec") if direct else None
-        self._args = ((*self.shape, matrix.indptr, matrix.indices, matrix.data) if direct
-                      else None)
+        kernel = _KERNELS.get(getattr(matrix, "format", None))
+        if kernel is not None and (matrix.data.dtype != np.float64 or len(self.shape) != 2):
+            kernel = None
+        self._kernel = kernel
+        self._args = (*self.shape, matrix.indptr, matrix.indices, matrix.data) if kernel else None
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """``A @ x`` for an array ``x`` (a vector of length ``A.shape[1]`` takes the kernel),
@@ -87,22 +90,28 @@ class TransposeProduct:
     v[rows], minlength=n)`` adds, in the same order. Unsorted rows use that expression.
     """
 
-    __slots__ = ("rows", "cols", "n", "_args")
+    __slots__ = ("rows", "cols", "m", "n", "_args")
 
     def __init__(self, rows: np.ndarray, cols: np.ndarray, shape: tuple):
-        m, n = (int(s) for s in shape)
-        self.rows, self.cols, self.n = rows, cols, n
-        self._args = None
+        self.m, self.n = (int(s) for s in shape)
+        self.rows, self.cols = rows, cols
+        self._args: tuple | None = None  # built on first use (an NLP may never need it)
+
+    def _build(self) -> tuple:
+        rows = self.rows
+        self._args = ()  # unsorted rows (or no kernel): the bincount itself
         if _sparsetools is not None and (rows.size == 0 or bool(np.all(rows[1:] >= rows[:-1]))):
-            indptr = np.searchsorted(rows, np.arange(m + 1)).astype(np.intp)
-            self._args = (n, m, indptr, np.asarray(cols, dtype=np.intp))
+            indptr = np.searchsorted(rows, np.arange(self.m + 1)).astype(np.intp, copy=False)
+            self._args = (self.n, self.m, indptr, np.asarray(self.cols, dtype=np.intp))
+        return self._args
 
     def __call__(self, values: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``Jᵀ v`` with ``values`` the nonzeros of ``J``, ``v`` of length ``m``."""
-        if self._args is None:
+        args = self._build() if self._args is None else self._args
+        if not args:
             return np.bincount(self.cols, weights=values * v[self.rows], minlength=self.n)
         out = np.zeros(self.n)
-        _sparsetools.csc_matvec(*self._args, values, v, out)
+        _sparsetools.csc_matvec(*args, values, v, out)
         return out
 
 

@@ -35,6 +35,7 @@ def test_sparse_matvec_falls_back_to_matmul(monkeypatch, rng):
     A = sp.random_array((10, 12), density=0.3, format="csr", rng=rng)
     x = rng.normal(size=12)
     monkeypatch.setattr(nc, "_sparsetools", None)  # a scipy without the private module
+    monkeypatch.setattr(nc, "_KERNELS", {})
     mv = SparseMatvec(A)
     assert mv._kernel is None and np.array_equal(mv(x), A @ x)
     out = np.zeros(10)
@@ -51,9 +52,9 @@ def test_transpose_product_is_bitwise_the_bincount(sorted_rows, rng):
     values, v = rng.normal(size=rows.size), rng.normal(size=m)
     v[::3] = 0.0
     tp = TransposeProduct(rows, cols, (m, n))
-    assert (tp._args is not None) == sorted_rows  # unsorted rows: the bincount itself
     ref = np.bincount(cols, weights=values * v[rows], minlength=n)
     assert np.array_equal(tp(values, v), ref)
+    assert bool(tp._args) == sorted_rows  # unsorted rows: the bincount itself
     values[0] = np.inf  # inf * 0 is nan in both (numpy warns)
     v[rows[0]] = 0.0
     with np.errstate(invalid="ignore"):
