@@ -250,6 +250,26 @@ def test_screened_qp_is_the_qp_on_every_row():
     assert qp.solve(H, grad, J, g, np.zeros(m))[2] == -1
 
 
+def test_screened_qp_takes_the_warm_starts_neighbouring_rows():
+    # a warm start shifted by one point (the receding horizon's) marks the row next to the
+    # one active now: DaqpQP.solve hands DAQP the marked row's neighbours too, so one DAQP
+    # call finds the minimiser (without them: a second call after row 2 is found violated)
+    from ntgpy.solvers.qp import DaqpQP
+    m = 10
+    H, grad = np.eye(2), np.array([-2.0, 0.0])    # unconstrained minimiser d = (2, 0)
+    J = np.zeros((m, 2))
+    J[:, 0] = 1.0
+    cl, cu = np.full(m, -5.0), np.full(m, 5.0)
+    cu[2] = 1.0                                   # the row active at the minimiser
+    dual = np.zeros(m)
+    dual[3] = 0.5                                 # the warm start's row, one point later
+    qp = DaqpQP(cl, cu, 2000)
+    d, lam, flag = qp.solve(H, grad, J, np.zeros(m), dual)
+    assert flag == 1 and qp.daqp_calls == 1
+    np.testing.assert_allclose(d, [1.0, 0.0], atol=1e-12)   # exact data: rounding only
+    assert np.flatnonzero(lam).tolist() == [2] and lam[2] == pytest.approx(1.0)
+
+
 def test_dense_derivatives_are_the_sparse_ones(paper_instances):
     # NLP.jacobian_dense / hessian_dense place the sparse values (no arithmetic): exact
     inst = paper_instances[0]
