@@ -75,11 +75,13 @@ def main(argv=None):
     ap.add_argument("--updates", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--ref-label", default=None, help="what the reference is (e.g. a commit)")
     a = ap.parse_args(argv)
     inst = capture(a.n, a.updates)
     impls = {"ref": load_reference(Path(a.ref).resolve()),
              "this": (ntgpy.nlp.NLP, ntgpy.solvers.solve, ntgpy.solvers.SQPOptions)}
     out = {"this": str(Path(ntgpy.__file__).parent.parent), "ref": str(Path(a.ref).resolve()),
+           "ref_label": a.ref_label,
            "n": a.n, "instances": len(inst), "repeat": a.repeat,
            "load_avg_start": os.getloadavg()}
     for mode in ("rti", "sqp"):
