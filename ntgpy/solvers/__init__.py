@@ -46,6 +46,8 @@ __all__ = ["SolveResult", "KKTResiduals", "SQPOptions", "SQP_STATUS", "RealTimeI
 #: The back ends of :func:`solve` and their methods ("auto" picks "ipopt" or "sqp").
 SOLVERS = {"auto": (None,), "ipopt": (None,), "scipy": SCIPY_METHODS, "sqp": (None,)}
 
+_all = np.logical_and.reduce  # ndarray.all of a vector without its Python wrapper
+
 log = logging.getLogger("ntgpy.solve")
 fallback_log = logging.getLogger("ntgpy.fallback")
 
@@ -190,7 +192,7 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
     x0 = np.zeros(n) if initial_guess is None else np.asarray(initial_guess, dtype=float)
     if x0.shape != (n,):
         raise ValueError(f"initial_guess must have shape ({n},), got {x0.shape}")
-    if not np.isfinite(x0).all():
+    if not _all(np.isfinite(x0)):
         raise ValueError("initial_guess must be finite")
     if bound_nlp is not None:
         if reuse_nlp is not None or bounds is not None:
@@ -211,14 +213,14 @@ def solve(problem: OptimalControlProblem, initial_guess: ArrayLike | None = None
                                 sqp_options if solver == "sqp" else None, multipliers,
                                 derivatives, time_budget)
     m, x = nlp.m, out.x
-    ok = bool(out.ok and np.isfinite(cost) and viol <= feasibility_tol)
+    ok = bool(out.ok and math.isfinite(cost) and viol <= feasibility_tol)
     mult = np.zeros(m) if out.multipliers is None else out.multipliers
     log.debug("solver=%s: status %s (%s), %d iterations, %.4g s, cost %.10g, violation %.3g",
               solver, out.status, out.message, out.iterations, out.wall, cost, viol)
-    if not ok:
+    if not ok and (warn or log.isEnabledFor(logging.INFO)):  # (the reason said only if heard)
         if not out.ok:
             why = f"status {out.status}: {out.message}"
-        elif not np.isfinite(cost):
+        elif not math.isfinite(cost):
             why = f"{out.message}, but the cost is not finite"
         else:
             why = (f"{out.message}, but the constraint violation {viol:.3g} exceeds "
@@ -241,7 +243,7 @@ def _run(nlp: NLP, problem: OptimalControlProblem, solver: str, method: str | No
     ``(backend output, cost, constraint violation, KKT residuals or None)``."""
     if multipliers is not None:
         multipliers = np.asarray(multipliers, dtype=float)
-        if multipliers.shape != (nlp.m,) or not np.isfinite(multipliers).all():
+        if multipliers.shape != (nlp.m,) or not _all(np.isfinite(multipliers)):
             raise ValueError(f"multipliers must be a finite array of shape ({nlp.m},), got "
                              f"shape {multipliers.shape}")
     if solver == "ipopt":
@@ -253,20 +255,19 @@ def _run(nlp: NLP, problem: OptimalControlProblem, solver: str, method: str | No
         out = solve_sqp(nlp, x0, sqp_options or SQPOptions(), multipliers, time_budget)
     x = out.x
     kkt = None
-    if np.isfinite(x).all():
+    if _all(np.isfinite(x)):
         if out.values is not None and out.values[0] is x:
             # the back end's own evaluation at this very array (BackendOutput.values)
             cost, g = out.values[1], out.values[2]
         else:
             cost, g = nlp.objective(x), nlp.constraints(x)
-        viol = constraint_violation(nlp.cl, nlp.cu, g)
         if out.kkt is not None:  # the back end's own final check, at this x and multipliers
             kkt = out.kkt
         elif out.multipliers is not None and np.isfinite(cost):
-            jr, jc = nlp.jacobianstructure()
-            jt_lam = np.bincount(jc, weights=nlp.jacobian(x) * out.multipliers[jr],
-                                 minlength=nlp.n)
-            kkt = kkt_residuals(nlp.gradient(x), jt_lam, g, out.multipliers, nlp.cl, nlp.cu)
+            kkt = kkt_residuals(nlp.gradient(x), nlp.jacobian_transpose(x, out.multipliers), g,
+                                out.multipliers, nlp.cl, nlp.cu)
+        # the KKT check's primal feasibility is this very violation (same g and bounds)
+        viol = constraint_violation(nlp.cl, nlp.cu, g) if kkt is None else kkt.primal_feasibility
     else:
         cost, viol = np.inf, np.inf
     return out, cost, viol, kkt

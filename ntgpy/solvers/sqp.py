@@ -57,6 +57,8 @@ from .result import BackendOutput, kkt_residuals, time_budget_message
 
 __all__ = ["SQPOptions", "SQP_STATUS", "solve_sqp"]
 
+_sum = np.add.reduce  # ndarray.sum without its Python wrapper (the same sum)
+
 #: SQP status codes and their meaning.
 SQP_STATUS = {
     0: "converged: KKT residuals below tolerance",
@@ -172,8 +174,8 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
     x = np.array(x0, dtype=float)
     lam = np.zeros(nlp.m) if multipliers is None else np.array(multipliers, dtype=float)
     dual = lam[keep]
-    nu = np.zeros(keep.sum())
-    no_viol = np.zeros(keep.sum())  # the linearisation's violations outside elastic QPs
+    nu = np.zeros(dual.size)
+    no_viol = np.zeros(dual.size)  # the linearisation's violations outside elastic QPs
     fixed = o.fixed_iterations
     info = dict(qp_solves=0, qp_iterations=0, convexified_iterations=0, range_shift=0.0,
                 min_hessian_eigenvalue=None, elastic_qps=0, backtracks=0,
@@ -189,14 +191,14 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         at = (x, f, g)  # the values at this x (never written in place: x is rebound below)
         # one sum is finite iff every term is (or overflows: then also reported); J's
         # nonzeros are the sparse Jacobian's values
-        if not math.isfinite(f + float(g.sum()) + float(grad.sum())
-                             + float(nlp.jacobian(x).sum())):
+        if not math.isfinite(f + float(_sum(g)) + float(_sum(grad))
+                             + float(_sum(nlp.jacobian(x)))):
             status = -6
             break
         if fixed is None:
             jt_lam = J.T @ lam
             # stationarity first (two operations); the other residuals only when it holds
-            if float(np.abs(grad + jt_lam).max(initial=0.0)) <= o.tol:
+            if float(np.maximum.reduce(np.abs(grad + jt_lam), initial=0.0)) <= o.tol:
                 r = kkt_residuals(grad, jt_lam, g, lam, cl, cu)
                 if r.primal_feasibility <= o.constraint_tol and r.complementarity <= o.tol:
                     status = 0
@@ -210,7 +212,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         t = time.perf_counter()
         H = nlp.hessian_dense(x, lam, 1.0, Hd)
         cb += time.perf_counter() - t
-        if not math.isfinite(float(H.sum())):
+        if not math.isfinite(float(_sum(H, axis=None))):
             status = -6
             break
         # DAQP factors H itself and reports -5 if it is not positive definite: only then
@@ -252,8 +254,11 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
             lam_shift = np.zeros(nlp.m)
             lam_shift[work] = sigma * (C @ (J[work] @ d))
             lq += lam_shift[keep]
-        lam_qp = np.zeros(nlp.m)
-        lam_qp[keep] = lq
+        if every:  # lq is a new array on every row
+            lam_qp = lq
+        else:
+            lam_qp = np.zeros(nlp.m)
+            lam_qp[keep] = lq
         dual = lq
         k += 1
         if fixed is not None:
@@ -320,7 +325,7 @@ def solve_sqp(nlp, x0, options: SQPOptions, multipliers=None, time_budget=None) 
         lam = lam + alpha * (lam_qp - lam)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     info.update(qp_solves=qp.solves, qp_iterations=qp.iterations, daqp_calls=qp.daqp_calls,
-                penalty=float(nu.max(initial=0.0)),
+                penalty=float(np.maximum.reduce(nu, initial=0.0)),
                 callbacks_s=cb, qp_s=qp.seconds)
     if status == -4:
         message = time_budget_message(wall, time_budget, f"SQP, {k} iterations")
