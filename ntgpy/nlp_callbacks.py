@@ -18,6 +18,8 @@ same products summed in the same order as ``np.bincount(cols, weights=values * v
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import numpy as np
 
 try:  # the kernels behind scipy.sparse's ``@`` (see the module docstring)
@@ -27,9 +29,40 @@ except ImportError:  # pragma: no cover - a scipy without the private module
 
 __all__ = ["SparseMatvec", "TransposeProduct", "dense_out", "dense_positions", "point_key"]
 
-#: the kernels of ``A @ x`` by sparse format (none without the private module)
-_KERNELS = ({} if _sparsetools is None else
-            {"csr": _sparsetools.csr_matvec, "csc": _sparsetools.csc_matvec})
+
+
+def _working_kernels() -> dict:
+    """The kernels of ``A @ x`` by sparse format, each checked once on a small matrix with
+    32- and 64-bit indices (products exact in floating point); none without the private
+    module, or if a future scipy changed a kernel's arguments or results (then every product
+    takes ``@``)."""
+    if _sparsetools is None:
+        return {}
+    # A = [[1.5, 0, -2], [0, 3, 0.25]] by rows (CSR) and by columns (CSC); A x = (-7.25, -2)
+    parts = {"csr": ([0, 2, 4], [0, 2, 1, 2], [1.5, -2.0, 3.0, 0.25]),
+             "csc": ([0, 1, 2, 4], [0, 1, 0, 1], [1.5, 3.0, -2.0, 0.25])}
+    x, expected = np.array([0.5, -1.0, 4.0]), np.array([-7.25, -2.0])
+    kernels = {}
+    for fmt, (indptr, indices, data) in parts.items():
+        kernel = getattr(_sparsetools, f"{fmt}_matvec", None)
+        if kernel is None:
+            continue
+        try:
+            ok = True
+            for itype in (np.int32, np.int64):
+                out = np.zeros(2)
+                kernel(2, 3, np.array(indptr, dtype=itype), np.array(indices, dtype=itype),
+                       np.array(data), x, out)
+                ok = ok and np.array_equal(out, expected)
+        except Exception:  # noqa: BLE001 - any failure: fall back to ``@``
+            ok = False
+        if ok:
+            kernels[fmt] = kernel
+    return kernels
+
+
+#: the kernels of ``A @ x`` by sparse format that passed the check above (fixed at import)
+_KERNELS = MappingProxyType(_working_kernels())
 
 
 class SparseMatvec:
@@ -100,7 +133,7 @@ class TransposeProduct:
     def _build(self) -> tuple:
         rows = self.rows
         self._args = ()  # unsorted rows (or no kernel): the bincount itself
-        if _sparsetools is not None and (rows.size == 0 or bool(np.all(rows[1:] >= rows[:-1]))):
+        if "csc" in _KERNELS and (rows.size == 0 or bool(np.all(rows[1:] >= rows[:-1]))):
             indptr = np.searchsorted(rows, np.arange(self.m + 1)).astype(np.intp, copy=False)
             self._args = (self.n, self.m, indptr, np.asarray(self.cols, dtype=np.intp))
         return self._args
@@ -111,7 +144,7 @@ class TransposeProduct:
         if not args:
             return np.bincount(self.cols, weights=values * v[self.rows], minlength=self.n)
         out = np.zeros(self.n)
-        _sparsetools.csc_matvec(*args, values, v, out)
+        _KERNELS["csc"](*args, values, v, out)
         return out
 
 

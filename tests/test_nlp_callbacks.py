@@ -42,6 +42,24 @@ def test_sparse_matvec_falls_back_to_matmul(monkeypatch, rng):
     assert np.array_equal(mv.into(x, out), A @ x)
 
 
+def test_kernels_are_checked_before_use(monkeypatch):
+    # this scipy's kernels pass the import-time check; a kernel that raises (changed
+    # arguments) or computes something else (here: nothing) is not used: ``@`` instead
+    assert set(nc._working_kernels()) == {"csr", "csc"} == set(nc._KERNELS)
+
+    class Changed:
+        @staticmethod
+        def csr_matvec(*args):
+            raise TypeError("csr_matvec() takes 7 arguments")
+
+        @staticmethod
+        def csc_matvec(*args):
+            pass
+
+    monkeypatch.setattr(nc, "_sparsetools", Changed)
+    assert nc._working_kernels() == {}
+
+
 @pytest.mark.parametrize("sorted_rows", [True, False])
 def test_transpose_product_is_bitwise_the_bincount(sorted_rows, rng):
     m, n = 30, 9
