@@ -197,23 +197,13 @@ def load_routine(lib, path, cname, nvar, npar, argnames, sizes, const, fast, sou
     cfun.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * (2 + len(argnames))
     cfun.restype = None
     slow = _slow_path(cfun, nvar, npar, argnames, sizes, written, cname)
-    args = ", ".join(argnames)
-    ret = args if len(argnames) == 1 else f"({args})"
-    namespace = {"_slow": slow, "_nd": np.ndarray}
+    entry = None
     if fast:
         entry = lib[f"ntgpy_{cname}_py"]
         entry.argtypes = [ctypes.py_object] * (3 + len(argnames))
         entry.restype = ctypes.c_int
-        namespace["_fast"] = entry
-        wrapper = (f"def {cname}(F, P, {args}, _fast=_fast, _nd=_nd, _slow=_slow):\n"
-                   f"    if _fast(_nd, F, P, {args}):\n"
-                   f"        return _slow(F, P, {args})\n"
-                   f"    return {ret}\n")
-    else:
-        wrapper = (f"def {cname}(F, P, {args}, _slow=_slow):\n"
-                   f"    return _slow(F, P, {args})\n")
-    exec(compile(wrapper, f"<ntgpy.codegen wrapper {cname}>", "exec"), namespace)  # noqa: S102
-    fn = namespace[cname]
+    fn = _wrapper(entry, slow, len(argnames))
+    fn.__name__ = fn.__qualname__ = cname
     fn._lib = lib  # keep the library loaded as long as the function lives
     fn.__source__ = source
     fn.__library__ = path
@@ -362,6 +352,49 @@ def _alias(body, cname, first, nout):
 
 def _row(i):
     return "" if i == 0 else f"{i}*T + "
+
+
+def _wrapper(fast, slow, nout):
+    """``fn(F, P, *outs)``: the C entry ``fast`` (numpy's array struct read in C; nonzero when
+    it rejects the arguments), else ``slow``; the outputs back, one or a tuple.
+
+    Closures with the routine's number of outputs as positional parameters (1: values,
+    2: derivatives; a wrong count is a TypeError): made in ~2 µs, where writing and
+    ``compile``-ing the same function as text took ~90 µs a routine, 0.9 ms of the paper's
+    centralized warm build (9 routines).
+    """
+    nd = np.ndarray
+    if fast is None:
+        if nout == 1:
+            def fn1s(F, P, out):
+                return slow(F, P, out)
+            return fn1s
+
+        def fns(F, P, *outs):
+            if len(outs) != nout:
+                raise TypeError(f"expected {nout} outputs, got {len(outs)}")
+            return slow(F, P, *outs)
+        return fns
+    if nout == 1:
+        def fn1(F, P, out):
+            if fast(nd, F, P, out):
+                return slow(F, P, out)
+            return out
+        return fn1
+    if nout == 2:
+        def fn2(F, P, jout, hout):
+            if fast(nd, F, P, jout, hout):
+                return slow(F, P, jout, hout)
+            return (jout, hout)
+        return fn2
+
+    def fnn(F, P, *outs):
+        if len(outs) != nout:
+            raise TypeError(f"expected {nout} outputs, got {len(outs)}")
+        if fast(nd, F, P, *outs):
+            return slow(F, P, *outs)
+        return outs
+    return fnn
 
 
 def _slow_path(cfun, nvar, npar, argnames, sizes, written, name):

@@ -45,6 +45,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import mmap
 import os
 import platform
 import re
@@ -393,9 +394,21 @@ def _read_arrays(path, record):
     2.1 ms for the paper's centralized problem's 2 MB): accidental damage, a torn write or a
     disk error, is what it guards against, as the libraries' hashes do (whoever can write the
     directory can rewrite a manifest too).
+
+    On POSIX the file is mapped (``mmap``, read-only), not read: its pages come from the page
+    cache as they are, where ``read`` copied them into new memory (1.3-2 ms of the paper's
+    centralized warm build in a new process, against ~0.1). The arrays held in their stored
+    dtype are views of the mapping (read-only), which lives as long as they do. That is safe
+    because an entry's files are never written in place: they are published by ``rename``
+    and removed by ``unlink`` (the size cap, :func:`clear_cache`), neither of which changes
+    a mapped file's pages; a file truncated in place by something else would fault.
     """
     with open(path, "rb") as fh:
-        buf = fh.read()
+        size = os.fstat(fh.fileno()).st_size
+        if os.name == "posix" and size > 0 and size == record["size"]:
+            buf: bytes | mmap.mmap = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+        else:   # elsewhere a mapped file cannot be replaced or removed; a wrong size: corrupt
+            buf = fh.read()
     if len(buf) != record["size"] or zlib.crc32(buf) != record["crc32"]:
         raise ValueError(f"{os.path.basename(path)} differs from its manifest (size or CRC-32)")
     out = {}
