@@ -1,4 +1,5 @@
-"""The chain's flat-system inputs u_i = θ̈_i − f_i as SymPy expressions, each built in one pass.
+"""The chain's flat-system inputs u_i = θ̈_i − f_i and the centralized problem's quadratic costs
+as SymPy expressions, each built in one pass.
 
 Written with operators, ``acc - knee_drift(th, w, ...)`` on SymPy symbols is about twenty
 evaluated operations: each one flattens its arguments again, and each new Float coefficient
@@ -6,7 +7,9 @@ SymPy forms on the way is asked for its assumptions (``is_zero``, two fact deduc
 ~30 µs each). In a new process that was 2.1 ms of a knee's map and 4 ms of the paper's warm
 centralized build (the whole build ~15 ms, load ~1). :func:`hip_input` and :func:`knee_input`
 give the **same expressions** (equal trees, the same Float bits: the cache keys and the
-generated C do not change) from one evaluated ``Add`` of the final terms:
+generated C do not change) from one evaluated ``Add`` of the final terms (and
+:func:`quadratic_form2`, :func:`quadratic_cost2` from no evaluated ``Add`` or ``Mul`` at all,
+below):
 
 * SymPy distributes a number over a sum when the product has exactly those two factors
   (``0.01*(1.0 - p*e**2)`` becomes ``0.01 - 0.01 p e²``, ``4.0*(θ − θ_e)`` becomes
@@ -23,17 +26,33 @@ generated C do not change) from one evaluated ``Add`` of the final terms:
 and arrays); any argument outside what is written here (not a SymPy symbol; a symbolic,
 integer or zero parameter) takes their operator form. ``tests/models/test_chain_maps.py`` checks the
 equality over gaits, couplings and agent types.
+
+The quadratic forms ``m0 z0² + m1 z0 z1 + m2 z1²`` (+ ``r u²``) of the centralized problem's
+costs and terminal constraint (:func:`ntgpy.models.chain_rhc.centralized_problem`) were 2.8 ms
+of its 12-14 ms warm build in a new process, mostly SymPy's evaluation of the intermediate
+products and sums (``Mul.flatten`` asking each new Float coefficient ``is_zero``: two fact
+deductions each). :func:`quadratic_form2` and :func:`quadratic_cost2` assemble the final tree
+directly (``Mul._from_args``, ``Add._from_args``: SymPy's own constructors of an already
+canonical node, as its ``flatten`` ends): each product with its Float coefficient first and
+its other factors in SymPy's canonical order (``_args_sortkey``, what ``Mul.flatten`` and
+``Add.flatten`` sort by), the sum's terms in that order; ``m1 z0 z1`` with ``z0 = θ + c``
+distributed as SymPy distributes a number over a two-term sum (``(m1 θ + m1 c) z1``, ``m1 c``
+on doubles: the same bits); a zero ``m1`` drops its term, as SymPy does. Only where that is
+what evaluation gives: Float coefficients, ``z0`` a symbol or symbol + nonzero Float, ``z1``
+another symbol, ``u`` a sum other than ``z0``, and the terms' monomials distinct (nothing for
+``Add`` to combine); anything else takes the operator form.
 """
 
 from __future__ import annotations
 
 import math
 
-from sympy import Add, Float, Mul, Pow, S, Symbol
+from sympy import Add, Expr, Float, Mul, Pow, S, Symbol
+from sympy.core.basic import _args_sortkey  # SymPy's canonical order of args (module doc)
 
 from .oscillator_chain import hip_drift, knee_drift
 
-__all__ = ["hip_input", "knee_input"]
+__all__ = ["hip_input", "knee_input", "quadratic_cost2", "quadratic_form2"]
 
 
 def _symbols(values):
@@ -92,3 +111,72 @@ def knee_input(acc, th, w, theta_e, p, th1, w1, w_nbrs, k, cross_only=False):
         if cross_only:
             terms.append(Mul(Float(-own), w))
     return Add(*terms)
+
+
+def _float(v, zero=False):
+    """Whether ``v`` is a finite SymPy Float, nonzero unless ``zero``."""
+    return isinstance(v, Float) and math.isfinite(float(v)) and (zero or float(v) != 0.0)
+
+
+def _quad_terms(z, m):
+    """The terms of ``m0 z0² + m1 z0 z1 + m2 z1²`` as SymPy's evaluation leaves them, or None
+    where the direct assembly is not known to be that (module doc)."""
+    z0, z1 = z
+    if not (len(m) == 3 and _float(m[0]) and _float(m[1], zero=True) and _float(m[2])
+            and isinstance(z1, Symbol)):
+        return None
+    if isinstance(z0, Symbol):
+        th, c = z0, None
+    elif (isinstance(z0, Add) and len(z0.args) == 2 and _float(z0.args[0])
+          and isinstance(z0.args[1], Symbol)):
+        c, th = z0.args
+    else:
+        return None
+    if th == z1:
+        return None
+    terms = [Mul._from_args((m[0], Pow(z0, 2)), True), Mul._from_args((m[2], Pow(z1, 2)), True)]
+    if float(m[1]) != 0.0:   # SymPy drops 0.0 z0 z1
+        if c is None:
+            terms.append(Mul._from_args((m[1], *sorted((z0, z1), key=_args_sortkey)), True))
+        else:                # m1 (c + θ) distributed, then times z1
+            mc = float(m[1]) * float(c)
+            if not (math.isfinite(mc) and mc != 0.0):
+                return None
+            inner = Add._from_args((Float(mc), Mul._from_args((m[1], th), True)), True)
+            terms.append(Mul._from_args(tuple(sorted((z1, inner), key=_args_sortkey)), True))
+    return terms
+
+
+def quadratic_form2(z, m) -> Expr:
+    """``m[0] z[0]**2 + m[1] z[0] z[1] + m[2] z[1]**2``, the same expression (module doc).
+
+    Examples
+    --------
+    >>> from sympy import symbols
+    >>> th, w = symbols("y0_0 y0_1", real=True)
+    >>> z, m = (th + Float(0.227), w), (Float(34.4), Float(5.07), Float(3.84))
+    >>> quadratic_form2(z, m) == m[0] * z[0]**2 + m[1] * z[0] * z[1] + m[2] * z[1]**2
+    True
+    """
+    terms = _quad_terms(z, m)
+    if terms is None:
+        return m[0] * z[0]**2 + m[1] * z[0] * z[1] + m[2] * z[1]**2
+    return Add._from_args(tuple(sorted(terms, key=_args_sortkey)), True)
+
+
+def quadratic_cost2(z, m, r, u) -> Expr:
+    """``quadratic_form2(z, m) + r * u**2`` (the stage cost), the same expression (module doc).
+
+    Examples
+    --------
+    >>> from sympy import symbols
+    >>> th, w, a = symbols("y0_0 y0_1 y0_2", real=True)
+    >>> z, m, u = (th, w), (Float(30.0), Float(0.0), Float(30.0)), a - w * th
+    >>> quadratic_cost2(z, m, Float(0.1), u) == (quadratic_form2(z, m) + Float(0.1) * u**2)
+    True
+    """
+    terms = _quad_terms(z, m)
+    if terms is None or not (_float(r) and isinstance(u, Add) and u != z[0]):
+        return quadratic_form2(z, m) + r * u**2
+    terms.append(Mul._from_args((r, Pow(u, 2)), True))
+    return Add._from_args(tuple(sorted(terms, key=_args_sortkey)), True)

@@ -35,6 +35,7 @@ from ntgpy.solvers import solve
 from . import oscillator_chain as oc
 
 from . import chain_systems as cs
+from .chain_maps import quadratic_cost2, quadratic_form2
 
 from . import chain_linear as cl
 from . import walking_robot as wr
@@ -90,8 +91,9 @@ def _form(M):
 
 def _quad2(z, m):
     """z^T M z for a 2-vector of expressions (the centralized problem's form), ``m`` the
-    :func:`_form` of M."""
-    return m[0] * z[0]**2 + m[1] * z[0] * z[1] + m[2] * z[1]**2
+    :func:`_form` of M: ``m0 z0² + m1 z0 z1 + m2 z1²``, assembled in one pass
+    (:func:`ntgpy.models.chain_maps.quadratic_form2`, the same expression)."""
+    return quadratic_form2(z, m)
 
 
 def input_bounds(setup):
@@ -128,8 +130,8 @@ def centralized_problem(setup=oc.PAPER_CHAIN, collocation=PAPER_COLLOCATION, dat
                              f"agents {m.tolist()}")
         P.append(_form(d.P[m[0]]))
 
-    def stage(x, u, p):   # J_i's integrand; the problem's cost is the sum over agents
-        return _quad2(x, Q) + R * u[0]**2
+    def stage(x, u, p):   # J_i's integrand, _quad2(x, Q) + R u²; the cost: the sum over agents
+        return quadratic_cost2(x, Q, R, u[0])
 
     terminal = [lambda x, u, p, Pk=Pk: _quad2(x, Pk) for Pk in P]
     return OptimalControlProblem(

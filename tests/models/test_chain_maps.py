@@ -15,7 +15,7 @@ from ntgpy.codegen.pointwise import canonical_key
 from ntgpy.flat import flag_symbols, parameter_symbols
 from ntgpy.models import chain_systems as cs
 from ntgpy.models import oscillator_chain as oc
-from ntgpy.models.chain_maps import hip_input, knee_input
+from ntgpy.models.chain_maps import hip_input, knee_input, quadratic_cost2, quadratic_form2
 from ntgpy.models.walking_robot import STANCE, GaitParameters
 
 OTHER_GAIT = GaitParameters(theta2e=0.3141, theta3e=-1.25, p2=77.7, p3=0.0031)
@@ -129,3 +129,50 @@ def test_centralized_costs_equal_the_operator_forms():
                           d.terminal_radius**2, name="terminal")])
     keys = [[b.functions.exprs.key for b in q.transcription.blocks] for q in (problem, ref)]
     assert keys[0] == keys[1]
+
+
+def _quad_reference(z, m):
+    return m[0] * z[0]**2 + m[1] * z[0] * z[1] + m[2] * z[1]**2
+
+
+@pytest.mark.parametrize("params", [STANCE, OTHER_GAIT])
+@pytest.mark.parametrize("n", [2, 3, 5])
+def test_quadratic_forms_equal_the_operator_forms(params, n):
+    """quadratic_form2 / quadratic_cost2 on every centralized agent type's states and input,
+    with the chain's Q, R and P_i (as chain_rhc makes them) and a full and a diagonal form:
+    the same trees and Float bits as the operators (tolerance 0, module doc)."""
+    from ntgpy.models import chain_rhc as cr
+    from ntgpy.models.chain_linear import chain_data
+
+    setup = oc.ChainSetup(n, params=params)
+    d, s = chain_data(setup), cs.centralized_system(setup)
+    Q, R = cr._form(d.Q), sympy.Float(d.R)
+    assert float(Q[1]) == 0.0   # the diagonal Q: SymPy drops its 0.0 z0 z1, so must we
+    for k, t in enumerate(s.types):
+        x, u = t.state_exprs, t.input_exprs[0]
+        for m in (Q, cr._form(d.P[s.members[k][0]]), cr._form(np.array([[2.5, -1.25],
+                                                                          [-1.25, 7.0]]))):
+            _same(quadratic_form2(x, m), _quad_reference(x, m))
+            _same(quadratic_cost2(x, m, R, u), _quad_reference(x, m) + R * u**2)
+
+
+def test_quadratic_form_fallbacks():
+    """Outside the cases assembled directly, the operator form (equal by construction)."""
+    th, w, a = sympy.symbols("y0_0 y0_1 y0_2", real=True)
+    F = sympy.Float
+    m = (F(3.5), F(-0.75), F(2.0))
+    u = a - w * th
+    for z, mm in [((th, w), (3.5, -0.75, 2.0)),              # numbers, not Floats
+                  ((2 * th, w), m),                          # z0 a product
+                  ((th + w, w), m),                          # z0 = θ + a symbol
+                  ((th, th), m),                             # z1 = z0
+                  ((th + F(0.5), th), m),                    # z1 the symbol of z0
+                  ((th, w + F(1.0)), m),                     # z1 not a symbol
+                  ((th, w), (F(0.0), F(1.0), F(2.0))),       # a zero square coefficient
+                  ((th + F(1e-300), w), (F(1.0), F(1e-300), F(2.0)))]:   # m1 c underflows
+        _same(quadratic_form2(z, mm), _quad_reference(z, mm))
+        _same(quadratic_cost2(z, mm, F(0.1), u), _quad_reference(z, mm) + F(0.1) * u**2)
+    for r, uu in [(0.1, u), (F(0.1), a * w), (F(0.1), th), (F(0.0), u)]:   # r, u outside
+        _same(quadratic_cost2((th, w), m, r, uu), _quad_reference((th, w), m) + r * uu**2)
+    _same(quadratic_cost2((th + F(0.5), w), m, F(0.1), th + F(0.5)),   # u = z0: combined
+          _quad_reference((th + F(0.5), w), m) + F(0.1) * (th + F(0.5))**2)
