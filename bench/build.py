@@ -48,6 +48,7 @@ on the 2-core machine, quiet).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import platform
@@ -127,7 +128,18 @@ def _engine_timer():
     except ImportError:   # an older tree (--baseline): no coupled systems
         coupled = None
 
-    acc, depth = [0.0, 0.0, 0.0], [0]
+    # acc[3], acc[4]: the garbage collector's CPU seconds and passes inside those spans
+    # (gc.callbacks; they were most of the run-to-run spread of a warm build)
+    acc, depth, gc_start = [0.0, 0.0, 0.0, 0.0, 0], [0], [0.0]
+
+    def gc_callback(phase, info):
+        if depth[0] > 0 and phase == "start":
+            gc_start[0] = time.process_time()
+        elif depth[0] > 0:
+            acc[3] += time.process_time() - gc_start[0]
+            acc[4] += 1
+
+    gc.callbacks.append(gc_callback)
 
     def wrap(fn, slot=0):
         def timed(*a, **k):
@@ -174,6 +186,7 @@ def child(name, casadi, callbacks=False):
     total = time.perf_counter() - t
     maps = [b.functions for b in problem.transcription.blocks]
     out = {"total_s": total, "engine_s": acc[0], "engine_cpu_s": acc[2],
+           "engine_gc_cpu_s": acc[3], "engine_gc_passes": acc[4],
            "flag_matrix_s": acc[1],
            "backend": getattr(problem.system, "backend", None),
            "cached": all(getattr(m, "cached", False) for m in maps),

@@ -11,6 +11,8 @@ gets one cold build into a cache directory of its own (``XDG_CACHE_HOME``); then
   ``OptimalControlProblem`` construction (the target's measure, as ``bench/build.py``);
 * ``engine_cpu_s``: this process's CPU seconds over the same spans (on the shared 2-core
   machine the wall time is mostly the other processes' at load 3-5; CPU time much less so);
+* ``engine_gc_cpu_s``, ``engine_gc_passes``: the garbage collector's CPU seconds and passes
+  inside those spans (a tree that does not record them, an older ``bench/build.py``, has none);
 
 each run's values, the ratios of each tree's medians to this tree's, and the machine load
 (``os.getloadavg``) before and after.
@@ -34,7 +36,7 @@ sys.path.insert(0, HERE)
 import build  # noqa: E402  (bench/build.py: the problems and the child process)
 
 DEFAULT = ("paper_centralized", "paper_agent", "car_lane_change")
-KEYS = ("engine_s", "engine_cpu_s", "total_s")
+KEYS = ("engine_s", "engine_cpu_s", "engine_gc_cpu_s", "engine_gc_passes", "total_s")
 
 
 def main():
