@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import numbers
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 import sympy
@@ -335,6 +336,11 @@ def global_expressions(system, symbols, plain, states, inputs):
 #: monolithic build grows with N, the callbacks' gain shrinks; 10 keeps its build under 1 s.
 MONOLITHIC_MAX_AGENTS = 10
 
+#: This file's bytes, read once as it is imported (the code composing the monolithic maps, in
+#: :func:`location_specs`'s key): the code that runs; reading it per location was 0.1 ms of the
+#: paper's centralized warm build.
+SOURCE: bytes = Path(__file__).read_bytes()
+
 
 def location_specs(system, local, has_cost, counts, symbols, plain, states, inputs):
     """The map specs of one location of a problem on a coupled system, and
@@ -388,8 +394,7 @@ def _monolithic_key(s, local, has_cost, sizes):
     their flag symbols and many subtrees, written once (0.9 -> 0.5 ms for the paper's
     centralized problem's three locations)."""
     h = hashlib.sha256()
-    with open(__file__, "rb") as fh:
-        h.update(fh.read())
+    h.update(SOURCE)
     parts = [sympy.__version__, repr(tuple(s.agent_types)), repr(list(has_cost)), repr(sizes),
              repr([(len(local[k]), len(t.flag_variables), len(t.param_symbols))
                    for k, t in enumerate(s.types)]),

@@ -11,8 +11,8 @@ of the car's 16-29 ms. It is a deterministic function of
   its pointwise map (``jac_fun``, ``jac_var``, ``hess_fun``, ``hess_var``, ``hess_var2``, its
   numbers of variables and functions), and ``nvars``;
 * the code that computes it: :mod:`ntgpy.nlp`, :mod:`ntgpy.bspline` and
-  :mod:`ntgpy.codegen.products` (their files' bytes, every file of a package), numpy's and
-  scipy's versions.
+  :mod:`ntgpy.codegen.products` (their files' bytes, every file of a package, as imported:
+  :data:`CODE_DIGESTS`), numpy's and scipy's versions.
 
 Cache key
     A SHA-256 of exactly those (the arrays' dtypes, shapes and bytes: exact numbers), so any
@@ -49,7 +49,7 @@ from .codegen.products import ClassProducts
 from .flat import FlatSystem
 from .nlp import CollocationBlock, Transcription, flag_collocation_matrix
 
-__all__ = ["cached_transcription", "transcription_key"]
+__all__ = ["CODE_DIGESTS", "cached_transcription", "code_digests", "transcription_key"]
 
 log = logging.getLogger("ntgpy.build")
 
@@ -77,9 +77,8 @@ def transcription_key(basis: BSplineBasis | BSplineProduct, system: FlatSystem,
                 h.update(f"<{it!r}>".encode())
 
     add("transcription", np.__version__, scipy.__version__, sys.version_info[:2])
-    for path in _code_files((nlp, bspline, products)):   # the code computing the arrays
-        with open(path, "rb") as fh:
-            h.update(hashlib.sha256(fh.read()).digest())
+    for digest in CODE_DIGESTS:   # the code computing the arrays
+        h.update(digest)
     noutputs = cast(int, system.noutputs)     # an int once the FlatSystem is built
     for b in basis.output_bases(noutputs):
         add(type(b).__name__, b.degree, b.smoothness, b.breakpoints)
@@ -89,6 +88,16 @@ def transcription_key(basis: BSplineBasis | BSplineProduct, system: FlatSystem,
             np.asarray(weights, dtype=float), int(first_row), len(fun.variables), int(fun.nfun),
             *(np.asarray(getattr(fun, k)) for k in _STRUCTURE))
     return h.hexdigest()
+
+
+def code_digests(modules=None) -> tuple[bytes, ...]:
+    """SHA-256 of each source file of ``modules`` (default: those computing a transcription,
+    :mod:`ntgpy.nlp`, :mod:`ntgpy.bspline` and :mod:`ntgpy.codegen.products`), in order."""
+    out = []
+    for path in _code_files((nlp, bspline, products) if modules is None else modules):
+        with open(path, "rb") as fh:
+            out.append(hashlib.sha256(fh.read()).digest())
+    return tuple(out)
 
 
 def _code_files(modules):
@@ -101,6 +110,12 @@ def _code_files(modules):
                               if f.endswith(".py"))
         else:
             yield path
+
+
+#: :func:`code_digests` of the code computing a transcription, taken once, as this module is
+#: imported (after those modules): the code that runs, where reading the files at each build
+#: (0.3 ms of the paper's centralized warm build) could key code edited since on disk.
+CODE_DIGESTS = code_digests()
 
 
 def cached_transcription(basis: BSplineBasis | BSplineProduct, system: FlatSystem,

@@ -136,9 +136,12 @@ def test_each_input_changes_its_key(cache_root, change, maps_hit, transcription_
 
 
 def test_key_covers_ntgpys_code(cache_root, monkeypatch, tmp_path):
-    """Another version of the assembling code (here: nlp.py's bytes) is another entry."""
+    """Another version of the assembling code (here: nlp.py's bytes) is another entry; the
+    digests are of the files as imported (CODE_DIGESTS, taken once: not re-read per build)."""
     from ntgpy import nlp, transcription_cache
 
+    assert transcription_cache.CODE_DIGESTS == transcription_cache.code_digests()
+    assert len(transcription_cache.CODE_DIGESTS) >= 3   # nlp, the bspline package, products
     p = vdp_problem()
     blocks = [(b.name, b.times, b.functions, b.has_cost, b.cost_weights, b.first_row)
               for b in p.transcription.blocks]
@@ -147,6 +150,9 @@ def test_key_covers_ntgpys_code(cache_root, monkeypatch, tmp_path):
     edited = tmp_path / "nlp.py"
     edited.write_bytes(open(nlp.__file__, "rb").read() + b"\n# edited\n")
     monkeypatch.setattr(nlp, "__file__", str(edited))
+    assert transcription_cache.code_digests() != transcription_cache.CODE_DIGESTS
+    # what a process importing the edited code keys on
+    monkeypatch.setattr(transcription_cache, "CODE_DIGESTS", transcription_cache.code_digests())
     assert transcription_cache.transcription_key(p.basis, p.system, blocks, p.nvars) != key
 
 
