@@ -7,9 +7,9 @@ SymPy forms on the way is asked for its assumptions (``is_zero``, two fact deduc
 ~30 µs each). In a new process that was 2.1 ms of a knee's map and 4 ms of the paper's warm
 centralized build (the whole build ~15 ms, load ~1). :func:`hip_input` and :func:`knee_input`
 give the **same expressions** (equal trees, the same Float bits: the cache keys and the
-generated C do not change) from one evaluated ``Add`` of the final terms (and
-:func:`quadratic_form2`, :func:`quadratic_cost2` from no evaluated ``Add`` or ``Mul`` at all,
-below):
+generated C do not change), assembled from the final terms without evaluating any ``Add`` or
+``Mul`` (:func:`assembled_sum`; before, one evaluated ``Add`` of the final terms: 2.2 ms of the
+paper's centralized warm build then), as SymPy's evaluation would leave them:
 
 * SymPy distributes a number over a sum when the product has exactly those two factors
   (``0.01*(1.0 - p*e**2)`` becomes ``0.01 - 0.01 p e²``, ``4.0*(θ − θ_e)`` becomes
@@ -52,7 +52,7 @@ from sympy.core.basic import _args_sortkey  # SymPy's canonical order of args (m
 
 from .oscillator_chain import hip_drift, knee_drift
 
-__all__ = ["hip_input", "knee_input", "quadratic_cost2", "quadratic_form2"]
+__all__ = ["assembled_sum", "hip_input", "knee_input", "quadratic_cost2", "quadratic_form2"]
 
 
 def _symbols(values):
@@ -78,8 +78,13 @@ def hip_input(acc, th, w):
     if not _symbols([acc, th, w]):
         return acc - hip_drift(th, w)
     # −(0.1 (1 − 5.25 θ²) θ̇ − θ), 0.1 distributed as SymPy does
-    inner = Add(Float(0.1 * 1.0), Mul(Float(0.1 * -5.25), Pow(th, 2)))
-    return Add(acc, Mul(S.NegativeOne, w, inner), th)
+    inner = assembled_sum(0.1 * 1.0, [(0.1 * -5.25, (Pow(th, 2),))])
+    out = (None if inner is None else
+           assembled_sum(None, [(None, (acc,)), (S.NegativeOne, (w, inner)), (None, (th,))]))
+    if out is None:
+        inner = Add(Float(0.1 * 1.0), Mul(Float(0.1 * -5.25), Pow(th, 2)))
+        return Add(acc, Mul(S.NegativeOne, w, inner), th)
+    return out
 
 
 def knee_input(acc, th, w, theta_e, p, th1, w1, w_nbrs, k, cross_only=False):
@@ -99,18 +104,75 @@ def knee_input(acc, th, w, theta_e, p, th1, w1, w_nbrs, k, cross_only=False):
     if not (_symbols(syms) and all(_nonzero_float(v) for v in (theta_e, p, k))):
         return acc - knee_drift(th, w, theta_e, p, th1, w1, w_nbrs, k, cross_only)
     te, p, k = float(theta_e), float(p), float(k)
-    e = Add(th, Float(-te))
-    # −(0.01 (1 − p e²) θ̇ − 4 e): 0.01 and 4.0 distributed as SymPy does, then negated
-    terms = [acc, Mul(S.NegativeOne, w, Add(Float(0.01 * 1.0), Mul(Float(0.01 * -p), Pow(e, 2)))),
-             Mul(Float(4.0), th), Float(4.0 * -te)]
+    # −(0.01 (1 − p e²) θ̇ − 4 e): 0.01 and 4.0 distributed as SymPy does, then negated;
+    # terms as (coefficient, factors), the number 4.0 (−θ_e) apart (assembled_sum)
+    e = assembled_sum(-te, [(None, (th,))])
+    inner = None if e is None else assembled_sum(0.01 * 1.0, [(0.01 * -p, (Pow(e, 2),))])
+    terms = [(None, (acc,)), (S.NegativeOne, (w, inner)), (4.0, (th,))]
     if th1 is not None:   # −κ 0.057 θ_0 θ̇_0
-        terms.append(Mul(Float(-(k * 0.057)), th1, w1))
+        terms.append((-(k * 0.057), (th1, w1)))
     c, own = k * 0.1, (1.0 - k) * 0.1
     for wj in w_nbrs:     # −κ 0.1 (θ̇_k − θ̇_j) [− (1 − κ) 0.1 θ̇_k]
+        terms += [(-c, (w,)), (c, (wj,))]
+        if cross_only:
+            terms.append((-own, (w,)))
+    out = None if inner is None else assembled_sum(4.0 * -te, terms)
+    if out is not None:
+        return out
+    # otherwise one evaluated Add of the same terms (SymPy combines them)
+    e = Add(th, Float(-te))
+    terms = [acc, Mul(S.NegativeOne, w, Add(Float(0.01 * 1.0), Mul(Float(0.01 * -p), Pow(e, 2)))),
+             Mul(Float(4.0), th), Float(4.0 * -te)]
+    if th1 is not None:
+        terms.append(Mul(Float(-(k * 0.057)), th1, w1))
+    for wj in w_nbrs:
         terms += [Mul(Float(-c), w), Mul(Float(c), wj)]
         if cross_only:
             terms.append(Mul(Float(-own), w))
     return Add(*terms)
+
+
+def assembled_sum(number, terms):
+    """``number + Σ coefficient·Π factors`` as SymPy's evaluation leaves it, assembled directly,
+    or None where that is not known to be it (then the caller evaluates).
+
+    ``terms``: ``(coefficient, factors)``, the coefficient a float, a SymPy number or None
+    (one), the factors symbols or expressions with distinct bases that SymPy keeps as they are
+    (the callers' terms: no factor a number, a product or a power of another); ``number`` a
+    nonzero float or None. As ``Add.flatten`` and ``Mul.flatten`` end: terms of one monomial
+    (the same factors) combined, their float coefficients added in the terms' order (on
+    doubles: the same bits as SymPy's 53-bit Floats); each product's coefficient first, its
+    factors in SymPy's canonical order (``_args_sortkey``); the sum's number first, its terms
+    in that order. None when a combined coefficient is not a float or is 0 or ±1 (SymPy
+    drops or rewrites those), or ``number`` is not a nonzero float.
+    """
+    if number is not None and not _nonzero_float(number):
+        return None
+    combined: dict = {}
+    for coeff, factors in terms:
+        if any(f is None for f in factors):
+            return None
+        key = tuple(sorted(factors, key=_args_sortkey))
+        if key not in combined:
+            combined[key] = coeff
+        elif isinstance(combined[key], float) and isinstance(coeff, float):
+            combined[key] += coeff
+        else:
+            return None
+    out = []
+    for factors, coeff in combined.items():
+        if coeff is None:
+            out.append(factors[0] if len(factors) == 1 else Mul._from_args(factors, True))
+            continue
+        if isinstance(coeff, float):
+            if not _nonzero_float(coeff) or abs(coeff) == 1.0:
+                return None
+            coeff = Float(coeff)
+        out.append(Mul._from_args((coeff, *factors), True))
+    out.sort(key=_args_sortkey)
+    if number is None and len(out) == 1:
+        return out[0]
+    return Add._from_args(((Float(number),) if number is not None else ()) + tuple(out), True)
 
 
 def _float(v, zero=False):

@@ -78,7 +78,11 @@ def test_knee_input_cases_and_fallbacks():
              (0.559, 192.0, th1, w1, [w2], kappa, False),     # symbolic κ
              (0.559, 192, th1, w1, [w2], 1.0, False),          # integer p
              (0.0, 192.0, th1, w1, [w2], 1.0, False),          # θ_e = 0
-             (0.559, 0.0, th1, w1, [w2], 1.0, True)]           # p = 0
+             (0.559, 0.0, th1, w1, [w2], 1.0, True),           # p = 0
+             (0.559, -100.0, th1, w1, [w2], 1.0, False),       # a coefficient 0.01 p = 1
+             (0.559, 192.0, th1, w1, [w2], 10.0, False),       # κ 0.1 = 1
+             (0.559, 192.0, None, None, [w2, w3], 5.0, False),  # own velocity: 2 κ 0.1 = 1
+             (0.559, 192.0, th1, w1, [w2, w3], 0.5, True)]     # own velocity combined
     for te, p, a, b, wn, k, cross in cases:
         ref = acc - oc.knee_drift(th, w, te, p, a, b, wn, k, cross)
         _same(knee_input(acc, th, w, te, p, a, b, wn, k, cross), ref)
@@ -176,3 +180,22 @@ def test_quadratic_form_fallbacks():
         _same(quadratic_cost2((th, w), m, r, uu), _quad_reference((th, w), m) + r * uu**2)
     _same(quadratic_cost2((th + F(0.5), w), m, F(0.1), th + F(0.5)),   # u = z0: combined
           _quad_reference((th + F(0.5), w), m) + F(0.1) * (th + F(0.5))**2)
+
+
+def test_assembled_sum_declines_what_sympy_rewrites():
+    """None (the caller evaluates) for a zero or unit combined coefficient, a zero number, a
+    missing factor or a monomial written with and without a coefficient; else the evaluated
+    sum (tolerance 0)."""
+    from ntgpy.models.chain_maps import assembled_sum
+
+    x, y = sympy.symbols("x y", real=True)
+    for number, terms in [(None, [(0.5, (x,)), (-0.5, (x,))]),     # combined to 0
+                          (None, [(0.5, (x,)), (0.5, (x,))]),      # combined to 1
+                          (None, [(1.0, (x,))]), (None, [(-1.0, (x,))]),
+                          (0.0, [(2.0, (x,))]), (None, [(2.0, (None,))]),
+                          (None, [(None, (x,)), (2.0, (x,))])]:
+        assert assembled_sum(number, terms) is None
+    F = sympy.Float
+    _same(assembled_sum(1.5, [(0.25, (x,)), (None, (y,)), (0.5, (x,)), (-3.0, (x, y))]),
+          F(1.5) + F(0.25) * x + y + F(0.5) * x + F(-3.0) * x * y)
+    _same(assembled_sum(None, [(sympy.S.NegativeOne, (y, x + F(2.0)))]), -(y * (x + F(2.0))))
