@@ -199,3 +199,15 @@ def test_assembled_sum_declines_what_sympy_rewrites():
     _same(assembled_sum(1.5, [(0.25, (x,)), (None, (y,)), (0.5, (x,)), (-3.0, (x, y))]),
           F(1.5) + F(0.25) * x + y + F(0.5) * x + F(-3.0) * x * y)
     _same(assembled_sum(None, [(sympy.S.NegativeOne, (y, x + F(2.0)))]), -(y * (x + F(2.0))))
+
+
+def test_quadratic_forms_with_unit_float_coefficients():
+    """Float ±1.0 coefficients (and m1 c = ±1.0) stay Floats in SymPy's products, as here."""
+    F = sympy.Float
+    th, w, a = sympy.symbols("y0_0 y0_1 y0_2", real=True)
+    u = a - w * th
+    for z in [(th, w), (th + F(0.5), w), (th + F(-1.0), w)]:
+        for m in [(F(1.0), F(-1.0), F(1.0)), (F(-1.0), F(1.0), F(2.0)), (F(2.0), F(0.5), F(3.0))]:
+            _same(quadratic_form2(z, m), _quad_reference(z, m))
+            for r in (F(1.0), F(-1.0), F(0.5)):
+                _same(quadratic_cost2(z, m, r, u), _quad_reference(z, m) + r * u**2)
