@@ -102,7 +102,8 @@ def hessian_products(classes: list, n: int, npairs_total: int) -> tuple:
     rows, cols : ndarray of intp
         Lower-triangle Hessian entries, sorted by ``row n + col``.
     products : csc_array or ClassProducts
-        ``B``, entry by entry up to :data:`CLASS_PRODUCTS_MIN` products, else per class.
+        ``B``, entry by entry up to :data:`CLASS_PRODUCTS_MIN` products (its indices 32-bit
+        where they fit), else per class.
     """
     total = sum(c[0].size * c[1].size for *_, c in classes)
     if total <= CLASS_PRODUCTS_MIN:   # B, entry by entry: column k T + t, key rows
@@ -115,7 +116,14 @@ def hessian_products(classes: list, n: int, npairs_total: int) -> tuple:
             hv.append(np.tile(x, ks.size))
         ukey, e = np.unique(_cat(hk), return_inverse=True)
         e = np.asarray(e, dtype=np.intp).ravel()[_cat(ek)]
-        B = sp.csc_array((_cat(hv, float), (e, _cat(hq))), shape=(ukey.size, npairs_total))
+        hq_all = _cat(hq)
+        # 32-bit indices where they fit (scipy keeps the coordinates' dtype): the same numbers
+        # and products; half the index bytes to read per Hessian, and the cached entry's
+        # indices are used as stored (64-bit ones were widened from 32 on each load: 0.5 ms
+        # of the paper's centralized warm build)
+        if max(ukey.size, npairs_total, e.size) < 2**31:
+            e, hq_all = e.astype(np.int32), hq_all.astype(np.int32)
+        B = sp.csc_array((_cat(hv, float), (e, hq_all)), shape=(ukey.size, npairs_total))
         return *np.divmod(ukey, n), B
     # per class: X (local entries x T) once; local results (nlocal, n_c) row-major
     keys = _cat([c[4].T.ravel() for *_, c in classes])
