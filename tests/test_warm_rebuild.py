@@ -2,7 +2,9 @@
 cached arrays mapped rather than read, the Hessian products' 32-bit indices, the compiled
 routines' wrappers as closures."""
 
+import mmap
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -34,6 +36,30 @@ def test_mapped_arrays_outlive_their_files_being_replaced_and_removed(cache_root
     assert cache.clear_cache() > 0 and not os.listdir(cache_root)
     assert np.array_equal(got["x"], np.arange(1000.0))   # the first entry's, as loaded
     assert got["i"].dtype == np.int64 and np.array_equal(got["i"], np.arange(50))
+
+
+@pytest.mark.skipif(os.name != "posix" or sys.version_info >= (3, 13),
+                    reason="the open-files guard is for POSIX Pythons before 3.13")
+def test_a_low_open_files_limit_reads_instead_of_mapping(cache_root, monkeypatch):
+    """Mappings hold a descriptor each before Python 3.13: below MAP_MIN_OPEN_FILES the
+    file is read; the same arrays either way."""
+    import resource
+
+    a = {"x": np.linspace(0.0, 1.0, 300), "i": np.arange(40, dtype=np.int32)}
+    name = cache.entry_name("test", "limit", compiled=False)
+    cache.build_entry(name, {}, arrays=a)
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    got = {}
+    for limit, base in ((cache.MAP_MIN_OPEN_FILES, mmap.mmap),
+                        (cache.MAP_MIN_OPEN_FILES - 1, bytes)):
+        monkeypatch.setattr(resource, "getrlimit", lambda which, limit=limit: (limit, hard))
+        got[base] = cache.load_arrays(name)[1]
+        owner = got[base]["x"]
+        while isinstance(owner, np.ndarray):   # the memory the array views
+            owner = owner.base
+        assert isinstance(owner.obj if isinstance(owner, memoryview) else owner, base)
+    for k, v in a.items():
+        assert got[mmap.mmap][k].tobytes() == got[bytes][k].tobytes() == v.tobytes()
 
 
 def test_truncated_arrays_file_is_corrupt_not_mapped(cache_root, caplog):

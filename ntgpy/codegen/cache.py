@@ -64,6 +64,9 @@ import numpy as np
 
 from .units import compile_units
 
+if os.name == "posix":
+    import resource
+
 __all__ = ["CodegenError", "CompilerUnavailable", "UnsupportedExpression", "build_entry",
            "c_available", "cache_dir", "cflags", "clear_cache", "compile_library",
            "compiler_command", "entry_name", "load_arrays", "load_entry"]
@@ -395,7 +398,7 @@ def _read_arrays(path, record):
     disk error, is what it guards against, as the libraries' hashes do (whoever can write the
     directory can rewrite a manifest too).
 
-    On POSIX the file is mapped (``mmap``, read-only), not read: its pages come from the page
+    On POSIX the file is mapped (:func:`_mapped`), not read: its pages come from the page
     cache as they are, where ``read`` copied them into new memory (1.3-2 ms of the paper's
     centralized warm build in a new process, against ~0.1). The arrays held in their stored
     dtype are views of the mapping (read-only), which lives as long as they do. That is safe
@@ -405,10 +408,8 @@ def _read_arrays(path, record):
     """
     with open(path, "rb") as fh:
         size = os.fstat(fh.fileno()).st_size
-        if os.name == "posix" and size > 0 and size == record["size"]:
-            buf: bytes | mmap.mmap = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
-        else:   # elsewhere a mapped file cannot be replaced or removed; a wrong size: corrupt
-            buf = fh.read()
+        mapped = _mapped(fh) if size > 0 and size == record["size"] else None
+        buf: bytes | mmap.mmap = fh.read() if mapped is None else mapped
     if len(buf) != record["size"] or zlib.crc32(buf) != record["crc32"]:
         raise ValueError(f"{os.path.basename(path)} differs from its manifest (size or CRC-32)")
     out = {}
@@ -419,6 +420,30 @@ def _read_arrays(path, record):
             a.setflags(write=False)
         out[key] = a.reshape(shape)
     return out
+
+
+#: Below this soft limit of open files (``RLIMIT_NOFILE``) an arrays file is read, not mapped,
+#: on Pythons before 3.13: their mappings hold a file descriptor each (:func:`_mapped`).
+MAP_MIN_OPEN_FILES = 8192
+
+
+def _mapped(fh):
+    """The open file ``fh`` mapped read-only, or None where it is better read.
+
+    A mapping holds no file descriptor with Python >= 3.13 (``trackfd=False``); before, it
+    holds one as long as arrays viewing it live (one per loaded transcription), so it is
+    used only where the soft limit of open files is at least :data:`MAP_MIN_OPEN_FILES`
+    (a process holding thousands of problems must not run out of descriptors). Not on other
+    systems: there a mapped file cannot be replaced or removed.
+    """
+    if os.name != "posix":
+        return None
+    kw: dict = {}
+    if sys.version_info >= (3, 13):
+        kw["trackfd"] = False
+    elif resource.getrlimit(resource.RLIMIT_NOFILE)[0] < MAP_MIN_OPEN_FILES:
+        return None
+    return mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ, **kw)
 
 
 def _arrays_bytes(arrays):
