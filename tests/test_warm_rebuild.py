@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from ntgpy.codegen import cache, products
+from ntgpy.codegen import arrays_file, cache, products
 
 from conftest import vdp_problem
 
@@ -50,8 +50,8 @@ def test_a_low_open_files_limit_reads_instead_of_mapping(cache_root, monkeypatch
     cache.build_entry(name, {}, arrays=a)
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     got = {}
-    for limit, base in ((cache.MAP_MIN_OPEN_FILES, mmap.mmap),
-                        (cache.MAP_MIN_OPEN_FILES - 1, bytes)):
+    for limit, base in ((arrays_file.MAP_MIN_OPEN_FILES, mmap.mmap),
+                        (arrays_file.MAP_MIN_OPEN_FILES - 1, bytes)):
         monkeypatch.setattr(resource, "getrlimit", lambda which, limit=limit: (limit, hard))
         got[base] = cache.load_arrays(name)[1]
         owner = got[base]["x"]
