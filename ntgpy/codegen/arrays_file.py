@@ -1,9 +1,9 @@
 """The arrays file of a cache entry (:mod:`ntgpy.codegen.cache`): its bytes and their reading.
 
 One file of aligned arrays per entry, described by the entry's manifest (each array's dtype,
-shape, offset and stored dtype; the file's size and CRC-32): :func:`arrays_bytes` writes it,
-:func:`read_arrays` gives the arrays back bit for bit, read-only, from a mapping of the file
-where that is safe (:func:`mapped_file`).
+shape, offset and stored dtype; the file's size and CRC-32): ``arrays_bytes`` writes it,
+``read_arrays`` gives the arrays back bit for bit, read-only, from a mapping of the file where
+that is safe (``mapped_file``).
 """
 
 from __future__ import annotations
