@@ -48,7 +48,13 @@ from __future__ import annotations
 import math
 
 from sympy import Add, Expr, Float, Mul, Pow, S, Symbol
-from sympy.core.basic import _args_sortkey  # SymPy's canonical order of args (module doc)
+
+try:  # SymPy's canonical order of args and its constructors of canonical nodes (module doc)
+    from sympy.core.basic import _args_sortkey
+    _DIRECT = callable(getattr(Add, "_from_args", None)) and callable(getattr(Mul, "_from_args",
+                                                                              None))
+except ImportError:  # pragma: no cover - a SymPy without them: the operator forms throughout
+    _args_sortkey, _DIRECT = None, False
 
 from .oscillator_chain import hip_drift, knee_drift
 
@@ -75,7 +81,7 @@ def hip_input(acc, th, w):
     >>> hip_input(acc, th, w) == acc - hip_drift(th, w)
     True
     """
-    if not _symbols([acc, th, w]):
+    if not (_DIRECT and _symbols([acc, th, w])):
         return acc - hip_drift(th, w)
     # −(0.1 (1 − 5.25 θ²) θ̇ − θ), 0.1 distributed as SymPy does
     inner = assembled_sum(0.1 * 1.0, [(0.1 * -5.25, (Pow(th, 2),))])
@@ -101,7 +107,7 @@ def knee_input(acc, th, w, theta_e, p, th1, w1, w_nbrs, k, cross_only=False):
     """
     w_nbrs = list(w_nbrs)
     syms = [acc, th, w, *([] if th1 is None else [th1, w1]), *w_nbrs]
-    if not (_symbols(syms) and all(_nonzero_float(v) for v in (theta_e, p, k))):
+    if not (_DIRECT and _symbols(syms) and all(_nonzero_float(v) for v in (theta_e, p, k))):
         return acc - knee_drift(th, w, theta_e, p, th1, w1, w_nbrs, k, cross_only)
     te, p, k = float(theta_e), float(p), float(k)
     # −(0.01 (1 − p e²) θ̇ − 4 e): 0.01 and 4.0 distributed as SymPy does, then negated;
@@ -146,7 +152,7 @@ def assembled_sum(number, terms):
     in that order. None when a combined coefficient is not a float or is 0 or ±1 (SymPy
     drops or rewrites those), or ``number`` is not a nonzero float.
     """
-    if number is not None and not _nonzero_float(number):
+    if not _DIRECT or (number is not None and not _nonzero_float(number)):
         return None
     combined: dict = {}
     for coeff, factors in terms:
@@ -184,7 +190,7 @@ def _quad_terms(z, m):
     """The terms of ``m0 z0² + m1 z0 z1 + m2 z1²`` as SymPy's evaluation leaves them, or None
     where the direct assembly is not known to be that (module doc)."""
     z0, z1 = z
-    if not (len(m) == 3 and _float(m[0]) and _float(m[1], zero=True) and _float(m[2])
+    if not (_DIRECT and len(m) == 3 and _float(m[0]) and _float(m[1], zero=True) and _float(m[2])
             and isinstance(z1, Symbol)):
         return None
     if isinstance(z0, Symbol):

@@ -211,3 +211,20 @@ def test_quadratic_forms_with_unit_float_coefficients():
             _same(quadratic_form2(z, m), _quad_reference(z, m))
             for r in (F(1.0), F(-1.0), F(0.5)):
                 _same(quadratic_cost2(z, m, r, u), _quad_reference(z, m) + r * u**2)
+
+
+def test_without_sympys_direct_constructors_the_operator_forms_are_used(monkeypatch):
+    """A SymPy without ``_args_sortkey`` / ``_from_args`` (chain_maps' import guard): every
+    builder takes the operator form, so the paper's centralized maps keep their keys."""
+    import ntgpy.models.chain_maps as cm
+
+    s = cs.centralized_system(oc.PAPER_CHAIN)
+    direct = [canonical_key(t.maps_spec[0], t.flag_variables, t.param_symbols) for t in s.types]
+    monkeypatch.setattr(cm, "_DIRECT", False)
+    th, w, acc = sympy.symbols("y0_0 y0_1 y0_2", real=True)
+    assert cm.assembled_sum(0.5, [(2.0, (th,))]) is None
+    z, m = (th, w), (sympy.Float(34.4), sympy.Float(5.07), sympy.Float(3.84))
+    _same(quadratic_form2(z, m), _quad_reference(z, m))
+    s = cs.centralized_system(oc.PAPER_CHAIN)
+    assert [canonical_key(t.maps_spec[0], t.flag_variables, t.param_symbols)
+            for t in s.types] == direct
