@@ -153,7 +153,7 @@ class TrajectoryStack:
     @cached_property
     def mid(self) -> np.ndarray:
         """Values at the midpoints of the grid steps, ``(R, len(tau) − 1)``: :attr:`hermite`'s
-        numbers (:func:`_hermite_midpoints`, without building it when it is not built)."""
+        numbers (``_hermite_midpoints``, without building it when it is not built)."""
         t = self.time
         tm = 0.5 * (t[:-1] + t[1:])
         if "hermite" in self.__dict__ or not np.array_equal(
