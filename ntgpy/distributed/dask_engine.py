@@ -9,6 +9,10 @@ derivatives, inputs: ≈ 3.7 MB for 150 agents of the chain), and Dask carries t
 writes those arrays into its own file there and the actor's reply carries only the records and
 the arrays' shapes (:class:`SharedReply`); the driver reads the file back (one copy each way, the
 same numbers). Otherwise, or if a write fails, the arrays travel in the reply as before.
+Such a block's requests and replies also skip Dask's comm layer: they go over a Unix socket in a
+private directory beside the files (:mod:`ntgpy.distributed.block_channel`; ~5 ms of Dask
+round trip per update saved); the actor stays, for the blocks on other hosts and to hold the
+block.
 """
 
 from __future__ import annotations
@@ -18,6 +22,10 @@ import math
 import os
 import queue
 import secrets
+import selectors
+import shutil
+import socket
+import tempfile
 import time
 import weakref
 from concurrent.futures import TimeoutError as FuturesTimeout
@@ -25,6 +33,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .block_channel import BlockServer, connect, recv_message, send_message
 from .engine import AgentBlock, BlockEngine, BlockReply, BlockRequest, BlockSpec
 from .worker_memory import worker_malloc_settings
 
@@ -62,6 +71,15 @@ class SharedReplyBlock(AgentBlock):
                 self._fd = fd
             else:
                 os.close(fd)
+
+    def serve(self, address: str) -> bool:
+        """Serve this block's steps on a Unix socket at ``address``
+        (:class:`~ntgpy.distributed.block_channel.BlockServer`) if the driver shares this
+        worker's ``/dev/shm`` (the token was read); whether it does."""
+        if self._fd is None:
+            return False
+        self._server = BlockServer(self.step, address)
+        return True
 
     def __del__(self):
         if getattr(self, "_fd", None) is not None:
@@ -102,13 +120,26 @@ def _read_shared(path, r: SharedReply) -> BlockReply:
     return replace(r.reply, X=X, Xdot=Xd, U=U)
 
 
-async def _deliver(arrived, b, fut):
+async def _deliver(arrived, b, fut, wake):
     """On the client's event loop: put block ``b``'s reply (or what its call raised) into
-    ``arrived`` when it comes."""
+    ``arrived`` when it comes, and wake the driver (a byte on ``wake``)."""
     try:
         arrived.put((b, await fut))
     except BaseException as exc:  # noqa: BLE001 - handed to the driver, which falls back
         arrived.put((b, exc))
+    try:
+        wake.send(b"x")
+    except OSError:  # the engine was closed meanwhile
+        pass
+
+
+def _close_all(channels, wake, folder):
+    """Close the sockets and remove the channels' directory (at close, or when collected)."""
+    for s in [*channels, *wake]:
+        if s is not None:
+            s.close()
+    if folder:
+        shutil.rmtree(folder.pop(), ignore_errors=True)
 
 
 def _unlink(paths):
@@ -145,10 +176,13 @@ class DaskBlocks(BlockEngine):
     shared_replies : bool
         Replies' arrays through ``/dev/shm`` for the workers that share it (the module's
         docstring); False: always in the reply.
+    direct_calls : bool
+        For those workers, requests and replies over a Unix socket
+        (:mod:`~ntgpy.distributed.block_channel`) instead of actor calls; False: actor calls.
     """
 
     def __init__(self, client, n_blocks: int | None = None, timeout: float | None = None,
-                 shared_replies: bool = True):
+                 shared_replies: bool = True, direct_calls: bool = True):
         if not (hasattr(client, "submit") and hasattr(client, "scheduler_info")):
             raise TypeError(f"client must be a dask.distributed.Client, got "
                             f"{type(client).__name__}")
@@ -161,16 +195,28 @@ class DaskBlocks(BlockEngine):
         self.timeout = timeout
         self._requested = n_blocks
         self.n_blocks = n_blocks or max(1, len(self._workers()))
-        if not isinstance(shared_replies, bool):
-            raise TypeError(f"shared_replies must be a bool, got {shared_replies!r}")
+        for name, v in (("shared_replies", shared_replies), ("direct_calls", direct_calls)):
+            if not isinstance(v, bool):
+                raise TypeError(f"{name} must be a bool, got {v!r}")
         self.shared_replies = shared_replies
+        self.direct_calls = direct_calls
         self.actors: list = []
         self.workers: list[str] = []
         #: each block's reply file (None: replies inline); removed at close or when collected
         self.paths: list = []
         #: whether each block's last reply came through its file
         self.shared: list[bool] = []
+        #: each block's socket (None: actor calls); closed at close or when collected
+        self.channels: list = []
+        self._folder: list = []  # the channels' private directory, once made
+        self._wake = socket.socketpair()  # a Dask reply's arrival wakes the driver
         weakref.finalize(self, _unlink, self.paths)
+        weakref.finalize(self, _close_all, self.channels, self._wake, self._folder)
+
+    @property
+    def direct(self) -> list:
+        """Whether each block is reached over its socket (else by actor calls)."""
+        return [c is not None for c in self.channels]
 
     def _new_path(self):
         """A fresh reply file holding a token (None when there is no /dev/shm)."""
@@ -185,6 +231,21 @@ class DaskBlocks(BlockEngine):
             return None, b""
         return path, token
 
+    def _channel(self, b):
+        """Block ``b``'s socket if its worker shares /dev/shm and serves one, else None."""
+        if not (self.direct_calls and self.paths[b] is not None):
+            return None
+        try:
+            if not self._folder:
+                self._folder.append(tempfile.mkdtemp(prefix="ntgpy-blocks-", dir=_SHM))
+            address = os.path.join(self._folder[0], f"b{b}-{secrets.token_hex(4)}")
+            if not self.actors[b].serve(address).result(timeout=self.timeout or 60.0):
+                return None
+            return connect(address, timeout=10.0)
+        except Exception as exc:  # noqa: BLE001 - actor calls instead
+            logger.info("block %d: no direct channel (%s); actor calls", b, exc)
+            return None
+
     def _workers(self):
         return sorted(self.client.scheduler_info()["workers"])
 
@@ -192,6 +253,7 @@ class DaskBlocks(BlockEngine):
         ws = self._workers()
         if not ws:
             raise RuntimeError("the Dask cluster has no workers")
+        self._close_channels()
         self.n_blocks = len(specs)
         self.workers = [ws[b % len(ws)] for b in range(len(specs))]
         _unlink(self.paths)
@@ -202,6 +264,7 @@ class DaskBlocks(BlockEngine):
                                    pure=False)
                 for s, w, (p, tok) in zip(specs, self.workers, files)]
         self.actors = [f.result() for f in futs]
+        self.channels[:] = [self._channel(b) for b in range(len(specs))]
         try:  # a note, never a failure (a cluster may refuse client.run)
             slow = [w for w, s in worker_malloc_settings(self.client).items() if s["slow"]]
         except Exception:  # noqa: BLE001
@@ -217,34 +280,81 @@ class DaskBlocks(BlockEngine):
             out[b] = r
         return out
 
+    def _send(self, b, req, timeout):
+        """Send block ``b``'s request: over its socket, else as an actor call (its future)."""
+        ch = self.channels[b]
+        if ch is None:
+            return self.actors[b].step(req)
+        ch.settimeout(timeout)  # a worker that reads no more (stopped) fails the send
+        send_message(ch, (req.round, req))
+        ch.settimeout(None)
+        return None
+
+    def _drop_channel(self, b):
+        ch, self.channels[b] = self.channels[b], None
+        if ch is not None:
+            ch.close()
+
     def arrivals(self, requests, timeout=None):
         """Each block's reply (or the exception its call raised, a ``TimeoutError`` when it
         missed the deadline, one for all the calls) as it arrives: the calls run in
         parallel, and each reply is handed over (its file read) while the others still
-        run."""
+        run. A late reply is dropped when it comes (an actor's: it lands in this call's
+        queue; a socket's: its round is not the current one)."""
         timeout = self.timeout if timeout is None else timeout
         arrived: queue.SimpleQueue = queue.SimpleQueue()
-        failed, pending = [], set()
-        for b, (actor, req) in enumerate(zip(self.actors, requests)):
-            try:
-                fut = actor.step(req)
-            except Exception as exc:  # noqa: BLE001 - e.g. the actor's worker is gone
-                failed.append((b, exc))
-                continue
-            pending.add(b)
-            self.client.loop.add_callback(_deliver, arrived, b, fut)
-        yield from failed
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while pending:
-            left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            try:
-                b, r = arrived.get(timeout=left)
-            except queue.Empty:
-                break
-            pending.discard(b)
-            yield b, self._received(b, r)
-        for b in sorted(pending):  # late: dropped when it comes (the queue is this call's)
-            yield b, FuturesTimeout(f"block {b} missed the update's deadline")
+        failed, pending, rounds = [], set(), {}
+        sel = selectors.DefaultSelector()
+        sel.register(self._wake[0], selectors.EVENT_READ, None)
+        try:
+            for b, req in enumerate(requests):
+                try:
+                    fut = self._send(b, req, timeout)
+                except Exception as exc:  # noqa: BLE001 - e.g. the block's worker is gone
+                    self._drop_channel(b)
+                    failed.append((b, exc))
+                    continue
+                pending.add(b)
+                if fut is None:
+                    rounds[b] = req.round
+                    sel.register(self.channels[b], selectors.EVENT_READ, b)
+                else:
+                    self.client.loop.add_callback(_deliver, arrived, b, fut, self._wake[1])
+            yield from failed
+            deadline = None if timeout is None else time.monotonic() + timeout
+            while pending:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    break
+                for key, _ in sel.select(left):
+                    b = key.data
+                    if b is None:  # actor replies: in the queue
+                        self._wake[0].recv(4096)
+                        while True:
+                            try:
+                                b, r = arrived.get_nowait()
+                            except queue.Empty:
+                                break
+                            pending.discard(b)
+                            yield b, self._received(b, r)
+                        continue
+                    try:
+                        rnd, r = recv_message(key.fileobj)
+                    except Exception as exc:  # noqa: BLE001 - the worker died: rebuilt
+                        sel.unregister(key.fileobj)
+                        self._drop_channel(b)
+                        pending.discard(b)
+                        yield b, exc
+                        continue
+                    if rnd != rounds[b]:  # a late reply of an earlier round
+                        continue
+                    sel.unregister(key.fileobj)
+                    pending.discard(b)
+                    yield b, self._received(b, r)
+            for b in sorted(pending):  # late: dropped when it comes
+                yield b, FuturesTimeout(f"block {b} missed the update's deadline")
+        finally:
+            sel.close()
 
     def _received(self, b, r):
         if isinstance(r, BaseException):  # a lost worker, or the step raised
@@ -262,16 +372,24 @@ class DaskBlocks(BlockEngine):
         if not ws:
             raise RuntimeError("no live Dask worker to rebuild the block on")
         worker = min(ws, key=self.workers.count)
+        self._drop_channel(b)
         _unlink([self.paths[b]])
         self.paths[b], token = self._new_path()
         fut = self.client.submit(SharedReplyBlock, spec, self.paths[b], token, actor=True,
                                  workers=[worker], pure=False)
         self.actors[b] = fut.result(timeout=self.timeout or 60.0)
         self.workers[b] = worker
+        self.channels[b] = self._channel(b)
+
+    def _close_channels(self):
+        for b in range(len(self.channels)):
+            self._drop_channel(b)
 
     def close(self):
+        self._close_channels()
+        if self._folder:
+            shutil.rmtree(self._folder.pop(), ignore_errors=True)
         _unlink(self.paths)
         self.actors, self.workers, self.shared = [], [], []
         self.paths.clear()
-
-
+        self.channels.clear()

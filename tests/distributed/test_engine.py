@@ -120,6 +120,25 @@ def test_replies_through_shared_memory_are_the_same(reference, client):
         DaskBlocks(client, shared_replies=1)
 
 
+def test_direct_calls_are_the_same_as_actor_calls(reference, client):
+    # workers sharing /dev/shm are reached over a Unix socket (ntgpy.distributed.block_channel)
+    # instead of actor calls: the same requests and replies, so the same numbers (tolerance
+    # 0); the sockets and their directory go at close
+    for direct in (True, False):
+        eng = DaskBlocks(client, direct_calls=direct)
+        res = cr.run_distributed(CHAIN5, n_updates=4, options=SQP, executor=eng)
+        assert eng.direct == [direct] * 2 and eng.shared == [True] * 2
+        folder = list(eng._folder)
+        assert len(folder) == int(direct)
+        eng.close()
+        assert eng.direct == [] and not any(os.path.exists(f) for f in folder)
+        assert res.n_fallbacks == 0
+        np.testing.assert_array_equal(res.states, reference.states)
+        np.testing.assert_array_equal(res.inputs, reference.inputs)
+    with pytest.raises(TypeError, match="direct_calls"):
+        DaskBlocks(client, direct_calls=1)
+
+
 class _HipRaises:
     """``ntgpy.solve`` except for the hip agent (its Problem 1 reads no neighbour), which raises."""
 
