@@ -17,8 +17,10 @@ block.
 
 from __future__ import annotations
 
+import glob
 import logging
 import math
+import mmap
 import os
 import queue
 import secrets
@@ -47,21 +49,33 @@ _SHM = "/dev/shm"
 @dataclass(frozen=True, eq=False)
 class SharedReply:
     """A :class:`~ntgpy.distributed.engine.BlockReply` whose arrays ``X``, ``Xdot``, ``U``
-    (empty in ``reply``) are in the block's shared-memory file, contiguous, in that order, with
-    the shapes ``shapes``."""
+    (empty in ``reply``) are in the shared-memory file ``file``, contiguous, in that order,
+    with the shapes ``shapes``; then, when ``coef_sizes`` is not None, the new plans'
+    coefficients (``reply.coefs`` empty), one after another, of those sizes (−1: None)."""
 
     reply: BlockReply
     shapes: tuple
+    file: str = ""
+    coef_sizes: tuple | None = None
+
+
+def _stackable(coefs):
+    return all(c is None or (type(c) is np.ndarray and c.ndim == 1 and c.dtype == np.float64)
+               for c in coefs)
 
 
 class SharedReplyBlock(AgentBlock):
-    """An :class:`~ntgpy.distributed.engine.AgentBlock` that writes its replies' arrays into
-    the file ``path`` (in ``/dev/shm``) when it can read ``token`` there (the driver wrote it:
-    the worker and the driver share the file), else replies as the plain block."""
+    """An :class:`~ntgpy.distributed.engine.AgentBlock` that writes each reply's arrays into a
+    fresh file beside ``path`` (in ``/dev/shm``: ``path.<round>``, removed by the driver once
+    it has mapped it, or by this block at its next reply) when it can read ``token`` in
+    ``path`` (the driver wrote it: the worker and the driver share the files), else replies as
+    the plain block."""
 
     def __init__(self, spec: BlockSpec, path: str | None = None, token: bytes = b""):
         super().__init__(spec)
         self._fd = None
+        self._path = path
+        self._last: str | None = None
         if path is not None and token:
             try:
                 fd = os.open(path, os.O_RDWR)
@@ -87,37 +101,76 @@ class SharedReplyBlock(AgentBlock):
             self._fd = None
 
     def step(self, request: BlockRequest):
-        """:meth:`AgentBlock.step`, its reply's arrays written to the file when shared."""
+        """:meth:`AgentBlock.step`, its reply's arrays written to a fresh file when shared.
+
+        A fresh file per reply (not one rewritten): the driver maps it and its plans keep
+        the mapping, with no copy, for as long as they live."""
         rep = super().step(request)
         if self._fd is None:
             return rep
         arrays = [np.ascontiguousarray(a, dtype=float) for a in (rep.X, rep.Xdot, rep.U)]
+        sizes = None
+        if _stackable(rep.coefs):
+            sizes = tuple(-1 if c is None else c.size for c in rep.coefs)
+            arrays += [c for c in rep.coefs if c is not None]
+        name = f"{self._path}.{request.round}"
         try:
-            off = 0
-            for a in arrays:
-                view = a.data.cast("B")
-                while view.nbytes:  # pwrite may write less than asked
-                    k = os.pwrite(self._fd, view, off)
-                    view, off = view[k:], off + k
+            fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            try:
+                off = 0
+                for a in arrays:
+                    view = a.data.cast("B")
+                    while view.nbytes:  # pwrite may write less than asked
+                        k = os.pwrite(fd, view, off)
+                        view, off = view[k:], off + k
+            finally:
+                os.close(fd)
         except OSError as exc:  # e.g. /dev/shm full: this reply inline
             logger.warning("block reply through shared memory failed (%s); sent inline", exc)
+            _unlink([name])
             return rep
+        if self._last is not None:  # the last reply's file, if the driver dropped it (late)
+            _unlink([self._last])
+        self._last = name
         empty = np.empty(0)
-        return SharedReply(replace(rep, X=empty, Xdot=empty, U=empty),
-                           tuple(a.shape for a in arrays))
+        return SharedReply(replace(rep, X=empty, Xdot=empty, U=empty,
+                                   coefs=rep.coefs if sizes is None else ()),
+                           tuple(a.shape for a in arrays[:3]), name, sizes)
 
 
 def _read_shared(path, r: SharedReply) -> BlockReply:
-    """The reply ``r`` with its arrays read back from ``path``."""
+    """The reply ``r`` with its arrays mapped from its file (read-only, no copy; the file's
+    name is removed at once: the mapping lives as long as the arrays). ``path``: the block's
+    token file, which the reply files are named after."""
     sizes = [math.prod(s) for s in r.shapes]
-    with open(path, "rb") as f:
-        buf = np.fromfile(f, dtype=float, count=sum(sizes))
-    if buf.size != sum(sizes):
-        raise RuntimeError(f"the block's reply file {path} holds {buf.size} of {sum(sizes)} "
-                           "numbers")
-    ends = np.cumsum([0] + sizes)
-    X, Xd, U = (buf[a:b].reshape(s) for a, b, s in zip(ends[:-1], ends[1:], r.shapes))
-    return replace(r.reply, X=X, Xdot=Xd, U=U)
+    csizes = [] if r.coef_sizes is None else [max(c, 0) for c in r.coef_sizes]
+    total = sum(sizes) + sum(csizes)
+    if not r.file.startswith(f"{path}."):
+        raise RuntimeError(f"the block's reply file {r.file!r} is not one of {path!r}")
+    fd = os.open(r.file, os.O_RDONLY)
+    try:
+        _unlink([r.file])
+        have = os.fstat(fd).st_size // 8
+        if have < total:
+            raise RuntimeError(f"the block's reply file {r.file} holds {have} of {total} "
+                               "numbers")
+        buf = (np.frombuffer(mmap.mmap(fd, 8 * total, prot=mmap.PROT_READ), dtype=float)
+               if total else np.empty(0))
+    finally:
+        os.close(fd)
+    ends = np.cumsum([0] + sizes + csizes)
+    X, Xd, U = (buf[a:b].reshape(s) for a, b, s in zip(ends[:3], ends[1:4], r.shapes))
+    if r.coef_sizes is None:
+        return replace(r.reply, X=X, Xdot=Xd, U=U)
+    parts = iter(zip(ends[3:-1], ends[4:]))
+    coefs: list = []
+    for c in r.coef_sizes:
+        if c < 0:
+            coefs.append(None)
+        else:
+            a, b = next(parts)
+            coefs.append(buf[a:b])
+    return replace(r.reply, X=X, Xdot=Xd, U=U, coefs=tuple(coefs))
 
 
 async def _deliver(arrived, b, fut, wake):
@@ -142,13 +195,15 @@ def _close_all(channels, wake, folder):
         shutil.rmtree(folder.pop(), ignore_errors=True)
 
 
-def _unlink(paths):
+def _unlink(paths, replies=False):
+    """Remove the files ``paths`` (None: none), with ``replies`` their reply files too."""
     for p in paths:
         if p is not None:
-            try:
-                os.unlink(p)
-            except OSError:
-                pass
+            for q in [p, *(glob.glob(glob.escape(p) + ".*") if replies else ())]:
+                try:
+                    os.unlink(q)
+                except OSError:
+                    pass
 
 
 class DaskBlocks(BlockEngine):
@@ -210,7 +265,7 @@ class DaskBlocks(BlockEngine):
         self.channels: list = []
         self._folder: list = []  # the channels' private directory, once made
         self._wake = socket.socketpair()  # a Dask reply's arrival wakes the driver
-        weakref.finalize(self, _unlink, self.paths)
+        weakref.finalize(self, _unlink, self.paths, True)
         weakref.finalize(self, _close_all, self.channels, self._wake, self._folder)
 
     @property
@@ -256,7 +311,7 @@ class DaskBlocks(BlockEngine):
         self._close_channels()
         self.n_blocks = len(specs)
         self.workers = [ws[b % len(ws)] for b in range(len(specs))]
-        _unlink(self.paths)
+        _unlink(self.paths, replies=True)
         files = [self._new_path() for _ in specs]
         self.paths[:] = [p for p, _ in files]
         self.shared = [False] * len(specs)
@@ -373,7 +428,7 @@ class DaskBlocks(BlockEngine):
             raise RuntimeError("no live Dask worker to rebuild the block on")
         worker = min(ws, key=self.workers.count)
         self._drop_channel(b)
-        _unlink([self.paths[b]])
+        _unlink([self.paths[b]], replies=True)
         self.paths[b], token = self._new_path()
         fut = self.client.submit(SharedReplyBlock, spec, self.paths[b], token, actor=True,
                                  workers=[worker], pure=False)
@@ -389,7 +444,7 @@ class DaskBlocks(BlockEngine):
         self._close_channels()
         if self._folder:
             shutil.rmtree(self._folder.pop(), ignore_errors=True)
-        _unlink(self.paths)
+        _unlink(self.paths, replies=True)
         self.actors, self.workers, self.shared = [], [], []
         self.paths.clear()
         self.channels.clear()

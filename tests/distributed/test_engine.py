@@ -2,6 +2,7 @@
 the per-agent executors, and failures of a block (it raises, its worker dies, it is late) or of
 one agent's solve fall back per agent without ending the run."""
 
+import glob
 import os
 import signal
 import sys
@@ -110,12 +111,19 @@ def test_replies_through_shared_memory_are_the_same(reference, client):
         assert eng.shared == [shared] * 2 and len(eng.paths) == 2
         paths = list(eng.paths)
         assert all(os.path.exists(p) for p in paths) if shared else paths == [None, None]
+        # each reply's own file is gone once the driver mapped it (its plans keep the mapping)
+        assert not any(glob.glob(p + ".*") for p in paths if p)
         eng.close()
         assert not any(p and os.path.exists(p) for p in paths)
     for res in runs.values():
         assert res.n_fallbacks == 0
         np.testing.assert_array_equal(res.states, reference.states)
         np.testing.assert_array_equal(res.inputs, reference.inputs)
+    # the driver's plans are the reply files' read-only mappings, not copies
+    ctrl = cr.distributed_rhc(CHAIN5, options=SQP, executor=DaskBlocks(client))
+    run(ctrl, oc.plant_z(CHAIN5), CHAIN5.z0(), n_updates=2)
+    assert all(not p.x.flags.writeable and not p.u.flags.writeable for p in ctrl.plans)
+    ctrl.engine.close()
     with pytest.raises(TypeError, match="shared_replies"):
         DaskBlocks(client, shared_replies=1)
 
