@@ -17,10 +17,8 @@ block.
 
 from __future__ import annotations
 
-import glob
 import logging
 import math
-import mmap
 import os
 import queue
 import secrets
@@ -49,13 +47,12 @@ _SHM = "/dev/shm"
 @dataclass(frozen=True, eq=False)
 class SharedReply:
     """A :class:`~ntgpy.distributed.engine.BlockReply` whose arrays ``X``, ``Xdot``, ``U``
-    (empty in ``reply``) are in the shared-memory file ``file``, contiguous, in that order,
-    with the shapes ``shapes``; then, when ``coef_sizes`` is not None, the new plans'
-    coefficients (``reply.coefs`` empty), one after another, of those sizes (−1: None)."""
+    (empty in ``reply``) are in the block's shared-memory file, contiguous, in that order, with
+    the shapes ``shapes``; then, when ``coef_sizes`` is not None, the new plans' coefficients
+    (``reply.coefs`` empty), one after another, of those sizes (−1: None)."""
 
     reply: BlockReply
     shapes: tuple
-    file: str = ""
     coef_sizes: tuple | None = None
 
 
@@ -65,17 +62,17 @@ def _stackable(coefs):
 
 
 class SharedReplyBlock(AgentBlock):
-    """An :class:`~ntgpy.distributed.engine.AgentBlock` that writes each reply's arrays into a
-    fresh file beside ``path`` (in ``/dev/shm``: ``path.<round>``, removed by the driver once
-    it has mapped it, or by this block at its next reply) when it can read ``token`` in
-    ``path`` (the driver wrote it: the worker and the driver share the files), else replies as
-    the plain block."""
+    """An :class:`~ntgpy.distributed.engine.AgentBlock` that writes its replies' arrays into
+    the file ``path`` (in ``/dev/shm``) when it can read ``token`` there (the driver wrote it:
+    the worker and the driver share the file), else replies as the plain block.
+
+    One file, rewritten at every reply (its pages stay: a fresh file per reply, mapped by the
+    driver without a copy, measured slower: its pages are allocated, zeroed and freed every
+    time, ~9 + 15 ms for 12 MB against ~5 + 4 ms to rewrite and copy)."""
 
     def __init__(self, spec: BlockSpec, path: str | None = None, token: bytes = b""):
         super().__init__(spec)
         self._fd = None
-        self._path = path
-        self._last: str | None = None
         if path is not None and token:
             try:
                 fd = os.open(path, os.O_RDWR)
@@ -101,63 +98,42 @@ class SharedReplyBlock(AgentBlock):
             self._fd = None
 
     def step(self, request: BlockRequest):
-        """:meth:`AgentBlock.step`, its reply's arrays written to a fresh file when shared.
-
-        A fresh file per reply (not one rewritten): the driver maps it and its plans keep
-        the mapping, with no copy, for as long as they live."""
+        """:meth:`AgentBlock.step`, its reply's arrays written to the file when shared."""
         rep = super().step(request)
         if self._fd is None:
             return rep
         arrays = [np.ascontiguousarray(a, dtype=float) for a in (rep.X, rep.Xdot, rep.U)]
         sizes = None
-        if _stackable(rep.coefs):
+        if _stackable(rep.coefs):  # one array, not one pickled array per agent
             sizes = tuple(-1 if c is None else c.size for c in rep.coefs)
             arrays += [c for c in rep.coefs if c is not None]
-        name = f"{self._path}.{request.round}"
         try:
-            fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-            try:
-                off = 0
-                for a in arrays:
-                    view = a.data.cast("B")
-                    while view.nbytes:  # pwrite may write less than asked
-                        k = os.pwrite(fd, view, off)
-                        view, off = view[k:], off + k
-            finally:
-                os.close(fd)
+            off = 0
+            for a in arrays:
+                view = a.data.cast("B")
+                while view.nbytes:  # pwrite may write less than asked
+                    k = os.pwrite(self._fd, view, off)
+                    view, off = view[k:], off + k
         except OSError as exc:  # e.g. /dev/shm full: this reply inline
             logger.warning("block reply through shared memory failed (%s); sent inline", exc)
-            _unlink([name])
             return rep
-        if self._last is not None:  # the last reply's file, if the driver dropped it (late)
-            _unlink([self._last])
-        self._last = name
         empty = np.empty(0)
         return SharedReply(replace(rep, X=empty, Xdot=empty, U=empty,
                                    coefs=rep.coefs if sizes is None else ()),
-                           tuple(a.shape for a in arrays[:3]), name, sizes)
+                           tuple(a.shape for a in arrays[:3]), sizes)
 
 
 def _read_shared(path, r: SharedReply) -> BlockReply:
-    """The reply ``r`` with its arrays mapped from its file (read-only, no copy; the file's
-    name is removed at once: the mapping lives as long as the arrays). ``path``: the block's
-    token file, which the reply files are named after."""
+    """The reply ``r`` with its arrays read back from ``path`` (one copy: the block rewrites
+    the file at its next reply)."""
     sizes = [math.prod(s) for s in r.shapes]
     csizes = [] if r.coef_sizes is None else [max(c, 0) for c in r.coef_sizes]
     total = sum(sizes) + sum(csizes)
-    if not r.file.startswith(f"{path}."):
-        raise RuntimeError(f"the block's reply file {r.file!r} is not one of {path!r}")
-    fd = os.open(r.file, os.O_RDONLY)
-    try:
-        _unlink([r.file])
-        have = os.fstat(fd).st_size // 8
-        if have < total:
-            raise RuntimeError(f"the block's reply file {r.file} holds {have} of {total} "
-                               "numbers")
-        buf = (np.frombuffer(mmap.mmap(fd, 8 * total, prot=mmap.PROT_READ), dtype=float)
-               if total else np.empty(0))
-    finally:
-        os.close(fd)
+    with open(path, "rb") as f:
+        buf = np.fromfile(f, dtype=float, count=total)
+    if buf.size != total:
+        raise RuntimeError(f"the block's reply file {path} holds {buf.size} of {total} "
+                           "numbers")
     ends = np.cumsum([0] + sizes + csizes)
     X, Xd, U = (buf[a:b].reshape(s) for a, b, s in zip(ends[:3], ends[1:4], r.shapes))
     if r.coef_sizes is None:
@@ -195,15 +171,13 @@ def _close_all(channels, wake, folder):
         shutil.rmtree(folder.pop(), ignore_errors=True)
 
 
-def _unlink(paths, replies=False):
-    """Remove the files ``paths`` (None: none), with ``replies`` their reply files too."""
+def _unlink(paths):
     for p in paths:
         if p is not None:
-            for q in [p, *(glob.glob(glob.escape(p) + ".*") if replies else ())]:
-                try:
-                    os.unlink(q)
-                except OSError:
-                    pass
+            try:
+                os.unlink(p)
+            except OSError:
+                pass
 
 
 class DaskBlocks(BlockEngine):
@@ -265,7 +239,7 @@ class DaskBlocks(BlockEngine):
         self.channels: list = []
         self._folder: list = []  # the channels' private directory, once made
         self._wake = socket.socketpair()  # a Dask reply's arrival wakes the driver
-        weakref.finalize(self, _unlink, self.paths, True)
+        weakref.finalize(self, _unlink, self.paths)
         weakref.finalize(self, _close_all, self.channels, self._wake, self._folder)
 
     @property
@@ -311,7 +285,7 @@ class DaskBlocks(BlockEngine):
         self._close_channels()
         self.n_blocks = len(specs)
         self.workers = [ws[b % len(ws)] for b in range(len(specs))]
-        _unlink(self.paths, replies=True)
+        _unlink(self.paths)
         files = [self._new_path() for _ in specs]
         self.paths[:] = [p for p, _ in files]
         self.shared = [False] * len(specs)
@@ -428,7 +402,7 @@ class DaskBlocks(BlockEngine):
             raise RuntimeError("no live Dask worker to rebuild the block on")
         worker = min(ws, key=self.workers.count)
         self._drop_channel(b)
-        _unlink([self.paths[b]], replies=True)
+        _unlink([self.paths[b]])
         self.paths[b], token = self._new_path()
         fut = self.client.submit(SharedReplyBlock, spec, self.paths[b], token, actor=True,
                                  workers=[worker], pure=False)
@@ -444,7 +418,7 @@ class DaskBlocks(BlockEngine):
         self._close_channels()
         if self._folder:
             shutil.rmtree(self._folder.pop(), ignore_errors=True)
-        _unlink(self.paths, replies=True)
+        _unlink(self.paths)
         self.actors, self.workers, self.shared = [], [], []
         self.paths.clear()
         self.channels.clear()

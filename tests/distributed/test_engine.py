@@ -2,7 +2,6 @@
 the per-agent executors, and failures of a block (it raises, its worker dies, it is late) or of
 one agent's solve fall back per agent without ending the run."""
 
-import glob
 import os
 import signal
 import sys
@@ -111,19 +110,24 @@ def test_replies_through_shared_memory_are_the_same(reference, client):
         assert eng.shared == [shared] * 2 and len(eng.paths) == 2
         paths = list(eng.paths)
         assert all(os.path.exists(p) for p in paths) if shared else paths == [None, None]
-        # each reply's own file is gone once the driver mapped it (its plans keep the mapping)
-        assert not any(glob.glob(p + ".*") for p in paths if p)
         eng.close()
         assert not any(p and os.path.exists(p) for p in paths)
     for res in runs.values():
         assert res.n_fallbacks == 0
         np.testing.assert_array_equal(res.states, reference.states)
         np.testing.assert_array_equal(res.inputs, reference.inputs)
-    # the driver's plans are the reply files' read-only mappings, not copies
-    ctrl = cr.distributed_rhc(CHAIN5, options=SQP, executor=DaskBlocks(client))
-    run(ctrl, oc.plant_z(CHAIN5), CHAIN5.z0(), n_updates=2)
-    assert all(not p.x.flags.writeable and not p.u.flags.writeable for p in ctrl.plans)
-    ctrl.engine.close()
+    # the plans' coefficients travel stacked in the file: the same arrays, and None for a
+    # feasible pair, as in-process
+    plans = {}
+    for name, eng in (("local", LocalBlocks(2)), ("shared", DaskBlocks(client))):
+        ctrl = cr.distributed_rhc(CHAIN5, options=SQP, executor=eng)
+        run(ctrl, oc.plant_z(CHAIN5), CHAIN5.z0(), n_updates=3)
+        plans[name] = ctrl.plans
+        eng.close()
+    assert all(p.coefs is not None for p in plans["local"])
+    for a, b in zip(plans["local"], plans["shared"]):
+        np.testing.assert_array_equal(a.coefs, b.coefs)
+        np.testing.assert_array_equal(a.x, b.x)
     with pytest.raises(TypeError, match="shared_replies"):
         DaskBlocks(client, shared_replies=1)
 
@@ -156,13 +160,16 @@ class _HipRaises:
         return solve(prob, guess, **kw)
 
 
-def test_agent_whose_solve_raises_applies_feasible_pair(reference):
+def test_agent_whose_solve_raises_applies_feasible_pair(reference, client):
     # Theorem 1: the agent applies its feasible pair (ū_i, z̄_i); the others solve. Per-agent
-    # executor and blocks agree bit for bit (same arithmetic).
+    # executor and blocks agree bit for bit (same arithmetic); on Dask the feasible pair's
+    # missing coefficients (None) travel beside the others' in the reply's file
     opt = DistributedOptions(solver=_HipRaises())
     per_agent = cr.run_distributed(CHAIN5, n_updates=3, options=opt)
     blocks = cr.run_distributed(CHAIN5, n_updates=3, options=opt, executor=LocalBlocks(2))
-    for res in (per_agent, blocks):
+    on_dask = cr.run_distributed(CHAIN5, n_updates=3, options=opt, executor=DaskBlocks(client))
+    np.testing.assert_array_equal(on_dask.states, per_agent.states)
+    for res in (per_agent, blocks, on_dask):
         assert res.status == "completed"
         for u in _solved(res):
             assert u.agents[0].fallback and u.agents[0].fallback_reason == "exception"
