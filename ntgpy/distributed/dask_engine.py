@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
+import mmap
 import os
 import queue
 import secrets
@@ -73,6 +74,7 @@ class SharedReplyBlock(AgentBlock):
     def __init__(self, spec: BlockSpec, path: str | None = None, token: bytes = b""):
         super().__init__(spec)
         self._fd = None
+        self._map: mmap.mmap | None = None
         if path is not None and token:
             try:
                 fd = os.open(path, os.O_RDWR)
@@ -108,13 +110,12 @@ class SharedReplyBlock(AgentBlock):
             sizes = tuple(-1 if c is None else c.size for c in rep.coefs)
             arrays += [c for c in rep.coefs if c is not None]
         try:
+            out = self._mapped(sum(a.size for a in arrays))
             off = 0
             for a in arrays:
-                view = a.data.cast("B")
-                while view.nbytes:  # pwrite may write less than asked
-                    k = os.pwrite(self._fd, view, off)
-                    view, off = view[k:], off + k
-        except OSError as exc:  # e.g. /dev/shm full: this reply inline
+                out[off:off + a.size] = a.ravel()
+                off += a.size
+        except (OSError, ValueError) as exc:  # e.g. /dev/shm full: this reply inline
             logger.warning("block reply through shared memory failed (%s); sent inline", exc)
             return rep
         empty = np.empty(0)
@@ -122,18 +123,48 @@ class SharedReplyBlock(AgentBlock):
                                    coefs=rep.coefs if sizes is None else ()),
                            tuple(a.shape for a in arrays[:3]), sizes)
 
+    def _mapped(self, n):
+        """The file's first ``n`` numbers as an array on a mapping of it (kept: its pages are
+        mapped once, not written through ``pwrite`` page by page every reply), the file
+        grown first when it is shorter."""
+        if self._map is None or len(self._map) < 8 * n:
+            if os.fstat(self._fd).st_size < 8 * n:
+                os.ftruncate(self._fd, 8 * n)
+            self._map = mmap.mmap(self._fd, 8 * n)
+        return np.frombuffer(self._map, dtype=float, count=n)
 
-def _read_shared(path, r: SharedReply) -> BlockReply:
-    """The reply ``r`` with its arrays read back from ``path`` (one copy: the block rewrites
-    the file at its next reply)."""
+
+class _Mapping:
+    """The driver's read-only mapping of a block's reply file, kept from reply to reply (its
+    pages mapped once) and remapped when the file has grown."""
+
+    def __init__(self, path):
+        self.path, self.map = path, None
+
+    def numbers(self, n):
+        """A copy of the file's first ``n`` numbers (the block rewrites the file at its next
+        reply)."""
+        if self.map is None or len(self.map) < 8 * n:
+            with open(self.path, "rb") as f:
+                size = os.fstat(f.fileno()).st_size
+                if size < 8 * n:
+                    raise RuntimeError(f"the block's reply file {self.path} holds "
+                                       f"{size // 8} of {n} numbers")
+                self.close()
+                self.map = mmap.mmap(f.fileno(), size, prot=mmap.PROT_READ)
+        return np.frombuffer(self.map, dtype=float, count=n).copy()
+
+    def close(self):
+        if self.map is not None:
+            self.map.close()
+            self.map = None
+
+
+def _read_shared(mapping: _Mapping, r: SharedReply) -> BlockReply:
+    """The reply ``r`` with its arrays copied from its block's file (``mapping``)."""
     sizes = [math.prod(s) for s in r.shapes]
     csizes = [] if r.coef_sizes is None else [max(c, 0) for c in r.coef_sizes]
-    total = sum(sizes) + sum(csizes)
-    with open(path, "rb") as f:
-        buf = np.fromfile(f, dtype=float, count=total)
-    if buf.size != total:
-        raise RuntimeError(f"the block's reply file {path} holds {buf.size} of {total} "
-                           "numbers")
+    buf = mapping.numbers(sum(sizes) + sum(csizes))
     ends = np.cumsum([0] + sizes + csizes)
     X, Xd, U = (buf[a:b].reshape(s) for a, b, s in zip(ends[:3], ends[1:4], r.shapes))
     if r.coef_sizes is None:
@@ -238,6 +269,7 @@ class DaskBlocks(BlockEngine):
         #: each block's socket (None: actor calls); closed at close or when collected
         self.channels: list = []
         self._folder: list = []  # the channels' private directory, once made
+        self._maps: list = []  # the driver's mapping of each block's reply file
         self._wake = socket.socketpair()  # a Dask reply's arrival wakes the driver
         weakref.finalize(self, _unlink, self.paths)
         weakref.finalize(self, _close_all, self.channels, self._wake, self._folder)
@@ -288,6 +320,8 @@ class DaskBlocks(BlockEngine):
         _unlink(self.paths)
         files = [self._new_path() for _ in specs]
         self.paths[:] = [p for p, _ in files]
+        self._close_maps()
+        self._maps = [_Mapping(p) for p in self.paths]
         self.shared = [False] * len(specs)
         futs = [self.client.submit(SharedReplyBlock, s, p, tok, actor=True, workers=[w],
                                    pure=False)
@@ -390,7 +424,7 @@ class DaskBlocks(BlockEngine):
             return r
         self.shared[b] = isinstance(r, SharedReply)
         try:
-            return _read_shared(self.paths[b], r) if self.shared[b] else r
+            return _read_shared(self._maps[b], r) if self.shared[b] else r
         except Exception as exc:  # noqa: BLE001 - the reply's file could not be read: the
             return exc  # block is rebuilt
 
@@ -404,11 +438,18 @@ class DaskBlocks(BlockEngine):
         self._drop_channel(b)
         _unlink([self.paths[b]])
         self.paths[b], token = self._new_path()
+        self._maps[b].close()
+        self._maps[b] = _Mapping(self.paths[b])
         fut = self.client.submit(SharedReplyBlock, spec, self.paths[b], token, actor=True,
                                  workers=[worker], pure=False)
         self.actors[b] = fut.result(timeout=self.timeout or 60.0)
         self.workers[b] = worker
         self.channels[b] = self._channel(b)
+
+    def _close_maps(self):
+        for m in self._maps:
+            m.close()
+        self._maps = []
 
     def _close_channels(self):
         for b in range(len(self.channels)):
@@ -421,4 +462,5 @@ class DaskBlocks(BlockEngine):
         _unlink(self.paths)
         self.actors, self.workers, self.shared = [], [], []
         self.paths.clear()
+        self._close_maps()
         self.channels.clear()
