@@ -26,6 +26,11 @@ from ntgpy.distributed import DaskBlocks, DistributedOptions
 from ntgpy.distributed import algorithm as alg
 from ntgpy.distributed import dask_engine as de
 from ntgpy.distributed import engine as eng
+
+try:
+    from ntgpy.distributed import block_driver as bd
+except ImportError:  # a tree before the driver's module
+    bd = None
 from ntgpy.distributed.worker_memory import block_worker_config
 from ntgpy.models import chain_rhc as cr
 from ntgpy.models import oscillator_chain as oc
@@ -50,11 +55,18 @@ def _wrap(obj, name, key):
 def _instrument():
     _wrap(alg.DistributedRHC, "_segment", "segment")
     _wrap(alg.DistributedRHC, "accept", "accept")
-    _wrap(eng.BlockDriver, "_unstack", "unstack")
-    _wrap(eng.BlockDriver, "update", "driver.update")
-    if hasattr(eng, "input_spline"):
-        _wrap(eng, "input_spline", "blockfit")
-    _wrap(de, "_read_shared", "read_shared")
+    drv = getattr(eng, "BlockDriver", None) or bd.BlockDriver  # moved on the driver branch
+    mod = eng if hasattr(eng, "BlockDriver") else bd
+    _wrap(drv, "_unstack", "unstack")
+    _wrap(drv, "update", "driver.update")
+    if hasattr(mod, "input_spline"):
+        _wrap(mod, "input_spline", "blockfit")
+    if hasattr(de, "_read_shared"):
+        _wrap(de, "_read_shared", "read_shared")
+    else:  # moved on the driver branch
+        from ntgpy.distributed import shared_reply as sr
+        _wrap(sr, "read_shared_reply", "read_shared")
+        de.read_shared_reply = sr.read_shared_reply
 
 
 def profile(ns, n_updates=6):

@@ -36,7 +36,8 @@ from ..solvers import SolveResult
 from ..trajectory import SampledTrajectory, SplineTrajectory, Trajectory
 from .agents import AgentsPlant, CoupledAgents
 from .batch import TrajectoryStack, assumed_stack, row_index
-from .engine import BlockDriver, BlockEngine
+from .block_driver import BlockDriver
+from .engine import BlockEngine
 from .exchange import LinearResponse, assumed_trajectory, input_spline
 from .executors import InProcessExecutor
 from .update import AgentTask, AgentUpdate, DistributedOptions, StepMember, agent_step, agents_step

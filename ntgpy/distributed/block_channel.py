@@ -74,12 +74,14 @@ class BlockServer:
 
     Listens at once (the driver can connect when the constructor returns); one thread
     accepts the driver and reads its ``(round, request)`` messages into a queue, another runs
-    them in order and sends ``(round, step(request))`` back (the exception when it raised).
-    Both end when the driver closes the socket.
+    them in order and sends ``(round, step(request))`` back (the exception when it raised),
+    then, with ``follow``, ``(round, follow(reply))`` unless that is None: work the driver
+    takes after the reply, done while the driver reads the reply. Both threads end when the
+    driver closes the socket.
     """
 
-    def __init__(self, step, address: str, accept_timeout: float = 60.0):
-        self._step = step
+    def __init__(self, step, address: str, accept_timeout: float = 60.0, follow=None):
+        self._step, self._follow = step, follow
         self.address = address
         self._listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
@@ -125,13 +127,23 @@ class BlockServer:
                     out = self._step(request)
                 except Exception as exc:  # noqa: BLE001 - the driver falls back per agent
                     out = exc
-                try:
-                    send_message(conn, (rnd, out))
-                except (pickle.PicklingError, TypeError, AttributeError) as exc:
-                    send_message(conn, (rnd, RuntimeError(
-                        f"the block's reply could not be pickled ({exc}): "
-                        f"{type(out).__name__}: {out}")))
+                self._send(conn, rnd, out)
+                if self._follow is not None and not isinstance(out, BaseException):
+                    try:
+                        more = self._follow(out)
+                    except Exception as exc:  # noqa: BLE001 - the driver does it itself
+                        more = exc
+                    if more is not None:
+                        self._send(conn, rnd, more)
         except OSError:  # the driver is gone
             return
         finally:
             conn.close()
+
+    @staticmethod
+    def _send(conn, rnd, out):
+        try:
+            send_message(conn, (rnd, out))
+        except (pickle.PicklingError, TypeError, AttributeError) as exc:
+            send_message(conn, (rnd, RuntimeError(
+                f"the block's reply could not be pickled ({exc}): {type(out).__name__}: {out}")))

@@ -12,14 +12,14 @@ same numbers). Otherwise, or if a write fails, the arrays travel in the reply as
 Such a block's requests and replies also skip Dask's comm layer: they go over a Unix socket in a
 private directory beside the files (:mod:`ntgpy.distributed.block_channel`; ~5 ms of Dask
 round trip per update saved); the actor stays, for the blocks on other hosts and to hold the
-block.
+block. Over the socket a block also fits its rows of the control segment after replying, while
+the driver reads the reply (:mod:`ntgpy.distributed.shared_reply`).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import mmap
 import os
 import queue
 import secrets
@@ -30,12 +30,13 @@ import tempfile
 import time
 import weakref
 from concurrent.futures import TimeoutError as FuturesTimeout
-from dataclasses import dataclass, replace
+from dataclasses import replace
+from functools import partial
 
-import numpy as np
 
-from .block_channel import BlockServer, connect, recv_message, send_message
-from .engine import AgentBlock, BlockEngine, BlockReply, BlockRequest, BlockSpec
+from .block_channel import connect, recv_message, send_message
+from .engine import BlockEngine, BlockReply
+from .shared_reply import ReplyMapping, SharedReply, SharedReplyBlock, read_shared_reply
 from .worker_memory import worker_malloc_settings
 
 __all__ = ["DaskBlocks", "SharedReply", "SharedReplyBlock"]
@@ -43,141 +44,6 @@ __all__ = ["DaskBlocks", "SharedReply", "SharedReplyBlock"]
 logger = logging.getLogger("ntgpy.distributed")
 
 _SHM = "/dev/shm"
-
-
-@dataclass(frozen=True, eq=False)
-class SharedReply:
-    """A :class:`~ntgpy.distributed.engine.BlockReply` whose arrays ``X``, ``Xdot``, ``U``
-    (empty in ``reply``) are in the block's shared-memory file, contiguous, in that order, with
-    the shapes ``shapes``; then, when ``coef_sizes`` is not None, the new plans' coefficients
-    (``reply.coefs`` empty), one after another, of those sizes (−1: None)."""
-
-    reply: BlockReply
-    shapes: tuple
-    coef_sizes: tuple | None = None
-
-
-def _stackable(coefs):
-    return all(c is None or (type(c) is np.ndarray and c.ndim == 1 and c.dtype == np.float64)
-               for c in coefs)
-
-
-class SharedReplyBlock(AgentBlock):
-    """An :class:`~ntgpy.distributed.engine.AgentBlock` that writes its replies' arrays into
-    the file ``path`` (in ``/dev/shm``) when it can read ``token`` there (the driver wrote it:
-    the worker and the driver share the file), else replies as the plain block.
-
-    One file, rewritten at every reply (its pages stay: a fresh file per reply, mapped by the
-    driver without a copy, measured slower: its pages are allocated, zeroed and freed every
-    time, ~9 + 15 ms for 12 MB against ~5 + 4 ms to rewrite and copy)."""
-
-    def __init__(self, spec: BlockSpec, path: str | None = None, token: bytes = b""):
-        super().__init__(spec)
-        self._fd = None
-        self._map: mmap.mmap | None = None
-        if path is not None and token:
-            try:
-                fd = os.open(path, os.O_RDWR)
-            except OSError:
-                return
-            if os.pread(fd, len(token), 0) == token:
-                self._fd = fd
-            else:
-                os.close(fd)
-
-    def serve(self, address: str) -> bool:
-        """Serve this block's steps on a Unix socket at ``address``
-        (:class:`~ntgpy.distributed.block_channel.BlockServer`) if the driver shares this
-        worker's ``/dev/shm`` (the token was read); whether it does."""
-        if self._fd is None:
-            return False
-        self._server = BlockServer(self.step, address)
-        return True
-
-    def __del__(self):
-        if getattr(self, "_fd", None) is not None:
-            os.close(self._fd)
-            self._fd = None
-
-    def step(self, request: BlockRequest):
-        """:meth:`AgentBlock.step`, its reply's arrays written to the file when shared."""
-        rep = super().step(request)
-        if self._fd is None:
-            return rep
-        arrays = [np.ascontiguousarray(a, dtype=float) for a in (rep.X, rep.Xdot, rep.U)]
-        sizes = None
-        if _stackable(rep.coefs):  # one array, not one pickled array per agent
-            sizes = tuple(-1 if c is None else c.size for c in rep.coefs)
-            arrays += [c for c in rep.coefs if c is not None]
-        try:
-            out = self._mapped(sum(a.size for a in arrays))
-            off = 0
-            for a in arrays:
-                out[off:off + a.size] = a.ravel()
-                off += a.size
-        except (OSError, ValueError) as exc:  # e.g. /dev/shm full: this reply inline
-            logger.warning("block reply through shared memory failed (%s); sent inline", exc)
-            return rep
-        empty = np.empty(0)
-        return SharedReply(replace(rep, X=empty, Xdot=empty, U=empty,
-                                   coefs=rep.coefs if sizes is None else ()),
-                           tuple(a.shape for a in arrays[:3]), sizes)
-
-    def _mapped(self, n):
-        """The file's first ``n`` numbers as an array on a mapping of it (kept: its pages are
-        mapped once, not written through ``pwrite`` page by page every reply), the file
-        grown first when it is shorter."""
-        if self._map is None or len(self._map) < 8 * n:
-            if os.fstat(self._fd).st_size < 8 * n:
-                os.ftruncate(self._fd, 8 * n)
-            self._map = mmap.mmap(self._fd, 8 * n)
-        return np.frombuffer(self._map, dtype=float, count=n)
-
-
-class _Mapping:
-    """The driver's read-only mapping of a block's reply file, kept from reply to reply (its
-    pages mapped once) and remapped when the file has grown."""
-
-    def __init__(self, path):
-        self.path, self.map = path, None
-
-    def numbers(self, n):
-        """A copy of the file's first ``n`` numbers (the block rewrites the file at its next
-        reply)."""
-        if self.map is None or len(self.map) < 8 * n:
-            with open(self.path, "rb") as f:
-                size = os.fstat(f.fileno()).st_size
-                if size < 8 * n:
-                    raise RuntimeError(f"the block's reply file {self.path} holds "
-                                       f"{size // 8} of {n} numbers")
-                self.close()
-                self.map = mmap.mmap(f.fileno(), size, prot=mmap.PROT_READ)
-        return np.frombuffer(self.map, dtype=float, count=n).copy()
-
-    def close(self):
-        if self.map is not None:
-            self.map.close()
-            self.map = None
-
-
-def _read_shared(mapping: _Mapping, r: SharedReply) -> BlockReply:
-    """The reply ``r`` with its arrays copied from its block's file (``mapping``)."""
-    sizes = [math.prod(s) for s in r.shapes]
-    csizes = [] if r.coef_sizes is None else [max(c, 0) for c in r.coef_sizes]
-    buf = mapping.numbers(sum(sizes) + sum(csizes))
-    ends = np.cumsum([0] + sizes + csizes)
-    X, Xd, U = (buf[a:b].reshape(s) for a, b, s in zip(ends[:3], ends[1:4], r.shapes))
-    if r.coef_sizes is None:
-        return replace(r.reply, X=X, Xdot=Xd, U=U)
-    parts = iter(zip(ends[3:-1], ends[4:]))
-    coefs: list = []
-    for c in r.coef_sizes:
-        if c < 0:
-            coefs.append(None)
-        else:
-            a, b = next(parts)
-            coefs.append(buf[a:b])
-    return replace(r.reply, X=X, Xdot=Xd, U=U, coefs=tuple(coefs))
 
 
 async def _deliver(arrived, b, fut, wake):
@@ -321,7 +187,7 @@ class DaskBlocks(BlockEngine):
         files = [self._new_path() for _ in specs]
         self.paths[:] = [p for p, _ in files]
         self._close_maps()
-        self._maps = [_Mapping(p) for p in self.paths]
+        self._maps = [ReplyMapping(p) for p in self.paths]
         self.shared = [False] * len(specs)
         futs = [self.client.submit(SharedReplyBlock, s, p, tok, actor=True, workers=[w],
                                    pure=False)
@@ -409,22 +275,49 @@ class DaskBlocks(BlockEngine):
                         pending.discard(b)
                         yield b, exc
                         continue
-                    if rnd != rounds[b]:  # a late reply of an earlier round
+                    if rnd != rounds[b]:  # a late reply (or its fit) of an earlier round
                         continue
                     sel.unregister(key.fileobj)
                     pending.discard(b)
-                    yield b, self._received(b, r)
+                    rep = self._received(b, r)
+                    if isinstance(rep, BlockReply) and getattr(r, "fit_offset", -1) >= 0:
+                        rep = replace(rep, input_coefs=partial(self._fitted, b, r, rnd,
+                                                               deadline))
+                    yield b, rep
             for b in sorted(pending):  # late: dropped when it comes
                 yield b, FuturesTimeout(f"block {b} missed the update's deadline")
         finally:
             sel.close()
+
+    def _fitted(self, b, r, rnd, deadline):
+        """Block ``b``'s spline coefficients of its reply ``r`` (round ``rnd``), read from its
+        file once its second message says they are written (by ``deadline``)."""
+        ch = self.channels[b]
+        if ch is None:
+            raise RuntimeError(f"block {b}'s channel is closed")
+        got, what = -1, None
+        try:
+            while got != rnd:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    raise FuturesTimeout(f"block {b}'s fit missed the update's deadline")
+                ch.settimeout(left)
+                got, what = recv_message(ch)
+            ch.settimeout(None)
+        except BaseException:  # the stream may be cut mid-message: actor calls from now on
+            self._drop_channel(b)
+            raise
+        if what != "fit":
+            raise RuntimeError(f"block {b} did not fit its inputs: {what!r}")
+        rows, n = r.shapes[2]
+        return self._maps[b].numbers(n * rows, r.fit_offset).reshape(n, rows)
 
     def _received(self, b, r):
         if isinstance(r, BaseException):  # a lost worker, or the step raised
             return r
         self.shared[b] = isinstance(r, SharedReply)
         try:
-            return _read_shared(self._maps[b], r) if self.shared[b] else r
+            return read_shared_reply(self._maps[b], r) if self.shared[b] else r
         except Exception as exc:  # noqa: BLE001 - the reply's file could not be read: the
             return exc  # block is rebuilt
 
@@ -439,7 +332,7 @@ class DaskBlocks(BlockEngine):
         _unlink([self.paths[b]])
         self.paths[b], token = self._new_path()
         self._maps[b].close()
-        self._maps[b] = _Mapping(self.paths[b])
+        self._maps[b] = ReplyMapping(self.paths[b])
         fut = self.client.submit(SharedReplyBlock, spec, self.paths[b], token, actor=True,
                                  workers=[worker], pure=False)
         self.actors[b] = fut.result(timeout=self.timeout or 60.0)

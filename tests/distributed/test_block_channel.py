@@ -106,3 +106,25 @@ def test_server_without_driver_closes_after_the_accept_timeout(tmp_path):
     assert not os.path.exists(addr) and not _threads() - before
     with pytest.raises(OSError):
         connect(addr, timeout=1.0)
+
+
+def test_follow_up_message_after_the_reply(tmp_path):
+    # ``follow`` runs after the reply is sent; its result is a second message of the same
+    # round, None sends none, and an exception is sent as the second message
+    def follow(out):
+        if out == 3:
+            raise ValueError("no fit")
+        return None if out == 2 else ("fit", out)
+
+    addr = _address(tmp_path)
+    BlockServer(lambda x: x, addr, follow=follow)
+    sock = connect(addr, timeout=5.0)
+    for rnd in (1, 2, 3):
+        send_message(sock, (rnd, rnd))
+    assert recv_message(sock) == (1, 1)
+    assert recv_message(sock) == (1, ("fit", 1))
+    assert recv_message(sock) == (2, 2)
+    assert recv_message(sock) == (3, 3)
+    rnd, exc = recv_message(sock)
+    assert rnd == 3 and isinstance(exc, ValueError)
+    sock.close()

@@ -147,6 +147,22 @@ def test_direct_calls_are_the_same_as_actor_calls(reference, client):
         assert res.n_fallbacks == 0
         np.testing.assert_array_equal(res.states, reference.states)
         np.testing.assert_array_equal(res.inputs, reference.inputs)
+    # over the socket each block fits its rows of the control segment after replying (while
+    # the driver reads the reply): the driver's spline is the same as when it fits them itself
+    spl = {}
+    for direct in (True, False):
+        eng = DaskBlocks(client, direct_calls=direct)
+        calls = []
+        fitted = eng._fitted
+        eng._fitted = lambda *a: calls.append(a[0]) or fitted(*a)
+        ctrl = cr.distributed_rhc(CHAIN5, options=SQP, executor=eng)
+        run(ctrl, oc.plant_z(CHAIN5), CHAIN5.z0(), n_updates=3)
+        assert sorted(calls) == ([0, 0, 1, 1] if direct else [])  # two solved updates
+        spl[direct] = ctrl._driver.segment_spline
+        eng.close()
+    np.testing.assert_array_equal(spl[True][0], spl[False][0])
+    np.testing.assert_array_equal(spl[True][1].c, spl[False][1].c)
+    np.testing.assert_array_equal(spl[True][1].t, spl[False][1].t)
     with pytest.raises(TypeError, match="direct_calls"):
         DaskBlocks(client, direct_calls=1)
 
