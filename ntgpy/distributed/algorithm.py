@@ -326,12 +326,14 @@ class DistributedRHC:
         ``pre``: the engine's ``(time, spline)`` of these plans' inputs, fitted block by
         block as the replies arrived (the same numbers)."""
         p0 = plans[0]
+        if pre is not None and np.array_equal(pre[0], p0.time):
+            # the engine gives it only when every plan is new from one t on one grid: no
+            # check of each plan's grid, and the end is p0's
+            return ControlSegment(open_loop=pre[1], feedback=self.safe_feedback(),
+                                  switch_time=p0.t_end)
         if all(p.t_start == p0.t_start and (p.tau is p0.tau or np.array_equal(p.tau, p0.tau))
                for p in plans):
-            if pre is not None and np.array_equal(pre[0], p0.time):
-                ol = pre[1]
-            else:
-                ol = input_spline(p0.time, np.vstack([p.u for p in plans]))
+            ol = input_spline(p0.time, np.vstack([p.u for p in plans]))
         else:
             its = [p.input_interpolant for p in plans]
 

@@ -19,7 +19,7 @@ from scipy.interpolate import BSpline
 
 from ..trajectory import CubicSplineFit, SampledTrajectory
 from .engine import BlockEngine, BlockReply, BlockRequest, BlockSpec, contiguous_blocks
-from .exchange import assumed_trajectory, input_spline
+from .exchange import LinearResponse, assumed_trajectory, input_spline
 from .update import AgentUpdate, DistributedOptions, error_location
 
 __all__ = ["BlockDriver"]
@@ -59,6 +59,12 @@ class BlockDriver:
         #: reply arrived), else None
         self.segment_spline = None
         self._uoffs = np.concatenate([[0], np.cumsum([a.m for a in coupled.agents])])
+        offs = coupled.state_offsets  # (a property that visits every agent: once)
+        #: each block's states in z (its agents are contiguous: one slice)
+        self._zslice = [slice(offs[idx[0]], offs[idx[-1] + 1]) for idx in self.blocks]
+        #: eq. (4)'s linear response of each agent another block reads (made once)
+        self._responses = {j: LinearResponse(coupled.agents[j].terminal.A_d)
+                           for j in set().union(*map(set, self.boundary))}
 
     def spec(self, b, plans, multipliers):
         c = self.coupled
@@ -76,15 +82,13 @@ class BlockDriver:
     def update(self, t, z, plans, timeout):
         """Every agent's ``(plan, AgentUpdate)`` for the update at ``t`` (lists by agent)."""
         c = self.coupled
-        offs = c.state_offsets
         self.round += 1
         self.segment_spline = None
-        A = {j: assumed_trajectory(plans[j], c.agents[j].terminal.A_d, t)
-             for j in set().union(*map(set, self.boundary))}
+        A = {j: assumed_trajectory(plans[j], r, t) for j, r in self._responses.items()}
         reqs = [BlockRequest(round=self.round, commit=self.adopted[b], t=t,
-                             z=np.concatenate([z[offs[i]:offs[i + 1]] for i in idx]),
+                             z=np.array(z[self._zslice[b]], dtype=float),
                              boundary={j: A[j] for j in self.boundary[b]})
-                for b, idx in enumerate(self.blocks)]
+                for b in range(len(self.blocks))]
         replies: list = [None] * len(self.blocks)
         new_plans, recs = list(plans), [None] * c.n_agents
         ok = [False] * len(self.blocks)
