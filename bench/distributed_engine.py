@@ -22,7 +22,8 @@ The workers start under ``ntgpy.distributed.worker_memory.block_worker_config()`
 allocations up to 32 MiB; ``--dask-malloc``: Dask's own settings, for the comparison), recorded
 in ``worker_malloc``, and the cluster under ``quiet_cluster_config()`` (less background work;
 ``--dask-background``: Dask's own), both in ``cluster_config``; the blocks' replies come
-through ``/dev/shm`` (``replies_shared`` per block: ``ntgpy.distributed.dask_engine``).
+through ``/dev/shm`` (``replies_shared`` per block: ``ntgpy.distributed.dask_engine``), the
+calls over a Unix socket where the tree has it (``direct_calls`` per block).
 
 Also the round trip of one call per worker with no work: Dask actors (what ``DaskBlocks``
 uses) against tasks pinned to the workers. Every configuration runs updates k = 1 … 6 (the
@@ -202,6 +203,8 @@ def distributed_update(ns, solver, n_updates, transient, client, step_in_process
         ups = _drive(ctrl, s, n_updates)
         row = _stats(n, ups, transient)
         row["replies_shared"] = list(ctrl.engine.shared)  # through /dev/shm (dask_engine)
+        if hasattr(ctrl.engine, "direct"):  # over a Unix socket, not actor calls
+            row["direct_calls"] = ctrl.engine.direct
         # the blocks' own time on their workers: the update's wall less the slowest block's
         # is what the engine and the driver add (load-independent, unlike the ratios)
         timed = [u for u in ups if u["k"] >= 2]

@@ -23,6 +23,7 @@ import math
 import os
 import queue
 import secrets
+import select
 import selectors
 import shutil
 import socket
@@ -291,22 +292,21 @@ class DaskBlocks(BlockEngine):
 
     def _fitted(self, b, r, rnd, deadline):
         """Block ``b``'s spline coefficients of its reply ``r`` (round ``rnd``), read from its
-        file once its second message says they are written (by ``deadline``)."""
+        file once its second message says they are written (by ``deadline``: else a
+        ``TimeoutError``, and the message, when it comes, is dropped as a late one)."""
         ch = self.channels[b]
         if ch is None:
             raise RuntimeError(f"block {b}'s channel is closed")
         got, what = -1, None
-        try:
-            while got != rnd:
-                left = None if deadline is None else deadline - time.monotonic()
-                if left is not None and left <= 0:
-                    raise FuturesTimeout(f"block {b}'s fit missed the update's deadline")
-                ch.settimeout(left)
+        while got != rnd:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not select.select([ch], [], [], left)[0]:  # the stream is left whole
+                raise FuturesTimeout(f"block {b}'s fit missed the update's deadline")
+            try:
                 got, what = recv_message(ch)
-            ch.settimeout(None)
-        except BaseException:  # the stream may be cut mid-message: actor calls from now on
-            self._drop_channel(b)
-            raise
+            except Exception:  # noqa: BLE001 - the worker died: its next call fails
+                self._drop_channel(b)
+                raise
         if what != "fit":
             raise RuntimeError(f"block {b} did not fit its inputs: {what!r}")
         rows, n = r.shapes[2]
