@@ -116,8 +116,55 @@ def test_replies_through_shared_memory_are_the_same(reference, client):
         assert res.n_fallbacks == 0
         np.testing.assert_array_equal(res.states, reference.states)
         np.testing.assert_array_equal(res.inputs, reference.inputs)
+    # the plans' coefficients travel stacked in the file: the same arrays, and None for a
+    # feasible pair, as in-process
+    plans = {}
+    for name, eng in (("local", LocalBlocks(2)), ("shared", DaskBlocks(client))):
+        ctrl = cr.distributed_rhc(CHAIN5, options=SQP, executor=eng)
+        run(ctrl, oc.plant_z(CHAIN5), CHAIN5.z0(), n_updates=3)
+        plans[name] = ctrl.plans
+        eng.close()
+    assert all(p.coefs is not None for p in plans["local"])
+    for a, b in zip(plans["local"], plans["shared"]):
+        np.testing.assert_array_equal(a.coefs, b.coefs)
+        np.testing.assert_array_equal(a.x, b.x)
     with pytest.raises(TypeError, match="shared_replies"):
         DaskBlocks(client, shared_replies=1)
+
+
+def test_direct_calls_are_the_same_as_actor_calls(reference, client):
+    # workers sharing /dev/shm are reached over a Unix socket (ntgpy.distributed.block_channel)
+    # instead of actor calls: the same requests and replies, so the same numbers (tolerance
+    # 0); the sockets and their directory go at close
+    for direct in (True, False):
+        eng = DaskBlocks(client, direct_calls=direct)
+        res = cr.run_distributed(CHAIN5, n_updates=4, options=SQP, executor=eng)
+        assert eng.direct == [direct] * 2 and eng.shared == [True] * 2
+        folder = list(eng._folder)
+        assert len(folder) == int(direct)
+        eng.close()
+        assert eng.direct == [] and not any(os.path.exists(f) for f in folder)
+        assert res.n_fallbacks == 0
+        np.testing.assert_array_equal(res.states, reference.states)
+        np.testing.assert_array_equal(res.inputs, reference.inputs)
+    # over the socket each block fits its rows of the control segment after replying (while
+    # the driver reads the reply): the driver's spline is the same as when it fits them itself
+    spl = {}
+    for direct in (True, False):
+        eng = DaskBlocks(client, direct_calls=direct)
+        calls = []
+        fitted = eng._fitted
+        eng._fitted = lambda *a: calls.append(a[0]) or fitted(*a)
+        ctrl = cr.distributed_rhc(CHAIN5, options=SQP, executor=eng)
+        run(ctrl, oc.plant_z(CHAIN5), CHAIN5.z0(), n_updates=3)
+        assert sorted(calls) == ([0, 0, 1, 1] if direct else [])  # two solved updates
+        spl[direct] = ctrl._driver.segment_spline
+        eng.close()
+    np.testing.assert_array_equal(spl[True][0], spl[False][0])
+    np.testing.assert_array_equal(spl[True][1].c, spl[False][1].c)
+    np.testing.assert_array_equal(spl[True][1].t, spl[False][1].t)
+    with pytest.raises(TypeError, match="direct_calls"):
+        DaskBlocks(client, direct_calls=1)
 
 
 class _HipRaises:
@@ -129,13 +176,16 @@ class _HipRaises:
         return solve(prob, guess, **kw)
 
 
-def test_agent_whose_solve_raises_applies_feasible_pair(reference):
+def test_agent_whose_solve_raises_applies_feasible_pair(reference, client):
     # Theorem 1: the agent applies its feasible pair (ū_i, z̄_i); the others solve. Per-agent
-    # executor and blocks agree bit for bit (same arithmetic).
+    # executor and blocks agree bit for bit (same arithmetic); on Dask the feasible pair's
+    # missing coefficients (None) travel beside the others' in the reply's file
     opt = DistributedOptions(solver=_HipRaises())
     per_agent = cr.run_distributed(CHAIN5, n_updates=3, options=opt)
     blocks = cr.run_distributed(CHAIN5, n_updates=3, options=opt, executor=LocalBlocks(2))
-    for res in (per_agent, blocks):
+    on_dask = cr.run_distributed(CHAIN5, n_updates=3, options=opt, executor=DaskBlocks(client))
+    np.testing.assert_array_equal(on_dask.states, per_agent.states)
+    for res in (per_agent, blocks, on_dask):
         assert res.status == "completed"
         for u in _solved(res):
             assert u.agents[0].fallback and u.agents[0].fallback_reason == "exception"
