@@ -53,7 +53,8 @@ nitpick_ignore_regex = [
     # so names of other libraries cannot resolve; they stay plain text.
     ("py:.*", r"(numpy|np|scipy|sympy|symengine|matplotlib|pandas|dask|distributed|casadi|"
               r"control|cyipopt|concurrent|collections|typing|pathlib|os|logging|ctypes|"
-              r"threading|multiprocessing|subprocess|numbers|types|enum|dataclasses|io|abc)(\..*)?"),
+              r"threading|multiprocessing|subprocess|numbers|types|enum|dataclasses|io|abc|"
+              r"socket|queue|mmap)(\..*)?"),
     ("py:.*", r"(ArrayLike|NDArray|Callable|Sequence|Mapping|Iterable|Iterator|Path|"
               r"Executor|Future|Logger|Number|Real|Integral|ndarray|array_like|Axes|Figure)"),
     # Private names are not described (by design); they reach the pages only through base
