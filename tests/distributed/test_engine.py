@@ -249,22 +249,30 @@ def test_killed_worker_falls_back_and_block_is_rebuilt(client):
 
 
 class _SlowOnce:
-    """``ntgpy.solve`` (SQP); the first solve on a worker (not the driver) sleeps 3.5 s."""
+    """``ntgpy.solve`` (SQP); the first solve on any worker (not the driver) sleeps 3.5 s.
+
+    "First" is decided by creating the flag file exclusively (``O_EXCL``): the blocks start
+    their steps at the same moment, and a check-then-create let both workers sleep (all five
+    agents late)."""
 
     def __init__(self, flag):
         self.flag, self.driver = flag, os.getpid()
 
     def __call__(self, prob, guess, **kw):
-        if os.getpid() != self.driver and not os.path.exists(self.flag):
-            open(self.flag, "w").close()
-            time.sleep(3.5)
+        if os.getpid() != self.driver:
+            try:
+                os.close(os.open(self.flag, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+            except FileExistsError:
+                pass
+            else:
+                time.sleep(3.5)
         return solve(prob, guess, solver="sqp", **kw)
 
 
 def test_late_block_falls_back_then_resumes(client, tmp_path):
-    # The sleep alone (3.5 s) misses the deadline (3 s); the other block's first step has 3 s
-    # (1 s was missed on a loaded CI host: both blocks late), and the late block's next step,
-    # behind the end of its sleep, has 2.5 s.
+    # One block sleeps (_SlowOnce): the sleep alone (3.5 s) misses the deadline (3 s); the
+    # other block's first step has 3 s, and the late block's next step, behind the end of its
+    # sleep, has 2.5 s.
     opt = DistributedOptions(solver=_SlowOnce(str(tmp_path / "slept")), update_timeout=3.0)
     client.wait_for_workers(2, timeout=30)  # a worker killed before is back
     res = cr.run_distributed(CHAIN5, n_updates=4, options=opt, executor=DaskBlocks(client))
