@@ -324,7 +324,7 @@ def main(argv=None):
         out["round_trip"] = round_trips(client)
         for solver, ns, steps, probes, ku in (
                 ("sqp", n_update, step, 3, k),
-                ("rti", [n for n in n_update if n <= 300], step_rti, 2, k),
+                ("rti", n_update, step_rti, 3, k),  # to N = 1000: bounded from above
                 ("ipopt", n_ipopt, step_ip, 2, k_ip)):
             # the in-process agent step of the nearest measured N at or below
             rows = [distributed_update([n], solver, ku, min(tr, ku), client,
