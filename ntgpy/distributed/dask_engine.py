@@ -78,6 +78,25 @@ def _unlink(paths):
                 pass
 
 
+
+#: Seconds a message that has begun to arrive may still take after the update's deadline
+#: (a local socket delivers a whole small message at once; only a stalled worker needs it)
+_MESSAGE_GRACE_S = 1.0
+
+
+def _recv_by(ch, deadline):
+    """:func:`recv_message` on ``ch``, given up (``TimeoutError``: the stream is then cut
+    mid-message, so the caller drops the channel) :data:`_MESSAGE_GRACE_S` after
+    ``deadline`` (``time.monotonic``; None waits as long as the worker lives): a worker
+    stopped inside a message cannot hang the update."""
+    ch.settimeout(None if deadline is None
+                  else max(0.0, deadline - time.monotonic()) + _MESSAGE_GRACE_S)
+    try:
+        return recv_message(ch)
+    finally:
+        ch.settimeout(None)
+
+
 class DaskBlocks(BlockEngine):
     """One Dask actor per block, each on its own worker (round robin over the workers).
 
@@ -269,8 +288,9 @@ class DaskBlocks(BlockEngine):
                             yield b, self._received(b, r)
                         continue
                     try:
-                        rnd, r = recv_message(key.fileobj)
-                    except Exception as exc:  # noqa: BLE001 - the worker died: rebuilt
+                        rnd, r = _recv_by(key.fileobj, deadline)
+                    except Exception as exc:  # noqa: BLE001 - the worker died (or stalled
+                        # inside a message): rebuilt
                         sel.unregister(key.fileobj)
                         self._drop_channel(b)
                         pending.discard(b)
@@ -303,8 +323,9 @@ class DaskBlocks(BlockEngine):
             if not select.select([ch], [], [], left)[0]:  # the stream is left whole
                 raise FuturesTimeout(f"block {b}'s fit missed the update's deadline")
             try:
-                got, what = recv_message(ch)
-            except Exception:  # noqa: BLE001 - the worker died: its next call fails
+                got, what = _recv_by(ch, deadline)
+            except Exception:  # noqa: BLE001 - the worker died (or stalled inside a
+                # message): its next call fails
                 self._drop_channel(b)
                 raise
         if what != "fit":

@@ -128,3 +128,24 @@ def test_follow_up_message_after_the_reply(tmp_path):
     rnd, exc = recv_message(sock)
     assert rnd == 3 and isinstance(exc, ValueError)
     sock.close()
+
+
+def test_a_message_cut_short_does_not_hang_the_driver():
+    # A worker stopped inside a message (its header sent, not all of its bytes): the driver's
+    # read gives up _MESSAGE_GRACE_S after the update's deadline instead of waiting for ever.
+    import socket
+    import struct
+
+    from ntgpy.distributed import dask_engine
+
+    a, b = socket.socketpair()
+    try:
+        a.sendall(struct.pack("!Q", 100) + b"x" * 10)
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError):
+            dask_engine._recv_by(b, t0)
+        assert time.monotonic() - t0 < dask_engine._MESSAGE_GRACE_S + 1.0
+        assert b.gettimeout() is None  # the channel is back to blocking (the caller drops it)
+    finally:
+        a.close()
+        b.close()
