@@ -30,6 +30,7 @@ from concurrent.futures import TimeoutError as FuturesTimeout
 import numpy as np
 import scipy.sparse
 from scipy.integrate import solve_ivp
+from scipy.interpolate import BSpline
 
 from ..closed_loop import ControlSegment, Decision, UpdateRecord
 from ..solvers import SolveResult
@@ -246,6 +247,7 @@ class DistributedRHC:
         self._group_responses = {i: by_key.setdefault(a.key, r) for i, (a, r)
                                  in enumerate(zip(c.agents, self._responses))}
         self._mult = [None] * c.n_agents
+        self._input_fit = None  # (plans, their control segment's spline), for agents_step
         self._driver = None
         self._open_engine()
 
@@ -310,6 +312,8 @@ class DistributedRHC:
         else:
             self._plans, mults = data
             self._mult = [m if m is not None else old for m, old in zip(mults, self._mult)]
+        if kind != "dual":  # these plans' inputs, fitted for the segment: not fitted again
+            self._input_fit = (self._plans, decision.control.open_loop)
 
     def safe_feedback(self):
         K = self._gain
@@ -435,10 +439,14 @@ class DistributedRHC:
                                             self._group_responses, t)
         assumed = TrajectoryStack(t, self.tau, Z, Zd, rows)
         out = {}
+        fit = self._input_fit  # the segment's spline of these plans' inputs, in agent order
+        fit = (fit[1] if fit is not None and fit[0] is self._plans and len(starts) == 1
+               and isinstance(fit[1], BSpline) else None)
         for t0, idx in starts.items():
             members = [StepMember(c.agents[i].key, c.agents[i], i, c.neighbours(i),
                                   z[offs[i]:offs[i + 1]].copy(), self._mult[i]) for i in idx]
-            out.update(zip(idx, agents_step(members, t, prevs[t0], assumed, self.options)))
+            out.update(zip(idx, agents_step(members, t, prevs[t0], assumed, self.options,
+                                            input_fit=fit)))
         plans, recs, mults = [], [], []
         for i in range(c.n_agents):
             o = out[i]

@@ -110,14 +110,21 @@ def _dynamics(items):
     return [D[:, ends[k]:ends[k + 1]] for k in range(len(items))]
 
 
-def _input_values(prev, tgm, head, cache):
-    """The previous plans' input splines (eq. (7)'s ū = u^p(·; t_{k−1})) at ``tgm[head]``,
-    all rows, zero elsewhere: ``plan.input_interpolant`` (``make_interp_spline``), for all
-    rows at once; a grid of 8 or more points that a second group of this process steps on has
-    its not-a-knot fit factored (:class:`CubicSplineFit`, the same numbers)."""
-    Ugm = np.zeros((prev.u.shape[0], tgm.size))
+def _input_values(prev, tg, tm, heads, cache, fitted=None):
+    """The previous plans' input splines (eq. (7)'s ū = u^p(·; t_{k−1})) at ``tg`` and ``tm``
+    where ``heads`` says, all rows, zero elsewhere: ``plan.input_interpolant``
+    (``make_interp_spline``), for all rows at once; a grid of 8 or more points that a second
+    group of this process steps on has its not-a-knot fit factored (:class:`CubicSplineFit`,
+    the same numbers). ``fitted``: the same spline of ``prev.u`` on ``prev.time`` when the
+    caller has made it (:func:`~ntgpy.distributed.exchange.input_spline`, the same numbers:
+    not fitted again). ``(Ug, Um)``, C-contiguous (the spline is pointwise: evaluated at
+    ``tg`` and ``tm`` apart, the same numbers as together)."""
     time = prev.time
-    if time.size >= 8:
+    spl = None
+    if (fitted is not None and fitted.k == 3 and fitted.c.shape == (time.size, prev.u.shape[0])
+            and np.array_equal(fitted.t, np.r_[[time[0]] * 4, time[2:-2], [time[-1]] * 4])):
+        spl = fitted
+    elif time.size >= 8:
         fits = cache.get("/cubic-spline-fits", None, _fits)
         key = time.tobytes()
         if key not in fits:  # a grid seen first: scipy's fit costs less than factoring it
@@ -131,14 +138,19 @@ def _input_values(prev, tgm, head, cache):
             if fit is None:
                 fit = fits[key] = CubicSplineFit(time)
             spl = fit(prev.u)
-        Ugm[:, head] = spl(tgm[head])
-    else:
-        for r in prev.urows.values():
-            Ugm[r, head] = make_interp_spline(time, prev.u[r], k=3, axis=1)(tgm[head])
-    return Ugm
+    out = []
+    for t, head in zip((tg, tm), heads):
+        V = np.zeros((prev.u.shape[0], t.size))
+        if spl is not None:
+            V[:, head] = spl(t[head])
+        else:
+            for r in prev.urows.values():
+                V[r, head] = make_interp_spline(time, prev.u[r], k=3, axis=1)(t[head])
+        out.append(V)
+    return out
 
 
-def _feasible(members, built, t_now, prev, assumed, cache):
+def _feasible(members, built, t_now, prev, assumed, cache, fitted=None):
     """Step 2(b) for every member: z̄_i, ū_i of eqs. (6)–(7) on the previous plans' grid
     (:func:`~ntgpy.distributed.feasible_trajectory`'s arithmetic, the interpolants evaluated
     once for the group). ``{member id: (Z, Zdot, U, O_grid) or exception}``."""
@@ -146,19 +158,16 @@ def _feasible(members, built, t_now, prev, assumed, cache):
     tg = t_now + tau
     N = tg.size
     tm = 0.5 * (tg[:-1] + tg[1:])
-    tgm = np.concatenate((tg, tm))
-    head_gm = tgm <= prev.t_end + 1e-9
-    head_g, head_m = head_gm[:N], np.ascontiguousarray(head_gm[N:])
+    head_g, head_m = tg <= prev.t_end + 1e-9, tm <= prev.t_end + 1e-9
     if assumed.t_start == t_now and (assumed.tau is tau or np.array_equal(assumed.tau, tau)):
         Og_all, Om_all = assumed.grid, assumed.mid  # the interpolants' values at tg, tm
     else:
-        V = assumed.hermite(tgm)
+        V = assumed.hermite(np.concatenate((tg, tm)))
         Og_all, Om_all = V[:, :N], V[:, N:]
-    Ugm = _input_values(prev, tgm, head_gm, cache)
+    Ug_all, Um_all = _input_values(prev, tg, tm, (head_g, head_m), cache, fitted)
     # every member's forcing gathered once, contiguous; each member's rows are views of it
     big, ends = rows_of(assumed.rows, [mb.neighbours for mb in members])
     Og_big, Om_big = Og_all[big], Om_all[big]
-    Ug_all, Um_all = np.ascontiguousarray(Ugm[:, :N]), np.ascontiguousarray(Ugm[:, N:])
     out, groups = {}, {}
     for k, mb in enumerate(members):
         agent, prob, rk4 = built[mb.key]
@@ -219,7 +228,7 @@ def _candidates(items, built, tau):
 
 
 def agents_step(members, t_now: float, prev, assumed, options: DistributedOptions,
-                cache: LocalProblemCache = WORKER_CACHE) -> list:
+                cache: LocalProblemCache = WORKER_CACHE, input_fit=None) -> list:
     """Algorithm 1, step 2 at t_k for a group of agents: feasible pairs (2(b)), Problem 1
     (2(c)), for all of them at once where the arithmetic is shared.
 
@@ -235,6 +244,11 @@ def agents_step(members, t_now: float, prev, assumed, options: DistributedOption
         they read, from ``t_now``.
     options : DistributedOptions
     cache : LocalProblemCache
+    input_fit : scipy.interpolate.BSpline, optional
+        ``prev``'s inputs' interpolant on its grid, ``prev.u``'s rows
+        (:func:`~ntgpy.distributed.exchange.input_spline`), when the caller has it (the
+        controller's last control segment): not fitted again (the same numbers). Used only
+        when its knots and shape are those of ``prev``'s fit.
 
     Returns
     -------
@@ -252,7 +266,7 @@ def agents_step(members, t_now: float, prev, assumed, options: DistributedOption
     for mb in members:  # once per agent type
         if mb.key not in built:
             built[mb.key] = built_problem(mb.key, mb.payload, cache)
-    feas = _feasible(members, built, t_now, prev, assumed, cache)
+    feas = _feasible(members, built, t_now, prev, assumed, cache, input_fit)
     good = [mb for mb in members if not isinstance(feas[id(mb)], Exception)]
     fstack = TrajectoryStack(t_now, tau, *_stack_rows(
         [(mb.index, feas[id(mb)][0], feas[id(mb)][1]) for mb in good]))
