@@ -166,6 +166,10 @@ class AgentBlock:
         self.coefs = {i: p.coefs for i, p in zip(self.indices, plans)}
         # (round, new plans (X, Xd, U, t, coefs, which agents), multipliers) of the last reply
         self.tentative: tuple | None = None
+        #: ``(U, spline)``: a reply's inputs ``U`` and their spline on its grid, when the block
+        #: fitted it (:class:`~ntgpy.distributed.shared_reply.SharedReplyBlock`); passed to
+        #: the next step while ``U`` is the block's (the same numbers, not fitted again)
+        self.input_fit: tuple | None = None
         keys = {a.key: a for a in spec.agents}
         # per agent key: problem, warm-start fit, NLPs; and the shared spline fits
         self.cache = LocalProblemCache(maxsize=3 * len(keys) + 1)
@@ -251,7 +255,9 @@ class AgentBlock:
             else:
                 prev = TrajectoryStack.of({i: self._plan(i) for i in idx})
             try:
-                res = agents_step(members, t, prev, assumed, self.options, self.cache)
+                fit = self.input_fit
+                res = agents_step(members, t, prev, assumed, self.options, self.cache,
+                                  fit[1] if fit is not None and fit[0] is prev.u else None)
             except Exception as exc:  # noqa: BLE001 - each agent keeps its previous plan
                 res = [exc] * len(members)
             out.update(zip(idx, res))

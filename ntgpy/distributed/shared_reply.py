@@ -132,7 +132,9 @@ class SharedReplyBlock(AgentBlock):
         t, U, off = job
         tg = t + self.tau  # SampledTrajectory.time of the new plans
         out = self._mapped(off + tg.size * U.shape[0])[off:].reshape(tg.size, U.shape[0])
-        input_spline(tg, U, CubicSplineFit(tg), out)
+        spl = input_spline(tg, U, CubicSplineFit(tg))  # kept for the next step (the file is
+        out[:] = spl.c  # rewritten at the next reply): U is the block's once committed
+        self.input_fit = (U, spl)
         return "fit"
 
     def _mapped(self, n):

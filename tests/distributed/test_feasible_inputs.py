@@ -81,3 +81,51 @@ def test_controller_passes_its_segment_and_the_step_is_unchanged(monkeypatch):
                 (s_.cost, s_.iterations, s_.status, s_.feasible_violation) or \
                 np.isnan(r.cost) and np.isnan(s_.cost)
         ctrl.accept(dec)
+
+
+def test_block_passes_its_own_fit_and_the_run_is_unchanged(tmp_path, monkeypatch):
+    # a block that fitted its reply's inputs (SharedReplyBlock over the direct channel) hands
+    # that spline to its next step once the reply is committed; the run is the plain blocks'
+    # run, tolerance 0
+    import ntgpy.distributed.engine as engine
+    from ntgpy.distributed import LocalBlocks
+    from ntgpy.distributed.shared_reply import ReplyMapping, SharedReplyBlock, read_shared_reply
+    from ntgpy.models import chain_rhc as cr
+    from ntgpy.models import oscillator_chain as oc
+
+    class FittingBlocks(LocalBlocks):
+        def open(self, specs):
+            self.blocks, self.maps = [], []
+            for b, spec in enumerate(specs):
+                path = str(tmp_path / f"b{b}")
+                with open(path, "wb") as f:
+                    f.write(b"token")
+                self.blocks.append(SharedReplyBlock(spec, path, b"token"))
+                self.maps.append(ReplyMapping(path))
+
+        def step(self, requests, timeout=None):
+            out = []
+            for blk, m, req in zip(self.blocks, self.maps, requests):
+                rep = blk._reply(req, True)
+                blk._fit(rep)
+                out.append(read_shared_reply(m, rep))
+            return out
+
+    seen = []
+    orig = engine.agents_step
+
+    def spy(*a):
+        seen.append(a[6] if len(a) > 6 else None)
+        return orig(*a)
+
+    monkeypatch.setattr(engine, "agents_step", spy)
+    s = oc.ChainSetup(5)
+    opts = DistributedOptions(solver="sqp")
+    ref = cr.run_distributed(s, n_updates=4, options=opts, executor=LocalBlocks(2))
+    assert not any(f is not None for f in seen)
+    seen.clear()
+    got = cr.run_distributed(s, n_updates=4, options=opts, executor=FittingBlocks(2))
+    assert got.n_fallbacks == ref.n_fallbacks == 0
+    assert sum(f is not None for f in seen) >= 4  # two blocks, from the second solve on
+    np.testing.assert_array_equal(got.states, ref.states)
+    np.testing.assert_array_equal(got.inputs, ref.inputs)
