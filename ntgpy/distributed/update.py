@@ -111,17 +111,16 @@ def _dynamics(items):
 
 
 def _input_values(prev, tg, tm, heads, cache, fitted=None):
-    """The previous plans' input splines (eq. (7)'s ū = u^p(·; t_{k−1})) at ``tg`` and ``tm``
-    where ``heads`` says, all rows, zero elsewhere: ``plan.input_interpolant``
-    (``make_interp_spline``), for all rows at once; a grid of 8 or more points that a second
-    group of this process steps on has its not-a-knot fit factored (:class:`CubicSplineFit`,
-    the same numbers). ``fitted``: the same spline of ``prev.u`` on ``prev.time`` when the
-    caller has made it (:func:`~ntgpy.distributed.exchange.input_spline`, the same numbers:
-    not fitted again). ``(Ug, Um)``, C-contiguous (the spline is pointwise: evaluated at
-    ``tg`` and ``tm`` apart, the same numbers as together)."""
+    """The previous plans' input splines (eq. (7)'s ū = u^p(·; t_{k−1})) at ``tg``, ``tm``
+    where ``heads`` say, all rows, zero elsewhere, ``(Ug, Um)``: ``plan.input_interpolant``
+    (``make_interp_spline``) for all rows at once; on a grid of 8 or more points, ``fitted``
+    (the caller's :func:`~ntgpy.distributed.exchange.input_spline` of ``prev.u``) when given,
+    else a fit, factored (:class:`CubicSplineFit`) when a second group of this process steps
+    on the grid: the same numbers (the spline is pointwise: at ``tg``, ``tm`` apart too)."""
     time = prev.time
     spl = None
-    if (fitted is not None and fitted.k == 3 and fitted.c.shape == (time.size, prev.u.shape[0])
+    if (fitted is not None and time.size >= 8 and fitted.k == 3
+            and fitted.c.shape == (time.size, prev.u.shape[0])
             and np.array_equal(fitted.t, np.r_[[time[0]] * 4, time[2:-2], [time[-1]] * 4])):
         spl = fitted
     elif time.size >= 8:
@@ -248,7 +247,7 @@ def agents_step(members, t_now: float, prev, assumed, options: DistributedOption
         ``prev``'s inputs' interpolant on its grid, ``prev.u``'s rows
         (:func:`~ntgpy.distributed.exchange.input_spline`), when the caller has it (the
         controller's last control segment): not fitted again (the same numbers). Used only
-        when its knots and shape are those of ``prev``'s fit.
+        on grids of 8 or more points, when its knots and shape are those of ``prev``'s fit.
 
     Returns
     -------
