@@ -224,6 +224,58 @@ def _hermite_midpoints(t, x, xdot, tm):
     return res
 
 
+_CHUNK = 32  # rows per pass of _hermite_at: its few temporaries stay in the cache
+
+
+def _hermite_at(t, x, xdot, tq, Z, Zd):
+    """The values and slopes of ``cubic_hermite(t, x, xdot)`` at increasing times ``tq`` into
+    ``Z`` and ``Zd`` ``(R, len(tq))``, by the interpolant's own operations on only the steps
+    that hold a ``tq``: the step PPoly finds (``t_k <= tq < t_{k+1}``, the first / last
+    beyond the ends) searched once for all rows, its coefficients as
+    :func:`ntgpy.trajectory.cubic_hermite` computes them, and scipy's ``PPoly`` evaluation
+    order in ``s = tq − t_k`` (value: ``0 + c0 + c1 s + c2 s² + c3 (s² s)``; slope: ``0 + c1 +
+    (c2 s) 2 + (c3 s²) 3``), a few rows at a time, instead of the (4, steps, rows) coefficient
+    array, a search per point and row and two evaluations (eq. (4)'s shifted grid, each
+    update). At a ``tq`` on a grid point ``s = 0`` and these give PPoly's numbers there too.
+    ``tests/distributed/test_batch_assumed.py`` checks the equality (tolerance 0)."""
+    k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.size - 2)
+    s = tq - t[k]
+    dx = (t[1:] - t[:-1])[k]  # np.diff(t)[k]
+    m = k.size
+    if k[-1] - k[0] == m - 1 and (m == 1 or bool(np.all(np.diff(k) == 1))):
+        a, b = slice(k[0], k[0] + m), slice(k[0] + 1, k[0] + m + 1)  # consecutive steps: views
+    else:
+        a, b = k, k + 1
+    z2 = s * s
+    z3 = z2 * s
+    for r in range(0, x.shape[0], _CHUNK):
+        rr = slice(r, r + _CHUNK)
+        x0, d0 = x[rr, a], xdot[rr, a]
+        slope = x[rr, b] - x0
+        slope /= dx
+        c3 = d0 + xdot[rr, b]
+        c3 -= 2 * slope
+        c3 /= dx
+        c2 = slope  # (slope - d0) / dx - c3, in place
+        c2 -= d0
+        c2 /= dx
+        c2 -= c3
+        c3 /= dx  # the cubic coefficient c3 / dx
+        out = Z[rr]
+        np.add(0.0, x0, out=out)
+        out += d0 * s
+        out += c2 * z2
+        out += c3 * z3
+        out = Zd[rr]
+        np.add(0.0, d0, out=out)
+        c2 *= s
+        c2 *= 2.0
+        out += c2
+        c3 *= z2
+        c3 *= 3.0
+        out += c3
+
+
 def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.ndarray,
                   responses: Mapping, t_next: float):
     """ẑ_j(·; t_{k+1}) of eq. (4) for every agent of stacked previous plans ``(x, xdot)``
@@ -240,10 +292,14 @@ def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.nd
     head = tglob <= t_end + 1e-12
     Z = np.empty_like(x)
     Zd = np.empty_like(x)
-    if head.any():
-        S = cubic_hermite(t_start + tau, x, xdot)
-        Z[:, head] = S(tglob[head])
-        Zd[:, head] = S(tglob[head], 1)
+    h = int(np.count_nonzero(head))  # a prefix: tglob increases
+    if h:
+        tq, t = tglob[:h], t_start + tau
+        if x.dtype == np.float64 and xdot.dtype == np.float64 and np.isfinite(tq).all():
+            _hermite_at(t, x, xdot, tq, Z[:, :h], Zd[:, :h])
+        else:  # (not seen: the interpolant itself)
+            S = cubic_hermite(t, x, xdot)
+            Z[:, :h], Zd[:, :h] = S(tq), S(tq, 1)
     tail = ~head
     if tail.any():
         s = tglob[tail] - t_end
