@@ -7,8 +7,9 @@ more than the solve itself once the solve takes about a millisecond (SQP). Here 
 once per *group* of agents on stacked rows (agent-major: agent j's states are the rows
 ``rows[j]``):
 
-* :func:`assumed_stack`: eq. (4) for all the agents whose previous plans share a grid, from
-  one cubic Hermite interpolant of their stacked samples;
+* :func:`assumed_stack`: eq. (4) for all the agents whose previous plans share a grid, the
+  numbers of one cubic Hermite interpolant of their stacked samples (evaluated by its own
+  operations on the steps the shifted grid needs, without building it);
 * :class:`TrajectoryStack`: the assumed trajectories ẑ_j(·; t_k) of a group and of the
   neighbours it reads, with the values at the grid points, at the last one (a cubic of the
   interpolant) and at the midpoints (eq. (6)'s RK4 stages) evaluated once for all rows;
@@ -224,33 +225,69 @@ def _hermite_midpoints(t, x, xdot, tm):
     return res
 
 
-_CHUNK = 32  # rows per pass of _hermite_at: its few temporaries stay in the cache
+_PASS = 16384  # numbers per temporary in a pass of _pieces_at (~128 kB: they stay in cache)
 
 
 def _hermite_at(t, x, xdot, tq, Z, Zd):
     """The values and slopes of ``cubic_hermite(t, x, xdot)`` at increasing times ``tq`` into
     ``Z`` and ``Zd`` ``(R, len(tq))``, by the interpolant's own operations on only the steps
-    that hold a ``tq``: the step PPoly finds (``t_k <= tq < t_{k+1}``, the first / last
-    beyond the ends) searched once for all rows, its coefficients as
-    :func:`ntgpy.trajectory.cubic_hermite` computes them, and scipy's ``PPoly`` evaluation
-    order in ``s = tq − t_k`` (value: ``0 + c0 + c1 s + c2 s² + c3 (s² s)``; slope: ``0 + c1 +
-    (c2 s) 2 + (c3 s²) 3``), a few rows at a time, instead of the (4, steps, rows) coefficient
-    array, a search per point and row and two evaluations (eq. (4)'s shifted grid, each
-    update). At a ``tq`` on a grid point ``s = 0`` and these give PPoly's numbers there too.
+    that hold a ``tq``, instead of the (4, steps, rows) coefficient array, a search per point
+    and row and two evaluations (eq. (4)'s shifted grid, each update): the step PPoly finds
+    (``t_k <= tq < t_{k+1}``, the first / last beyond the ends), searched once for all rows;
+    its coefficients as :func:`ntgpy.trajectory.cubic_hermite` computes them; scipy's
+    ``PPoly`` evaluation order in ``s = tq − t_k`` (value ``0 + c0 + c1 s + c2 s² + c3 (s² s)``,
+    slope ``0 + c1 + (c2 s) 2 + (c3 s²) 3``), a few rows at a time.
+
+    Where ``tq`` is a grid point (``s = 0``, most of the chain's shifted grid) and every
+    coefficient is finite, the products are signed zeros and PPoly's sums are ``0 + x_k`` and
+    ``0 + xdot_k`` exactly (the sample, −0 turned +0): those are taken from the samples.
     ``tests/distributed/test_batch_assumed.py`` checks the equality (tolerance 0)."""
     k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.size - 2)
     s = tq - t[k]
-    dx = (t[1:] - t[:-1])[k]  # np.diff(t)[k]
+    dt = t[1:] - t[:-1]  # np.diff(t)
+    on = s == 0.0
+    if on.any() and _finite_pieces(dt, x, xdot):
+        a = _steps(k)  # all columns from the samples (row by row), then the others overwritten
+        np.add(0.0, x[:, a], out=Z)
+        np.add(0.0, xdot[:, a], out=Zd)
+        off = np.flatnonzero(~on)
+        if off.size:
+            _pieces_at(x, xdot, k[off], s[off], dt[k[off]], Z, Zd, off)
+        return
+    _pieces_at(x, xdot, k, s, dt[k], Z, Zd, slice(None))
+
+
+def _finite_pieces(dt, x, xdot) -> bool:
+    """Whether every step's Hermite coefficients are finite: with ``|x|, |xdot| <= M`` and
+    steps ``>= h`` they are at most ``8 M (1 + 1/h)³`` in magnitude (False on NaN)."""
+    h = float(dt.min())
+    if not h > 0.0:
+        return False
+    M = np.array([x.max(), -x.min(), xdot.max(), -xdot.min()]).max()  # NaN propagates
+    return bool(8.0 * M * (1.0 + 1.0 / h) ** 3 < 1e300)
+
+
+def _steps(k):
+    """The columns of steps ``k``: a slice when they are consecutive (views, not copies)."""
     m = k.size
     if k[-1] - k[0] == m - 1 and (m == 1 or bool(np.all(np.diff(k) == 1))):
-        a, b = slice(k[0], k[0] + m), slice(k[0] + 1, k[0] + m + 1)  # consecutive steps: views
-    else:
-        a, b = k, k + 1
+        return slice(int(k[0]), int(k[0]) + m)
+    return k
+
+
+def _pieces_at(x, xdot, k, s, dx, Z, Zd, cols):
+    """:func:`_hermite_at`'s evaluation at local times ``s`` in steps ``k`` (of widths ``dx``)
+    into columns ``cols`` of ``Z`` and ``Zd``."""
+    a = _steps(k)
+    b = slice(a.start + 1, a.stop + 1) if isinstance(a, slice) else k + 1
     z2 = s * s
     z3 = z2 * s
-    for r in range(0, x.shape[0], _CHUNK):
-        rr = slice(r, r + _CHUNK)
+    rows = max(1, _PASS // k.size)
+    v, d = np.empty((2, min(rows, x.shape[0]), k.size))
+    for r in range(0, x.shape[0], rows):
+        rr = slice(r, r + rows)
         x0, d0 = x[rr, a], xdot[rr, a]
+        n = x0.shape[0]
         slope = x[rr, b] - x0
         slope /= dx
         c3 = d0 + xdot[rr, b]
@@ -261,12 +298,13 @@ def _hermite_at(t, x, xdot, tq, Z, Zd):
         c2 /= dx
         c2 -= c3
         c3 /= dx  # the cubic coefficient c3 / dx
-        out = Z[rr]
+        out = v[:n]
         np.add(0.0, x0, out=out)
         out += d0 * s
         out += c2 * z2
         out += c3 * z3
-        out = Zd[rr]
+        Z[rr, cols] = out
+        out = d[:n]
         np.add(0.0, d0, out=out)
         c2 *= s
         c2 *= 2.0
@@ -274,6 +312,7 @@ def _hermite_at(t, x, xdot, tq, Z, Zd):
         c3 *= z2
         c3 *= 3.0
         out += c3
+        Zd[rr, cols] = out
 
 
 def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.ndarray,

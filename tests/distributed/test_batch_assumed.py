@@ -88,3 +88,21 @@ def test_assumed_stack_of_a_subset_of_rows_is_the_same_numbers():
         z, zd = assumed_stack(X[r], Xd[r], {j: slice(0, 2)}, 0.3, TAU, responses, 0.45)
         _same(z, Z[r])
         _same(zd, Zd[r])
+
+
+def test_assumed_stack_with_non_finite_or_huge_samples_is_the_interpolants():
+    # Where a coefficient could be infinite or NaN the products at a grid point are not
+    # zeros, and the samples are not PPoly's numbers there: evaluated as elsewhere.
+    rng = np.random.default_rng(7)
+    resp = LinearResponse(np.array([[0.0, 1.0], [-4.6, -5.2]]))
+    rows = {0: slice(0, 2), 1: slice(2, 4)}
+    for bad in (np.inf, -np.inf, np.nan, 1e306, -1e300):
+        X, Xd = rng.normal(size=(2, 4, TAU.size))
+        X[1, 40] = bad
+        Xd[2, 100] = bad
+        for t0, shift in ((0.0, 0.0), (0.15, 0.15), (3.0, 0.37)):
+            args = (X, Xd, rows, t0, TAU, {0: resp, 1: resp}, t0 + shift)
+            Z, Zd = assumed_stack(*args)
+            want = _reference(*args)
+            _same(Z, want[0])
+            _same(Zd, want[1])
