@@ -277,42 +277,43 @@ def _steps(k):
 
 def _pieces_at(x, xdot, k, s, dx, Z, Zd, cols):
     """:func:`_hermite_at`'s evaluation at local times ``s`` in steps ``k`` (of widths ``dx``)
-    into columns ``cols`` of ``Z`` and ``Zd``."""
-    a = _steps(k)
-    b = slice(a.start + 1, a.stop + 1) if isinstance(a, slice) else k + 1
+    into columns ``cols`` of ``Z`` and ``Zd``, a pass of a few rows at a time in buffers of
+    its own (no temporaries over all rows)."""
     z2 = s * s
     z3 = z2 * s
+    k1 = k + 1
     rows = max(1, _PASS // k.size)
-    v, d = np.empty((2, min(rows, x.shape[0]), k.size))
+    bufs = np.empty((7, min(rows, x.shape[0]), k.size))
     for r in range(0, x.shape[0], rows):
-        rr = slice(r, r + rows)
-        x0, d0 = x[rr, a], xdot[rr, a]
-        n = x0.shape[0]
-        slope = x[rr, b] - x0
+        xr, dr = x[r:r + rows], xdot[r:r + rows]
+        x0, d0, x1, d1, tmp, v, d = bufs[:, :xr.shape[0]]
+        np.take(xr, k, axis=1, out=x0)
+        np.take(dr, k, axis=1, out=d0)
+        np.take(xr, k1, axis=1, out=x1)
+        np.take(dr, k1, axis=1, out=d1)
+        slope = np.subtract(x1, x0, out=x1)
         slope /= dx
-        c3 = d0 + xdot[rr, b]
-        c3 -= 2 * slope
+        c3 = np.add(d0, d1, out=d1)  # (d0 + d1 - 2 slope) / dx
+        c3 -= np.multiply(2, slope, out=tmp)
         c3 /= dx
-        c2 = slope  # (slope - d0) / dx - c3, in place
+        c2 = slope  # (slope - d0) / dx - c3
         c2 -= d0
         c2 /= dx
         c2 -= c3
         c3 /= dx  # the cubic coefficient c3 / dx
-        out = v[:n]
-        np.add(0.0, x0, out=out)
-        out += d0 * s
-        out += c2 * z2
-        out += c3 * z3
-        Z[rr, cols] = out
-        out = d[:n]
-        np.add(0.0, d0, out=out)
+        np.add(0.0, x0, out=v)
+        v += np.multiply(d0, s, out=tmp)
+        v += np.multiply(c2, z2, out=tmp)
+        v += np.multiply(c3, z3, out=tmp)
+        Z[r:r + rows, cols] = v
+        np.add(0.0, d0, out=d)
         c2 *= s
         c2 *= 2.0
-        out += c2
+        d += c2
         c3 *= z2
         c3 *= 3.0
-        out += c3
-        Zd[rr, cols] = out
+        d += c3
+        Zd[r:r + rows, cols] = d
 
 
 def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.ndarray,
