@@ -248,8 +248,16 @@ def _hermite_at(t, x, xdot, tq, Z, Zd):
     on = s == 0.0
     if on.any() and _finite_pieces(dt, x, xdot):
         a = _steps(k)  # all columns from the samples (row by row), then the others overwritten
-        np.add(0.0, x[:, a], out=Z)
-        np.add(0.0, xdot[:, a], out=Zd)
+        if isinstance(a, slice):
+            np.add(0.0, x[:, a], out=Z)
+            np.add(0.0, xdot[:, a], out=Zd)
+        else:
+            rows = max(1, _PASS // k.size)
+            buf = np.empty((min(rows, x.shape[0]), k.size))
+            for r in range(0, x.shape[0], rows):
+                b = buf[:x[r:r + rows].shape[0]]
+                np.add(0.0, np.take(x[r:r + rows], k, axis=1, out=b), out=Z[r:r + rows])
+                np.add(0.0, np.take(xdot[r:r + rows], k, axis=1, out=b), out=Zd[r:r + rows])
         off = np.flatnonzero(~on)
         if off.size:
             _pieces_at(x, xdot, k[off], s[off], dt[k[off]], Z, Zd, off)
