@@ -7,8 +7,9 @@ more than the solve itself once the solve takes about a millisecond (SQP). Here 
 once per *group* of agents on stacked rows (agent-major: agent j's states are the rows
 ``rows[j]``):
 
-* :func:`assumed_stack`: eq. (4) for all the agents whose previous plans share a grid, from
-  one cubic Hermite interpolant of their stacked samples;
+* :func:`assumed_stack`: eq. (4) for all the agents whose previous plans share a grid, the
+  numbers of one cubic Hermite interpolant of their stacked samples (evaluated by its own
+  operations on the steps the shifted grid needs, without building it);
 * :class:`TrajectoryStack`: the assumed trajectories ẑ_j(·; t_k) of a group and of the
   neighbours it reads, with the values at the grid points, at the last one (a cubic of the
   interpolant) and at the midpoints (eq. (6)'s RK4 stages) evaluated once for all rows;
@@ -224,6 +225,105 @@ def _hermite_midpoints(t, x, xdot, tm):
     return res
 
 
+_PASS = 16384  # numbers per temporary in a pass of _pieces_at (~128 kB: they stay in cache)
+
+
+def _hermite_at(t, x, xdot, tq, Z, Zd):
+    """The values and slopes of ``cubic_hermite(t, x, xdot)`` at increasing times ``tq`` into
+    ``Z`` and ``Zd`` ``(R, len(tq))``, by the interpolant's own operations on only the steps
+    that hold a ``tq``, instead of the (4, steps, rows) coefficient array, a search per point
+    and row and two evaluations (eq. (4)'s shifted grid, each update): the step PPoly finds
+    (``t_k <= tq < t_{k+1}``, the first / last beyond the ends), searched once for all rows;
+    its coefficients as :func:`ntgpy.trajectory.cubic_hermite` computes them; scipy's
+    ``PPoly`` evaluation order in ``s = tq − t_k`` (value ``0 + c0 + c1 s + c2 s² + c3 (s² s)``,
+    slope ``0 + c1 + (c2 s) 2 + (c3 s²) 3``), a few rows at a time.
+
+    Where ``tq`` is a grid point (``s = 0``, most of the chain's shifted grid) and every
+    coefficient is finite, the products are signed zeros and PPoly's sums are ``0 + x_k`` and
+    ``0 + xdot_k`` exactly (the sample, −0 turned +0): those are taken from the samples.
+    ``tests/distributed/test_batch_assumed.py`` checks the equality (tolerance 0)."""
+    k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.size - 2)
+    s = tq - t[k]
+    dt = t[1:] - t[:-1]  # np.diff(t)
+    on = s == 0.0
+    if on.any() and _finite_pieces(dt, x, xdot):
+        a = _steps(k)  # all columns from the samples (row by row), then the others overwritten
+        if isinstance(a, slice):
+            np.add(0.0, x[:, a], out=Z)
+            np.add(0.0, xdot[:, a], out=Zd)
+        else:
+            rows = max(1, _PASS // k.size)
+            buf = np.empty((min(rows, x.shape[0]), k.size))
+            for r in range(0, x.shape[0], rows):
+                b = buf[:x[r:r + rows].shape[0]]
+                np.add(0.0, np.take(x[r:r + rows], k, axis=1, out=b), out=Z[r:r + rows])
+                np.add(0.0, np.take(xdot[r:r + rows], k, axis=1, out=b), out=Zd[r:r + rows])
+        off = np.flatnonzero(~on)
+        if off.size:
+            _pieces_at(x, xdot, k[off], s[off], dt[k[off]], Z, Zd, off)
+        return
+    _pieces_at(x, xdot, k, s, dt[k], Z, Zd, slice(None))
+
+
+def _finite_pieces(dt, x, xdot) -> bool:
+    """Whether every step's Hermite coefficients are finite: with ``|x|, |xdot| <= M`` and
+    steps ``>= h`` they are at most ``8 M (1 + 1/h)³`` in magnitude (False on NaN)."""
+    h = float(dt.min())
+    if not h > 0.0:
+        return False
+    M = np.array([x.max(), -x.min(), xdot.max(), -xdot.min()]).max()  # NaN propagates
+    return bool(8.0 * M * (1.0 + 1.0 / h) ** 3 < 1e300)
+
+
+def _steps(k):
+    """The columns of steps ``k``: a slice when they are consecutive (views, not copies)."""
+    m = k.size
+    if k[-1] - k[0] == m - 1 and (m == 1 or bool(np.all(np.diff(k) == 1))):
+        return slice(int(k[0]), int(k[0]) + m)
+    return k
+
+
+def _pieces_at(x, xdot, k, s, dx, Z, Zd, cols):
+    """:func:`_hermite_at`'s evaluation at local times ``s`` in steps ``k`` (of widths ``dx``)
+    into columns ``cols`` of ``Z`` and ``Zd``, a pass of a few rows at a time in buffers of
+    its own (no temporaries over all rows)."""
+    z2 = s * s
+    z3 = z2 * s
+    k1 = k + 1
+    rows = max(1, _PASS // k.size)
+    bufs = np.empty((7, min(rows, x.shape[0]), k.size))
+    for r in range(0, x.shape[0], rows):
+        xr, dr = x[r:r + rows], xdot[r:r + rows]
+        x0, d0, x1, d1, tmp, v, d = bufs[:, :xr.shape[0]]
+        np.take(xr, k, axis=1, out=x0)
+        np.take(dr, k, axis=1, out=d0)
+        np.take(xr, k1, axis=1, out=x1)
+        np.take(dr, k1, axis=1, out=d1)
+        slope = np.subtract(x1, x0, out=x1)
+        slope /= dx
+        c3 = np.add(d0, d1, out=d1)  # (d0 + d1 - 2 slope) / dx
+        c3 -= np.multiply(2, slope, out=tmp)
+        c3 /= dx
+        c2 = slope  # (slope - d0) / dx - c3
+        c2 -= d0
+        c2 /= dx
+        c2 -= c3
+        c3 /= dx  # the cubic coefficient c3 / dx
+        np.add(0.0, x0, out=v)
+        v += np.multiply(d0, s, out=tmp)
+        v += np.multiply(c2, z2, out=tmp)
+        v += np.multiply(c3, z3, out=tmp)
+        Z[r:r + rows, cols] = v
+        np.add(0.0, d0, out=d)
+        c2 *= s
+        c2 *= 2.0
+        d += c2
+        c3 *= z2
+        c3 *= 3.0
+        d += c3
+        Zd[r:r + rows, cols] = d
+
+
 def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.ndarray,
                   responses: Mapping, t_next: float):
     """ẑ_j(·; t_{k+1}) of eq. (4) for every agent of stacked previous plans ``(x, xdot)``
@@ -240,10 +340,14 @@ def assumed_stack(x, xdot, rows: Mapping[int, slice], t_start: float, tau: np.nd
     head = tglob <= t_end + 1e-12
     Z = np.empty_like(x)
     Zd = np.empty_like(x)
-    if head.any():
-        S = cubic_hermite(t_start + tau, x, xdot)
-        Z[:, head] = S(tglob[head])
-        Zd[:, head] = S(tglob[head], 1)
+    h = int(np.count_nonzero(head))  # a prefix: tglob increases
+    if h:
+        tq, t = tglob[:h], t_start + tau
+        if x.dtype == np.float64 and xdot.dtype == np.float64 and np.isfinite(tq).all():
+            _hermite_at(t, x, xdot, tq, Z[:, :h], Zd[:, :h])
+        else:  # (not seen: the interpolant itself)
+            S = cubic_hermite(t, x, xdot)
+            Z[:, :h], Zd[:, :h] = S(tq), S(tq, 1)
     tail = ~head
     if tail.any():
         s = tglob[tail] - t_end
