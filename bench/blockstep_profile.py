@@ -38,6 +38,7 @@ from fig3_profile import wrap_phases  # noqa: E402
 #: (label, module or class, attribute)
 PHASES = (
     ("step (agents_step)", algorithm, "agents_step"),
+    ("assumed trajectories, eq. (4) (assumed_stack)", algorithm, "assumed_stack"),
     ("feasible (_feasible)", update, "_feasible"),
     ("input splines (_input_values)", update, "_input_values"),
     ("dynamics (_dynamics)", update, "_dynamics"),
