@@ -260,19 +260,22 @@ def _hermite_at(t, x, xdot, tq, Z, Zd):
                 np.add(0.0, np.take(xdot[r:r + rows], k, axis=1, out=b), out=Zd[r:r + rows])
         off = np.flatnonzero(~on)
         if off.size:
-            _pieces_at(x, xdot, k[off], s[off], dt[k[off]], Z, Zd, off)
+            with np.errstate(invalid="ignore", over="ignore"):  # PPoly does not warn either
+                _pieces_at(x, xdot, k[off], s[off], dt[k[off]], Z, Zd, off)
         return
-    _pieces_at(x, xdot, k, s, dt[k], Z, Zd, slice(None))
+    with np.errstate(invalid="ignore", over="ignore"):  # non-finite samples: as PPoly, quietly
+        _pieces_at(x, xdot, k, s, dt[k], Z, Zd, slice(None))
 
 
 def _finite_pieces(dt, x, xdot) -> bool:
     """Whether every step's Hermite coefficients are finite: with ``|x|, |xdot| <= M`` and
     steps ``>= h`` they are at most ``8 M (1 + 1/h)³`` in magnitude (False on NaN)."""
-    h = float(dt.min())
+    h = dt.min()
     if not h > 0.0:
         return False
     M = np.array([x.max(), -x.min(), xdot.max(), -xdot.min()]).max()  # NaN propagates
-    return bool(8.0 * M * (1.0 + 1.0 / h) ** 3 < 1e300)
+    with np.errstate(over="ignore", invalid="ignore"):  # inf, NaN: not finite, quietly
+        return bool(8.0 * M * (1.0 + 1.0 / h) ** 3 < 1e300)
 
 
 def _steps(k):
