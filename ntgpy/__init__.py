@@ -32,7 +32,8 @@ from .closed_loop import RunOptions, run
 from .coupled import CoupledFlatSystem
 from .flat import FlatSystem, PointwiseMap
 from .nlp import NLP
-from .ocp import Constraint, OptimalControlProblem, quadrature_weights, trapezoid_weights
+from .ocp import Constraint, OptimalControlProblem
+from .quadrature import quadrature_weights, trapezoid_weights
 from .rhc import CentralizedRHC, RHCOptions
 from .solvers import FallbackWarning, SolveResult, SolveWarning, solve
 from .trajectory import SampledTrajectory, SplineTrajectory, Trajectory

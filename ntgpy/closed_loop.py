@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .integration import ODE23_DEFAULTS, IntegratorOptions, integrate, positive_number
-from .ocp import trapezoid_weights
+from .quadrature import trapezoid_weights
 from .results import FALLBACK_REASONS, ClosedLoopResult, UpdateRecord
 from .solvers import FallbackWarning
 

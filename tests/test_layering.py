@@ -11,7 +11,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1] / "ntgpy"
 
 # rank of each top-level part of ntgpy (a module imports only from parts of lower rank, or
 # from its own package)
-RANK = {"bspline": 1, "codegen": 1.5, "flat": 2, "coupled": 2.2, "trajectory": 2.5,
+RANK = {"bspline": 1, "quadrature": 1.2, "codegen": 1.5, "flat": 2, "coupled": 2.2,
+        "trajectory": 2.5,
         "nlp_callbacks": 2.85, "nlp": 2.9, "transcription_cache": 2.95,
         "location_functions": 2.95, "ocp": 3,
         "solvers": 4, "results": 4.5, "integration": 4.6, "closed_loop": 5, "rhc": 5.1,

@@ -25,7 +25,7 @@ from docutils import nodes
 # (section title, modules), in the order of the layers of DEVELOPERS.md. A module that does
 # not exist (yet) is left out, so the site builds on a tree with or without it.
 SECTIONS = [
-    ("Layer 1: splines", ["ntgpy.bspline"]),
+    ("Layer 1: splines and quadrature", ["ntgpy.bspline", "ntgpy.quadrature"]),
     ("Layer 2: flat systems, generated code, trajectories",
      ["ntgpy.flat", "ntgpy.coupled", "ntgpy.codegen", "ntgpy.trajectory"]),
     ("Layer 3: optimal control problems", ["ntgpy.ocp", "ntgpy.location_functions", "ntgpy.nlp",
