@@ -206,23 +206,14 @@ class TrajectoryStack:
 
 def _hermite_midpoints(t, x, xdot, tm):
     """The values of ``cubic_hermite(t, x, xdot)`` at ``tm`` (``tm[k]`` strictly inside step
-    k), by the same operations: the coefficients as :func:`ntgpy.trajectory.cubic_hermite`
-    computes them and scipy's ``PPoly`` evaluation of each piece (``res = 0; z = 1; res += c_j
-    z; z *= s`` from the constant term up, ``s = tm[k] − t[k]``), for all rows at once instead
-    of the (4, steps, rows) coefficient array and a search per point (about half the time for
-    the chain's 600 rows). ``tests/distributed/test_batch_values.py`` checks the equality with
-    the interpolant (tolerance 0)."""
-    dx = np.diff(t)
-    slope = np.diff(x, axis=1) / dx
-    d0, d1 = xdot[:, :-1], xdot[:, 1:]
-    c3 = (d0 + d1 - 2 * slope) / dx
-    s = tm - t[:-1]
-    z2 = s * s
-    res = 0.0 + x[:, :-1]
-    res += d0 * s
-    res += ((slope - d0) / dx - c3) * z2
-    res += (c3 / dx) * (z2 * s)
-    return res
+    k): :func:`_pieces_at` on every step, values only (the coefficients as
+    :func:`ntgpy.trajectory.cubic_hermite` computes them, scipy's ``PPoly`` evaluation order),
+    instead of the (4, steps, rows) coefficient array and a search per point (about half the
+    time for the chain's 600 rows). ``tests/distributed/test_batch_values.py`` checks the
+    equality with the interpolant (tolerance 0)."""
+    Z = np.empty((x.shape[0], t.size - 1))
+    _pieces_at(x, xdot, np.arange(t.size - 1), tm - t[:-1], np.diff(t), Z, None, slice(None))
+    return Z
 
 
 _PASS = 16384  # numbers per temporary in a pass of _pieces_at (~128 kB: they stay in cache)
@@ -287,9 +278,10 @@ def _steps(k):
 
 
 def _pieces_at(x, xdot, k, s, dx, Z, Zd, cols):
-    """:func:`_hermite_at`'s evaluation at local times ``s`` in steps ``k`` (of widths ``dx``)
-    into columns ``cols`` of ``Z`` and ``Zd``, a pass of a few rows at a time in buffers of
-    its own (no temporaries over all rows)."""
+    """The cubic Hermite pieces of steps ``k`` (of widths ``dx``) at local times ``s``: values
+    into columns ``cols`` of ``Z`` and slopes into those of ``Zd`` (None: values only), a pass
+    of a few rows at a time in buffers of its own (no temporaries over all rows); the
+    operations of :func:`_hermite_at`'s docstring."""
     z2 = s * s
     z3 = z2 * s
     k1 = k + 1
@@ -317,6 +309,8 @@ def _pieces_at(x, xdot, k, s, dx, Z, Zd, cols):
         v += np.multiply(c2, z2, out=tmp)
         v += np.multiply(c3, z3, out=tmp)
         Z[r:r + rows, cols] = v
+        if Zd is None:
+            continue
         np.add(0.0, d0, out=d)
         c2 *= s
         c2 *= 2.0
